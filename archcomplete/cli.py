@@ -1,0 +1,250 @@
+"""The ``archcomplete`` command line. Thin: each command parses options, calls the library
+and reports. Bad input is one line on stderr naming the file and the reason (exit code 1);
+in a batch the bad file is reported and the rest go on."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from archcomplete.config import IngestConfig, load_config, parse_labels
+from archcomplete.errors import InputError
+
+app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                  help="ArchComplete: house files to solid voxel designs, and back.")
+houses_app = typer.Typer(no_args_is_help=True, help="Procedural houses (the embedded default data).")
+app.add_typer(houses_app, name="houses")
+
+out_console = Console()
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+UnitOpt = Annotated[Optional[str], typer.Option("--unit", help="Unit of unit-less mesh files (m, mm, cm, in, ft).")]
+UpOpt = Annotated[str, typer.Option("--up", help="Up axis of OBJ/PLY/STL/OFF files: auto, y or z.")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Accept a house outside the plausible 2-200 m.")]
+DropOpt = Annotated[Optional[str], typer.Option("--drop", help="Also drop these labels (comma-separated).")]
+KeepOpt = Annotated[Optional[str], typer.Option("--keep", help="Keep these labels, dropped by default (comma-separated).")]
+ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML or YAML config file.")]
+
+
+def _fail(message: str) -> None:
+    err_console.print(f"error: {message}", markup=False)
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), console=err_console, transient=False,
+                    disable=not err_console.is_terminal)
+
+
+def _ingest_config(config: Path | None, unit, up, force) -> tuple[IngestConfig, object]:
+    cfg = load_config(config)
+    ing = cfg.ingest
+    overrides = {}
+    if unit is not None:
+        overrides["unit"] = unit
+    if up != "auto":
+        overrides["up"] = up
+    if force:
+        overrides["force"] = True
+    if overrides:
+        ing = IngestConfig(**{**ing.__dict__, **overrides})
+    return ing, cfg
+
+
+def _drop_set(cfg, drop: str | None, keep: str | None) -> frozenset[str]:
+    return (frozenset(cfg.voxelize.drop) | parse_labels(drop)) - parse_labels(keep)
+
+
+def _guard(fn):
+    """Turn bad options and bad files into one line and exit code 1, never a traceback."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except InputError as exc:
+            _fail(str(exc))
+            raise typer.Exit(1)
+        except ValueError as exc:
+            _fail(str(exc))
+            raise typer.Exit(2)
+    return wrapper
+
+
+@houses_app.command("generate")
+@_guard
+def houses_generate(
+    n: Annotated[int, typer.Option("--n", min=1, max=100_000, help="Number of houses.")] = 8,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed; house i depends on (seed, i) only.")] = 0,
+    out: Annotated[Path, typer.Option("--out", help="Output folder for house_SSSS_IIII.glb and houses.json.")] = Path("houses"),
+) -> None:
+    """Write N varied procedural houses as GLB files with named parts."""
+    from archcomplete.geometry.procedural import generate_houses
+
+    with _progress() as prog:
+        task = prog.add_task("generating houses", total=n)
+        paths = generate_houses(n, seed, out, progress=lambda k: prog.update(task, completed=k))
+    out_console.print(f"wrote {len(paths)} houses to {out}")
+
+
+@app.command("parts")
+@_guard
+def parts_cmd(
+    inputs: Annotated[list[Path], typer.Argument(help="House files (OBJ, glTF/GLB, PLY, STL, OFF, IFC).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON list of parts.")] = False,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
+    drop: DropOpt = None, keep: KeepOpt = None, config: ConfigOpt = None,
+) -> None:
+    """List each file's parts: label, faces, closedness and whether voxelising keeps them."""
+    from archcomplete.geometry.ingest import load_house
+
+    ing, cfg = _ingest_config(config, unit, up, force)
+    dropped = _drop_set(cfg, drop, keep)
+    rows, failures = [], 0
+    for path in inputs:
+        try:
+            house = load_house(path, ing)
+        except InputError as exc:
+            _fail(str(exc))
+            failures += 1
+            continue
+        for note in house.notes:
+            err_console.print(f"{path}: {note}", markup=False)
+        for p in house.parts:
+            row = {"name": p.name, "label": p.label, "faces": p.faces, "closed": p.closed,
+                   "action": "dropped" if p.label in dropped else "kept"}
+            if len(inputs) > 1:
+                row["file"] = str(path)
+            rows.append(row)
+        if not as_json:
+            table = Table(title=str(path))
+            for col in ("name", "label", "faces", "closed", "action"):
+                table.add_column(col, justify="right" if col == "faces" else "left")
+            for p in house.parts:
+                table.add_row(p.name, p.label, str(p.faces), "yes" if p.closed else "no (surface only)",
+                              "dropped" if p.label in dropped else "kept")
+            out_console.print(table)
+    if as_json:
+        sys.stdout.write(json.dumps(rows, indent=1) + "\n")
+    if failures:
+        raise typer.Exit(1)
+
+
+@app.command("voxelize")
+@_guard
+def voxelize_cmd(
+    inputs: Annotated[list[Path], typer.Argument(help="House files to voxelise.")],
+    resolution: Annotated[int, typer.Option("--resolution", "-r", help="64, 128, 256 or 512 over the 48 m cube.")] = 64,
+    out: Annotated[Path, typer.Option("--out", help="OUT.npz for one input, or a folder for several.")] = Path("voxels"),
+    preview: Annotated[bool, typer.Option("--preview", help="Also write a PNG preview beside each npz.")] = False,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
+    drop: DropOpt = None, keep: KeepOpt = None, config: ConfigOpt = None,
+) -> None:
+    """Voxelise house files solid (rooms void) and write npz grids with occ, origin_m, pitch_m."""
+    from archcomplete.config import RESOLUTIONS
+    from archcomplete.geometry.ingest import load_house
+    from archcomplete.geometry.voxelize import voxelize_parts
+    from archcomplete.voxels.npz import save_grid
+    from archcomplete.voxels.preview import write_preview
+
+    if resolution not in RESOLUTIONS:
+        raise ValueError(f"--resolution must be one of {', '.join(map(str, RESOLUTIONS))}")
+    ing, cfg = _ingest_config(config, unit, up, force)
+    dropped = _drop_set(cfg, drop, keep)
+    single_file = len(inputs) == 1 and out.suffix.lower() == ".npz"
+    if len(inputs) > 1 and out.suffix.lower() == ".npz":
+        raise ValueError("--out must be a folder when voxelising several inputs")
+    failures = 0
+    with _progress() as prog:
+        task = prog.add_task(f"voxelising at {resolution}^3", total=len(inputs))
+        for path in inputs:
+            target = out if single_file else out / f"{path.stem}.npz"
+            try:
+                house = load_house(path, ing)
+                grid = voxelize_parts(house.parts, resolution, drop=dropped)
+            except InputError as exc:
+                _fail(str(exc))
+                failures += 1
+                prog.advance(task)
+                continue
+            except ValueError as exc:  # e.g. every part dropped
+                _fail(f"{path}: {exc}")
+                failures += 1
+                prog.advance(task)
+                continue
+            save_grid(grid, target, source=str(path), source_sha256=house.sha256)
+            if preview:
+                write_preview(grid, target.with_suffix(".png"), title=f"{path.name} at {resolution}^3")
+            rep = grid.report
+            msg = (f"{path} -> {target}: {int(grid.occ.sum())} mass voxels, {len(rep.kept)} parts kept, "
+                   f"{len(rep.dropped)} dropped")
+            if rep.surface_only:
+                msg += f", {len(rep.surface_only)} not closed (surface only): {', '.join(rep.surface_only[:5])}"
+                msg += " ..." if len(rep.surface_only) > 5 else ""
+            if rep.cropped:
+                msg += "; geometry outside the 48 m cube was cropped"
+            out_console.print(msg, markup=False, highlight=False)
+            prog.advance(task)
+    if failures:
+        raise typer.Exit(1)
+
+
+@app.command("preview")
+@_guard
+def preview_cmd(
+    grid_path: Annotated[Path, typer.Argument(help="A voxel-grid .npz.")],
+    out: Annotated[Path, typer.Option("--out", help="Output PNG.")] = Path("preview.png"),
+) -> None:
+    """Draw the three axis projections and two section cuts of a grid as a PNG."""
+    from archcomplete.voxels.npz import load_grid
+    from archcomplete.voxels.preview import write_preview
+
+    grid = load_grid(grid_path)
+    write_preview(grid, out, title=f"{grid_path.name}: {grid.resolution}^3, {grid.pitch_m:.4g} m voxels")
+    out_console.print(f"wrote {out}")
+
+
+@app.command("demo")
+@_guard
+def demo_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/demo"),
+    n: Annotated[int, typer.Option("--n", min=1, help="Procedural houses to generate.")] = 8,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    realdata: Annotated[Optional[Path], typer.Option("--realdata", help="Folder of real house files (default: ../shared/realdata if present).")] = None,
+) -> None:
+    """The main job on the embedded default data: procedural houses and the real houses at
+    hand, voxelised at 64^3 and 256^3, with previews and a summary."""
+    from archcomplete.demo import run_demo
+
+    with _progress() as prog:
+        task = prog.add_task("demo", total=None)
+
+        def step(done: int, total: int, what: str) -> None:
+            prog.update(task, completed=done, total=total, description=what)
+
+        summary = run_demo(out, n=n, seed=seed, realdata=realdata, progress=step)
+    table = Table(title=f"demo output in {out}")
+    for col in ("house", "source", "parts kept", "mass 64^3", "mass 256^3", "seconds"):
+        table.add_column(col)
+    for row in summary["houses"]:
+        table.add_row(row["name"], row["source"], str(row["kept"]), str(row["mass_64"]),
+                      str(row["mass_256"]), f"{row['seconds']:.2f}")
+    out_console.print(table)
+    for fail in summary["failures"]:
+        _fail(fail)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""The main job on the embedded default data (README's first command).
+
+Generates procedural houses, finds the real houses at hand (``../shared/realdata`` beside
+the checkout, or ``$ARCHCOMPLETE_REALDATA``), voxelises every house at 64^3 and 256^3,
+and writes grids, previews and ``summary.json`` into the output folder. A bad real file is
+recorded in the summary and skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from archcomplete.errors import InputError
+from archcomplete.geometry.ingest import SUPPORTED_SUFFIXES, load_house
+from archcomplete.geometry.procedural import generate_houses
+from archcomplete.geometry.voxelize import voxelize_parts
+from archcomplete.voxels.npz import save_grid
+from archcomplete.voxels.preview import write_preview
+
+
+def default_realdata() -> Path | None:
+    env = os.environ.get("ARCHCOMPLETE_REALDATA")
+    candidates = [Path(env)] if env else []
+    candidates += [Path.cwd().parent / "shared" / "realdata",
+                   Path(__file__).resolve().parents[2] / "shared" / "realdata"]
+    return next((c for c in candidates if c.is_dir()), None)
+
+
+def real_house_files(root: Path | None) -> list[Path]:
+    if root is None or not root.is_dir():
+        return []
+    return sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES)
+
+
+def run_demo(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
+             progress: Callable[[int, int, str], None] | None = None) -> dict:
+    out = Path(out)
+    step = progress or (lambda done, total, what: None)
+    step(0, n, "generating procedural houses")
+    procedural = generate_houses(n, seed, out / "houses",
+                                 progress=lambda k: step(k, n, "generating procedural houses"))
+    real = real_house_files(realdata if realdata is not None else default_realdata())
+    todo = [(p, "procedural") for p in procedural] + [(p, "real") for p in real]
+    rows, failures = [], []
+    for k, (path, kind) in enumerate(todo):
+        step(k, len(todo), f"voxelising {path.name}")
+        t0 = time.perf_counter()
+        try:
+            house = load_house(path)
+        except InputError as exc:
+            failures.append(str(exc))
+            continue
+        name = path.stem if kind == "procedural" else f"real_{path.stem}"
+        g256 = voxelize_parts(house.parts, 256)
+        g64 = g256.pooled(4)
+        save_grid(g64, out / "voxels" / f"{name}_64.npz", source=str(path), source_sha256=house.sha256)
+        save_grid(g256, out / "voxels" / f"{name}_256.npz", source=str(path), source_sha256=house.sha256)
+        write_preview(g256, out / "previews" / f"{name}_256.png", title=f"{path.name} at 256^3 (0.1875 m)")
+        write_preview(g64, out / "previews" / f"{name}_64.png", title=f"{path.name} at 64^3 (0.75 m)")
+        rows.append({"name": name, "source": kind, "file": str(path), "sha256": house.sha256,
+                     "kept": len(g256.report.kept), "dropped": len(g256.report.dropped),
+                     "surface_only": len(g256.report.surface_only),
+                     "mass_64": int(g64.occ.sum()), "mass_256": int(g256.occ.sum()),
+                     "seconds": time.perf_counter() - t0})
+    step(len(todo), len(todo), "done")
+    summary = {"out": str(out), "houses": rows, "failures": failures}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

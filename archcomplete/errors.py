@@ -1,0 +1,19 @@
+"""The one error type every reader raises for bad input.
+
+Readers turn whatever went wrong (a parser's exception, NaN vertices, an absurd size) into
+``InputError(path, reason)`` so a command can print one line naming the file and the reason,
+and a batch can record it and carry on.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class InputError(ValueError):
+    """A file that cannot be used, with the reason in one line."""
+
+    def __init__(self, path: str | Path, reason: str):
+        self.path = str(path)
+        self.reason = " ".join(str(reason).split()) or "unreadable"
+        super().__init__(f"{self.path}: {self.reason}")

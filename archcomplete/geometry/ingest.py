@@ -1,0 +1,168 @@
+"""``load_parts(path)``: any supported house file to labelled parts in metres, Z up.
+
+Every failure, from a parser's exception to NaN vertices, becomes one ``InputError`` line
+naming the file and the reason.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from archcomplete.config import IngestConfig
+from archcomplete.errors import InputError
+from archcomplete.geometry.ifc import read_ifc_file
+from archcomplete.geometry.labels import Labeller
+from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file
+from archcomplete.geometry.part import Part
+from archcomplete.geometry.repair import repaired_if_closes
+from archcomplete.geometry.units import (
+    Y_UP_TO_Z_UP,
+    check_plausible_extent,
+    guess_up_axis,
+    unit_scale,
+)
+
+SUPPORTED_SUFFIXES = MESH_SUFFIXES + (".ifc",)
+ABSURD_COORDINATE_M = 1e6  # beyond this a coordinate is corrupt, whatever the unit
+
+
+@dataclass
+class House:
+    """The parts of one file, with how they were read."""
+
+    path: Path
+    parts: list[Part]
+    sha256: str
+    unit: str
+    up: str
+    notes: list[str] = field(default_factory=list)
+
+
+def load_parts(path: str | Path, config: IngestConfig | None = None) -> list[Part]:
+    """Labelled parts of a house file (OBJ, glTF/GLB, PLY, STL, OFF, IFC)."""
+    return load_house(path, config).parts
+
+
+def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
+    cfg = config or IngestConfig()
+    path = Path(path)
+    _check_file(path, cfg)
+    labeller = Labeller(cfg.label_rules)
+    suffix = path.suffix.lower()
+    notes: list[str] = []
+    try:
+        if suffix == ".ifc":
+            raw, unit, up = _read_ifc(path, labeller, cfg)
+        else:
+            raw, unit, up, why = _read_mesh(path, labeller, cfg)
+            notes.append(f"up axis {up}: {why}")
+    except InputError:
+        raise
+    except MemoryError:
+        raise InputError(path, "too large to read into memory") from None
+    except Exception as exc:  # any parser failure on a hostile or broken file
+        raise InputError(path, f"not a readable {suffix.lstrip('.').upper()} file "
+                               f"({exc.__class__.__name__}: {exc})") from None
+    if not raw:
+        raise InputError(path, "no geometry (no triangles in any part)")
+    total_faces = sum(len(f) for _, f, *_ in raw)
+    if total_faces > cfg.max_faces:
+        raise InputError(path, f"{total_faces} triangles exceed the limit of {cfg.max_faces}")
+    for verts, *_ in raw:
+        if not np.isfinite(verts).all():
+            raise InputError(path, "NaN or infinite vertex coordinates")
+        if np.abs(verts).max() > ABSURD_COORDINATE_M:
+            raise InputError(path, f"absurd coordinates (|x| up to {np.abs(verts).max():.3g} m)")
+
+    try:
+        parts = [_make_part(v, f, label, name, cls, cfg) for v, f, label, name, cls in raw]
+    except Exception as exc:
+        raise InputError(path, f"broken mesh ({exc.__class__.__name__}: {exc})") from None
+    _check_extent(parts, path, cfg.force)
+    return House(path, parts, sha256_of(path), unit, up, notes)
+
+
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _check_file(path: Path, cfg: IngestConfig) -> None:
+    if not path.exists():
+        raise InputError(path, "no such file")
+    if path.is_dir():
+        raise InputError(path, "is a directory, expected a house file")
+    if path.suffix.lower() not in SUPPORTED_SUFFIXES:
+        raise InputError(path, f"unsupported format {path.suffix or '(none)'}; "
+                               f"expected one of {', '.join(SUPPORTED_SUFFIXES)}")
+    size = path.stat().st_size
+    if size == 0:
+        raise InputError(path, "empty file")
+    if size > cfg.max_file_mb * 2**20:
+        raise InputError(path, f"file of {size / 2**20:.0f} MiB exceeds the limit of {cfg.max_file_mb:.0f} MiB")
+
+
+def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig):
+    meshes = read_mesh_file(path)
+    unit = cfg.unit or "m"
+    scale = unit_scale(unit)
+    suffix = path.suffix.lower()
+    if suffix in Y_UP_FORMATS:
+        up, why = "y", "glTF is Y-up"
+    elif meshes:
+        allv = np.concatenate([m.vertices for m in meshes]) * scale
+        finite = allv[np.isfinite(allv).all(axis=1)]
+        ext = np.ptp(finite, axis=0) if len(finite) else np.zeros(3)
+        if cfg.up != "auto":
+            up, why = cfg.up, "given"
+        else:
+            up, why = guess_up_axis(path, ext)
+    else:
+        up, why = "z", "no geometry"
+    raw = []
+    for m in meshes:
+        v = m.vertices * scale
+        if up == "y":
+            v = trimesh.transform_points(v, Y_UP_TO_Z_UP)
+        names = [m.node, m.geometry, m.material, path.stem]
+        label = labeller.from_names(names)
+        name = m.node if m.node == m.geometry or not m.material else f"{m.node} [{m.material}]"
+        raw.append((v, m.faces, label, name, ""))
+    return raw, unit, up, why
+
+
+def _read_ifc(path: Path, labeller: Labeller, cfg: IngestConfig):
+    shapes, schema = read_ifc_file(path, labeller)
+    raw = [(s.vertices, s.faces, s.label, f"{s.ifc_class}:{s.name or s.global_id}", s.ifc_class)
+           for s in shapes]
+    if not raw:
+        raise InputError(path, f"IFC ({schema}) has no element with geometry")
+    return raw, "m (from the IFC's units)", "z"
+
+
+def _make_part(verts, faces, label, name, cls, cfg: IngestConfig) -> Part:
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(verts)):
+        raise ValueError(f"part {name!r} has face indices out of range")  # caught by load_house
+    mesh = trimesh.Trimesh(verts, faces, process=True, validate=False)
+    part = Part(mesh=mesh, label=label, name=name, source_class=cls)
+    if cfg.repair and not part.closed:
+        fixed = repaired_if_closes(mesh)
+        if fixed is not None:
+            part = Part(mesh=fixed, label=label, name=name, source_class=cls, repaired=True)
+    return part
+
+
+def _check_extent(parts: list[Part], path: Path, force: bool) -> None:
+    """Plausibility of the house's size, judged without ground (terrain can be huge)."""
+    body = [p for p in parts if p.label not in ("ground", "space", "opening")] or parts
+    lo = np.min([p.mesh.bounds[0] for p in body], axis=0)
+    hi = np.max([p.mesh.bounds[1] for p in body], axis=0)
+    check_plausible_extent(float(np.max(hi - lo)), path, force)

@@ -1,0 +1,100 @@
+"""Canonical part labels from IFC classes or from node/group/material names.
+
+Name rules are ordered ``(regex, label)`` pairs tried on the lower-cased name; the first
+match wins. User rules (from config) are tried before the defaults, so a user can both add
+words and override a default. The defaults are ordered so that the specific wins over the
+general: "GroundFloor_Wall" is a wall, "House02Door" a door, "Grass" ground.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from archcomplete.geometry.part import LABELS
+
+
+@dataclass(frozen=True)
+class LabelRule:
+    """Names matching ``pattern`` (a case-insensitive regex searched anywhere) get ``label``."""
+
+    pattern: str
+    label: str
+
+    def __post_init__(self) -> None:
+        if self.label not in LABELS:
+            raise ValueError(f"label rule {self.pattern!r}: unknown label {self.label!r}")
+        try:
+            re.compile(self.pattern)
+        except re.error as exc:
+            raise ValueError(f"label rule {self.pattern!r}: bad regex ({exc})") from None
+
+
+DEFAULT_NAME_RULES: tuple[LabelRule, ...] = (
+    LabelRule(r"(?<!out)door|t(ü|ue)r(?!m)|porte(?!r)|puerta|deur\b", "door"),
+    LabelRule(r"window|fenster|fen(ê|e)tre|ventana|glazing|skylight", "window"),
+    LabelRule(r"opening|(?<![a-z])void(?![a-z])|(?<![a-z])hole(?![a-z])", "opening"),
+    LabelRule(r"ifcspace|(?<![a-z])space(?![a-z])|(?<![a-z])room(?![a-z])|raum(?![a-z])", "space"),
+    LabelRule(r"stair|(?<![a-z])steps?(?![a-z])|treppe|escalier|escalera|ramp(?![a-z])", "stair"),
+    LabelRule(r"railing|handrail|balustrad|banister|gel(ä|ae)nder|parapet", "railing"),
+    LabelRule(r"roof|dach|toit|techo|gutter|chimney|ridge", "roof"),
+    LabelRule(r"wall|wand|(?<![a-z])mur|partition|facade|fassade", "wall"),
+    LabelRule(r"slab|floor|ceiling|decke|boden|deck(?![a-z])|plinth|foundation|footing", "slab"),
+    LabelRule(r"column|pillar|st(ü|ue)tze|s(ä|ae)ule|(?<![a-z])post(?![a-z])|pier(?![a-z])", "column"),
+    LabelRule(r"beam|balken|tr(ä|ae)ger|joist|lintel|girder|rafter|purlin", "beam"),
+    LabelRule(r"furni|sofa|couch|chair|table|(?<![a-z])bed(?![a-z])|desk|cabinet|shelf|"
+              r"wardrobe|kitchen|counter|toilet|bathtub|sink", "furniture"),
+    LabelRule(r"ground|grass|terrain|(?<![a-z])site(?![a-z])|lawn|soil|landscape|gel(ä|ae)nde(?!r)|"
+              r"gras(?![a-z])|pelouse|terreno", "ground"),
+)
+
+# IFC classes (IFC2X3 and IFC4), including their *Type and *StandardCase variants by prefix.
+IFC_CLASS_LABELS: dict[str, str] = {
+    "IfcWall": "wall", "IfcCurtainWall": "wall",
+    "IfcSlab": "slab", "IfcCovering": "slab", "IfcFooting": "slab", "IfcPile": "slab",
+    "IfcRoof": "roof", "IfcChimney": "roof",
+    "IfcStair": "stair", "IfcStairFlight": "stair", "IfcRamp": "stair", "IfcRampFlight": "stair",
+    "IfcColumn": "column",
+    "IfcBeam": "beam",
+    "IfcRailing": "railing",
+    "IfcFurnishingElement": "furniture", "IfcFurniture": "furniture", "IfcSystemFurnitureElement": "furniture",
+    "IfcDoor": "door",
+    "IfcWindow": "window",
+    "IfcSite": "ground", "IfcGeographicElement": "ground",
+    "IfcSpace": "space",
+    "IfcOpeningElement": "opening", "IfcOpeningStandardCase": "opening", "IfcVoidingFeature": "opening",
+}
+
+def ifc_class_label(ifc_class: str) -> str | None:
+    """Label for an IFC class, or None for classes that say nothing on their own
+    (IfcMember, IfcPlate, IfcBuildingElementProxy, ...): their aggregate parent or name decides."""
+    for cls in (ifc_class, ifc_class.removesuffix("StandardCase"), ifc_class.removesuffix("ElementedCase")):
+        if cls in IFC_CLASS_LABELS:
+            return IFC_CLASS_LABELS[cls]
+    return None
+
+
+class Labeller:
+    """Applies user rules, then the default rules, to candidate names."""
+
+    def __init__(self, extra_rules: Sequence[LabelRule] = ()):
+        self.rules = tuple(extra_rules) + DEFAULT_NAME_RULES
+        self._compiled = [(re.compile(r.pattern, re.IGNORECASE), r.label) for r in self.rules]
+
+    def from_names(self, names: Iterable[str | None], default: str = "other") -> str:
+        """The first rule that matches any candidate name (candidates in priority order).
+
+        Rules are tried in order across all names, so a user rule matching a material
+        name beats a default rule matching the node name.
+        """
+        cands = [_split_camel(n).lower() for n in names if n]
+        for rx, label in self._compiled:
+            if any(rx.search(c) for c in cands):
+                return label
+        return default
+
+
+def _split_camel(name: str) -> str:
+    """'House02Door' -> 'House02 Door', so word-boundary rules see camel-case words."""
+    return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", " ", name)

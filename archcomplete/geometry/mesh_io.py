@@ -1,0 +1,46 @@
+"""Mesh formats through trimesh: OBJ (objects, groups, materials), glTF/GLB (nodes), PLY,
+STL and OFF. Returns raw named meshes in the file's own frame; ingest does units and axes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+MESH_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off")
+Y_UP_FORMATS = (".gltf", ".glb")  # Y-up by the glTF specification
+
+
+@dataclass
+class RawMesh:
+    """A mesh as the file has it, with every name the file gives it."""
+
+    vertices: np.ndarray  # (n, 3) float64, file frame and unit
+    faces: np.ndarray     # (m, 3) int64
+    node: str
+    geometry: str
+    material: str
+
+
+def read_mesh_file(path: Path) -> list[RawMesh]:
+    """Read every triangle mesh in the file, node transforms applied. Raises on bad files."""
+    suffix = path.suffix.lower()
+    kwargs = {"process": False}
+    if suffix == ".obj":
+        kwargs.update(split_object=True, group_material=False)
+    scene = trimesh.load_scene(str(path), **kwargs)
+    out: list[RawMesh] = []
+    for node in scene.graph.nodes_geometry:
+        transform, gname = scene.graph[node]
+        geom = scene.geometry[gname]
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            continue
+        vertices = np.asarray(geom.vertices, dtype=np.float64)
+        faces = np.asarray(geom.faces, dtype=np.int64)
+        if transform is not None and not np.allclose(transform, np.eye(4)):
+            vertices = trimesh.transform_points(vertices, transform)
+        material = getattr(getattr(geom.visual, "material", None), "name", None) or ""
+        out.append(RawMesh(vertices, faces, str(node), str(gname), str(material)))
+    return out

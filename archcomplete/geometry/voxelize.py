@@ -1,0 +1,127 @@
+"""Solid voxelisation of a house over the 48 m design space.
+
+Placement (DESIGN.md §3): the kept parts are centred in x and y and rest on the cube's
+floor (lowest kept geometry at z = 0). A voxel is mass if its centre lies inside a closed
+part (winding number > 0) or a part's surface passes through it; rooms stay void. A closed
+part's surface must pass through the voxel's interior (so a 6 x 3 x 1.5 m box on grid
+planes is exactly 8 x 4 x 2 voxels at 0.75 m); an open part's surface need only touch the
+closed cube. Parts that are not closed contribute their surface only and are reported.
+
+All resolutions share one fine frame: vertices go to 512-grid units once and are scaled by
+the power of two 512 / R, which is exact in floating point, so the grids of one house are
+consistent across resolutions and R = 64 is the OR-pool of R = 512 by 8.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from archcomplete.config import RESOLUTIONS
+from archcomplete.geometry.part import DEFAULT_DROP, Part
+from archcomplete.geometry import raster
+
+DESIGN_SPACE_M = 48.0
+FINEST = 512
+
+
+@dataclass
+class VoxelizeReport:
+    kept: list[str] = field(default_factory=list)
+    dropped: list[str] = field(default_factory=list)
+    surface_only: list[str] = field(default_factory=list)   # kept parts that are not closed
+    cropped: bool = False                                     # geometry outside the cube
+
+
+@dataclass
+class VoxelGrid:
+    """``occ`` bool [z, y, x]; ``origin_m`` the (x, y, z) of the grid's min corner in the
+    parts' coordinates; ``pitch_m`` the voxel edge in metres."""
+
+    occ: np.ndarray
+    origin_m: np.ndarray
+    pitch_m: float
+    report: VoxelizeReport = field(default_factory=VoxelizeReport)
+
+    @property
+    def resolution(self) -> int:
+        return int(self.occ.shape[0])
+
+    def pooled(self, factor: int) -> "VoxelGrid":
+        """The OR-pool by ``factor``: a coarse voxel is mass if any of its fine voxels is."""
+        if factor < 1 or self.resolution % factor:
+            raise ValueError(f"cannot pool a {self.resolution}^3 grid by {factor}")
+        occ = self.occ if factor == 1 else raster.or_pool(np.ascontiguousarray(self.occ), factor)
+        return VoxelGrid(occ, self.origin_m.copy(), self.pitch_m * factor, self.report)
+
+    def centres_m(self, index_zyx: np.ndarray) -> np.ndarray:
+        """World (x, y, z) of voxel centres given [z, y, x] indices."""
+        return self.origin_m + (np.asarray(index_zyx)[:, ::-1] + 0.5) * self.pitch_m
+
+
+def select_parts(parts: Sequence[Part], drop: Iterable[str] = DEFAULT_DROP) -> tuple[list[Part], list[Part]]:
+    """(kept, dropped) by label."""
+    drop = frozenset(drop)
+    kept = [p for p in parts if p.label not in drop]
+    return kept, [p for p in parts if p.label in drop]
+
+
+def design_space_origin(parts: Sequence[Part], size_m: float = DESIGN_SPACE_M) -> np.ndarray:
+    """Min corner (x, y, z) of the design cube that centres the parts in x, y and sets
+    their lowest point on the cube's floor."""
+    if not parts:
+        raise ValueError("no parts to place in the design space")
+    return _origin_for(np.concatenate([p.triangles for p in parts]), size_m)
+
+
+def _origin_for(tris: np.ndarray, size_m: float) -> np.ndarray:
+    lo, hi = raster.bounds(tris)
+    centre = (lo + hi) / 2.0
+    return np.array([centre[0] - size_m / 2, centre[1] - size_m / 2, lo[2]], dtype=np.float64)
+
+
+def voxelize_parts(
+    parts: Sequence[Part],
+    resolution: int = 64,
+    drop: Iterable[str] = DEFAULT_DROP,
+    touch: bool = True,
+    origin_m: Sequence[float] | None = None,
+    design_space_m: float = DESIGN_SPACE_M,
+) -> VoxelGrid:
+    """Voxelise the kept parts solid at ``resolution`` (64, 128, 256 or 512) over the
+    design cube. ``touch=False`` keeps only the centre rule (for comparisons)."""
+    if resolution not in RESOLUTIONS:
+        raise ValueError(f"resolution must be one of {RESOLUTIONS}, not {resolution}")
+    kept, dropped = select_parts(parts, drop)
+    if not kept:
+        raise ValueError("every part was dropped: nothing to voxelise")
+    report = VoxelizeReport(kept=[p.name for p in kept], dropped=[p.name for p in dropped],
+                            surface_only=[p.name for p in kept if not p.closed])
+    tris = np.concatenate([p.triangles for p in kept])
+    # per triangle: its part's orientation if the part is closed, 0 (surface only) if not
+    signs = np.concatenate([np.full(p.faces, p.orientation if p.closed else 0, np.int64) for p in kept])
+    origin = (np.asarray(origin_m, dtype=np.float64) if origin_m is not None
+              else _origin_for(tris, design_space_m))
+    fine_pitch = design_space_m / FINEST
+    scale = float(FINEST // resolution)  # a power of two: the division is exact
+    tris = (tris - origin) / fine_pitch / scale
+    lo, hi = raster.bounds(tris)
+    report.cropped = bool((lo < -1e-9).any() or (hi > resolution + 1e-9).any())
+
+    occ = np.zeros((resolution,) * 3, dtype=np.bool_)
+    if (signs != 0).any():
+        # the winding field only over the closed parts' bounding box
+        clo, chi = raster.bounds(tris, signs)
+        i0 = np.clip(np.floor(clo).astype(np.int64), 0, resolution)
+        i1 = np.clip(np.ceil(chi).astype(np.int64) + 1, 0, resolution)
+        if (i1 > i0).all():
+            nx, ny, nz = i1 - i0
+            w = np.zeros((nz, ny, nx), dtype=np.int16)
+            raster.accumulate_winding(tris, signs, w, int(i0[0]), int(i0[1]), int(i0[2]))
+            np.cumsum(w, axis=0, out=w)
+            occ[i0[2]:i1[2], i0[1]:i1[1], i0[0]:i1[0]] = w > 0
+    if touch:
+        raster.mark_touched(tris, signs != 0, occ)
+    return VoxelGrid(occ, origin, design_space_m / resolution, report)

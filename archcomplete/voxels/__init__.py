@@ -1,0 +1,1 @@
+"""Voxel grids on disk and on screen: npz files, previews."""

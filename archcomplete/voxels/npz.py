@@ -1,0 +1,68 @@
+"""The voxel-grid npz file (schema ``storage_schemas/voxel_grid_npz.v1.json``).
+
+Arrays: ``occ`` bool [z, y, x] (cubic), ``origin_m`` float64 (3,) x, y, z of the grid's min
+corner, ``pitch_m`` float64 scalar; optional ``source`` and ``source_sha256`` strings.
+Written atomically (a temporary file renamed into place), so a failed write leaves nothing.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from archcomplete.errors import InputError
+from archcomplete.geometry.voxelize import VoxelGrid
+
+MAX_RESOLUTION = 1024
+
+
+def save_grid(grid: VoxelGrid, path: str | Path, source: str = "", source_sha256: str = "") -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, occ=np.ascontiguousarray(grid.occ, dtype=np.bool_),
+                                origin_m=np.asarray(grid.origin_m, dtype=np.float64),
+                                pitch_m=np.float64(grid.pitch_m),
+                                source=np.str_(source), source_sha256=np.str_(source_sha256))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_grid(path: str | Path) -> VoxelGrid:
+    """Read a voxel-grid npz, refusing anything that is not one with a one-line reason."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "is a directory, expected a voxel-grid .npz")
+    if not path.exists():
+        raise InputError(path, "no such file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = {"occ", "origin_m", "pitch_m"} - set(z.files)
+            if missing:
+                raise InputError(path, f"not a voxel grid: missing {', '.join(sorted(missing))}")
+            occ_info = z["occ"] if z["occ"].size <= MAX_RESOLUTION ** 3 else None
+            if occ_info is None:
+                raise InputError(path, f"grid larger than {MAX_RESOLUTION}^3")
+            occ, origin, pitch = z["occ"], z["origin_m"], z["pitch_m"]
+    except InputError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        raise InputError(path, f"not a readable npz ({exc.__class__.__name__}: {exc})") from None
+    if occ.dtype != np.bool_:
+        raise InputError(path, f"occ must be bool, not {occ.dtype}")
+    if occ.ndim != 3 or len(set(occ.shape)) != 1:
+        raise InputError(path, f"occ must be a cube [z, y, x], not shape {occ.shape}")
+    if origin.shape != (3,) or not np.isfinite(origin).all():
+        raise InputError(path, "origin_m must be 3 finite numbers")
+    if pitch.shape != () or not np.isfinite(pitch) or float(pitch) <= 0:
+        raise InputError(path, "pitch_m must be a positive number")
+    return VoxelGrid(occ, origin.astype(np.float64), float(pitch))
