@@ -134,7 +134,7 @@ def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig):
             v = trimesh.transform_points(v, Y_UP_TO_Z_UP)
         names = [m.node, m.geometry, m.material, path.stem]
         label = labeller.from_names(names)
-        name = m.node if m.node == m.geometry or not m.material else f"{m.node} [{m.material}]"
+        name = f"{m.node} [{m.material}]" if m.material and m.material not in m.node else m.node
         raw.append((v, m.faces, label, name, ""))
     return raw, unit, up, why
 

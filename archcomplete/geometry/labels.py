@@ -42,7 +42,7 @@ DEFAULT_NAME_RULES: tuple[LabelRule, ...] = (
     LabelRule(r"wall|wand|(?<![a-z])mur|partition|facade|fassade", "wall"),
     LabelRule(r"slab|floor|ceiling|decke|boden|deck(?![a-z])|plinth|foundation|footing", "slab"),
     LabelRule(r"column|pillar|st(ü|ue)tze|s(ä|ae)ule|(?<![a-z])post(?![a-z])|pier(?![a-z])", "column"),
-    LabelRule(r"beam|balken|tr(ä|ae)ger|joist|lintel|girder|rafter|purlin", "beam"),
+    LabelRule(r"beam|balken|tr(ä|ae)ger|joist|lintel|girder|rafter|purlin|sparren|pfette", "beam"),
     LabelRule(r"furni|sofa|couch|chair|table|(?<![a-z])bed(?![a-z])|desk|cabinet|shelf|"
               r"wardrobe|kitchen|counter|toilet|bathtub|sink", "furniture"),
     LabelRule(r"ground|grass|terrain|(?<![a-z])site(?![a-z])|lawn|soil|landscape|gel(ä|ae)nde(?!r)|"

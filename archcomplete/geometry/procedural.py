@@ -51,6 +51,7 @@ class HouseSpec:
     cell_widths_y: list[float]
     storey_heights: list[float]
     wall_thickness: float
+    floor_levels_m: list[float] = field(default_factory=list)  # top of each storey's slab
     extent_m: list[float] = field(default_factory=list)
     faces: int = 0
 
@@ -71,16 +72,26 @@ def _box(x0, y0, z0, x1, y1, z1) -> trimesh.Trimesh:
 
 
 def _extrude(poly, z0: float, z1: float) -> trimesh.Trimesh | None:
-    """Extrude a shapely (multi)polygon between two heights; None if it is empty."""
+    """Extrude a shapely (multi)polygon between two heights; None if it is empty.
+
+    manifold3d's CrossSection, not trimesh's extrude_polygon: footprints of joined cells
+    give rings that touch at a vertex, which a plain triangulation turns into a
+    non-manifold edge; manifold's output is always a closed volume.
+    """
+    import manifold3d as m3
+
     polys = [p for p in getattr(poly, "geoms", [poly]) if p.area > 1e-6]
     if not polys:
         return None
-    meshes = []
+    rings = []
     for p in polys:
-        m = trimesh.creation.extrude_polygon(p, z1 - z0, engine="earcut")
-        m.apply_translation([0, 0, z0])
-        meshes.append(m)
-    return trimesh.util.concatenate(meshes)
+        rings.append(np.asarray(p.exterior.coords)[:-1])
+        rings.extend(np.asarray(r.coords)[:-1] for r in p.interiors)
+    solid = m3.CrossSection(rings, m3.FillRule.EvenOdd).extrude(z1 - z0).to_mesh()
+    # process=False keeps manifold's topology (a vertex where two rings touch stays two)
+    mesh = trimesh.Trimesh(solid.vert_properties[:, :3].astype(np.float64), solid.tri_verts, process=False)
+    mesh.apply_translation([0, 0, z0])
+    return mesh
 
 
 def _cut(solid: trimesh.Trimesh, holes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
@@ -218,9 +229,10 @@ def _openings_along(run, rng, t: float, z_floor: float, h: float, front_door: bo
     for _ in range(n_win * 3):
         if sum(s[4] == "window" for s in slots) >= n_win:
             break
-        w = _r(rng.uniform(0.8, min(2.2, length - 2 * margin))) if length - 2 * margin > 0.8 else 0.0
-        if w < 0.8:
+        room = length - 2 * margin
+        if room < 0.8:
             break
+        w = min(_r(rng.uniform(0.8, min(2.2, room))), np.floor(room / 0.05) * 0.05)
         hgt = _r(rng.uniform(0.8, min(2.2, h - 0.6)))
         sill = _r(rng.uniform(0.3, max(0.3, h - 0.3 - hgt)))
         a = _r(rng.uniform(margin, length - margin - w))
@@ -450,7 +462,7 @@ def generate_house(seed: int, index: int = 0) -> tuple[list[Part], HouseSpec]:
     top = len(masks) - 1
     z_top = floors[top] + heights[top]
     ceiling = _extrude(lay.polygon(masks[top]), z_top - t_slab, z_top)
-    parts.append(Part(ceiling, "slab", "slab_roof"))
+    parts.append(Part(ceiling, "slab", "slab_ceiling"))
     _roof(lay, masks[top], roof_kind, z_top, t_wall, rng, parts)
 
     # the ground: a site around the house, cut around the basement
@@ -462,7 +474,7 @@ def generate_house(seed: int, index: int = 0) -> tuple[list[Part], HouseSpec]:
     lo = np.min([p.mesh.bounds[0] for p in parts if p.label != "ground"], axis=0)
     hi = np.max([p.mesh.bounds[1] for p in parts if p.label != "ground"], axis=0)
     spec = HouseSpec(seed, index, lay.footprint, storeys, basement, roof_kind, lay.wx, lay.wy,
-                     heights, t_wall, extent_m=[round(float(v), 3) for v in hi - lo],
+                     heights, t_wall, floor_levels_m=[round(f, 3) for f in floors], extent_m=[round(float(v), 3) for v in hi - lo],
                      faces=sum(p.faces for p in parts))
     return parts, spec
 

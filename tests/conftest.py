@@ -1,0 +1,36 @@
+"""Shared fixtures: the real third-party files in ../shared/realdata, and box builders."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from archcomplete.geometry.part import Part
+
+REPO = Path(__file__).resolve().parents[1]
+REALDATA = REPO.parent / "shared" / "realdata"
+
+
+@pytest.fixture(scope="session")
+def realdata() -> Path:
+    if not REALDATA.is_dir():
+        pytest.skip(f"real data folder {REALDATA} is absent (it lives in ../shared beside the checkout)")
+    return REALDATA
+
+
+def box(x0, y0, z0, x1, y1, z1) -> trimesh.Trimesh:
+    m = trimesh.creation.box(extents=[x1 - x0, y1 - y0, z1 - z0])
+    m.apply_translation([(x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2])
+    return m
+
+
+def box_part(x0, y0, z0, x1, y1, z1, label="wall", name=None) -> Part:
+    return Part(box(x0, y0, z0, x1, y1, z1), label, name or f"{label}_box")
+
+
+def count_covering(lo: float, hi: float) -> int:
+    """Voxels (unit cells) whose open interior meets [lo, hi]."""
+    return int(np.ceil(hi) - np.floor(lo))

@@ -1,0 +1,166 @@
+"""Ingest: labels, units, up axes, repair, and the real files in ../shared/realdata."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+import trimesh
+
+from archcomplete.config import IngestConfig
+from archcomplete.errors import InputError
+from archcomplete.geometry.ingest import load_house, load_parts
+from archcomplete.geometry.labels import LabelRule, Labeller
+from archcomplete.geometry.part import edges_balanced
+from tests.conftest import box
+
+
+def _extent(parts, labels=None):
+    ps = [p for p in parts if labels is None or p.label in labels]
+    lo = np.min([p.mesh.bounds[0] for p in ps], axis=0)
+    hi = np.max([p.mesh.bounds[1] for p in ps], axis=0)
+    return hi - lo
+
+
+@pytest.mark.parametrize("name,label", [
+    ("House02Door", "door"), ("Door_NONE", "door"), ("Haustür", "door"), ("porte_entree", "door"),
+    ("Window", "window"), ("Fenster-3", "window"), ("Grass", "ground"), ("Terrain", "ground"),
+    ("Site", "ground"), ("GroundFloor_Wall", "wall"), ("Außenwand", "wall"), ("House02Slabs", "slab"),
+    ("Roof", "roof"), ("Dach-1", "roof"), ("Treppe", "stair"), ("Sparren-12", "beam"),
+    ("Geländer", "railing"), ("Sofa", "furniture"), ("Outdoor lamp", "other"), ("Bark", "other"),
+])
+def test_default_name_rules(name, label):
+    assert Labeller().from_names([name]) == label
+
+
+def test_user_rules_extend_and_override():
+    lab = Labeller([LabelRule("mauer", "wall"), LabelRule("grass", "furniture")])
+    assert lab.from_names(["Mauer_01"]) == "wall"
+    assert lab.from_names(["Grass"]) == "furniture"
+    with pytest.raises(ValueError, match="unknown label"):
+        LabelRule("x", "tree")
+
+
+def test_labels_of_the_real_obj_come_from_its_materials(realdata):
+    house = load_house(realdata / "mesh" / "kvkh_house.obj")
+    by_material = {p.name.split("[")[-1].rstrip("]"): p.label for p in house.parts}
+    assert by_material == {"Triangle": "other", "Door_NONE": "door", "Door": "door", "Window": "window",
+                           "Wall": "wall", "Grass": "ground", "Chimney": "roof", "Bark": "other",
+                           "Roof": "roof"}
+    assert house.up == "y"  # Blender's OBJ header
+
+
+def test_real_obj_turns_y_up_to_z_up(realdata):
+    parts = load_parts(realdata / "mesh" / "kvkh_house.obj")
+    ext = _extent(parts)
+    # SOURCES.tsv: bbox 8.2 x 4.7 x 10.3 in the file's (x, y-up, z) frame
+    assert ext[2] == pytest.approx(4.7, abs=0.1)
+    assert sorted(ext[:2].round(1).tolist()) == pytest.approx([8.2, 10.3], abs=0.1)
+    grass = next(p for p in parts if p.label == "ground")
+    assert grass.mesh.bounds[0][2] < 0.1  # the ground lies at the bottom
+
+
+def test_gltf_labels_and_y_up(realdata):
+    parts = load_parts(realdata / "mesh" / "sketchfab_low_poly_simple_house" / "scene.gltf")
+    labels = {p.name.split("_")[1]: p.label for p in parts}
+    assert labels == {"House02Window": "window", "House02Door": "door", "House02Frame": "other",
+                      "House02Walls": "wall", "House02Roof": "roof", "House02Slabs": "slab"}
+    ext = _extent(parts)
+    assert ext.round(2).tolist() == pytest.approx([5.13, 6.25, 4.05], abs=0.06)
+    slab = next(p for p in parts if p.label == "slab")
+    roof = next(p for p in parts if p.label == "roof")
+    assert slab.mesh.bounds[1][2] < roof.mesh.bounds[0][2]  # slab below roof: Z is up
+
+
+def test_glb_written_y_up_reads_z_up(tmp_path):
+    tall = box(0, 0, 0, 4, 3, 10)  # 10 m along glTF's Y (up) after the swap below
+    tall.apply_transform([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])  # z-up -> y-up
+    scene = trimesh.Scene()
+    scene.add_geometry(tall, node_name="tower_wall")
+    path = tmp_path / "tower.glb"
+    path.write_bytes(scene.export(file_type="glb"))
+    (part,) = load_parts(path)
+    assert part.label == "wall"
+    assert np.allclose(part.mesh.extents, [4, 3, 10])
+    assert np.allclose(part.mesh.bounds, [[0, 0, 0], [4, 3, 10]])
+
+
+def test_mm_ifc_gives_metres(realdata):
+    house = load_house(realdata / "ifc" / "IfcOpenHouse.ifc")  # IFC2X3 in millimetres
+    ext = _extent(house.parts, {"wall"})
+    assert 5.0 < ext.max() < 20.0 and 2.0 < ext[2] < 8.0
+    walls = [p for p in house.parts if p.label == "wall"]
+    assert len(walls) == 4 and all(p.closed for p in walls)
+
+
+def test_ifc_labels_from_classes_and_aggregates(realdata):
+    fzk = Counter(p.label for p in load_parts(realdata / "ifc" / "AC20-FZK-Haus.ifc"))
+    assert fzk["door"] == 5 and fzk["window"] == 11 and fzk["space"] == 7 and fzk["opening"] == 17
+    assert fzk["ground"] == 1 and fzk["wall"] == 13 and fzk["stair"] == 1 and fzk["railing"] == 2
+    assert fzk["roof"] == 2 and fzk["slab"] == 2  # Dach-1/Dach-2 are IfcSlab ROOF
+    assert fzk["beam"] == 4 + 42  # 4 IfcBeam and 42 IfcMember rafters named Sparren
+    openhouse = Counter(p.label for p in load_parts(realdata / "ifc" / "IfcOpenHouse.ifc"))
+    # IfcOpenHouse's windows are members and plates aggregated by IfcWindow
+    assert openhouse["window"] == 25 and openhouse["door"] == 1 and openhouse["ground"] == 1
+    assert openhouse["roof"] >= 1
+
+
+def _write_obj(path, mesh, header=""):
+    lines = [header] if header else []
+    lines += [f"v {x} {y} {z}" for x, y, z in mesh.vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_up_axis_heuristic_and_override(tmp_path):
+    flat_y = box(0, 0, 0, 10, 3, 8)   # smaller y extent: y is up
+    flat_z = box(0, 0, 0, 10, 8, 3)
+    _write_obj(tmp_path / "a.obj", flat_y)
+    _write_obj(tmp_path / "b.obj", flat_z)
+    _write_obj(tmp_path / "c.obj", flat_y, header="# Rhino")
+    ha, hb, hc = (load_house(tmp_path / n) for n in ("a.obj", "b.obj", "c.obj"))
+    assert (ha.up, hb.up, hc.up) == ("y", "z", "z")
+    assert np.allclose(ha.parts[0].mesh.extents, [10, 8, 3])
+    forced = load_house(tmp_path / "b.obj", IngestConfig(up="y"))
+    assert forced.up == "y" and np.allclose(forced.parts[0].mesh.extents, [10, 3, 8])
+
+
+def test_unit_override_and_plausibility(tmp_path):
+    mm = box(0, 0, 0, 12000, 9000, 6000)
+    _write_obj(tmp_path / "mm.obj", mm, header="# Rhino")
+    with pytest.raises(InputError, match=r"mm.obj: house spans 1.2e\+04 m.*--unit mm"):
+        load_parts(tmp_path / "mm.obj")
+    parts = load_parts(tmp_path / "mm.obj", IngestConfig(unit="mm"))
+    assert np.allclose(parts[0].mesh.extents, [12, 9, 6])
+    assert len(load_parts(tmp_path / "mm.obj", IngestConfig(force=True))) == 1
+    tiny = box(0, 0, 0, 0.5, 0.4, 0.3)
+    _write_obj(tmp_path / "tiny.obj", tiny, header="# Rhino")
+    with pytest.raises(InputError, match="outside the plausible"):
+        load_parts(tmp_path / "tiny.obj")
+
+
+def test_repair_welds_split_vertices(tmp_path):
+    # an STL-like box whose corners are written twice with 1e-7 m jitter: not closed as is
+    m = box(0, 0, 0, 4, 3, 2.5)
+    tris = m.vertices[m.faces].reshape(-1, 3)
+    tris = tris + np.random.default_rng(0).uniform(-1e-7, 1e-7, tris.shape)
+    faces = np.arange(len(tris)).reshape(-1, 3)
+    assert not edges_balanced(faces)
+    path = tmp_path / "jitter_wall.obj"
+    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in tris] + [f"f {a+1} {b+1} {c+1}" for a, b, c in faces]
+    path.write_text("# Rhino\n" + "\n".join(lines) + "\n")
+    (part,) = load_parts(path)
+    assert part.closed and part.repaired and part.faces == 12
+    (raw,) = load_parts(path, IngestConfig(repair=False))
+    assert not raw.closed and not raw.repaired
+
+
+def test_each_mesh_format_reads(tmp_path):
+    m = box(0, 0, 0, 6, 5, 3)
+    for ext in ("ply", "stl", "off", "obj", "glb"):
+        path = tmp_path / f"slab.{ext}"
+        m.export(path)
+        parts = load_parts(path, IngestConfig(up="z") if ext != "glb" else None)
+        assert sum(p.faces for p in parts) == 12, ext
+        assert all(p.closed for p in parts), ext
