@@ -45,7 +45,8 @@ def accumulate_winding(tris, signs, w, ox, oy, oz):
     """Add each triangle's crossings into ``w[z, y, x]`` (a sub-grid at offset ox, oy, oz).
 
     ``tris`` (n, 3, 3) float64 [triangle, vertex, xyz]; ``signs`` (n,) int: the part's
-    orientation (+1 outward, -1 inward, 0 not closed: skipped). After ``np.cumsum(w, axis=0)``, w > 0 inside a closed part.
+    orientation (+1 outward, -1 inward, 0 not closed: skipped). After
+    ``fill_from_winding`` (a cumulative sum over z), w > 0 inside a closed part.
     """
     nz, ny, nx = w.shape
     for t in range(tris.shape[0]):
@@ -159,9 +160,16 @@ def mark_touched(tris, strict, occ):
         for a in range(3):
             for c in range(3):
                 v[a, c] = tris[t, a, c]
+        inside_one = True
         for c in range(3):
             lo[c] = min(v[0, c], v[1, c], v[2, c])
             hi[c] = max(v[0, c], v[1, c], v[2, c])
+            cell = np.floor(lo[c])
+            if not (cell < lo[c] and hi[c] < cell + 1.0 and 0.0 <= cell < size[c]):
+                inside_one = False
+        if inside_one:  # a small triangle strictly inside one voxel touches only that voxel
+            occ[int(lo[2]), int(lo[1]), int(lo[0])] = True
+            continue
         e1x = v[1, 0] - v[0, 0]; e1y = v[1, 1] - v[0, 1]; e1z = v[1, 2] - v[0, 2]
         e2x = v[2, 0] - v[0, 0]; e2y = v[2, 1] - v[0, 1]; e2z = v[2, 2] - v[0, 2]
         n[0] = e1y * e2z - e1z * e2y
@@ -204,21 +212,54 @@ def mark_touched(tris, strict, occ):
 
 
 @njit(cache=True)
-def bounds(tris, signs=None):
-    """(min xyz, max xyz) over the triangles (those with ``signs != 0`` if given)."""
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
+def to_voxel_units(x, origin, fine_pitch, scale):
+    """((x - origin) * (1 / fine_pitch)) * (1 / scale), elementwise over the last axis (xyz).
+
+    Every caller goes through here, so all resolutions of a house see the same 512-frame
+    coordinates, scaled by an exact power of two; the map is monotone, so it also maps
+    bounds onto bounds exactly."""
+    inv_fine = 1.0 / fine_pitch
+    inv_scale = 1.0 / scale
+    flat = x.reshape(-1, 3)
+    out = np.empty_like(flat)
+    for t in range(flat.shape[0]):
+        for c in range(3):
+            out[t, c] = ((flat[t, c] - origin[c]) * inv_fine) * inv_scale
+    return out.reshape(x.shape)
+
+
+@njit(cache=True)
+def fill_from_winding(w, occ, ox, oy, oz):
+    """Cumulative sum of the crossings over z (in place) and ``occ |= winding > 0`` over
+    the sub-grid at offset (ox, oy, oz)."""
+    nz, ny, nx = w.shape
+    for k in range(nz):
+        for j in range(ny):
+            for i in range(nx):
+                if k:
+                    w[k, j, i] += w[k - 1, j, i]
+                if w[k, j, i] > 0:
+                    occ[oz + k, oy + j, ox + i] = True
+
+
+@njit(cache=True)
+def bounds(tris, signs):
+    """Bounds (2, 3) of all triangles and (2, 3) of those with ``signs != 0``, in one pass."""
+    b_all = np.empty((2, 3))
+    b_sel = np.empty((2, 3))
+    b_all[0] = np.inf; b_all[1] = -np.inf
+    b_sel[0] = np.inf; b_sel[1] = -np.inf
     for t in range(tris.shape[0]):
-        if signs is not None and signs[t] == 0:
-            continue
+        sel = signs[t] != 0
         for a in range(3):
             for c in range(3):
                 x = tris[t, a, c]
-                if x < lo[c]:
-                    lo[c] = x
-                if x > hi[c]:
-                    hi[c] = x
-    return lo, hi
+                b_all[0, c] = min(b_all[0, c], x)
+                b_all[1, c] = max(b_all[1, c], x)
+                if sel:
+                    b_sel[0, c] = min(b_sel[0, c], x)
+                    b_sel[1, c] = max(b_sel[1, c], x)
+    return b_all, b_sel
 
 
 def or_pool(occ: np.ndarray, f: int) -> np.ndarray:

@@ -73,11 +73,12 @@ def design_space_origin(parts: Sequence[Part], size_m: float = DESIGN_SPACE_M) -
     their lowest point on the cube's floor."""
     if not parts:
         raise ValueError("no parts to place in the design space")
-    return _origin_for(np.concatenate([p.triangles for p in parts]), size_m)
+    tris = np.concatenate([p.triangles for p in parts])
+    return _origin_for(raster.bounds(tris, np.ones(len(tris), np.int64))[0], size_m)
 
 
-def _origin_for(tris: np.ndarray, size_m: float) -> np.ndarray:
-    lo, hi = raster.bounds(tris)
+def _origin_for(bounds: np.ndarray, size_m: float) -> np.ndarray:
+    lo, hi = bounds
     centre = (lo + hi) / 2.0
     return np.array([centre[0] - size_m / 2, centre[1] - size_m / 2, lo[2]], dtype=np.float64)
 
@@ -101,27 +102,28 @@ def voxelize_parts(
                             surface_only=[p.name for p in kept if not p.closed])
     tris = np.concatenate([p.triangles for p in kept])
     # per triangle: its part's orientation if the part is closed, 0 (surface only) if not
-    signs = np.concatenate([np.full(p.faces, p.orientation if p.closed else 0, np.int64) for p in kept])
+    signs = np.repeat(np.array([p.orientation if p.closed else 0 for p in kept], np.int64),
+                      [len(p.triangles) for p in kept])
+    world_all, world_closed = raster.bounds(tris, signs)
     origin = (np.asarray(origin_m, dtype=np.float64) if origin_m is not None
-              else _origin_for(tris, design_space_m))
+              else _origin_for(world_all, design_space_m))
     fine_pitch = design_space_m / FINEST
-    scale = float(FINEST // resolution)  # a power of two: the division is exact
-    tris = (tris - origin) / fine_pitch / scale
-    lo, hi = raster.bounds(tris)
+    scale = float(FINEST // resolution)  # a power of two: the scaling is exact
+    tris = raster.to_voxel_units(tris, origin, fine_pitch, scale)
+    lo, hi = raster.to_voxel_units(world_all, origin, fine_pitch, scale)
     report.cropped = bool((lo < -1e-9).any() or (hi > resolution + 1e-9).any())
 
     occ = np.zeros((resolution,) * 3, dtype=np.bool_)
     if (signs != 0).any():
         # the winding field only over the closed parts' bounding box
-        clo, chi = raster.bounds(tris, signs)
+        clo, chi = raster.to_voxel_units(world_closed, origin, fine_pitch, scale)
         i0 = np.clip(np.floor(clo).astype(np.int64), 0, resolution)
         i1 = np.clip(np.ceil(chi).astype(np.int64) + 1, 0, resolution)
         if (i1 > i0).all():
             nx, ny, nz = i1 - i0
             w = np.zeros((nz, ny, nx), dtype=np.int16)
             raster.accumulate_winding(tris, signs, w, int(i0[0]), int(i0[1]), int(i0[2]))
-            np.cumsum(w, axis=0, out=w)
-            occ[i0[2]:i1[2], i0[1]:i1[1], i0[0]:i1[0]] = w > 0
+            raster.fill_from_winding(w, occ, int(i0[0]), int(i0[1]), int(i0[2]))
     if touch:
         raster.mark_touched(tris, signs != 0, occ)
     return VoxelGrid(occ, origin, design_space_m / resolution, report)

@@ -49,9 +49,9 @@ def load_grid(path: str | Path) -> VoxelGrid:
             missing = {"occ", "origin_m", "pitch_m"} - set(z.files)
             if missing:
                 raise InputError(path, f"not a voxel grid: missing {', '.join(sorted(missing))}")
-            occ_info = z["occ"] if z["occ"].size <= MAX_RESOLUTION ** 3 else None
-            if occ_info is None:
-                raise InputError(path, f"grid larger than {MAX_RESOLUTION}^3")
+            shape = _stored_shape(path, "occ.npy")
+            if int(np.prod(shape)) > MAX_RESOLUTION ** 3:
+                raise InputError(path, f"occ of shape {shape} is larger than {MAX_RESOLUTION}^3")
             occ, origin, pitch = z["occ"], z["origin_m"], z["pitch_m"]
     except InputError:
         raise
@@ -66,3 +66,12 @@ def load_grid(path: str | Path) -> VoxelGrid:
     if pitch.shape != () or not np.isfinite(pitch) or float(pitch) <= 0:
         raise InputError(path, "pitch_m must be a positive number")
     return VoxelGrid(occ, origin.astype(np.float64), float(pitch))
+
+
+def _stored_shape(path: Path, member: str) -> tuple[int, ...]:
+    """The shape in an npy member's header, read before the array (bounded memory)."""
+    with zipfile.ZipFile(path) as zf, zf.open(member) as fh:
+        major, _ = np.lib.format.read_magic(fh)
+        read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
+        shape, _, _ = read(fh)
+    return tuple(shape)

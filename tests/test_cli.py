@@ -1,0 +1,92 @@
+"""The command line: --help everywhere, parts --json, voxelize, preview, houses, config."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
+from archcomplete.cli import app
+from archcomplete.voxels.npz import load_grid
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize("cmd", [[], ["houses"], ["houses", "generate"], ["parts"], ["voxelize"],
+                                 ["preview"], ["demo"]])
+def test_help_on_every_command(cmd):
+    res = runner.invoke(app, [*cmd, "--help"])
+    assert res.exit_code == 0, res.output
+    assert "Usage" in res.output
+
+
+@pytest.fixture(scope="module")
+def house_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("houses")
+    res = runner.invoke(app, ["houses", "generate", "--n", "2", "--seed", "3", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_houses_generate_writes_n_glbs_and_a_manifest(house_dir):
+    glbs = sorted(house_dir.glob("*.glb"))
+    assert [p.name for p in glbs] == ["house_0003_0000.glb", "house_0003_0001.glb"]
+    manifest = json.loads((house_dir / "houses.json").read_text())
+    assert [m["file"] for m in manifest] == [p.name for p in glbs]
+
+
+def test_parts_json(house_dir):
+    res = runner.invoke(app, ["parts", str(house_dir / "house_0003_0000.glb"), "--json", "--keep", "window"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.stdout)
+    assert rows and all(set(r) == {"name", "label", "faces", "closed", "action"} for r in rows)
+    action = {r["label"]: r["action"] for r in rows}
+    assert action["door"] == "dropped" and action["window"] == "kept" and action["wall"] == "kept"
+    assert action["ground"] == "dropped"
+    assert all(r["closed"] for r in rows)
+
+
+def test_voxelize_preview_and_keep_door(house_dir, tmp_path):
+    src = house_dir / "house_0003_0001.glb"
+    out = tmp_path / "h.npz"
+    res = runner.invoke(app, ["voxelize", str(src), "--resolution", "128", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    g = load_grid(out)
+    assert g.occ.shape == (128, 128, 128) and g.occ.dtype == np.bool_ and g.pitch_m == 0.375
+    with np.load(out) as z:
+        assert {"occ", "origin_m", "pitch_m"} <= set(z.files)
+    kept = tmp_path / "k.npz"
+    assert runner.invoke(app, ["voxelize", str(src), "-r", "128", "--keep", "door", "--out", str(kept)]).exit_code == 0
+    gk = load_grid(kept)
+    assert (gk.occ & ~g.occ).sum() > 0 and not (g.occ & ~gk.occ).any()
+    png = tmp_path / "h.png"
+    res = runner.invoke(app, ["preview", str(out), "--out", str(png)])
+    assert res.exit_code == 0, res.output
+    with Image.open(png) as im:
+        assert im.format == "PNG" and im.size[0] > 5 * 256 and im.size[1] > 256
+
+
+def test_config_file_extends_label_rules(tmp_path):
+    import trimesh
+
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.creation.box(extents=[6, 3, 4]), node_name="Mauer_Nord")
+    scene.add_geometry(trimesh.creation.box(extents=[1, 3, 2]), node_name="Kamin")
+    glb = tmp_path / "m.glb"
+    glb.write_bytes(scene.export(file_type="glb"))
+    cfg = tmp_path / "ac.toml"
+    cfg.write_text('[ingest]\n[[ingest.label_rules]]\npattern = "mauer"\nlabel = "wall"\n'
+                   '[[ingest.label_rules]]\npattern = "kamin"\nlabel = "roof"\n'
+                   '[voxelize]\ndrop = ["door", "window", "ground", "space", "opening", "roof"]\n')
+    res = runner.invoke(app, ["parts", str(glb), "--json", "--config", str(cfg)])
+    rows = {r["name"]: r for r in json.loads(res.stdout)}
+    assert rows["Mauer_Nord"]["label"] == "wall" and rows["Mauer_Nord"]["action"] == "kept"
+    assert rows["Kamin"]["label"] == "roof" and rows["Kamin"]["action"] == "dropped"
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[ingest]\nup = "x"\n')
+    res = runner.invoke(app, ["parts", str(glb), "--config", str(bad)])
+    assert res.exit_code != 0
+    assert f"{bad}: bad config: up must be auto, y or z" in res.stderr
