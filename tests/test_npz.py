@@ -68,3 +68,20 @@ def _patch_shape(path, shape):
     with zipfile.ZipFile(path, "w") as zf:
         for n, data in members.items():
             zf.writestr(n, data)
+
+
+def test_written_file_matches_its_json_schema(tmp_path):
+    import json
+
+    import jsonschema
+
+    from archcomplete.voxels.npz import SCHEMA_PATH, describe_npz
+
+    path = save_grid(_grid(), tmp_path / "g.npz", source="a.glb", source_sha256="0" * 64)
+    schema = json.loads(SCHEMA_PATH.read_text())
+    summary = describe_npz(path)
+    jsonschema.validate(summary, schema)
+    assert summary["occ"] == {"dtype": "bool", "shape": [64, 64, 64]}
+    summary["occ"]["dtype"] = "uint8"
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(summary, schema)

@@ -70,8 +70,22 @@ def load_grid(path: str | Path) -> VoxelGrid:
 
 def _stored_shape(path: Path, member: str) -> tuple[int, ...]:
     """The shape in an npy member's header, read before the array (bounded memory)."""
-    with zipfile.ZipFile(path) as zf, zf.open(member) as fh:
-        major, _ = np.lib.format.read_magic(fh)
-        read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
-        shape, _, _ = read(fh)
-    return tuple(shape)
+    return tuple(describe_npz(path)[member.removesuffix(".npy")]["shape"])
+
+
+SCHEMA_PATH = Path(__file__).resolve().parents[2] / "storage_schemas" / "voxel_grid_npz.v1.json"
+
+
+def describe_npz(path: str | Path) -> dict:
+    """{member: {"dtype", "shape"}} of an npz, read from the headers only; the object that
+    ``storage_schemas/voxel_grid_npz.v1.json`` validates."""
+    out = {}
+    with zipfile.ZipFile(path) as zf:
+        for name in zf.namelist():
+            with zf.open(name) as fh:
+                major, _ = np.lib.format.read_magic(fh)
+                read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
+                shape, _, dtype = read(fh)
+            kind = "str" if dtype.kind == "U" else str(dtype)
+            out[name.removesuffix(".npy")] = {"dtype": kind, "shape": list(shape)}
+    return out
