@@ -43,7 +43,8 @@ def run_demo(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
     step(0, n, "generating procedural houses")
     procedural = generate_houses(n, seed, out / "houses",
                                  progress=lambda k: step(k, n, "generating procedural houses"))
-    real = real_house_files(realdata if realdata is not None else default_realdata())
+    root = realdata if realdata is not None else default_realdata()
+    real = real_house_files(root)
     todo = [(p, "procedural") for p in procedural] + [(p, "real") for p in real]
     rows, failures = [], []
     for k, (path, kind) in enumerate(todo):
@@ -54,7 +55,7 @@ def run_demo(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
         except InputError as exc:
             failures.append(str(exc))
             continue
-        name = path.stem if kind == "procedural" else f"real_{path.stem}"
+        name = path.stem if kind == "procedural" else "real_" + "_".join(path.relative_to(root).with_suffix("").parts[-2:])
         g256 = voxelize_parts(house.parts, 256)
         g64 = g256.pooled(4)
         save_grid(g64, out / "voxels" / f"{name}_64.npz", source=str(path), source_sha256=house.sha256)

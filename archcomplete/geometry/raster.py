@@ -145,6 +145,25 @@ def _tri_box_overlap(cx, cy, cz, v, strict):
     return abs(d) <= r
 
 
+@njit(cache=True, inline="always")
+def _column_misses(v, a, b, ca, cb):
+    """Does the triangle's projection on the (a, b) plane miss the column's square around
+    (ca, cb)? The edge axes of this test are three of the separating axes of the 3D test,
+    checked with a margin, so it only skips columns that the 3D test would reject anyway."""
+    eps = 1e-9
+    for e in range(3):
+        f = (e + 1) % 3
+        ea = v[f, a] - v[e, a]
+        eb = v[f, b] - v[e, b]
+        r = 0.5 * (abs(ea) + abs(eb)) + eps
+        p0 = -eb * (v[0, a] - ca) + ea * (v[0, b] - cb)
+        p1 = -eb * (v[1, a] - ca) + ea * (v[1, b] - cb)
+        p2 = -eb * (v[2, a] - ca) + ea * (v[2, b] - cb)
+        if min(p0, p1, p2) > r or max(p0, p1, p2) < -r:
+            return True
+    return False
+
+
 @njit(cache=True)
 def mark_touched(tris, strict, occ):
     """Set ``occ[z, y, x]`` for every voxel a triangle touches: its open interior where
@@ -195,6 +214,8 @@ def mark_touched(tris, strict, occ):
             da0 = ga * (ia - v[0, a])
             da1 = ga * (ia + 1 - v[0, a])
             for ib in range(ib0, ib1 + 1):
+                if _column_misses(v, a, b, ia + 0.5, ib + 0.5):
+                    continue
                 db0 = gb * (ib - v[0, b])
                 db1 = gb * (ib + 1 - v[0, b])
                 pmin = max(v[0, d] + min(da0, da1) + min(db0, db1), lo[d]) - 1e-9
