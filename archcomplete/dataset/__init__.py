@@ -1,0 +1,1 @@
+"""The dataset build: augmentation, chunk pyramids, and the parallel, resumable Zarr build."""

@@ -1,0 +1,357 @@
+"""The dataset build: house files (or procedural houses) -> the Zarr dataset store.
+
+The unit of work is a shard: ``houses_per_shard`` consecutive house samples and their
+chunks, computed and written by exactly one task (``build_shard``), then marked complete.
+A killed build restarted with the same inputs skips the marked shards and rewrites any
+half-written one, so it ends bit for bit where an uninterrupted build would. Shards run on
+a Dask cluster: a local one by default, or an existing scheduler by address.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from archcomplete import __version__
+from archcomplete.config import IngestConfig
+from archcomplete.dataset.augment import Augmentation, apply_to_grid, apply_to_points, draw_augmentations
+from archcomplete.dataset.pyramid import chunk_origins, crop_pyramid, sample_surface_points
+from archcomplete.errors import InputError
+from archcomplete.geometry.part import DEFAULT_DROP
+from archcomplete.geometry.raster import or_pool
+from archcomplete.store.layout import (
+    BUILD_DIR,
+    CHUNKS_PER_HOUSE,
+    DESIGN_SPACE_M,
+    FINE_PITCH_M,
+    LEVEL_SIZES,
+    SCHEMA_NAME,
+    SCHEMA_VERSION,
+    level_pitch_m,
+)
+
+PROCEDURAL_PREFIX = "procedural:"
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """What decides the store's content (its hash is the store's ``config_hash``)."""
+
+    augment: int = 1
+    free_angle: bool = False
+    houses_per_shard: int = 16
+    seed: int = 0
+    drop: tuple[str, ...] = tuple(sorted(DEFAULT_DROP))
+    ingest: IngestConfig = field(default_factory=IngestConfig)
+
+    def __post_init__(self) -> None:
+        if self.augment < 1:
+            raise ValueError("augment must be at least 1")
+        if self.houses_per_shard < 1:
+            raise ValueError("houses_per_shard must be at least 1")
+
+    def hash(self) -> str:
+        blob = json.dumps(asdict(self), sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class HouseJob:
+    """One house sample: a source and one augmentation of it."""
+
+    index: int
+    source: str           # a file path, or procedural:SEED:INDEX
+    source_index: int
+    sha256: str
+    aug: Augmentation
+
+
+def expand_sources(sources: Sequence[str | Path]) -> list[Path]:
+    """Files as given, folders expanded to their supported house files (sorted)."""
+    from archcomplete.geometry.ingest import SUPPORTED_SUFFIXES
+
+    out: list[Path] = []
+    for s in map(Path, sources):
+        if s.is_dir():
+            out += sorted(p for p in s.rglob("*") if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES)
+        else:
+            out.append(s)
+    return out
+
+
+def plan_build(sources: Sequence[str | Path], procedural: int, cfg: BuildConfig) -> list[HouseJob]:
+    """Every house sample of the build, in store order."""
+    from archcomplete.geometry.ingest import sha256_of
+
+    entries: list[tuple[str, str]] = []
+    for path in expand_sources(sources):
+        try:
+            digest = sha256_of(path)
+        except OSError:
+            digest = ""  # unreadable: ingest records the reason
+        entries.append((str(path), digest))
+    for i in range(procedural):
+        name = f"{PROCEDURAL_PREFIX}{cfg.seed}:{i}"
+        entries.append((name, hashlib.sha256(f"{name}:{__version__}".encode()).hexdigest()))
+    jobs = []
+    for s_i, (source, digest) in enumerate(entries):
+        for aug in draw_augmentations(cfg.augment, cfg.seed, s_i, cfg.free_angle):
+            jobs.append(HouseJob(len(jobs), source, s_i, digest, aug))
+    return jobs
+
+
+def plan_hash(jobs: Sequence[HouseJob], cfg: BuildConfig) -> str:
+    blob = json.dumps([[j.source, j.sha256, asdict(j.aug)] for j in jobs] + [cfg.hash(), __version__]).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _load_parts(source: str, cfg: BuildConfig):
+    if source.startswith(PROCEDURAL_PREFIX):
+        from archcomplete.geometry.procedural import generate_house
+
+        seed, index = map(int, source[len(PROCEDURAL_PREFIX):].split(":"))
+        return generate_house(seed, index)[0]
+    from archcomplete.geometry.ingest import load_parts
+
+    return load_parts(source, cfg.ingest)
+
+
+def _house_samples(jobs: Sequence[HouseJob], cfg: BuildConfig) -> tuple[dict, dict]:
+    """Arrays for the jobs of one source (its augmentations), and stats."""
+    from archcomplete.geometry.part import Part
+    from archcomplete.geometry.voxelize import select_parts, voxelize_parts
+
+    parts = _load_parts(jobs[0].source, cfg)
+    kept, dropped = select_parts(parts, cfg.drop)
+    grid = voxelize_parts(parts, 512, drop=cfg.drop)
+    surface = trimesh.util.concatenate([p.mesh for p in kept])
+    points = sample_surface_points(surface, CHUNKS_PER_HOUSE, seed=cfg.seed * 1_000_003 + jobs[0].source_index)
+    points_design = points - grid.origin_m
+    out = []
+    for job in jobs:
+        if job.aug.angle_deg:  # a free angle: rotate the geometry and voxelise again
+            m = job.aug.matrix(FINE_PITCH_M)
+            turned = []
+            for p in kept:
+                mesh = p.mesh.copy()
+                mesh.apply_translation(-grid.origin_m)
+                mesh.apply_transform(m)
+                if job.aug.mirror:
+                    mesh.invert()
+                turned.append(Part(mesh, p.label, p.name))
+            occ = voxelize_parts(turned, 512, drop=(), origin_m=(0.0, 0.0, 0.0)).occ
+        else:
+            occ = apply_to_grid(grid.occ, job.aug)
+        pts = apply_to_points(points_design, job.aug, FINE_PITCH_M) / FINE_PITCH_M
+        origins = chunk_origins(pts)
+        pyramid = crop_pyramid(occ, origins)
+        out.append({
+            "houses": or_pool(occ, 8),
+            "house_origin_m": grid.origin_m,
+            "house_transform": job.aug.matrix(FINE_PITCH_M),
+            "chunk_origin_zyx": origins.astype(np.int32),
+            "chunk_origin_m": (origins[:, ::-1] * FINE_PITCH_M).astype(np.float64),
+            **{f"l{s}": pyramid.levels[s] for s in LEVEL_SIZES},
+        })
+    return out, {"parts_dropped": len(dropped) * len(jobs), "surface_only": sum(not p.closed for p in kept)}
+
+
+def build_shard(store: str, shard: int, jobs: Sequence[HouseJob], cfg: BuildConfig) -> dict:
+    """Compute and write one shard's houses and chunks, then mark it complete.
+    Bad sources are recorded (house_valid false, the reason in the stats) and skipped."""
+    from archcomplete.store.zarr_store import done_shards, mark_done, marker_path, write_rows
+
+    if shard in done_shards(store):
+        return json.loads(marker_path(store, shard).read_text())
+    t0 = time.perf_counter()
+    n = len(jobs)
+    arrays = _empty_arrays(n)
+    stats = {"shard": shard, "houses_in": n, "valid": 0, "parts_dropped": 0, "failures": [],
+             "chunks_written": 0}
+    by_source: dict[int, list[HouseJob]] = {}
+    for j in jobs:
+        by_source.setdefault(j.source_index, []).append(j)
+    first = jobs[0].index
+    for group in by_source.values():
+        try:
+            samples, s = _house_samples(group, cfg)
+        except InputError as exc:
+            stats["failures"].append({"source": group[0].source, "reason": exc.reason})
+            samples = None
+        except ValueError as exc:  # e.g. every part dropped, a jitter out of the cube
+            stats["failures"].append({"source": group[0].source, "reason": str(exc)})
+            samples = None
+        for k, job in enumerate(group):
+            r = job.index - first
+            arrays["house_source"][r] = job.source
+            arrays["house_sha256"][r] = job.sha256
+            arrays["house_aug_id"][r] = job.aug.aug_id
+            arrays["chunk_house"][r * CHUNKS_PER_HOUSE:(r + 1) * CHUNKS_PER_HOUSE] = job.index
+            if samples is None:
+                arrays["house_transform"][r] = job.aug.matrix(FINE_PITCH_M)
+                continue
+            arrays["house_valid"][r] = True
+            rows = slice(r * CHUNKS_PER_HOUSE, (r + 1) * CHUNKS_PER_HOUSE)
+            for name, value in samples[k].items():
+                if name.startswith("l") or name.startswith("chunk_"):
+                    arrays[name][rows] = value
+                else:
+                    arrays[name][r] = value
+            stats["valid"] += 1
+            stats["chunks_written"] += CHUNKS_PER_HOUSE
+        if samples is not None:
+            stats["parts_dropped"] += s["parts_dropped"]
+    write_rows(store, slice(first, first + n), arrays)
+    stats["seconds"] = round(time.perf_counter() - t0, 3)
+    mark_done(store, shard, stats)
+    return stats
+
+
+def _empty_arrays(n: int) -> dict[str, np.ndarray]:
+    m = n * CHUNKS_PER_HOUSE
+    arrays = {
+        "houses": np.zeros((n, 64, 64, 64), bool),
+        "house_valid": np.zeros(n, bool),
+        "house_source": np.full(n, "", dtype=object),
+        "house_sha256": np.full(n, "", dtype=object),
+        "house_aug_id": np.zeros(n, np.int32),
+        "house_transform": np.zeros((n, 4, 4)),
+        "house_origin_m": np.zeros((n, 3)),
+        "chunk_house": np.zeros(m, np.int64),
+        "chunk_origin_zyx": np.zeros((m, 3), np.int32),
+        "chunk_origin_m": np.zeros((m, 3)),
+    }
+    for s in LEVEL_SIZES:
+        arrays[f"l{s}"] = np.zeros((m, s, s, s), bool)
+    return arrays
+
+
+def shards_of(jobs: Sequence[HouseJob], houses_per_shard: int) -> list[list[HouseJob]]:
+    return [list(jobs[i:i + houses_per_shard]) for i in range(0, len(jobs), houses_per_shard)]
+
+
+def root_attributes(jobs: Sequence[HouseJob], cfg: BuildConfig) -> dict:
+    return {
+        "schema_name": SCHEMA_NAME,
+        "schema_version": SCHEMA_VERSION,
+        "units": "m",
+        "axis_order": "zyx",
+        "design_space_m": DESIGN_SPACE_M,
+        "voxel_size_m": {"houses": DESIGN_SPACE_M / 64, **{f"l{s}": level_pitch_m(s) for s in LEVEL_SIZES}},
+        "fine_pitch_m": FINE_PITCH_M,
+        "chunk_size_m": 6.0,
+        "chunks_per_house": CHUNKS_PER_HOUSE,
+        "houses_per_shard": cfg.houses_per_shard,
+        "n_houses": len(jobs),
+        "n_chunks": len(jobs) * CHUNKS_PER_HOUSE,
+        "code_version": __version__,
+        "config_hash": cfg.hash(),
+        "plan_hash": plan_hash(jobs, cfg),
+        "config": json.loads(json.dumps(asdict(cfg), default=str)),
+        "complete": False,
+    }
+
+
+def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig, overwrite: bool = False) -> str:
+    """Create the store for this plan, or reopen it to resume the same plan.
+
+    Creation happens in a temporary folder renamed into place, so a store that exists was
+    created whole. A store of another plan is refused unless ``overwrite``."""
+    from archcomplete.store.zarr_store import create_store, open_root
+
+    out = Path(out)
+    attrs = root_attributes(jobs, cfg)
+    if out.exists():
+        if not overwrite:
+            root = open_root(out)
+            if root.attrs.get("plan_hash") != attrs["plan_hash"]:
+                raise InputError(out, "holds a store of other inputs or settings; pass --overwrite to replace it")
+            return str(out)
+        shutil.rmtree(out)
+    tmp = out.with_name(out.name + ".creating")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    create_store(tmp, len(jobs), cfg.houses_per_shard, attrs)
+    (tmp / BUILD_DIR / "plan.json").write_text(json.dumps(
+        [{"index": j.index, "source": j.source, "sha256": j.sha256, "aug": asdict(j.aug)} for j in jobs]))
+    os.replace(tmp, out)
+    return str(out)
+
+
+def finalize_store(out: str | Path, shard_stats: Sequence[dict]) -> dict:
+    """Record the summary and mark the store complete (only when every shard is)."""
+    from archcomplete.store.zarr_store import done_shards, open_root
+
+    root = open_root(out, mode="r+")
+    n_shards = -(-int(root.attrs["n_houses"]) // int(root.attrs["houses_per_shard"]))
+    stats = sorted(shard_stats, key=lambda s: s["shard"])
+    failures = [f for s in stats for f in s["failures"]]
+    summary = {
+        "houses_in": sum(s["houses_in"] for s in stats),
+        "houses_valid": sum(s["valid"] for s in stats),
+        "parts_dropped": sum(s["parts_dropped"] for s in stats),
+        "chunks_written": sum(s["chunks_written"] for s in stats),
+        "failures_by_reason": dict(Counter(f["reason"] for f in failures)),
+        "failures": failures,
+        "bytes_on_disk": _bytes_on_disk(out),
+    }
+    complete = done_shards(out) >= set(range(n_shards))
+    root.attrs.update({"summary": {k: v for k, v in summary.items() if k != "bytes_on_disk"},
+                       "complete": complete})
+    return summary | {"complete": complete}
+
+
+def _bytes_on_disk(path: str | Path) -> int:
+    return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+
+
+def run_build(sources: Sequence[str | Path], out: str | Path, procedural: int = 0,
+              cfg: BuildConfig | None = None, workers: int = 2, dask_address: str | None = None,
+              overwrite: bool = False, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Plan, create (or resume) the store, build every shard on Dask, finalise."""
+    cfg = cfg or BuildConfig()
+    jobs = plan_build(sources, procedural, cfg)
+    if not jobs:
+        raise ValueError("nothing to build: give SOURCE files or folders, or --procedural N")
+    store = prepare_store(out, jobs, cfg, overwrite)
+    shards = shards_of(jobs, cfg.houses_per_shard)
+    stats = run_shards(store, shards, cfg, workers, dask_address, progress)
+    return finalize_store(store, stats)
+
+
+def run_shards(store: str, shards: Sequence[Sequence[HouseJob]], cfg: BuildConfig, workers: int,
+               dask_address: str | None, progress: Callable[[int, int], None] | None = None) -> list[dict]:
+    """One Dask task per shard (so one writer per shard), results gathered as they finish."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    step = progress or (lambda done, total: None)
+    cluster = None
+    if dask_address:
+        client = Client(dask_address)
+    else:
+        cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
+                               dashboard_address=None, host="127.0.0.1")
+        client = Client(cluster)
+    try:
+        futures = [client.submit(build_shard, store, s_i, list(jobs), cfg, key=f"shard-{s_i}-{store}", pure=False)
+                   for s_i, jobs in enumerate(shards)]
+        results = []
+        step(0, len(futures))
+        for k, fut in enumerate(as_completed(futures), 1):
+            results.append(fut.result())
+            step(k, len(futures))
+        return results
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

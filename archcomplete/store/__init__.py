@@ -1,0 +1,11 @@
+"""The Zarr dataset store: layout, writing by shard, validation, and an xarray view."""
+
+
+def open_dataset(path):
+    """The store as an ``xarray.Dataset`` (lazy, dask-backed): houses, l8..l64, metadata."""
+    from archcomplete.store.zarr_store import open_dataset as _open
+
+    return _open(path)
+
+
+__all__ = ["open_dataset"]

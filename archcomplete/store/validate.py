@@ -1,0 +1,118 @@
+"""``archcomplete validate STORE``: metadata, shapes, dtypes, chunking, codecs, completeness
+and the containment invariant (on a sample), each problem named in one line.
+
+The JSON Schema (``storage_schemas/dataset.v1.json``) checks the store's description (root
+attributes and per-array metadata, as ``describe_store`` reads them); the rest needs the
+data: shapes against the counts, shard alignment, and that every fine patch lies inside
+its subdivided coarse patch, with l8 equal to the house's 64^3 window.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from archcomplete.errors import InputError
+from archcomplete.store.layout import CHUNKS_PER_HOUSE, LEVEL_SIZES, array_specs, leading, shard_rows
+
+SCHEMA_PATH = Path(__file__).resolve().parents[2] / "storage_schemas" / "dataset.v1.json"
+
+
+def describe_store(path: str | Path) -> dict:
+    """Root attributes and, per array, dtype, shape, dimension names, chunks, shards, codecs."""
+    try:
+        root = zarr.open_group(str(path), mode="r")
+    except Exception as exc:
+        raise InputError(path, f"not a Zarr store ({exc.__class__.__name__}: {exc})") from None
+    arrays = {}
+    for name, arr in root.arrays():
+        meta = arr.metadata.to_dict()
+        codecs = meta.get("codecs", [])
+        inner = codecs[0]["configuration"]["codecs"] if codecs and codecs[0]["name"] == "sharding_indexed" else codecs
+        arrays[name] = {
+            "dtype": "str" if meta.get("data_type") == "string" else str(arr.dtype),
+            "shape": list(arr.shape),
+            "dimension_names": list(meta.get("dimension_names") or []),
+            "chunks": list(arr.chunks),
+            "shards": list(arr.shards) if arr.shards else None,
+            "codecs": [c["name"] for c in inner],
+            "blosc": next((c.get("configuration", {}) for c in inner if c["name"] == "blosc"), None),
+        }
+    return {"attributes": dict(root.attrs), "arrays": arrays}
+
+
+def validate_store(path: str | Path, sample: int = 256, seed: int = 0) -> list[str]:
+    """Every problem found, one line each naming what is wrong; empty if the store is good."""
+    import jsonschema
+
+    path = Path(path)
+    if not path.exists():
+        return [f"{path}: no such store"]
+    try:
+        desc = describe_store(path)
+    except InputError as exc:
+        return [str(exc)]
+    schema = json.loads(SCHEMA_PATH.read_text())
+    problems = [f"{'/'.join(map(str, e.absolute_path)) or 'store'}: {e.message}"
+                for e in sorted(jsonschema.Draft202012Validator(schema).iter_errors(desc), key=str)]
+    if problems:
+        return problems
+    attrs, arrays = desc["attributes"], desc["arrays"]
+    n, hps = int(attrs["n_houses"]), int(attrs["houses_per_shard"])
+    for spec in array_specs():
+        a = arrays[spec.name]
+        want = [leading(spec, n), *spec.tail]
+        if a["shape"] != want:
+            problems.append(f"{spec.name}: shape {a['shape']}, expected {want}")
+        if spec.sharded and a["shards"] != [shard_rows(spec, hps), *spec.tail]:
+            problems.append(f"{spec.name}: shards {a['shards']} do not align with {hps} houses per shard")
+        if not spec.sharded and a["chunks"][0] != shard_rows(spec, hps):
+            problems.append(f"{spec.name}: chunks {a['chunks']} do not align with {hps} houses per shard")
+    if attrs["n_chunks"] != n * CHUNKS_PER_HOUSE:
+        problems.append(f"attributes: n_chunks {attrs['n_chunks']} != n_houses x {CHUNKS_PER_HOUSE}")
+    from archcomplete.store.zarr_store import done_shards
+
+    missing = sorted(set(range(-(-n // hps))) - done_shards(path))
+    if missing:
+        problems.append(f"store: shards {missing[:10]}{' ...' if len(missing) > 10 else ''} are not complete")
+    elif not attrs.get("complete"):
+        problems.append("attributes: complete is false although every shard is written")
+    if problems:
+        return problems
+    return problems + _check_containment(path, sample, seed)
+
+
+def _check_containment(path: Path, sample: int, seed: int) -> list[str]:
+    root = zarr.open_group(str(path), mode="r")
+    m = root["l8"].shape[0]
+    if m == 0:
+        return []
+    rng = np.random.default_rng(seed)
+    picks = np.sort(rng.choice(m, size=min(sample, m), replace=False))
+    problems = []
+    levels = {s: root[f"l{s}"].get_orthogonal_selection((picks,)) for s in LEVEL_SIZES}
+    houses_idx = root["chunk_house"].get_orthogonal_selection((picks,))
+    origins = root["chunk_origin_zyx"].get_orthogonal_selection((picks,))
+    valid = root["house_valid"][:]
+    for fine, coarse in ((64, 32), (32, 16), (16, 8)):
+        up = levels[coarse].repeat(2, axis=1).repeat(2, axis=2).repeat(2, axis=3)
+        bad = np.nonzero((levels[fine] & ~up).any(axis=(1, 2, 3)))[0]
+        if len(bad):
+            problems.append(f"l{fine}: chunk {int(picks[bad[0]])} (and {len(bad) - 1} more sampled) has mass "
+                            f"outside its subdivided l{coarse} patch")
+    if (origins % 8).any():
+        problems.append("chunk_origin_zyx: origins off the 8-voxel lattice")
+    if (origins < 0).any() or (origins > 512 - 64).any():
+        problems.append("chunk_origin_zyx: chunks outside the 512^3 cube")
+    houses = root["houses"]
+    for k, (c, h, (z, y, x)) in enumerate(zip(picks[:64], houses_idx[:64], origins[:64])):
+        if not valid[h]:
+            continue
+        window = houses[int(h), z // 8:z // 8 + 8, y // 8:y // 8 + 8, x // 8:x // 8 + 8]
+        if not np.array_equal(window, levels[8][k]):
+            problems.append(f"l8: chunk {int(c)} differs from its house's 64^3 window")
+            break
+    return problems
