@@ -21,6 +21,8 @@ app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_
                   help="ArchComplete: house files to solid voxel designs, and back.")
 houses_app = typer.Typer(no_args_is_help=True, help="Procedural houses (the embedded default data).")
 app.add_typer(houses_app, name="houses")
+data_app = typer.Typer(no_args_is_help=True, help="The training dataset: a schema'd, sharded Zarr store.")
+app.add_typer(data_app, name="data")
 
 out_console = Console()
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -240,6 +242,65 @@ def demo_cmd(
     out_console.print(table)
     for fail in summary["failures"]:
         _fail(fail)
+
+
+@data_app.command("build")
+@_guard
+def data_build_cmd(
+    sources: Annotated[Optional[list[Path]], typer.Argument(help="House files or folders (none needed with --procedural).")] = None,
+    out: Annotated[Path, typer.Option("--out", help="The store to write (a .zarr folder).")] = Path("dataset.zarr"),
+    procedural: Annotated[int, typer.Option("--procedural", min=0, help="Add N procedural houses.")] = 0,
+    augment: Annotated[int, typer.Option("--augment", min=1, help="K variants per house (variant 0 is as modelled).")] = 1,
+    free_angle: Annotated[bool, typer.Option("--free-angle", help="Variants also turn by a free angle (re-voxelised).")] = False,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    workers: Annotated[int, typer.Option("--workers", min=1, help="Local Dask workers (processes).")] = 2,
+    dask_address: Annotated[Optional[str], typer.Option("--dask-address", help="An existing Dask scheduler, e.g. tcp://HOST:8786.")] = None,
+    houses_per_shard: Annotated[int, typer.Option("--houses-per-shard", min=1, help="Houses per shard (one writer each).")] = 16,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a store built from other inputs.")] = False,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
+    drop: DropOpt = None, keep: KeepOpt = None, config: ConfigOpt = None,
+) -> None:
+    """Build (or resume) the dataset store: houses at 64^3 and 100 chunk pyramids per house."""
+    from archcomplete.dataset.build import BuildConfig, run_build
+
+    ing, cfg = _ingest_config(config, unit, up, force)
+    build_cfg = BuildConfig(augment=augment, free_angle=free_angle, houses_per_shard=houses_per_shard, seed=seed,
+                            drop=tuple(sorted(_drop_set(cfg, drop, keep))), ingest=ing)
+    with _progress() as prog:
+        task = prog.add_task("building shards", total=None)
+        summary = run_build(sources or [], out, procedural, build_cfg, workers, dask_address, overwrite,
+                            progress=lambda done, total: prog.update(task, completed=done, total=total))
+    table = Table(title=f"dataset {out}")
+    table.add_column("what")
+    table.add_column("value", justify="right")
+    table.add_row("houses in", str(summary["houses_in"]))
+    table.add_row("houses written", str(summary["houses_valid"]))
+    table.add_row("parts dropped", str(summary["parts_dropped"]))
+    table.add_row("chunks written", str(summary["chunks_written"]))
+    for reason, count in summary["failures_by_reason"].items():
+        table.add_row(f"failed: {reason}", str(count))
+    table.add_row("bytes on disk", f"{summary['bytes_on_disk']:,}")
+    table.add_row("complete", "yes" if summary["complete"] else "no")
+    out_console.print(table)
+    for f in summary["failures"]:
+        _fail(f"{f['source']}: {f['reason']}")
+
+
+@app.command("validate")
+@_guard
+def validate_cmd(
+    store: Annotated[Path, typer.Argument(help="A dataset store (.zarr).")],
+    sample: Annotated[int, typer.Option("--sample", min=1, help="Chunks checked for containment.")] = 256,
+) -> None:
+    """Check a store's metadata, shapes, dtypes, chunking and containment; name what is wrong."""
+    from archcomplete.store.validate import validate_store
+
+    problems = validate_store(store, sample=sample)
+    for p in problems:
+        err_console.print(f"invalid: {p}", markup=False)
+    if problems:
+        raise typer.Exit(1)
+    out_console.print(f"{store}: valid")
 
 
 def main() -> None:

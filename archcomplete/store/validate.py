@@ -90,12 +90,21 @@ def _check_containment(path: Path, sample: int, seed: int) -> list[str]:
     m = root["l8"].shape[0]
     if m == 0:
         return []
+    # whole blocks of rows, not scattered rows: zarr reads a slice far faster
+    block = 25
+    n_blocks = -(-m // block)
     rng = np.random.default_rng(seed)
-    picks = np.sort(rng.choice(m, size=min(sample, m), replace=False))
+    chosen = np.sort(rng.choice(n_blocks, size=min(n_blocks, -(-sample // block)), replace=False))
+    spans = [slice(b * block, min(m, (b + 1) * block)) for b in chosen]
+    picks = np.concatenate([np.arange(sp.start, sp.stop) for sp in spans])
+
+    def read(name: str) -> np.ndarray:
+        return np.concatenate([root[name][sp] for sp in spans])
+
     problems = []
-    levels = {s: root[f"l{s}"].get_orthogonal_selection((picks,)) for s in LEVEL_SIZES}
-    houses_idx = root["chunk_house"].get_orthogonal_selection((picks,))
-    origins = root["chunk_origin_zyx"].get_orthogonal_selection((picks,))
+    levels = {s: read(f"l{s}") for s in LEVEL_SIZES}
+    houses_idx = read("chunk_house")
+    origins = read("chunk_origin_zyx")
     valid = root["house_valid"][:]
     for fine, coarse in ((64, 32), (32, 16), (16, 8)):
         up = levels[coarse].repeat(2, axis=1).repeat(2, axis=2).repeat(2, axis=3)
@@ -116,3 +125,4 @@ def _check_containment(path: Path, sample: int, seed: int) -> list[str]:
             problems.append(f"l8: chunk {int(c)} differs from its house's 64^3 window")
             break
     return problems
+

@@ -1,0 +1,1 @@
+"""Prefect flows: thin wrappers, each task calling one library function."""

@@ -1,0 +1,119 @@
+"""The data-build flow: plan -> shards (ingest, augment, voxelise, pyramid; on Dask) ->
+finalise -> validate.
+
+Tasks work at shard granularity and return paths and small dicts, never arrays. A shard
+task is cached on its inputs' content hashes, the config hash, the code version and the
+store it writes (the store's creation time included, so a store made anew is rebuilt), and
+retried on transient failure. With no ``PREFECT_API_URL`` Prefect runs a temporary local
+server; with one, the flow reports to that server.
+
+    python -m flows.data --procedural 20 --out dataset.zarr
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+from prefect import flow, task
+from prefect.artifacts import create_table_artifact
+
+from archcomplete import __version__
+from archcomplete.dataset import build as lib
+from archcomplete.store.layout import BUILD_DIR
+
+
+def _shard_key(context, parameters) -> str:
+    store = Path(parameters["store"]).resolve()
+    plan = store / BUILD_DIR / "plan.json"
+    created = plan.stat().st_mtime_ns if plan.exists() else 0
+    jobs = [[j.source, j.sha256, asdict(j.aug)] for j in parameters["jobs"]]
+    blob = json.dumps([str(store), created, parameters["shard"], jobs, parameters["cfg"].hash(), __version__])
+    return "archcomplete-shard-" + hashlib.sha256(blob.encode()).hexdigest()
+
+
+@task(name="plan-and-create-store")
+def plan_store(sources: list[str], out: str, procedural: int, cfg: lib.BuildConfig, overwrite: bool):
+    jobs = lib.plan_build(sources, procedural, cfg)
+    if not jobs:
+        raise ValueError("nothing to build: give sources or procedural > 0")
+    store = lib.prepare_store(out, jobs, cfg, overwrite)
+    return store, lib.shards_of(jobs, cfg.houses_per_shard)
+
+
+@task(name="build-shard", retries=2, retry_delay_seconds=2, cache_key_fn=_shard_key, persist_result=True)
+def build_shard(store: str, shard: int, jobs: list, cfg: lib.BuildConfig, dask_address: str | None) -> dict:
+    """Ingest, augment, voxelise and crop one shard's houses (on Dask when given)."""
+    if dask_address:
+        from dask.distributed import Client
+
+        with Client(dask_address) as client:
+            return client.submit(lib.build_shard, store, shard, jobs, cfg, pure=False).result()
+    return lib.build_shard(store, shard, jobs, cfg)
+
+
+@task(name="finalise-store")
+def finalise(store: str, stats: list[dict]) -> dict:
+    summary = lib.finalize_store(store, stats)
+    rows = [{"what": k, "value": str(v)} for k, v in summary.items() if k != "failures"]
+    create_table_artifact(key="dataset-build-summary", table=rows, description=f"dataset build of {store}")
+    return summary
+
+
+@task(name="validate-store")
+def validate(store: str) -> str:
+    from archcomplete.store.validate import validate_store
+
+    problems = validate_store(store)
+    if problems:
+        raise ValueError(f"{store} is invalid: " + "; ".join(problems[:5]))
+    return store
+
+
+@flow(name="data-build")
+def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", procedural: int = 0,
+               augment: int = 1, seed: int = 0, houses_per_shard: int = 16, workers: int = 2,
+               dask_address: str | None = None, overwrite: bool = False) -> dict:
+    """Build (or resume) the dataset store; returns the build summary."""
+    cfg = lib.BuildConfig(augment=augment, seed=seed, houses_per_shard=houses_per_shard)
+    store, shards = plan_store(list(sources or []), out, procedural, cfg, overwrite)
+    cluster = None
+    if dask_address is None and workers > 1:
+        from dask.distributed import LocalCluster
+
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, host="127.0.0.1")
+        dask_address = cluster.scheduler_address
+    try:
+        futures = [build_shard.submit(store, i, jobs, cfg, dask_address) for i, jobs in enumerate(shards)]
+        stats = [f.result() for f in futures]
+    finally:
+        if cluster is not None:
+            cluster.close()
+    summary = finalise(store, stats)
+    validate(store)
+    return summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sources", nargs="*")
+    ap.add_argument("--out", default="dataset.zarr")
+    ap.add_argument("--procedural", type=int, default=0)
+    ap.add_argument("--augment", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--houses-per-shard", type=int, default=16)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--dask-address")
+    ap.add_argument("--overwrite", action="store_true")
+    a = ap.parse_args()
+    summary = data_build(a.sources, a.out, a.procedural, a.augment, a.seed, a.houses_per_shard, a.workers,
+                         a.dask_address, a.overwrite)
+    print(json.dumps({k: v for k, v in summary.items() if k != "failures"}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

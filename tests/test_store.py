@@ -1,0 +1,161 @@
+"""The dataset store: round trip against the schema, validation, Dask parity, resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zarr
+
+from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.geometry.procedural import generate_house
+from archcomplete.geometry.voxelize import voxelize_parts
+from archcomplete.store import open_dataset
+from archcomplete.store.layout import array_specs
+from archcomplete.store.validate import validate_store
+from archcomplete.store.zarr_store import done_shards
+
+CFG = BuildConfig(augment=2, houses_per_shard=2, seed=1)
+N_PROCEDURAL = 5  # x 2 augmentations = 10 houses in 5 shards
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    out = tmp_path_factory.mktemp("clean") / "ds.zarr"
+    summary = run_build([], out, N_PROCEDURAL, CFG, workers=1)
+    assert summary["complete"] and summary["houses_valid"] == 10 and summary["chunks_written"] == 1000
+    return out
+
+
+def _contents(path):
+    root = zarr.open_group(str(path), mode="r")
+    arrays = {s.name: root[s.name][:] for s in array_specs()}
+    markers = {p.name: {k: v for k, v in json.loads(p.read_text()).items() if k != "seconds"}
+               for p in sorted((path / "_build").glob("shard_*.json"))}
+    attrs = dict(root.attrs)
+    return arrays, attrs, markers
+
+
+def _assert_same(a, b):
+    (arr_a, attrs_a, mk_a), (arr_b, attrs_b, mk_b) = _contents(a), _contents(b)
+    for name in arr_a:
+        assert np.array_equal(arr_a[name], arr_b[name]), name
+    assert attrs_a == attrs_b
+    assert mk_a == mk_b
+
+
+def test_store_round_trip_against_the_schema(clean):
+    assert validate_store(clean, sample=1000) == []
+    ds = open_dataset(clean)
+    assert ds["houses"].dims == ("house", "z", "y", "x") and ds.sizes["house"] == 10
+    assert ds["l16"].shape == (1000, 16, 16, 16) and ds["l64"].dtype == bool
+    assert ds.attrs["voxel_size_m"]["l64"] == 0.09375 and ds.attrs["complete"] is True
+    # house 2 is procedural house 1 as modelled (augmentation 0): its 64^3 grid is the voxeliser's
+    assert ds["house_source"].values[2] == "procedural:1:1" and int(ds["house_aug_id"][2]) == 0
+    parts, _ = generate_house(1, 1)
+    expected = voxelize_parts(parts, 512, drop=CFG.drop).pooled(8).occ
+    assert np.array_equal(ds["houses"][2].values, expected)
+    assert (ds["chunk_house"].values == np.repeat(np.arange(10), 100)).all()
+    # aug 1 is a rigid turn: same mass up to the jitter's re-pooling, and its transform is rigid
+    t = ds["house_transform"].values[3]
+    assert np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3))
+
+
+def test_two_workers_equal_one_worker_bit_for_bit(clean, tmp_path):
+    out = tmp_path / "two.zarr"
+    run_build([], out, N_PROCEDURAL, CFG, workers=2)
+    _assert_same(clean, out)
+    shard_files = sorted(p.relative_to(clean) for p in clean.rglob("*") if p.is_file() and "_build" not in str(p))
+    for rel in shard_files:  # even the compressed bytes agree
+        assert (clean / rel).read_bytes() == (out / rel).read_bytes(), rel
+
+
+def test_killed_build_resumes_to_the_same_store(clean, tmp_path):
+    out = tmp_path / "killed.zarr"
+    cmd = [sys.executable, "-m", "archcomplete.cli", "data", "build", "--procedural", str(N_PROCEDURAL),
+           "--augment", "2", "--seed", "1", "--houses-per-shard", "2", "--workers", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if out.exists() and 1 <= len(done_shards(out)) < 5:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the build finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert len(done_shards(out)) < 5
+    assert zarr.open_group(str(out)).attrs["complete"] is False
+    assert validate_store(out) != []  # an unfinished store does not pass as complete
+    summary = run_build([], out, N_PROCEDURAL, CFG, workers=1)
+    assert summary["complete"]
+    _assert_same(clean, out)
+
+
+def test_a_store_of_other_inputs_is_not_overwritten(clean):
+    from archcomplete.errors import InputError
+
+    with pytest.raises(InputError, match="other inputs"):
+        run_build([], clean, N_PROCEDURAL + 1, CFG, workers=1)
+
+
+@pytest.fixture()
+def tampered(clean, tmp_path):
+    out = tmp_path / "t.zarr"
+    shutil.copytree(clean, out)
+    return out
+
+
+def test_validate_catches_a_wrong_dtype(tampered):
+    root = zarr.open_group(str(tampered), mode="r+")
+    old = root["house_aug_id"]
+    root.create_array("house_aug_id", shape=old.shape, chunks=old.chunks, dtype="float64",
+                      dimension_names=("house",), overwrite=True)
+    problems = validate_store(tampered)
+    assert any(p.startswith("arrays/house_aug_id/dtype") and "int32" in p for p in problems), problems
+
+
+def test_validate_catches_a_missing_attribute(tampered):
+    root = zarr.open_group(str(tampered), mode="r+")
+    attrs = dict(root.attrs)
+    del attrs["voxel_size_m"]
+    root.attrs.clear()
+    root.attrs.update(attrs)
+    problems = validate_store(tampered)
+    assert any("'voxel_size_m' is a required property" in p for p in problems), problems
+
+
+def test_validate_catches_broken_containment(tampered):
+    root = zarr.open_group(str(tampered), mode="r+")
+    l32 = root["l32"][0:200]
+    l64 = root["l64"][0:200]
+    empty = np.argwhere(~l32[7])[0]  # an empty l32 voxel of chunk 7
+    z, y, x = 2 * empty
+    l64[7, z, y, x] = True
+    root["l64"][0:200] = l64
+    problems = validate_store(tampered, sample=10_000)
+    assert any(p.startswith("l64: chunk 7") and "outside its subdivided l32" in p for p in problems), problems
+
+
+def test_cli_build_records_a_bad_source_and_carries_on(tmp_path):
+    bad = tmp_path / "broken.glb"
+    bad.write_bytes(b"glTF not really")
+    out = tmp_path / "ds.zarr"
+    res = subprocess.run([sys.executable, "-m", "archcomplete.cli", "data", "build", str(bad), "--procedural", "1",
+                          "--workers", "1", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert f"error: {bad}: " in res.stderr and "houses written" in res.stdout
+    root = zarr.open_group(str(out), mode="r")
+    assert root["house_valid"][:].tolist() == [False, True]
+    assert not root["houses"][0].any() and root["houses"][1].any()
+    assert root.attrs["summary"]["failures"][0]["source"] == str(bad)
+    assert validate_store(out) == []
+    res = subprocess.run([sys.executable, "-m", "archcomplete.cli", "validate", str(out)], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0 and "valid" in res.stdout
