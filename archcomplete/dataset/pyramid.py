@@ -15,12 +15,10 @@ of the house's 64^3 grid; they are clipped to stay inside the cube.
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
 from archcomplete.geometry.raster import or_pool
 
@@ -50,36 +48,26 @@ def sample_surface_points(mesh: trimesh.Trimesh, n: int = CHUNKS_PER_HOUSE, seed
 
 
 def eliminate_samples(points: np.ndarray, n: int, area: float, alpha: float = 8.0) -> np.ndarray:
-    """Remove the most crowded point until ``n`` remain (Yuksel 2015, 2D surface bound)."""
+    """Remove the most crowded point until ``n`` remain (Yuksel 2015, 2D surface bound).
+
+    Dense pairwise weights: the candidate sets here are a few hundred points, where a
+    matrix beats a heap of Python tuples; ties go to the lowest index, so it is
+    deterministic."""
     m = len(points)
     if m <= n:
         return points
-    r_max = np.sqrt(area / (2.0 * np.sqrt(3.0) * n))
-    tree = cKDTree(points)
-    pairs = tree.query_pairs(2.0 * r_max, output_type="ndarray")
-    d = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
-    w = (1.0 - d / (2.0 * r_max)) ** alpha
-    weight = np.zeros(m)
-    np.add.at(weight, pairs[:, 0], w)
-    np.add.at(weight, pairs[:, 1], w)
-    neighbours: list[list[tuple[int, float]]] = [[] for _ in range(m)]
-    for (i, j), wij in zip(pairs.tolist(), w.tolist()):
-        neighbours[i].append((j, wij))
-        neighbours[j].append((i, wij))
-    heap = [(-weight[i], i) for i in range(m)]
-    heapq.heapify(heap)
+    if m > 5000:
+        raise ValueError(f"{m} candidates are too many for dense sample elimination")
+    r2 = 2.0 * np.sqrt(area / (2.0 * np.sqrt(3.0) * n))
+    d = np.sqrt(((points[:, None, :] - points[None, :, :]) ** 2).sum(-1))
+    w = np.where(d < r2, (1.0 - np.minimum(d, r2) / r2) ** alpha, 0.0)
+    np.fill_diagonal(w, 0.0)
+    weight = w.sum(axis=1)
     alive = np.ones(m, dtype=bool)
-    left = m
-    while left > n:
-        wneg, i = heapq.heappop(heap)
-        if not alive[i] or -wneg != weight[i]:
-            continue  # a stale entry
+    for _ in range(m - n):
+        i = int(np.argmax(np.where(alive, weight, -np.inf)))
         alive[i] = False
-        left -= 1
-        for j, wij in neighbours[i]:
-            if alive[j]:
-                weight[j] -= wij
-                heapq.heappush(heap, (-weight[j], j))
+        weight -= w[i]
     return points[alive]
 
 
@@ -97,15 +85,9 @@ def crop_pyramid(occ512: np.ndarray, origins_zyx: np.ndarray) -> Pyramid:
     l64 = np.empty((n, CHUNK_FINE, CHUNK_FINE, CHUNK_FINE), dtype=np.bool_)
     for c, (z, y, x) in enumerate(origins_zyx):
         l64[c] = occ512[z:z + CHUNK_FINE, y:y + CHUNK_FINE, x:x + CHUNK_FINE]
-    flat = l64.reshape(n * CHUNK_FINE, CHUNK_FINE, CHUNK_FINE)
     levels = {64: l64}
-    for s in (32, 16, 8):
-        f = CHUNK_FINE // s
-        levels[s] = or_pool_stack(flat, f).reshape(n, s, s, s)
+    for s in (32, 16, 8):  # each level pools the one above by 2 (OR is associative)
+        above = levels[2 * s]
+        # the cubes laid end to end along z never mix: each cube's size is even
+        levels[s] = or_pool(above.reshape(n * 2 * s, 2 * s, 2 * s), 2).reshape(n, s, s, s)
     return Pyramid(origins_zyx.astype(np.int64), levels)
-
-
-def or_pool_stack(flat: np.ndarray, f: int) -> np.ndarray:
-    """OR-pool a stack of cubes laid end to end along z ((n*s, s, s) -> (n*s/f, s/f, s/f));
-    cubes never mix because s is a multiple of f."""
-    return or_pool(flat, f)

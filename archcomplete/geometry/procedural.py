@@ -65,10 +65,14 @@ def _r(x: float, step: float = 0.05) -> float:
     return float(np.round(x / step) * step)
 
 
+_UNIT_BOX = trimesh.creation.box()  # outward-facing unit cube about the origin
+
+
 def _box(x0, y0, z0, x1, y1, z1) -> trimesh.Trimesh:
-    m = trimesh.creation.box(extents=[x1 - x0, y1 - y0, z1 - z0])
-    m.apply_translation([(x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2])
-    return m
+    """An axis-aligned closed box (built from a template: houses need about a hundred)."""
+    lo, hi = np.array([x0, y0, z0], float), np.array([x1, y1, z1], float)
+    verts = (lo + hi) / 2 + np.asarray(_UNIT_BOX.vertices) * (hi - lo)
+    return trimesh.Trimesh(verts, np.asarray(_UNIT_BOX.faces), process=False)
 
 
 def _extrude(poly, z0: float, z1: float) -> trimesh.Trimesh | None:
@@ -235,7 +239,7 @@ def _openings_along(run, rng, t: float, z_floor: float, h: float, front_door: bo
         w = min(_r(rng.uniform(0.8, min(2.2, room))), np.floor(room / 0.05) * 0.05)
         hgt = _r(rng.uniform(0.8, min(2.2, h - 0.6)))
         sill = _r(rng.uniform(0.3, max(0.3, h - 0.3 - hgt)))
-        a = _r(rng.uniform(margin, length - margin - w))
+        a = _r(rng.uniform(margin, max(margin, length - margin - w)))  # max: w may round up past room
         if all(a + w + 0.4 <= s[0] or a >= s[1] + 0.4 for s in slots):
             slots.append((a, a + w, z_floor + sill, z_floor + sill + hgt, "window"))
     out = []
@@ -435,16 +439,18 @@ def generate_house(seed: int, index: int = 0) -> tuple[list[Part], HouseSpec]:
                 continue
             length = float(np.hypot(x1 - x0, y1 - y0))
             horizontal = y0 == y1
-            wall = (_box(x0, y0 - PARTITION_T / 2, z0, x1, y1 + PARTITION_T / 2, z0 + h) if horizontal
-                    else _box(x0 - PARTITION_T / 2, y0, z0, x1 + PARTITION_T / 2, y1, z0 + h))
             a = _r(rng.uniform(0.5, max(0.5, length - 0.5 - 0.9)))
+            # three boxes around the door opening: left of it, right of it, above it
+            spans = [(0.0, a, 0.0, h), (a + 0.9, length, 0.0, h), (a, a + 0.9, 2.1, h)]
+            t2 = PARTITION_T / 2
             if horizontal:
-                hole = _box(x0 + a, y0 - 0.1, z0, x0 + a + 0.9, y0 + 0.1, z0 + 2.1)
+                pieces = [_box(x0 + u0, y0 - t2, z0 + w0, x0 + u1, y0 + t2, z0 + w1) for u0, u1, w0, w1 in spans if u1 > u0]
                 leaf = _box(x0 + a, y0 - 0.025, z0, x0 + a + 0.9, y0 + 0.025, z0 + 2.1)
             else:
-                hole = _box(x0 - 0.1, y0 + a, z0, x0 + 0.1, y0 + a + 0.9, z0 + 2.1)
+                pieces = [_box(x0 - t2, y0 + u0, z0 + w0, x0 + t2, y0 + u1, z0 + w1) for u0, u1, w0, w1 in spans if u1 > u0]
                 leaf = _box(x0 - 0.025, y0 + a, z0, x0 + 0.025, y0 + a + 0.9, z0 + 2.1)
-            parts.append(Part(_cut(wall, [hole]), "wall", f"partition_{labels[k]}_{e_i:02d}"))
+            wall = trimesh.util.concatenate(pieces)
+            parts.append(Part(wall, "wall", f"partition_{labels[k]}_{e_i:02d}"))
             parts.append(Part(leaf, "door", f"door_{labels[k]}_{e_i:02d}"))
         # terrace railings where this storey steps back from the one below
         if k > 0:
