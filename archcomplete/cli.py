@@ -223,7 +223,7 @@ def demo_cmd(
     realdata: Annotated[Optional[Path], typer.Option("--realdata", help="Folder of real house files (default: ../shared/realdata if present).")] = None,
 ) -> None:
     """The main job on the embedded default data: procedural houses and the real houses at
-    hand, voxelised at 64^3 and 256^3, with previews and a summary."""
+    hand, voxelised at 64^3 and 256^3 with previews, and built into a validated dataset store."""
     from archcomplete.demo import run_demo
 
     with _progress() as prog:
@@ -240,7 +240,11 @@ def demo_cmd(
         table.add_row(row["name"], row["source"], str(row["kept"]), str(row["mass_64"]),
                       str(row["mass_256"]), f"{row['seconds']:.2f}")
     out_console.print(table)
-    for fail in summary["failures"]:
+    ds = summary["dataset"]
+    out_console.print(f"dataset store {ds['store']}: {ds['houses']} house samples, {ds['chunks']} chunk pyramids, "
+                      f"{ds['bytes_on_disk']:,} bytes, {'valid' if ds['valid'] else 'INVALID: ' + '; '.join(ds['problems'])}",
+                      markup=False, highlight=False)
+    for fail in summary["failures"] + [f"{f['source']}: {f['reason']}" for f in ds["failures"]]:
         _fail(fail)
 
 

@@ -2,8 +2,8 @@
 
 Generates procedural houses, finds the real houses at hand (``../shared/realdata`` beside
 the checkout, or ``$ARCHCOMPLETE_REALDATA``), voxelises every house at 64^3 and 256^3,
-and writes grids, previews and ``summary.json`` into the output folder. A bad real file is
-recorded in the summary and skipped.
+builds them into a validated dataset store, and writes grids, previews, ``dataset.zarr``
+and ``summary.json`` into the output folder. A bad real file is recorded and skipped.
 """
 
 from __future__ import annotations
@@ -67,7 +67,22 @@ def run_demo(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
                      "surface_only": len(g256.report.surface_only),
                      "mass_64": int(g64.occ.sum()), "mass_256": int(g256.occ.sum()),
                      "seconds": time.perf_counter() - t0})
+    step(len(todo), len(todo), "building the dataset store")
+    dataset = build_demo_store(out / "dataset.zarr", n, seed, real)
     step(len(todo), len(todo), "done")
-    summary = {"out": str(out), "houses": rows, "failures": failures}
+    summary = {"out": str(out), "houses": rows, "failures": failures, "dataset": dataset}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def build_demo_store(store: Path, n: int, seed: int, real: list[Path], workers: int = 2) -> dict:
+    """The training store of the demo's houses (2 variants each), validated."""
+    from archcomplete.dataset.build import BuildConfig, run_build
+    from archcomplete.store.validate import validate_store
+
+    summary = run_build(real, store, procedural=n, cfg=BuildConfig(augment=2, houses_per_shard=4, seed=seed),
+                        workers=workers, overwrite=True)
+    problems = validate_store(store)
+    return {"store": str(store), "houses": summary["houses_valid"], "chunks": summary["chunks_written"],
+            "failures": summary["failures"], "bytes_on_disk": summary["bytes_on_disk"], "valid": not problems,
+            "problems": problems}

@@ -159,3 +159,13 @@ def test_cli_build_records_a_bad_source_and_carries_on(tmp_path):
     res = subprocess.run([sys.executable, "-m", "archcomplete.cli", "validate", str(out)], capture_output=True,
                          text=True, timeout=120)
     assert res.returncode == 0 and "valid" in res.stdout
+
+
+def test_build_on_an_existing_scheduler_by_address(clean, tmp_path):
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      host="127.0.0.1") as cluster:
+        out = tmp_path / "remote.zarr"
+        run_build([], out, N_PROCEDURAL, CFG, dask_address=cluster.scheduler_address)
+    _assert_same(clean, out)

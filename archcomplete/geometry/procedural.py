@@ -443,11 +443,17 @@ def generate_house(seed: int, index: int = 0) -> tuple[list[Part], HouseSpec]:
             # three boxes around the door opening: left of it, right of it, above it
             spans = [(0.0, a, 0.0, h), (a + 0.9, length, 0.0, h), (a, a + 0.9, 2.1, h)]
             t2 = PARTITION_T / 2
+            pieces = []
+            for u0, u1, w0, w1 in spans:
+                if u1 <= u0:
+                    continue
+                if horizontal:
+                    pieces.append(_box(x0 + u0, y0 - t2, z0 + w0, x0 + u1, y0 + t2, z0 + w1))
+                else:
+                    pieces.append(_box(x0 - t2, y0 + u0, z0 + w0, x0 + t2, y0 + u1, z0 + w1))
             if horizontal:
-                pieces = [_box(x0 + u0, y0 - t2, z0 + w0, x0 + u1, y0 + t2, z0 + w1) for u0, u1, w0, w1 in spans if u1 > u0]
                 leaf = _box(x0 + a, y0 - 0.025, z0, x0 + a + 0.9, y0 + 0.025, z0 + 2.1)
             else:
-                pieces = [_box(x0 - t2, y0 + u0, z0 + w0, x0 + t2, y0 + u1, z0 + w1) for u0, u1, w0, w1 in spans if u1 > u0]
                 leaf = _box(x0 - 0.025, y0 + a, z0, x0 + 0.025, y0 + a + 0.9, z0 + 2.1)
             wall = trimesh.util.concatenate(pieces)
             parts.append(Part(wall, "wall", f"partition_{labels[k]}_{e_i:02d}"))
