@@ -151,6 +151,7 @@ def test_cli_build_records_a_bad_source_and_carries_on(tmp_path):
                           "--workers", "1", "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert f"error: {bad}: " in res.stderr and "houses written" in res.stdout
+    assert "malloc" not in res.stderr  # no heap corruption reported as the workers exit
     root = zarr.open_group(str(out), mode="r")
     assert root["house_valid"][:].tolist() == [False, True]
     assert not root["houses"][0].any() and root["houses"][1].any()

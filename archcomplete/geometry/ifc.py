@@ -33,7 +33,7 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str]:
     model = ifcopenshell.open(str(path))
     settings = ifcopenshell.geom.settings()
     settings.set(settings.USE_WORLD_COORDS, True)
-    iterator = ifcopenshell.geom.iterator(settings, model, max(1, min(4, os.cpu_count() or 1)))
+    iterator = ifcopenshell.geom.iterator(settings, model, _threads())
     shapes: list[IfcShape] = []
     if iterator.initialize():
         while True:
@@ -72,3 +72,9 @@ def _aggregate_parent(element):
         if rel.is_a("IfcRelAggregates"):
             return rel.RelatingObject
     return None
+
+
+def _threads() -> int:
+    """Tessellation threads: ``$ARCHCOMPLETE_IFC_THREADS``, else up to 4 of the cores."""
+    env = os.environ.get("ARCHCOMPLETE_IFC_THREADS")
+    return max(1, int(env)) if env else max(1, min(4, os.cpu_count() or 1))
