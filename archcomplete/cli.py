@@ -4,6 +4,7 @@ in a batch the bad file is reported and the rest go on."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -56,7 +57,7 @@ def _ingest_config(config: Path | None, unit, up, force) -> tuple[IngestConfig, 
     if force:
         overrides["force"] = True
     if overrides:
-        ing = IngestConfig(**{**ing.__dict__, **overrides})
+        ing = dataclasses.replace(ing, **overrides)
     return ing, cfg
 
 
