@@ -215,6 +215,24 @@ def preview_cmd(
     out_console.print(f"wrote {out}")
 
 
+@app.command("cleanup")
+@_guard
+def cleanup_cmd(
+    grid_path: Annotated[Path, typer.Argument(help="A voxel-grid .npz.")],
+    out: Annotated[Path, typer.Option("--out", help="Output .npz.")] = Path("clean.npz"),
+    iterations: Annotated[int, typer.Option("--iterations", "-n", min=0, help="Clean-up passes (paper: 32).")] = 32,
+) -> None:
+    """Remove floating and sticking voxels, keeping one-voxel columns (paper Algorithm 1)."""
+    from archcomplete.voxels import cleanup
+    from archcomplete.voxels.npz import load_grid, save_grid
+
+    grid = load_grid(grid_path)
+    clean = cleanup(grid.occ, iterations=iterations)
+    save_grid(type(grid)(clean, grid.origin_m, grid.pitch_m), out, source=str(grid_path))
+    out_console.print(f"{grid_path} -> {out}: removed {int(grid.occ.sum() - clean.sum())} of "
+                      f"{int(grid.occ.sum())} mass voxels", markup=False, highlight=False)
+
+
 @app.command("demo")
 @_guard
 def demo_cmd(

@@ -1,0 +1,53 @@
+"""Voxel clean-up (paper §4.2, "Regularisation", Algorithm 1).
+
+Each occupied voxel's Variation Contribution V_c is the sum over the three axes of the L1
+differences to its two face neighbours (outside the grid is void): V_c,i in {0, 1, 2}, and
+V_c in 0..6. Floating voxels have V_c = 6 and sticking voxels 4 or 5. The text is right
+where Algorithm 1 disagrees (DESIGN.md §5): occupied voxels with V_c in {5, 6} are removed,
+and those with V_c = 4 unless their axis-wise multiset {V_cx, V_cy, V_cz} is {0, 2, 2}, a
+voxel of a one-voxel column, which architecture needs. All voxels that meet the condition
+are removed together, and the pass repeats ``iterations`` times (or until nothing changes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def variation(occ: np.ndarray) -> np.ndarray:
+    """Axis-wise V_c,i of every voxel, shape (3, *occ.shape), uint8 (axes in array order)."""
+    v = occ.astype(np.uint8)
+    padded = np.pad(v, 1)
+    out = np.empty((3, *occ.shape), np.uint8)
+    core = (slice(1, -1),) * 3
+    for axis in range(3):
+        lo = list(core)
+        hi = list(core)
+        lo[axis] = slice(0, -2)
+        hi[axis] = slice(2, None)
+        out[axis] = (v ^ padded[tuple(lo)]) + (v ^ padded[tuple(hi)])
+    return out
+
+
+def removable(occ: np.ndarray) -> np.ndarray:
+    """Occupied voxels that one clean-up pass removes."""
+    vc = variation(occ)
+    total = vc.sum(axis=0)
+    column = (total == 4) & ((vc == 0).sum(axis=0) == 1) & ((vc == 2).sum(axis=0) == 2)
+    return occ & ((total >= 5) | ((total == 4) & ~column))
+
+
+def cleanup(occ: np.ndarray, iterations: int = 32) -> np.ndarray:
+    """The cleaned grid (a new array); ``occ`` is any 3D bool grid."""
+    occ = np.asarray(occ)
+    if occ.ndim != 3 or occ.dtype != np.bool_:
+        raise ValueError(f"clean-up needs a 3D bool grid, not {occ.dtype} of shape {occ.shape}")
+    if iterations < 0:
+        raise ValueError("iterations must be >= 0")
+    out = occ.copy()
+    for _ in range(iterations):
+        drop = removable(out)
+        if not drop.any():
+            break
+        out &= ~drop
+    return out
