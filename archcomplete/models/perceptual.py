@@ -1,0 +1,120 @@
+"""The 2.5D perceptual loss (paper Eq. 3): mean projections of the grid on the xy, yz and
+xz planes, each compared through VGG-16 feature layers with weights lambda_j, averaged
+over the three planes.
+
+VGG-16 is defined here with torchvision's layer layout, so a torchvision-format state dict
+(``features.N.weight``) loads into it: from a configured path or the torch hub cache.
+ImageNet weights cannot be downloaded at run time; without them this is an error unless
+the config asks for ``random`` weights (a fixed-seed network, which the run records).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+# torchvision's vgg16().features: (out channels or "M" for max-pool)
+_VGG16 = [64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512, "M"]
+# relu1_2, relu2_2, relu3_3, relu4_3, relu5_3 in torchvision's indices
+FEATURE_LAYERS = (3, 8, 15, 22, 29)
+HUB_FILE = "vgg16-397923af.pth"
+RANDOM_SEED = 1234
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+class VGG16Features(nn.Module):
+    def __init__(self):
+        super().__init__()
+        layers: list[nn.Module] = []
+        c = 3
+        for v in _VGG16:
+            if v == "M":
+                layers.append(nn.MaxPool2d(2, 2))
+            else:
+                layers += [nn.Conv2d(c, v, 3, padding=1), nn.ReLU(inplace=False)]
+                c = v
+        self.features = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        out = []
+        for i, layer in enumerate(self.features):
+            x = layer(x)
+            if i in FEATURE_LAYERS:
+                out.append(x)
+            if i >= FEATURE_LAYERS[-1]:
+                break
+        return out
+
+
+def hub_weights_path() -> Path:
+    hub = Path(os.environ.get("TORCH_HOME", Path.home() / ".cache" / "torch")) / "hub" / "checkpoints"
+    return hub / HUB_FILE
+
+
+def load_vgg16(weights: str | Path | None) -> tuple[VGG16Features, str]:
+    """(network, provenance). ``weights``: a state-dict path, None for the hub cache, or
+    "random" for the fixed-seed network. Refuses clearly when no weights are found."""
+    from archcomplete.errors import InputError
+
+    net = VGG16Features()
+    if weights == "random":
+        g = torch.Generator().manual_seed(RANDOM_SEED)
+        for m in net.modules():
+            if isinstance(m, nn.Conv2d):
+                with torch.no_grad():
+                    m.weight.copy_(torch.randn(m.weight.shape, generator=g) * (2.0 / m.weight[0].numel()) ** 0.5)
+                    m.bias.zero_()
+        provenance = f"random (seed {RANDOM_SEED})"
+    else:
+        path = Path(weights) if weights else hub_weights_path()
+        if not path.is_file():
+            raise InputError(path, "no VGG-16 weights: put a torchvision vgg16 state dict there, pass its path, "
+                                   "or set perceptual_weights: random")
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:
+            raise InputError(path, f"not a readable state dict ({exc.__class__.__name__}: {exc})") from None
+        feats = {k: v for k, v in state.items() if k.startswith("features.")}
+        try:
+            net.load_state_dict(feats, strict=True)
+        except RuntimeError as exc:
+            raise InputError(path, f"not a torchvision VGG-16 state dict ({str(exc).splitlines()[0]})") from None
+        provenance = f"torchvision state dict {path}"
+    net.eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    return net, provenance
+
+
+class Perceptual25D(nn.Module):
+    """L_P^2.5 between two occupancy grids (B, 1, D, H, W) with values in [0, 1]."""
+
+    def __init__(self, vgg: VGG16Features, layer_weights: tuple[float, ...] = (1.0,) * 5):
+        super().__init__()
+        self.vgg = vgg
+        self.layer_weights = layer_weights
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    @staticmethod
+    def projections(v: torch.Tensor) -> list[torch.Tensor]:
+        """Mean projections on the xy (over z), xz (over y) and yz (over x) planes."""
+        return [v.mean(dim=2), v.mean(dim=3), v.mean(dim=4)]
+
+    def _features(self, img: torch.Tensor) -> list[torch.Tensor]:
+        x = (img.expand(-1, 3, -1, -1) - self.mean) / self.std
+        return self.vgg(x)
+
+    def forward(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        total = pred.new_zeros(())
+        for p, t in zip(self.projections(pred), self.projections(target)):
+            for w, fp, ft in zip(self.layer_weights, self._features(p), self._features(t)):
+                fp = F.normalize(fp, dim=1, eps=1e-8)
+                ft = F.normalize(ft, dim=1, eps=1e-8)
+                total = total + w * (fp - ft).pow(2).sum(1).mean()
+        return total / 3.0
