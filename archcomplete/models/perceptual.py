@@ -94,10 +94,11 @@ def load_vgg16(weights: str | Path | None) -> tuple[VGG16Features, str]:
 class Perceptual25D(nn.Module):
     """L_P^2.5 between two occupancy grids (B, 1, D, H, W) with values in [0, 1]."""
 
-    def __init__(self, vgg: VGG16Features, layer_weights: tuple[float, ...] = (1.0,) * 5):
+    def __init__(self, vgg: VGG16Features, layer_weights: tuple[float, ...] = (1.0,) * 5, size: int | None = None):
         super().__init__()
         self.vgg = vgg
         self.layer_weights = layer_weights
+        self.size = size  # resample the projections to size x size first (None: as they are)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -107,6 +108,8 @@ class Perceptual25D(nn.Module):
         return [v.mean(dim=2), v.mean(dim=3), v.mean(dim=4)]
 
     def _features(self, img: torch.Tensor) -> list[torch.Tensor]:
+        if self.size is not None and img.shape[-1] != self.size:
+            img = F.interpolate(img, size=(self.size, self.size), mode="area")
         x = (img.expand(-1, 3, -1, -1) - self.mean) / self.std
         return self.vgg(x)
 

@@ -23,6 +23,7 @@ class VQGANShape:
 
     channels: tuple[int, ...] = (64, 128, 256, 256)
     res_blocks: int = 2
+    top_res_blocks: int | None = None   # residual blocks at 64^3 (None: res_blocks); 0 for CPU
     codebook_size: int = 512      # K
     code_dim: int = 128           # D
     beta: float = 0.25            # commitment weight
@@ -44,13 +45,20 @@ class ResBlock3D(nn.Module):
         return self.skip(x) + self.body(x)
 
 
+def _blocks(shape: VQGANShape, level: int) -> int:
+    """Residual blocks at resolution level ``level`` (0 = 64^3)."""
+    if level == 0 and shape.top_res_blocks is not None:
+        return shape.top_res_blocks
+    return shape.res_blocks
+
+
 class Encoder3D(nn.Module):
     def __init__(self, shape: VQGANShape):
         super().__init__()
         ch = shape.channels
         layers: list[nn.Module] = [nn.Conv3d(1, ch[0], 3, padding=1)]
         for i in range(len(ch) - 1):
-            layers += [ResBlock3D(ch[i], ch[i]) for _ in range(shape.res_blocks)]
+            layers += [ResBlock3D(ch[i], ch[i]) for _ in range(_blocks(shape, i))]
             layers.append(nn.Conv3d(ch[i], ch[i + 1], 4, stride=2, padding=1))  # halve
         layers += [ResBlock3D(ch[-1], ch[-1]) for _ in range(shape.res_blocks)]
         layers += [_norm(ch[-1]), nn.SiLU(), nn.Conv3d(ch[-1], shape.code_dim, 1)]
@@ -68,7 +76,7 @@ class Decoder3D(nn.Module):
         layers += [ResBlock3D(ch[0], ch[0]) for _ in range(shape.res_blocks)]
         for i in range(len(ch) - 1):
             layers += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv3d(ch[i], ch[i + 1], 3, padding=1)]
-            layers += [ResBlock3D(ch[i + 1], ch[i + 1]) for _ in range(shape.res_blocks)]
+            layers += [ResBlock3D(ch[i + 1], ch[i + 1]) for _ in range(_blocks(shape, len(ch) - 2 - i))]
         layers += [_norm(ch[-1]), nn.SiLU(), nn.Conv3d(ch[-1], 1, 3, padding=1)]
         self.net = nn.Sequential(*layers)
 
@@ -109,6 +117,8 @@ class VectorQuantizer(nn.Module):
         probs = counts / counts.sum()
         perplexity = torch.exp(-(probs * torch.log(probs + 1e-10)).sum())
         if self.training:
+            if torch.distributed.is_available() and torch.distributed.is_initialized():
+                torch.distributed.all_reduce(counts)  # every rank sees the same usage
             self.usage += counts
             self.steps += 1
             if self.restart_every and int(self.steps) % self.restart_every == 0:

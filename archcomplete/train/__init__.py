@@ -1,0 +1,1 @@
+"""The one training engine every model uses, and the per-model recipes."""

@@ -1,0 +1,83 @@
+"""Typed training configs with two presets per model: ``paper`` (the paper's numbers,
+§4.4) and ``tiny`` (2 CPU cores, minutes)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from archcomplete.models.transformer import GPTShape
+from archcomplete.models.vqgan import VQGANShape
+
+
+@dataclass(frozen=True)
+class VQGANTrain:
+    shape: VQGANShape = VQGANShape()
+    disc_channels: int = 64
+    disc_start: int = 10_000          # steps before the discriminator joins
+    alpha: float = 100.0              # reconstruction
+    beta: float = 10.0                # 2.5D perceptual
+    gamma: float = 1.0                # the quantiser's loss (its commitment weight is shape.beta = 0.25)
+    delta: float = 0.1                # adversarial
+    lr: float = 1e-4
+    disc_lr: float = 1e-6
+    pos_weight: float = 1.0           # BCE weight of mass voxels (houses are mostly void)
+    perceptual_weights: str | None = None   # a state-dict path, None: torch hub cache, "random"
+    perceptual_size: int | None = None      # projections resampled to this size for VGG (None: 64)
+
+
+@dataclass(frozen=True)
+class GPTTrain:
+    shape: GPTShape = GPTShape()
+    pkeep: float = 0.9
+    lr: float = 2.5e-4
+    min_lr: float = 1e-5
+    weight_decay: float = 0.01
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: str                        # "vqgan" or "transformer"
+    preset: str
+    batch_size: int                   # per optimiser step, over all processes
+    grad_accum: int = 1               # micro-batches per step
+    max_steps: int = 1000
+    seed: int = 0
+    log_every: int = 10
+    ckpt_every: int = 100
+    vqgan: VQGANTrain = field(default_factory=VQGANTrain)
+    gpt: GPTTrain = field(default_factory=GPTTrain)
+
+    def __post_init__(self) -> None:
+        if self.model not in ("vqgan", "transformer"):
+            raise ValueError(f"unknown model {self.model!r}")
+        if self.batch_size < 1 or self.grad_accum < 1 or self.batch_size % self.grad_accum:
+            raise ValueError("batch_size must be a positive multiple of grad_accum")
+
+    def replace(self, **changes) -> "TrainConfig":
+        return dataclasses.replace(self, **changes)
+
+
+TINY_VQGAN = VQGANShape(channels=(8, 16, 32, 64), res_blocks=1, top_res_blocks=0, codebook_size=512, code_dim=32,
+                        restart_every=10)
+
+PRESETS: dict[tuple[str, str], TrainConfig] = {
+    # paper: 128 epochs at effective batch 4, Adam 1e-4 / 1e-6, K = 512, D = 128
+    ("vqgan", "paper"): TrainConfig("vqgan", "paper", batch_size=4, max_steps=48_000, ckpt_every=1000),
+    ("vqgan", "tiny"): TrainConfig("vqgan", "tiny", batch_size=2, max_steps=300, ckpt_every=50, log_every=10,
+                                   vqgan=VQGANTrain(shape=TINY_VQGAN, disc_channels=8, disc_start=200,
+                                                    pos_weight=4.0, lr=2e-3, perceptual_weights="random",
+                                                    perceptual_size=32)),
+    # paper: batch 32, AdamW with cosine annealing 2.5e-4 -> 1e-5, 128 epochs
+    ("transformer", "paper"): TrainConfig("transformer", "paper", batch_size=32, max_steps=6_000, ckpt_every=500),
+    ("transformer", "tiny"): TrainConfig("transformer", "tiny", batch_size=8, max_steps=200, ckpt_every=50,
+                                         gpt=GPTTrain(shape=GPTShape(n_layer=2, n_head=2, n_embd=64), lr=1e-3)),
+}
+
+
+def preset(model: str, name: str) -> TrainConfig:
+    try:
+        return PRESETS[(model, name)]
+    except KeyError:
+        raise ValueError(f"no preset {name!r} for {model}; presets: "
+                         f"{', '.join(n for m, n in PRESETS if m == model)}") from None

@@ -1,0 +1,60 @@
+"""Training data from the dataset store, as torch Datasets.
+
+Arrays are opened lazily in the process that reads them and dropped when pickled, so the
+datasets work in ``spawn`` DataLoader workers (Zarr's async loop and ``fork`` deadlock:
+DESIGN.md §4). Only valid house samples are served; a store that fails validation is
+refused before any training starts.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from archcomplete.errors import InputError
+
+
+def checked_store(path: str | Path, sample: int = 64) -> Path:
+    """The store's path, or a one-line error naming what is wrong with it."""
+    from archcomplete.store.validate import validate_store
+
+    problems = validate_store(path, sample=sample)
+    if problems:
+        raise InputError(path, f"fails validation: {problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
+    return Path(path)
+
+
+class StoreHouses(Dataset):
+    """The valid houses of a store as float tensors (1, 64, 64, 64) in {0, 1}."""
+
+    def __init__(self, store: str | Path, indices: list[int] | None = None, validate: bool = True):
+        import zarr
+
+        self.path = str(checked_store(store) if validate else store)
+        root = zarr.open_group(self.path, mode="r")
+        valid = np.nonzero(root["house_valid"][:])[0]
+        self.indices = [int(i) for i in (valid if indices is None else np.asarray(valid)[indices])]
+        self._houses = None
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_houses": None}
+
+    def _array(self):
+        if self._houses is None:
+            import zarr
+
+            self._houses = zarr.open_group(self.path, mode="r")["houses"]
+        return self._houses
+
+    def __getitem__(self, i: int) -> torch.Tensor:
+        return torch.from_numpy(self._array()[self.indices[i]].astype(np.float32))[None]
+
+    def many(self, items: list[int]) -> torch.Tensor:
+        """A batch (B, 1, 64, 64, 64), read in index order."""
+        return torch.stack([self[i] for i in items])

@@ -1,0 +1,244 @@
+"""The training engine, shared by every model: one process or ``torchrun`` DDP with the same
+code (gloo on CPU, nccl on CUDA), bf16 autocast on CUDA, gradient accumulation to a global
+batch, atomic checkpoints with every state needed to continue exactly (models, optimisers,
+schedulers, step, RNG), JSON-lines metrics (and TensorBoard when installed), a progress bar.
+
+The data order is a pure function of (seed, step): each step takes the next ``batch_size``
+positions of a sequence of seeded per-epoch permutations, split over the processes. So a
+resumed run sees the same batches it would have seen, and 2 processes with batch B/2 each
+see exactly the samples 1 process sees with batch B.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from contextlib import nullcontext
+from dataclasses import asdict
+from pathlib import Path
+from typing import Protocol
+
+import torch
+import torch.distributed as dist
+
+from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
+from archcomplete.train.config import TrainConfig
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.jsonl"
+
+
+class Recipe(Protocol):
+    """What a model brings to the engine."""
+
+    kind: str
+    modules: dict[str, torch.nn.Module]
+    optimizers: dict[str, torch.optim.Optimizer]
+    schedulers: dict[str, object]
+
+    def __len__(self) -> int: ...                         # samples in the training set
+    def batch(self, indices: list[int], device) -> object: ...
+    def step(self, micro_batches: list, step: int, sync: Callable) -> dict[str, float]: ...
+    def metadata(self) -> dict: ...
+
+
+def distributed() -> tuple[int, int, torch.device]:
+    """(rank, world size, device), joining the process group torchrun describes."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    cuda = torch.cuda.is_available()
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if cuda else "gloo")
+    if cuda:
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        return rank, world, torch.device("cuda", local)
+    return rank, world, torch.device("cpu")
+
+
+def batch_positions(step: int, batch_size: int, n: int, seed: int) -> list[int]:
+    """Sample indices of global step ``step``: positions step*B .. (step+1)*B of the
+    concatenated seeded permutations of range(n)."""
+    out: list[int] = []
+    pos = step * batch_size
+    while len(out) < batch_size:
+        epoch, offset = divmod(pos, n)
+        perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
+        take = perm[offset: offset + batch_size - len(out)].tolist()
+        out += take
+        pos += len(take)
+    return out
+
+
+def autocast(device: torch.device):
+    return torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext()
+
+
+class Engine:
+    def __init__(self, recipe: Recipe, cfg: TrainConfig, run_dir: str | Path, rank: int, world: int,
+                 device: torch.device):
+        self.recipe, self.cfg, self.run = recipe, cfg, Path(run_dir)
+        self.rank, self.world, self.device = rank, world, device
+        per_rank = cfg.batch_size // world
+        if cfg.batch_size % world or per_rank % cfg.grad_accum:
+            raise ValueError(f"batch size {cfg.batch_size} does not split into {world} processes x "
+                             f"{cfg.grad_accum} micro-batches")
+        if len(recipe) < 1:
+            raise ValueError("the training set is empty")
+        self.micro = per_rank // cfg.grad_accum
+        self.step = 0
+
+    # -- state -------------------------------------------------------------------------
+    def state(self) -> dict:
+        return {
+            "kind": self.recipe.kind,
+            "step": self.step,
+            "config": json.loads(json.dumps(asdict(self.cfg), default=str)),
+            "metadata": self.recipe.metadata(),
+            "modules": {k: _unwrap(m).state_dict() for k, m in self.recipe.modules.items()},
+            "optimizers": {k: o.state_dict() for k, o in self.recipe.optimizers.items()},
+            "schedulers": {k: s.state_dict() for k, s in self.recipe.schedulers.items()},
+            "rng": {"torch": torch.get_rng_state(),
+                    "cuda": torch.cuda.get_rng_state() if self.device.type == "cuda" else torch.zeros(0, dtype=torch.uint8)},
+        }
+
+    def restore(self, state: dict) -> None:
+        for k, m in self.recipe.modules.items():
+            _unwrap(m).load_state_dict(state["modules"][k])
+        for k, o in self.recipe.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+        for k, s in self.recipe.schedulers.items():
+            s.load_state_dict(state["schedulers"][k])
+        torch.set_rng_state(state["rng"]["torch"])
+        if self.device.type == "cuda" and len(state["rng"]["cuda"]):
+            torch.cuda.set_rng_state(state["rng"]["cuda"])
+        self.step = int(state["step"])
+
+    def checkpoint(self) -> None:
+        if self.rank == 0:
+            save_checkpoint(self.run / CHECKPOINT, self.state())
+        if self.world > 1:
+            dist.barrier()
+
+    # -- the loop ----------------------------------------------------------------------
+    def fit(self, max_steps: int | None = None, progress: bool = True) -> dict:
+        last = max_steps if max_steps is not None else self.cfg.max_steps
+        log = _MetricsLog(self.run, self.rank == 0)
+        bar = _Progress(last, self.step, enabled=progress and self.rank == 0)
+        metrics: dict = {}
+        try:
+            while self.step < last:
+                t0 = time.perf_counter()
+                idx = batch_positions(self.step, self.cfg.batch_size, len(self.recipe), self.cfg.seed)
+                mine = idx[self.rank * self.micro * self.cfg.grad_accum:(self.rank + 1) * self.micro * self.cfg.grad_accum]
+                micro = [self.recipe.batch(mine[i:i + self.micro], self.device)
+                         for i in range(0, len(mine), self.micro)]
+                with autocast(self.device):
+                    metrics = self.recipe.step(micro, self.step, self._no_sync)
+                metrics = self._mean_over_ranks(metrics)
+                self.step += 1
+                metrics |= {"step": self.step, "seconds": time.perf_counter() - t0}
+                if self.step % self.cfg.log_every == 0 or self.step == last:
+                    log.write(metrics)
+                if self.step % self.cfg.ckpt_every == 0 or self.step == last:
+                    self.checkpoint()
+                bar.update(self.step, metrics)
+        finally:
+            bar.close()
+            log.close()
+        return metrics
+
+    def _no_sync(self, module: torch.nn.Module, last_micro: bool):
+        """DDP's no_sync for every micro-batch but the last of a step."""
+        if self.world > 1 and not last_micro and hasattr(module, "no_sync"):
+            return module.no_sync()
+        return nullcontext()
+
+    def _mean_over_ranks(self, metrics: dict) -> dict:
+        if self.world == 1:
+            return {k: float(v) for k, v in metrics.items()}
+        keys = sorted(metrics)
+        t = torch.tensor([float(metrics[k]) for k in keys], dtype=torch.float64, device=self.device)
+        dist.all_reduce(t)
+        return {k: float(v) / self.world for k, v in zip(keys, t.tolist())}
+
+
+def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resume: bool = False,
+          max_steps: int | None = None, progress: bool = True) -> dict:
+    """Build the recipe, resume if asked (and a checkpoint exists), train, return the last metrics."""
+    rank, world, device = distributed()
+    run = Path(run_dir)
+    if rank == 0:
+        run.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)  # identical initial weights on every rank
+    recipe = recipe_factory(cfg, device, world)
+    engine = Engine(recipe, cfg, run, rank, world, device)
+    ckpt = run / CHECKPOINT
+    if resume and ckpt.exists():
+        engine.restore(load_checkpoint(ckpt, kind=recipe.kind))
+    elif ckpt.exists() and not resume:
+        raise ValueError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+    if rank == 0:
+        (run / "config.json").write_text(json.dumps(asdict(cfg), indent=1, default=str))
+    if world > 1:
+        recipe.wrap_ddp(device)
+    return engine.fit(max_steps, progress)
+
+
+def _unwrap(m: torch.nn.Module) -> torch.nn.Module:
+    return m.module if hasattr(m, "module") else m
+
+
+class _MetricsLog:
+    def __init__(self, run: Path, enabled: bool):
+        self.enabled = enabled
+        self.fh = open(run / METRICS, "a") if enabled else None
+        self.tb = None
+        if enabled:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.tb = SummaryWriter(str(run / "tensorboard"))
+            except Exception:  # tensorboard is optional
+                self.tb = None
+
+    def write(self, metrics: dict) -> None:
+        if not self.enabled:
+            return
+        self.fh.write(json.dumps(metrics, sort_keys=True) + "\n")
+        self.fh.flush()
+        if self.tb is not None:
+            for k, v in metrics.items():
+                if k != "step":
+                    self.tb.add_scalar(k, v, metrics["step"])
+
+    def close(self) -> None:
+        if self.fh:
+            self.fh.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+class _Progress:
+    def __init__(self, total: int, start: int, enabled: bool):
+        self.p = None
+        if enabled:
+            import sys
+
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.p = Progress(TextColumn("training"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                              TextColumn("{task.fields[info]}"), disable=not sys.stderr.isatty())
+            self.task = self.p.add_task("train", total=total, completed=start, info="")
+            self.p.start()
+
+    def update(self, step: int, metrics: dict) -> None:
+        if self.p:
+            info = f"loss {metrics.get('loss', float('nan')):.4f}"
+            self.p.update(self.task, completed=step, info=info)
+
+    def close(self) -> None:
+        if self.p:
+            self.p.stop()

@@ -1,0 +1,92 @@
+"""The VQGAN recipe (paper §4.2.1 and §4.4): loss alpha L_R + beta L_P^2.5 + gamma L_C +
+delta L_D; Adam 1e-4 for the autoencoder and 1e-6 for the discriminator, which joins at
+``disc_start`` (hinge losses)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from archcomplete.models.discriminator import PatchGAN3D
+from archcomplete.models.perceptual import Perceptual25D, load_vgg16
+from archcomplete.models.vqgan import VQGAN
+from archcomplete.train.config import TrainConfig
+from archcomplete.train.data import StoreHouses
+
+
+class VQGANRecipe:
+    kind = "vqgan"
+
+    def __init__(self, cfg: TrainConfig, device: torch.device, world: int, data: StoreHouses):
+        v = cfg.vqgan
+        self.cfg, self.v, self.device, self.data = cfg, v, device, data
+        self.model = VQGAN(v.shape).to(device)
+        self.disc = PatchGAN3D(v.disc_channels).to(device)
+        vgg, self.perceptual_provenance = load_vgg16(v.perceptual_weights)
+        self.perceptual = Perceptual25D(vgg, size=v.perceptual_size).to(device)
+        self.modules = {"vqgan": self.model, "disc": self.disc}
+        self.optimizers = {"vqgan": torch.optim.Adam(self.model.parameters(), lr=v.lr, betas=(0.5, 0.9)),
+                           "disc": torch.optim.Adam(self.disc.parameters(), lr=v.disc_lr, betas=(0.5, 0.9))}
+        self.schedulers = {}
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def metadata(self) -> dict:
+        return {"perceptual_weights": self.perceptual_provenance, "store": self.data.path,
+                "houses": len(self.data)}
+
+    def wrap_ddp(self, device: torch.device) -> None:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        ids = [device.index] if device.type == "cuda" else None
+        self.model = self.modules["vqgan"] = DDP(self.model, device_ids=ids, broadcast_buffers=False)
+        self.disc = self.modules["disc"] = DDP(self.disc, device_ids=ids, broadcast_buffers=False)
+
+    def batch(self, indices: list[int], device: torch.device) -> torch.Tensor:
+        return self.data.many(indices).to(device)
+
+    def step(self, micro: list[torch.Tensor], step: int, sync) -> dict:
+        v = self.v
+        gan = step >= v.disc_start
+        opt_g, opt_d = self.optimizers["vqgan"], self.optimizers["disc"]
+        opt_g.zero_grad(set_to_none=True)
+        sums = {"loss": 0.0, "rec": 0.0, "perceptual": 0.0, "vq": 0.0, "gen": 0.0, "disc": 0.0,
+                "iou": 0.0, "perplexity": 0.0, "codes_used": 0.0}
+        fakes = []
+        for k, x in enumerate(micro):
+            with sync(self.model, k == len(micro) - 1):
+                logits, vq_loss, stats = self.model(x)
+                p = torch.sigmoid(logits)
+                rec = F.binary_cross_entropy_with_logits(logits, x, pos_weight=torch.tensor(v.pos_weight, device=x.device))
+                perc = self.perceptual(p, x) if v.beta else logits.new_zeros(())
+                loss = v.alpha * rec + v.beta * perc + v.gamma * vq_loss
+                if gan:
+                    gen = -self.disc(p).mean()
+                    loss = loss + v.delta * gen
+                    sums["gen"] += float(gen) / len(micro)
+                (loss / len(micro)).backward()
+            fakes.append(p.detach())
+            pred = p.detach() > 0.5
+            truth = x > 0.5
+            sums["iou"] += float((pred & truth).sum() / (pred | truth).sum().clamp(min=1)) / len(micro)
+            for name, val in (("loss", loss), ("rec", rec), ("perceptual", perc), ("vq", vq_loss),
+                              ("perplexity", stats["perplexity"]), ("codes_used", stats["codes_used"])):
+                sums[name] += float(val.detach()) / len(micro)
+        opt_g.step()
+        if gan:
+            opt_d.zero_grad(set_to_none=True)
+            for k, (x, fake) in enumerate(zip(micro, fakes)):
+                with sync(self.disc, k == len(micro) - 1):
+                    d_loss = F.relu(1 - self.disc(x)).mean() + F.relu(1 + self.disc(fake)).mean()
+                    (d_loss / len(micro)).backward()
+                sums["disc"] += float(d_loss) / len(micro)
+            opt_d.step()
+        return sums | {"disc_weight": v.delta if gan else 0.0}
+
+
+def vqgan_recipe(store: str, indices: list[int] | None = None):
+    """A factory the engine calls once the process group exists."""
+    def make(cfg: TrainConfig, device: torch.device, world: int) -> VQGANRecipe:
+        return VQGANRecipe(cfg, device, world, StoreHouses(store, indices))
+    return make

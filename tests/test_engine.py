@@ -1,0 +1,110 @@
+"""The training engine: exact resume after a stop, DDP (2 gloo processes) equal to one
+process with the doubled batch, checkpoints refused when they are not ours."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.errors import InputError
+from archcomplete.models.vqgan import VQGANShape
+from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
+from archcomplete.train.config import TrainConfig, VQGANTrain
+from archcomplete.train.engine import batch_positions, train
+from archcomplete.train.vqgan import vqgan_recipe
+
+MICRO = TrainConfig("vqgan", "micro", batch_size=2, max_steps=6, log_every=1, ckpt_every=3,
+                    vqgan=VQGANTrain(shape=VQGANShape(channels=(4, 8, 8, 8), res_blocks=1, top_res_blocks=0,
+                                                      codebook_size=16, code_dim=8, restart_every=2),
+                                     disc_channels=4, disc_start=4, beta=0.0, lr=1e-3, disc_lr=1e-3,
+                                     perceptual_weights="random"))
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("engine") / "ds.zarr"
+    run_build([], out, 3, BuildConfig(houses_per_shard=3), workers=1)
+    return str(out)
+
+
+def _losses(run):
+    return [json.loads(line) for line in open(run / "metrics.jsonl")]
+
+
+def test_batches_are_a_function_of_the_step():
+    a = [batch_positions(s, 4, 10, seed=3) for s in range(5)]
+    assert a == [batch_positions(s, 4, 10, seed=3) for s in range(5)]
+    flat = sum(a[:5], [])[:20]
+    assert sorted(flat[:10]) == list(range(10)) and sorted(flat[10:20]) == list(range(10))  # epochs
+
+
+def test_resume_continues_exactly(store, tmp_path):
+    full = tmp_path / "full"
+    train(vqgan_recipe(store), MICRO, full, progress=False)
+    part = tmp_path / "part"
+    train(vqgan_recipe(store), MICRO, part, max_steps=3, progress=False)
+    with pytest.raises(ValueError, match="--resume"):
+        train(vqgan_recipe(store), MICRO, part, progress=False)
+    train(vqgan_recipe(store), MICRO, part, resume=True, progress=False)
+    a, b = _losses(full), _losses(part)
+    assert [r["step"] for r in b] == [1, 2, 3, 4, 5, 6]
+    for ra, rb in zip(a, b):  # the loss curve continues as if never stopped (disc joins at 4)
+        assert ra["loss"] == pytest.approx(rb["loss"], rel=1e-6, abs=1e-7), (ra, rb)
+        assert ra["disc"] == pytest.approx(rb["disc"], rel=1e-6, abs=1e-7)
+    wa = load_checkpoint(full / "checkpoint.pt", "vqgan")["modules"]["vqgan"]
+    wb = load_checkpoint(part / "checkpoint.pt", "vqgan")["modules"]["vqgan"]
+    assert all(torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6) for k in wa)
+
+
+def _ddp_worker(rank: int, world: int, port: int, store: str, run: str) -> None:
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port),
+                      LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    train(vqgan_recipe(store), MICRO.replace(batch_size=2, max_steps=3), run, progress=False)
+    torch.distributed.destroy_process_group()
+
+
+def test_two_gloo_processes_match_one_process_with_the_doubled_batch(store, tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.start_processes(_ddp_worker, args=(2, port, store, str(tmp_path / "ddp")), nprocs=2, start_method="spawn")
+    single = tmp_path / "single"
+    train(vqgan_recipe(store), MICRO.replace(batch_size=2, max_steps=3), single, progress=False)
+    for ra, rb in zip(_losses(tmp_path / "ddp"), _losses(single)):
+        assert ra["rec"] == pytest.approx(rb["rec"], rel=1e-4), (ra, rb)
+        assert ra["loss"] == pytest.approx(rb["loss"], rel=1e-4), (ra, rb)
+
+
+def test_checkpoints_of_other_kinds_or_corrupt_are_refused(tmp_path):
+    save_checkpoint(tmp_path / "t.pt", {"kind": "transformer", "step": 1})
+    with pytest.raises(InputError, match="a transformer checkpoint, expected vqgan"):
+        load_checkpoint(tmp_path / "t.pt", "vqgan")
+    (tmp_path / "bad.pt").write_bytes(b"\x80\x02garbage")
+    with pytest.raises(InputError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "bad.pt")
+    torch.save({"weights": torch.zeros(1)}, tmp_path / "foreign.pt")
+    with pytest.raises(InputError, match="not an archcomplete checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+
+
+def test_a_store_that_fails_validation_is_refused_before_training(store, tmp_path):
+    import shutil
+
+    import zarr
+
+    bad = tmp_path / "bad.zarr"
+    shutil.copytree(store, bad)
+    root = zarr.open_group(str(bad), mode="r+")
+    attrs = dict(root.attrs)
+    attrs["complete"] = False
+    root.attrs.update(attrs)
+    with pytest.raises(InputError, match="fails validation"):
+        train(vqgan_recipe(str(bad)), MICRO, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
