@@ -24,6 +24,12 @@ houses_app = typer.Typer(no_args_is_help=True, help="Procedural houses (the embe
 app.add_typer(houses_app, name="houses")
 data_app = typer.Typer(no_args_is_help=True, help="The training dataset: a schema'd, sharded Zarr store.")
 app.add_typer(data_app, name="data")
+train_app = typer.Typer(no_args_is_help=True, help="Train the models (one process, or torchrun -m archcomplete.train).")
+app.add_typer(train_app, name="train")
+
+PresetOpt = Annotated[str, typer.Option("--preset", help="paper (the paper's numbers) or tiny (2 CPU cores).")]
+MaxStepsOpt = Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps.")]
+ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")]
 
 out_console = Console()
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -307,6 +313,175 @@ def data_build_cmd(
     out_console.print(table)
     for f in summary["failures"]:
         _fail(f"{f['source']}: {f['reason']}")
+
+
+@train_app.command("vqgan")
+@_guard
+def train_vqgan_cmd(
+    data: Annotated[Path, typer.Option("--data", help="A dataset store.")],
+    out: Annotated[Path, typer.Option("--out", help="The run folder.")],
+    preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
+    perceptual_weights: Annotated[Optional[str], typer.Option("--perceptual-weights", help="VGG-16 state dict, or 'random'.")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+) -> None:
+    """Train the 3D Voxel VQGAN on the store's houses."""
+    from archcomplete.train.config import preset
+    from archcomplete.train.engine import train
+    from archcomplete.train.vqgan import vqgan_recipe
+
+    cfg = preset("vqgan", preset_name)
+    if max_steps is not None:
+        cfg = cfg.replace(max_steps=max_steps)
+    if seed is not None:
+        cfg = cfg.replace(seed=seed)
+    if perceptual_weights is not None:
+        cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
+    metrics = train(vqgan_recipe(str(data)), cfg, out, resume=resume)
+    out_console.print(_metrics_line(out, metrics), markup=False, highlight=False)
+
+
+@train_app.command("transformer")
+@_guard
+def train_transformer_cmd(
+    data: Annotated[Path, typer.Option("--data", help="A dataset store.")],
+    vqgan: Annotated[Path, typer.Option("--vqgan", help="The VQGAN run whose tokens to model.")],
+    out: Annotated[Path, typer.Option("--out", help="The run folder.")],
+    preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
+    seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+) -> None:
+    """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
+    from archcomplete.train.config import preset
+    from archcomplete.train.engine import train
+    from archcomplete.train.transformer import transformer_recipe
+
+    cfg = preset("transformer", preset_name)
+    if max_steps is not None:
+        cfg = cfg.replace(max_steps=max_steps)
+    if seed is not None:
+        cfg = cfg.replace(seed=seed)
+    metrics = train(transformer_recipe(str(data), str(vqgan), str(out)), cfg, out, resume=resume)
+    out_console.print(_metrics_line(out, metrics), markup=False, highlight=False)
+
+
+def _metrics_line(run: Path, metrics: dict) -> str:
+    shown = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("loss", "rec", "iou", "codes_used", "lr"))
+    return f"{run}: step {int(metrics.get('step', 0))}, {shown}"
+
+
+@app.command("encode")
+@_guard
+def encode_cmd(
+    grid_path: Annotated[Path, typer.Argument(help="A 64^3 voxel-grid .npz.")],
+    run: Annotated[Path, typer.Option("--run", help="A VQGAN run.")],
+    out: Annotated[Path, typer.Option("--out", help="Output .npy of 512 token ids.")] = Path("tokens.npy"),
+) -> None:
+    """Encode a 64^3 grid to its 512 tokens (z, y, x raster order)."""
+    import numpy as np
+    import torch
+
+    from archcomplete.train.runs import load_vqgan
+    from archcomplete.voxels.npz import load_grid
+
+    grid = _grid64(load_grid(grid_path), grid_path)
+    ids = load_vqgan(run).encode(torch.from_numpy(grid.occ.astype(np.float32))[None, None])[0]
+    np.save(out, ids.numpy().astype(np.int16))
+    out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids.numpy()))} distinct codes of 512 tokens")
+
+
+@app.command("decode")
+@_guard
+def decode_cmd(
+    tokens: Annotated[Path, typer.Argument(help="A .npy of 512 token ids.")],
+    run: Annotated[Path, typer.Option("--run", help="A VQGAN run.")],
+    out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("decoded.npz"),
+) -> None:
+    """Decode 512 tokens to a 64^3 grid (threshold 0.5)."""
+    import numpy as np
+    import torch
+
+    from archcomplete.errors import InputError
+    from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.train.runs import load_vqgan
+    from archcomplete.voxels.npz import save_grid
+
+    try:
+        ids = np.load(tokens, allow_pickle=False)
+    except Exception as exc:
+        raise InputError(tokens, f"not a readable .npy ({exc})") from None
+    model = load_vqgan(run)
+    if ids.shape != (512,) or ids.min() < 0 or ids.max() >= model.shape.codebook_size:
+        raise InputError(tokens, f"expected 512 ids below {model.shape.codebook_size}, got shape {ids.shape}")
+    occ = model.decode(torch.from_numpy(ids.astype(np.int64))[None])[0, 0].numpy() > 0.5
+    save_grid(VoxelGrid(occ, np.zeros(3), 0.75), out, source=str(tokens))
+    out_console.print(f"{tokens} -> {out}: {int(occ.sum())} mass voxels")
+
+
+@app.command("reconstruct")
+@_guard
+def reconstruct_cmd(
+    grid_path: Annotated[Path, typer.Argument(help="A 64^3 voxel-grid .npz.")],
+    run: Annotated[Path, typer.Option("--run", help="A VQGAN run.")],
+    out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("reconstruction.npz"),
+) -> None:
+    """Encode, decode and threshold a grid; print the IoU with the input."""
+    import numpy as np
+    import torch
+
+    from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.train.runs import load_vqgan
+    from archcomplete.voxels.npz import load_grid, save_grid
+
+    grid = _grid64(load_grid(grid_path), grid_path)
+    model = load_vqgan(run)
+    x = torch.from_numpy(grid.occ.astype(np.float32))[None, None]
+    occ = model.decode(model.encode(x))[0, 0].numpy() > 0.5
+    save_grid(VoxelGrid(occ, grid.origin_m, grid.pitch_m), out, source=str(grid_path))
+    iou = (occ & grid.occ).sum() / max(1, (occ | grid.occ).sum())
+    out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")
+
+
+@app.command("sample")
+@_guard
+def sample_cmd(
+    run: Annotated[Path, typer.Option("--run", help="A transformer run (it knows its VQGAN).")],
+    n: Annotated[int, typer.Option("--n", min=1, max=10_000)] = 4,
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("samples"),
+    top_k: Annotated[Optional[int], typer.Option("--top-k", min=1)] = None,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    cleanup_iterations: Annotated[int, typer.Option("--cleanup", min=0, help="Clean-up passes.")] = 32,
+) -> None:
+    """Unconditional synthesis: sample tokens, decode, clean up, write npz grids and previews."""
+    import json as _json
+
+    import numpy as np
+    import torch
+
+    from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.train.runs import load_gpt, load_vqgan
+    from archcomplete.voxels import cleanup
+    from archcomplete.voxels.npz import save_grid
+    from archcomplete.voxels.preview import write_preview
+
+    gpt, meta = load_gpt(run)
+    vq = load_vqgan(meta["vqgan_run"])
+    ids = gpt.generate(n, top_k=top_k, generator=torch.Generator().manual_seed(seed))
+    out.mkdir(parents=True, exist_ok=True)
+    for i, seq in enumerate(ids):
+        occ = cleanup(vq.decode(seq[None])[0, 0].numpy() > 0.5, iterations=cleanup_iterations)
+        grid = VoxelGrid(occ, np.zeros(3), 0.75)
+        save_grid(grid, out / f"sample_{i:03d}.npz", source=str(run))
+        write_preview(grid, out / f"sample_{i:03d}.png", title=f"sample {i} (seed {seed})")
+    (out / "samples.json").write_text(_json.dumps({"run": str(run), "n": n, "top_k": top_k, "seed": seed,
+                                                   "cleanup": cleanup_iterations, "vqgan_run": meta["vqgan_run"]}))
+    out_console.print(f"wrote {n} samples to {out}")
+
+
+def _grid64(grid, path):
+    from archcomplete.errors import InputError
+
+    if grid.resolution != 64:
+        raise InputError(path, f"a {grid.resolution}^3 grid; the VQGAN takes 64^3")
+    return grid
 
 
 @app.command("validate")

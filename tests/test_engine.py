@@ -20,7 +20,7 @@ from archcomplete.train.engine import batch_positions, train
 from archcomplete.train.vqgan import vqgan_recipe
 
 MICRO = TrainConfig("vqgan", "micro", batch_size=2, max_steps=6, log_every=1, ckpt_every=3,
-                    vqgan=VQGANTrain(shape=VQGANShape(channels=(4, 8, 8, 8), res_blocks=1, top_res_blocks=0,
+                    vqgan=VQGANTrain(shape=VQGANShape(channels=(4, 8, 8, 8), res_blocks=1, light_top=True,
                                                       codebook_size=16, code_dim=8, restart_every=2),
                                      disc_channels=4, disc_start=4, beta=0.0, lr=1e-3, disc_lr=1e-3,
                                      perceptual_weights="random"))

@@ -23,7 +23,8 @@ class VQGANShape:
 
     channels: tuple[int, ...] = (64, 128, 256, 256)
     res_blocks: int = 2
-    top_res_blocks: int | None = None   # residual blocks at 64^3 (None: res_blocks); 0 for CPU
+    light_top: bool = False   # CPU presets: a strided conv in and a transposed conv out at 64^3,
+                              # no 64^3 feature maps (channels[0] is then unused)
     codebook_size: int = 512      # K
     code_dim: int = 128           # D
     beta: float = 0.25            # commitment weight
@@ -45,20 +46,18 @@ class ResBlock3D(nn.Module):
         return self.skip(x) + self.body(x)
 
 
-def _blocks(shape: VQGANShape, level: int) -> int:
-    """Residual blocks at resolution level ``level`` (0 = 64^3)."""
-    if level == 0 and shape.top_res_blocks is not None:
-        return shape.top_res_blocks
-    return shape.res_blocks
-
-
 class Encoder3D(nn.Module):
     def __init__(self, shape: VQGANShape):
         super().__init__()
         ch = shape.channels
-        layers: list[nn.Module] = [nn.Conv3d(1, ch[0], 3, padding=1)]
-        for i in range(len(ch) - 1):
-            layers += [ResBlock3D(ch[i], ch[i]) for _ in range(_blocks(shape, i))]
+        if shape.light_top:  # 64^3 -> 32^3 at once
+            layers: list[nn.Module] = [nn.Conv3d(1, ch[1], 4, stride=2, padding=1)]
+        else:
+            layers = [nn.Conv3d(1, ch[0], 3, padding=1)]
+            layers += [ResBlock3D(ch[0], ch[0]) for _ in range(shape.res_blocks)]
+            layers.append(nn.Conv3d(ch[0], ch[1], 4, stride=2, padding=1))
+        for i in range(1, len(ch) - 1):
+            layers += [ResBlock3D(ch[i], ch[i]) for _ in range(shape.res_blocks)]
             layers.append(nn.Conv3d(ch[i], ch[i + 1], 4, stride=2, padding=1))  # halve
         layers += [ResBlock3D(ch[-1], ch[-1]) for _ in range(shape.res_blocks)]
         layers += [_norm(ch[-1]), nn.SiLU(), nn.Conv3d(ch[-1], shape.code_dim, 1)]
@@ -74,10 +73,15 @@ class Decoder3D(nn.Module):
         ch = shape.channels[::-1]
         layers: list[nn.Module] = [nn.Conv3d(shape.code_dim, ch[0], 3, padding=1)]
         layers += [ResBlock3D(ch[0], ch[0]) for _ in range(shape.res_blocks)]
-        for i in range(len(ch) - 1):
+        for i in range(len(ch) - 2):
             layers += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv3d(ch[i], ch[i + 1], 3, padding=1)]
-            layers += [ResBlock3D(ch[i + 1], ch[i + 1]) for _ in range(_blocks(shape, len(ch) - 2 - i))]
-        layers += [_norm(ch[-1]), nn.SiLU(), nn.Conv3d(ch[-1], 1, 3, padding=1)]
+            layers += [ResBlock3D(ch[i + 1], ch[i + 1]) for _ in range(shape.res_blocks)]
+        if shape.light_top:  # 32^3 -> 64^3 logits at once
+            layers += [_norm(ch[-2]), nn.SiLU(), nn.ConvTranspose3d(ch[-2], 1, 4, stride=2, padding=1)]
+        else:
+            layers += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv3d(ch[-2], ch[-1], 3, padding=1)]
+            layers += [ResBlock3D(ch[-1], ch[-1]) for _ in range(shape.res_blocks)]
+            layers += [_norm(ch[-1]), nn.SiLU(), nn.Conv3d(ch[-1], 1, 3, padding=1)]
         self.net = nn.Sequential(*layers)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:

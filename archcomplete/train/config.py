@@ -58,7 +58,7 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
 
-TINY_VQGAN = VQGANShape(channels=(8, 16, 32, 64), res_blocks=1, top_res_blocks=0, codebook_size=512, code_dim=32,
+TINY_VQGAN = VQGANShape(channels=(16, 16, 32, 64), res_blocks=1, light_top=True, codebook_size=512, code_dim=32,
                         restart_every=10)
 
 PRESETS: dict[tuple[str, str], TrainConfig] = {

@@ -1,5 +1,5 @@
-"""The data-build flow under a real (temporary) Prefect server: it builds a valid store,
-and a second run takes every shard from the cache."""
+"""The flows under a real (temporary) Prefect server: the data build makes a valid store
+and a second run takes every shard from the cache; the stage-1 flow trains both models."""
 
 from __future__ import annotations
 
@@ -37,3 +37,19 @@ def test_flow_builds_then_hits_the_cache(harness, tmp_path, monkeypatch):
     state = flow_mod.data_build(out=str(out), procedural=2, houses_per_shard=1, workers=1, return_state=True)
     assert state.is_completed(), state
     assert state.result()["houses_valid"] == 2
+
+
+def test_stage1_flow_trains_encodes_and_trains(harness, tmp_path):
+    from archcomplete.dataset.build import BuildConfig, run_build
+    from archcomplete.train.checkpoint import load_checkpoint
+    from flows import train as train_flow
+
+    store = tmp_path / "ds.zarr"
+    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    runs = train_flow.train_stage1(str(store), str(tmp_path / "runs"), preset="tiny", vqgan_steps=2,
+                                   transformer_steps=2)
+    vq = load_checkpoint(tmp_path / "runs" / "vqgan" / "checkpoint.pt", "vqgan")
+    gpt = load_checkpoint(tmp_path / "runs" / "transformer" / "checkpoint.pt", "transformer")
+    assert vq["step"] == 2 and gpt["step"] == 2
+    assert gpt["metadata"]["vqgan_run"] == str((tmp_path / "runs" / "vqgan").resolve())
+    assert runs["transformer"].endswith("transformer")

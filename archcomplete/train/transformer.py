@@ -1,0 +1,104 @@
+"""The transformer recipe (paper §4.2.2 and §4.4): next-token prediction over a VQGAN's
+tokens with Bernoulli input corruption (``pkeep``), AdamW with cosine annealing from
+2.5e-4 to 1e-5."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from archcomplete.errors import InputError
+from archcomplete.models.transformer import MiniGPT
+from archcomplete.train.config import TrainConfig
+
+
+class TransformerRecipe:
+    kind = "transformer"
+
+    def __init__(self, cfg: TrainConfig, device: torch.device, world: int, tokens: np.ndarray, meta: dict):
+        g = cfg.gpt
+        if tokens.ndim != 2 or tokens.shape[1] + 1 > g.shape.block_size:
+            raise ValueError(f"token sequences of shape {tokens.shape} do not fit a context of {g.shape.block_size}")
+        if int(tokens.max()) >= g.shape.codebook_size:
+            raise ValueError(f"tokens up to {int(tokens.max())} do not fit a codebook of {g.shape.codebook_size}")
+        self.cfg, self.device, self.meta = cfg, device, meta
+        self.tokens = torch.from_numpy(tokens.astype(np.int64))
+        self.model = MiniGPT(g.shape).to(device)
+        self.modules = {"gpt": self.model}
+        opt = torch.optim.AdamW(self.model.parameters(), lr=g.lr, weight_decay=g.weight_decay, betas=(0.9, 0.95))
+        floor = g.min_lr / g.lr
+        total = max(1, cfg.max_steps)
+        cosine = lambda s: floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(s, total) / total))  # noqa: E731
+        self.optimizers = {"gpt": opt}
+        self.schedulers = {"gpt": torch.optim.lr_scheduler.LambdaLR(opt, cosine)}
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def metadata(self) -> dict:
+        return self.meta
+
+    def wrap_ddp(self, device: torch.device) -> None:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        self.model = self.modules["gpt"] = DDP(self.model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    def batch(self, indices: list[int], device: torch.device) -> torch.Tensor:
+        return self.tokens[indices].to(device)
+
+    def step(self, micro: list[torch.Tensor], step: int, sync) -> dict:
+        opt = self.optimizers["gpt"]
+        opt.zero_grad(set_to_none=True)
+        gen = torch.Generator(device=micro[0].device).manual_seed(self.cfg.seed * 7919 + step)
+        total = 0.0
+        net = self.model.module if hasattr(self.model, "module") else self.model
+        for k, tokens in enumerate(micro):
+            with sync(self.model, k == len(micro) - 1):
+                loss = _loss(self.model, net, tokens, self.cfg.gpt.pkeep, gen)
+                (loss / len(micro)).backward()
+            total += float(loss.detach()) / len(micro)
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+        opt.step()
+        self.schedulers["gpt"].step()
+        return {"loss": total, "lr": self.schedulers["gpt"].get_last_lr()[0]}
+
+
+def _loss(model, net: MiniGPT, tokens: torch.Tensor, pkeep: float, gen: torch.Generator) -> torch.Tensor:
+    """MiniGPT.loss through the (possibly DDP-wrapped) module, so gradients synchronise."""
+    import torch.nn.functional as F
+
+    inputs = tokens
+    if pkeep < 1.0:
+        keep = torch.rand(tokens.shape, generator=gen, device=tokens.device) < pkeep
+        noise = torch.randint(0, net.shape.codebook_size, tokens.shape, generator=gen, device=tokens.device)
+        inputs = torch.where(keep, tokens, noise)
+    sos = torch.full((tokens.shape[0], 1), net.sos, dtype=tokens.dtype, device=tokens.device)
+    logits = model(torch.cat([sos, inputs[:, :-1]], dim=1))
+    return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), tokens.reshape(-1))
+
+
+def transformer_recipe(store: str, vqgan_run: str, run: str):
+    """Encodes the store with the VQGAN run (once, cached in the run folder), then trains."""
+    def make(cfg: TrainConfig, device: torch.device, world: int) -> TransformerRecipe:
+        from archcomplete.train.runs import checkpoint_digest, encode_store
+
+        tokens_path = Path(run) / "tokens.npy"
+        digest = checkpoint_digest(vqgan_run)
+        stamp = Path(run) / "tokens.source"
+        source = f"{Path(store).resolve()} {digest}"
+        if not tokens_path.exists() or not stamp.exists() or stamp.read_text() != source:
+            if int(__import__("os").environ.get("RANK", "0")) == 0:
+                encode_store(vqgan_run, store, tokens_path)
+                stamp.write_text(source)
+            if world > 1:
+                torch.distributed.barrier()
+        try:
+            tokens = np.load(tokens_path)
+        except Exception as exc:
+            raise InputError(tokens_path, f"unreadable tokens ({exc})") from None
+        meta = {"vqgan_run": str(Path(vqgan_run).resolve()), "vqgan_sha256": digest, "store": str(store)}
+        return TransformerRecipe(cfg, device, world, tokens, meta)
+    return make

@@ -1,0 +1,71 @@
+"""The stage-1 commands end to end on a small store: train vqgan, reconstruct, encode and
+decode, train transformer (which knows its VQGAN), sample; and their refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from archcomplete.cli import app
+from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.geometry.procedural import generate_house
+from archcomplete.geometry.voxelize import voxelize_parts
+from archcomplete.voxels.npz import load_grid, save_grid
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("stage1")
+    store = root / "ds.zarr"
+    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    vq, gpt = root / "vq", root / "gpt"
+    res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt),
+                              "--max-steps", "2"])
+    assert res.exit_code == 0, res.output
+    grid = voxelize_parts(generate_house(0, 0)[0], 64)
+    save_grid(grid, root / "house.npz")
+    return root, store, vq, gpt
+
+
+def test_reconstruct_equals_decode_of_encode(runs, tmp_path):
+    root, _, vq, _ = runs
+    assert runner.invoke(app, ["reconstruct", str(root / "house.npz"), "--run", str(vq),
+                               "--out", str(tmp_path / "rec.npz")]).exit_code == 0
+    assert runner.invoke(app, ["encode", str(root / "house.npz"), "--run", str(vq),
+                               "--out", str(tmp_path / "t.npy")]).exit_code == 0
+    tokens = np.load(tmp_path / "t.npy")
+    assert tokens.shape == (512,) and tokens.max() < 512
+    assert runner.invoke(app, ["decode", str(tmp_path / "t.npy"), "--run", str(vq),
+                               "--out", str(tmp_path / "dec.npz")]).exit_code == 0
+    assert np.array_equal(load_grid(tmp_path / "rec.npz").occ, load_grid(tmp_path / "dec.npz").occ)
+
+
+def test_sample_writes_grids_previews_and_parameters(runs, tmp_path):
+    _, _, _, gpt = runs
+    res = runner.invoke(app, ["sample", "--run", str(gpt), "--n", "2", "--top-k", "20", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sample_000.npz", "sample_000.png", "sample_001.npz",
+                                                          "sample_001.png", "samples.json"]
+    assert load_grid(tmp_path / "sample_000.npz").occ.shape == (64, 64, 64)
+    again = tmp_path / "again"
+    runner.invoke(app, ["sample", "--run", str(gpt), "--n", "2", "--top-k", "20", "--out", str(again)])
+    assert np.array_equal(load_grid(again / "sample_001.npz").occ, load_grid(tmp_path / "sample_001.npz").occ)
+
+
+def test_refusals_name_the_file(runs, tmp_path):
+    root, store, vq, gpt = runs
+    res = runner.invoke(app, ["reconstruct", str(root / "house.npz"), "--run", str(gpt), "--out", str(tmp_path / "x.npz")])
+    assert res.exit_code == 1 and "a transformer checkpoint, expected vqgan" in res.stderr
+    big = voxelize_parts(generate_house(0, 0)[0], 128)
+    save_grid(big, tmp_path / "big.npz")
+    res = runner.invoke(app, ["encode", str(tmp_path / "big.npz"), "--run", str(vq)])
+    assert res.exit_code == 1 and "the VQGAN takes 64^3" in res.stderr
+    res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "3"])
+    assert res.exit_code == 2 and "--resume" in res.stderr
+    res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(tmp_path / "r"), "--preset", "huge"])
+    assert res.exit_code == 2 and "no preset 'huge'" in res.stderr
