@@ -66,7 +66,7 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
     ("vqgan", "paper"): TrainConfig("vqgan", "paper", batch_size=4, max_steps=48_000, ckpt_every=1000),
     ("vqgan", "tiny"): TrainConfig("vqgan", "tiny", batch_size=2, max_steps=300, ckpt_every=50, log_every=10,
                                    vqgan=VQGANTrain(shape=TINY_VQGAN, disc_channels=8, disc_start=200,
-                                                    pos_weight=4.0, lr=2e-3, perceptual_weights="random",
+                                                    pos_weight=2.0, lr=1e-3, perceptual_weights="random",
                                                     perceptual_size=32)),
     # paper: batch 32, AdamW with cosine annealing 2.5e-4 -> 1e-5, 128 epochs
     ("transformer", "paper"): TrainConfig("transformer", "paper", batch_size=32, max_steps=6_000, ckpt_every=500),
