@@ -96,17 +96,19 @@ class MiniGPT(nn.Module):
             x = block(x, None if caches is None else caches[i])
         return self.head(self.ln_f(x))
 
-    def loss(self, tokens: torch.Tensor, pkeep: float = 1.0, generator: torch.Generator | None = None) -> torch.Tensor:
+    def loss(self, tokens: torch.Tensor, pkeep: float = 1.0, generator: torch.Generator | None = None,
+             forward=None) -> torch.Tensor:
         """Next-token cross-entropy on (B, N) code sequences; with ``pkeep`` < 1 the inputs
         (not the targets) are corrupted: each token is replaced by a random code with
-        probability 1 - pkeep."""
+        probability 1 - pkeep. ``forward``: the module to run (a DDP wrapper of this one, so
+        gradients synchronise); default this model."""
         inputs = tokens
         if pkeep < 1.0:
             keep = torch.rand(tokens.shape, generator=generator, device=tokens.device) < pkeep
             noise = torch.randint(0, self.shape.codebook_size, tokens.shape, generator=generator, device=tokens.device)
             inputs = torch.where(keep, tokens, noise)
         sos = torch.full((tokens.shape[0], 1), self.sos, dtype=tokens.dtype, device=tokens.device)
-        logits = self(torch.cat([sos, inputs[:, :-1]], dim=1))
+        logits = (forward or self)(torch.cat([sos, inputs[:, :-1]], dim=1))
         return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), tokens.reshape(-1))
 
     @torch.no_grad()

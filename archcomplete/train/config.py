@@ -22,6 +22,7 @@ class VQGANTrain:
     lr: float = 1e-4
     disc_lr: float = 1e-6
     pos_weight: float = 1.0           # BCE weight of mass voxels (houses are mostly void)
+    lr_floor: float | None = None     # cosine decay of the autoencoder's lr to lr * floor (None: constant, as the paper)
     perceptual_weights: str | None = None   # a state-dict path, None: torch hub cache, "random"
     perceptual_size: int | None = None      # projections resampled to this size for VGG (None: 64)
 

@@ -57,27 +57,13 @@ class TransformerRecipe:
         net = self.model.module if hasattr(self.model, "module") else self.model
         for k, tokens in enumerate(micro):
             with sync(self.model, k == len(micro) - 1):
-                loss = _loss(self.model, net, tokens, self.cfg.gpt.pkeep, gen)
+                loss = net.loss(tokens, self.cfg.gpt.pkeep, gen, forward=self.model)
                 (loss / len(micro)).backward()
             total += float(loss.detach()) / len(micro)
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
         opt.step()
         self.schedulers["gpt"].step()
         return {"loss": total, "lr": self.schedulers["gpt"].get_last_lr()[0]}
-
-
-def _loss(model, net: MiniGPT, tokens: torch.Tensor, pkeep: float, gen: torch.Generator) -> torch.Tensor:
-    """MiniGPT.loss through the (possibly DDP-wrapped) module, so gradients synchronise."""
-    import torch.nn.functional as F
-
-    inputs = tokens
-    if pkeep < 1.0:
-        keep = torch.rand(tokens.shape, generator=gen, device=tokens.device) < pkeep
-        noise = torch.randint(0, net.shape.codebook_size, tokens.shape, generator=gen, device=tokens.device)
-        inputs = torch.where(keep, tokens, noise)
-    sos = torch.full((tokens.shape[0], 1), net.sos, dtype=tokens.dtype, device=tokens.device)
-    logits = model(torch.cat([sos, inputs[:, :-1]], dim=1))
-    return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), tokens.reshape(-1))
 
 
 def transformer_recipe(store: str, vqgan_run: str, run: str):

@@ -28,6 +28,13 @@ class VQGANRecipe:
         self.optimizers = {"vqgan": torch.optim.Adam(self.model.parameters(), lr=v.lr, betas=(0.5, 0.9)),
                            "disc": torch.optim.Adam(self.disc.parameters(), lr=v.disc_lr, betas=(0.5, 0.9))}
         self.schedulers = {}
+        if v.lr_floor is not None:
+            import math
+
+            total, floor = max(1, cfg.max_steps), v.lr_floor
+            self.schedulers["vqgan"] = torch.optim.lr_scheduler.LambdaLR(
+                self.optimizers["vqgan"],
+                lambda s: floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(s, total) / total)))
 
     def __len__(self) -> int:
         return len(self.data)
@@ -74,6 +81,8 @@ class VQGANRecipe:
                               ("perplexity", stats["perplexity"]), ("codes_used", stats["codes_used"])):
                 sums[name] += float(val.detach()) / len(micro)
         opt_g.step()
+        if "vqgan" in self.schedulers:
+            self.schedulers["vqgan"].step()
         if gan:
             opt_d.zero_grad(set_to_none=True)
             for k, (x, fake) in enumerate(zip(micro, fakes)):
