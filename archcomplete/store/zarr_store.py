@@ -19,6 +19,7 @@ from zarr.codecs import BloscCodec
 from archcomplete.errors import InputError
 from archcomplete.store.layout import (
     BUILD_DIR,
+    CHUNKS_PER_HOUSE,
     SCHEMA_NAME,
     SCHEMA_VERSION,
     array_specs,
@@ -56,8 +57,6 @@ def create_store(path: str | Path, n_houses: int, houses_per_shard: int, attrs: 
 def write_rows(path: str | Path, house_rows: slice, arrays: dict[str, np.ndarray]) -> None:
     """Write one shard's rows of every array (house arrays at ``house_rows``, chunk arrays
     at the matching chunk rows)."""
-    from archcomplete.store.layout import CHUNKS_PER_HOUSE
-
     root = zarr.open_group(str(path), mode="r+")
     chunk_rows = slice(house_rows.start * CHUNKS_PER_HOUSE, house_rows.stop * CHUNKS_PER_HOUSE)
     for spec in array_specs():

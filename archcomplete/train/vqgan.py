@@ -71,7 +71,7 @@ class VQGANRecipe:
                 if gan:
                     gen = -self.disc(p).mean()
                     loss = loss + v.delta * gen
-                    sums["gen"] += float(gen) / len(micro)
+                    sums["gen"] += float(gen.detach()) / len(micro)
                 (loss / len(micro)).backward()
             fakes.append(p.detach())
             pred = p.detach() > 0.5
@@ -89,7 +89,7 @@ class VQGANRecipe:
                 with sync(self.disc, k == len(micro) - 1):
                     d_loss = F.relu(1 - self.disc(x)).mean() + F.relu(1 + self.disc(fake)).mean()
                     (d_loss / len(micro)).backward()
-                sums["disc"] += float(d_loss) / len(micro)
+                sums["disc"] += float(d_loss.detach()) / len(micro)
             opt_d.step()
         return sums | {"disc_weight": v.delta if gan else 0.0}
 
