@@ -65,8 +65,10 @@ TINY_VQGAN = VQGANShape(channels=(16, 16, 32, 64), res_blocks=1, light_top=True,
 PRESETS: dict[tuple[str, str], TrainConfig] = {
     # paper: 128 epochs at effective batch 4, Adam 1e-4 / 1e-6, K = 512, D = 128
     ("vqgan", "paper"): TrainConfig("vqgan", "paper", batch_size=4, max_steps=48_000, ckpt_every=1000),
+    # tiny: overfits 2 houses to IoU > 0.95 in 300 steps (~5 CPU minutes); the discriminator
+    # joins after that (joining at step 200 cost ~0.1 IoU at step 300)
     ("vqgan", "tiny"): TrainConfig("vqgan", "tiny", batch_size=2, max_steps=300, ckpt_every=50, log_every=10,
-                                   vqgan=VQGANTrain(shape=TINY_VQGAN, disc_channels=8, disc_start=200,
+                                   vqgan=VQGANTrain(shape=TINY_VQGAN, disc_channels=8, disc_start=300,
                                                     pos_weight=2.0, lr=1e-3, perceptual_weights="random",
                                                     perceptual_size=32)),
     # paper: batch 32, AdamW with cosine annealing 2.5e-4 -> 1e-5, 128 epochs

@@ -1,0 +1,29 @@
+"""The tiny VQGAN overfits 2 procedural houses to reconstruction IoU >= 0.9 within 300
+steps (about 5 CPU minutes on 2 cores): the codebook does not collapse."""
+
+from __future__ import annotations
+
+import torch
+
+from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.train.config import preset
+from archcomplete.train.data import StoreHouses
+from archcomplete.train.engine import train
+from archcomplete.train.runs import load_vqgan
+from archcomplete.train.vqgan import vqgan_recipe
+
+
+def test_tiny_vqgan_overfits_two_houses(tmp_path):
+    store = tmp_path / "ds.zarr"
+    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    cfg = preset("vqgan", "tiny")
+    assert cfg.max_steps == 300
+    metrics = train(vqgan_recipe(str(store)), cfg, tmp_path / "run", progress=False)
+    assert metrics["codes_used"] > 100  # dead-code restarts keep the codebook in use
+    model = load_vqgan(tmp_path / "run")
+    x = StoreHouses(store).many([0, 1])
+    pred = model.decode(model.encode(x)) > 0.5
+    truth = x > 0.5
+    iou = [float((pred[i] & truth[i]).sum() / (pred[i] | truth[i]).sum()) for i in range(2)]
+    assert min(iou) >= 0.9, iou
+    assert torch.equal(model.encode(x), model.encode(x))
