@@ -337,7 +337,7 @@ def train_vqgan_cmd(
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
     metrics = train(vqgan_recipe(str(data)), cfg, out, resume=resume)
-    out_console.print(_metrics_line(out, metrics), markup=False, highlight=False)
+    _report_run(out, metrics)
 
 
 @train_app.command("transformer")
@@ -360,12 +360,17 @@ def train_transformer_cmd(
     if seed is not None:
         cfg = cfg.replace(seed=seed)
     metrics = train(transformer_recipe(str(data), str(vqgan), str(out)), cfg, out, resume=resume)
-    out_console.print(_metrics_line(out, metrics), markup=False, highlight=False)
+    _report_run(out, metrics)
 
 
-def _metrics_line(run: Path, metrics: dict) -> str:
+def _report_run(run: Path, metrics: dict) -> None:
+    """One line with the last step's metrics, from rank 0 only under torchrun."""
+    import os
+
+    if os.environ.get("RANK", "0") != "0":
+        return
     shown = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("loss", "rec", "iou", "codes_used", "lr"))
-    return f"{run}: step {int(metrics.get('step', 0))}, {shown}"
+    out_console.print(f"{run}: step {int(metrics.get('step', 0))}, {shown}", markup=False, highlight=False)
 
 
 @app.command("encode")
