@@ -382,13 +382,11 @@ def encode_cmd(
 ) -> None:
     """Encode a 64^3 grid to its 512 tokens (z, y, x raster order)."""
     import numpy as np
-    import torch
 
     from archcomplete.train.runs import load_vqgan
-    from archcomplete.voxels.npz import load_grid
 
-    grid = _grid64(load_grid(grid_path), grid_path)
-    ids = load_vqgan(run).encode(torch.from_numpy(grid.occ.astype(np.float32))[None, None])[0]
+    _, x = _vqgan_input(grid_path)
+    ids = load_vqgan(run).encode(x)[0]
     np.save(out, ids.numpy().astype(np.int16))
     out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids.numpy()))} distinct codes of 512 tokens")
 
@@ -429,16 +427,12 @@ def reconstruct_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("reconstruction.npz"),
 ) -> None:
     """Encode, decode and threshold a grid; print the IoU with the input."""
-    import numpy as np
-    import torch
-
     from archcomplete.geometry.voxelize import VoxelGrid
     from archcomplete.train.runs import load_vqgan
-    from archcomplete.voxels.npz import load_grid, save_grid
+    from archcomplete.voxels.npz import save_grid
 
-    grid = _grid64(load_grid(grid_path), grid_path)
+    grid, x = _vqgan_input(grid_path)
     model = load_vqgan(run)
-    x = torch.from_numpy(grid.occ.astype(np.float32))[None, None]
     occ = model.decode(model.encode(x))[0, 0].numpy() > 0.5
     save_grid(VoxelGrid(occ, grid.origin_m, grid.pitch_m), out, source=str(grid_path))
     iou = (occ & grid.occ).sum() / max(1, (occ | grid.occ).sum())
@@ -481,12 +475,18 @@ def sample_cmd(
     out_console.print(f"wrote {n} samples to {out}")
 
 
-def _grid64(grid, path):
-    from archcomplete.errors import InputError
+def _vqgan_input(path: Path):
+    """(grid, tensor (1, 1, 64, 64, 64)) of a 64^3 grid file, refusing other sizes."""
+    import numpy as np
+    import torch
 
+    from archcomplete.errors import InputError
+    from archcomplete.voxels.npz import load_grid
+
+    grid = load_grid(path)
     if grid.resolution != 64:
         raise InputError(path, f"a {grid.resolution}^3 grid; the VQGAN takes 64^3")
-    return grid
+    return grid, torch.from_numpy(grid.occ.astype(np.float32))[None, None]
 
 
 @app.command("validate")
