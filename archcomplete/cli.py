@@ -363,6 +363,31 @@ def train_transformer_cmd(
     _report_run(out, metrics)
 
 
+@train_app.command("upsampler")
+@_guard
+def train_upsampler_cmd(
+    level: Annotated[int, typer.Option("--level", help="1 (8->16), 2 (16->32) or 3 (32->64).")],
+    data: Annotated[Path, typer.Option("--data", help="A dataset store.")],
+    out: Annotated[Path, typer.Option("--out", help="The run folder.")],
+    preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
+    seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+) -> None:
+    """Train one stage-2 level (a 3D conditional DDPM) on the store's chunk pyramids."""
+    from archcomplete.train.config import upsampler_preset
+    from archcomplete.train.engine import train
+    from archcomplete.train.upsampler import upsampler_recipe
+
+    if level not in (1, 2, 3):
+        raise ValueError(f"--level must be 1, 2 or 3, got {level}")
+    cfg = upsampler_preset(preset_name, level)
+    if max_steps is not None:
+        cfg = cfg.replace(max_steps=max_steps)
+    if seed is not None:
+        cfg = cfg.replace(seed=seed)
+    metrics = train(upsampler_recipe(str(data)), cfg, out, resume=resume)
+    _report_run(out, metrics)
+
+
 def _report_run(run: Path, metrics: dict) -> None:
     """One line with the last step's metrics, from rank 0 only under torchrun."""
     import os
@@ -473,6 +498,57 @@ def sample_cmd(
     (out / "samples.json").write_text(_json.dumps({"run": str(run), "n": n, "top_k": top_k, "seed": seed,
                                                    "cleanup": cleanup_iterations, "vqgan_run": meta["vqgan_run"]}))
     out_console.print(f"wrote {n} samples to {out}")
+
+
+@app.command("detail")
+@_guard
+def detail_cmd(
+    input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A 64^3 npz grid, STORE.zarr#N, or a house file.")],
+    upsamplers: Annotated[str, typer.Option("--upsamplers", help="Upsampler runs, comma-separated (levels 1,2,3).")],
+    to: Annotated[int, typer.Option("--to", help="128, 256 or 512.")] = 512,
+    out: Annotated[Path, typer.Option("--out", help="OUT.npz or OUT.zarr.")] = Path("detailed.zarr"),
+    steps: Annotated[Optional[int], typer.Option("--steps", min=1, help="DDIM steps (default: the run's).")] = None,
+    fusion: Annotated[str, typer.Option("--fusion", help="average (the paper) or gaussian (per-step).")] = "average",
+    sampler_kind: Annotated[str, typer.Option("--sampler", help="ddim or ddpm (all T steps).")] = "ddim",
+    eta: Annotated[float, typer.Option("--eta", min=0.0, help="DDIM eta (0: deterministic).")] = 0.0,
+    batch: Annotated[int, typer.Option("--batch", min=1, max=1024, help="Patches per network call.")] = 8,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    dense: Annotated[bool, typer.Option("--dense", help="Also run patches whose input is empty.")] = False,
+    preview: Annotated[Optional[Path], typer.Option("--preview", help="Also write a PNG preview.")] = None,
+    device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
+) -> None:
+    """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
+    from archcomplete.models.diffusion import Sampler
+    from archcomplete.train.runs import load_upsampler
+    from archcomplete.upsample.hierarchy import detail, stats_table, write_detail
+    from archcomplete.voxels.inputs import load_voxel_input
+
+    if out.suffix.lower() not in (".npz", ".zarr"):
+        raise ValueError(f"--out must end in .npz or .zarr, got {out.name}")
+    grid = load_voxel_input(input_spec, 64)
+    runs = [load_upsampler(r.strip(), device) for r in upsamplers.split(",") if r.strip()]
+    sampler = Sampler(sampler_kind, steps or 100, eta) if (steps or sampler_kind != "ddim" or eta) else None
+    with _progress() as prog:
+        tasks: dict[int, object] = {}
+
+        def report(level: int, done: int, total: int) -> None:
+            if level not in tasks:
+                tasks[level] = prog.add_task(f"level {level}", total=total)
+            prog.update(tasks[level], completed=done)
+
+        result, stats = detail(grid, runs, to, sampler, fusion, batch, seed, not dense, device, report)
+    meta = {"upsamplers": [str(r.path) for r in runs], "fusion": fusion, "seed": seed,
+            "sampler": sampler_kind, "steps": steps, "eta": eta, "levels": stats_table(stats)}
+    write_detail(result, out, str(input_spec), meta)
+    if preview is not None:
+        from archcomplete.voxels.preview import write_preview
+
+        write_preview(result, preview, title=f"{input_spec} at {result.resolution}^3")
+    for st in stats:
+        out_console.print(f"level {st.coarse_size}^3 -> {2 * st.coarse_size}^3: {st.denoised} of {st.patches} patches "
+                          f"denoised, {st.skipped} skipped (empty input), {st.seconds:.1f} s", markup=False)
+    out_console.print(f"{input_spec} -> {out}: {result.resolution}^3, {int(result.occ.sum())} mass voxels",
+                      markup=False, highlight=False)
 
 
 def _vqgan_input(path: Path):

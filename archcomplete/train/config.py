@@ -7,6 +7,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from archcomplete.models.transformer import GPTShape
+from archcomplete.models.unet3d import UNetShape
 from archcomplete.models.vqgan import VQGANShape
 
 
@@ -37,6 +38,28 @@ class GPTTrain:
 
 
 @dataclass(frozen=True)
+class UpsamplerTrain:
+    """A stage-2 level: level 1 learns l8 -> l16, level 2 l16 -> l32, level 3 l32 -> l64."""
+
+    level: int = 1
+    shape: UNetShape = UNetShape()
+    schedule: str = "linear"          # linear (the paper's) or cosine
+    timesteps: int = 1000             # T
+    lr: float = 1e-4
+    ema_decay: float = 0.999
+    sample_steps: int = 100           # DDIM steps the run's samples default to
+
+    def __post_init__(self) -> None:
+        if self.level not in (1, 2, 3):
+            raise ValueError(f"level must be 1, 2 or 3, got {self.level}")
+
+    @property
+    def coarse_size(self) -> int:
+        """Edge of the level's input patch (8, 16, 32); its output patch is twice that."""
+        return 4 << self.level
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     model: str                        # "vqgan" or "transformer"
     preset: str
@@ -48,9 +71,10 @@ class TrainConfig:
     ckpt_every: int = 100
     vqgan: VQGANTrain = field(default_factory=VQGANTrain)
     gpt: GPTTrain = field(default_factory=GPTTrain)
+    ddpm: UpsamplerTrain = field(default_factory=UpsamplerTrain)
 
     def __post_init__(self) -> None:
-        if self.model not in ("vqgan", "transformer"):
+        if self.model not in ("vqgan", "transformer", "upsampler"):
             raise ValueError(f"unknown model {self.model!r}")
         if self.batch_size < 1 or self.grad_accum < 1 or self.batch_size % self.grad_accum:
             raise ValueError("batch_size must be a positive multiple of grad_accum")
@@ -76,6 +100,26 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
     ("transformer", "tiny"): TrainConfig("transformer", "tiny", batch_size=8, max_steps=200, ckpt_every=50,
                                          gpt=GPTTrain(shape=GPTShape(n_layer=2, n_head=2, n_embd=64), lr=1e-3)),
 }
+
+
+# stage 2, per level. paper: Adam 1e-4, batch 32, 256 epochs over 150k patch sets
+PAPER_UNET = UNetShape(base=32, mults=(1, 2, 4), res_blocks=2)
+# tiny: every level runs at ~16^3 feature maps or less on 2 CPU cores
+TINY_UNETS = {1: UNetShape(base=16, mults=(1, 2), res_blocks=1),
+              2: UNetShape(base=16, mults=(1, 2), res_blocks=1, light_top=True),
+              3: UNetShape(base=8, mults=(1, 2), res_blocks=1, light_top=True)}
+PRESETS[("upsampler", "paper")] = TrainConfig("upsampler", "paper", batch_size=32, max_steps=1_200_000,
+                                              ckpt_every=5000, log_every=100, ddpm=UpsamplerTrain(shape=PAPER_UNET))
+PRESETS[("upsampler", "tiny")] = TrainConfig("upsampler", "tiny", batch_size=8, max_steps=400, ckpt_every=100,
+                                             log_every=10, ddpm=UpsamplerTrain(shape=TINY_UNETS[1], lr=1e-3,
+                                                                               ema_decay=0.99, sample_steps=25))
+
+
+def upsampler_preset(name: str, level: int) -> TrainConfig:
+    """The preset of one stage-2 level (tiny networks differ per level)."""
+    cfg = preset("upsampler", name)
+    shape = TINY_UNETS[level] if name == "tiny" and level in TINY_UNETS else cfg.ddpm.shape
+    return cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, level=level, shape=shape))
 
 
 def preset(model: str, name: str) -> TrainConfig:

@@ -58,3 +58,49 @@ class StoreHouses(Dataset):
     def many(self, items: list[int]) -> torch.Tensor:
         """A batch (B, 1, 64, 64, 64), read in index order."""
         return torch.stack([self[i] for i in items])
+
+
+class StorePatchPairs(Dataset):
+    """(coarse, fine) chunk pairs of one stage-2 level as bool tensors: level 1 serves
+    (l8, l16), level 2 (l16, l32), level 3 (l32, l64); only chunks of valid houses, and
+    with ``houses`` only the chunks of those valid-house positions (a held-out split)."""
+
+    def __init__(self, store: str | Path, level: int, houses: list[int] | None = None, validate: bool = True):
+        import zarr
+
+        from archcomplete.store.layout import CHUNKS_PER_HOUSE
+
+        if level not in (1, 2, 3):
+            raise ValueError(f"level must be 1, 2 or 3, got {level}")
+        self.path = str(checked_store(store) if validate else store)
+        self.coarse_name, self.fine_name = f"l{4 << level}", f"l{8 << level}"
+        root = zarr.open_group(self.path, mode="r")
+        valid = np.nonzero(root["house_valid"][:])[0]
+        chosen = valid if houses is None else np.asarray(valid)[houses]
+        self.rows = (np.asarray(chosen, np.int64)[:, None] * CHUNKS_PER_HOUSE
+                     + np.arange(CHUNKS_PER_HOUSE)).reshape(-1)
+        self._arrays = None
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_arrays": None}
+
+    def _open(self):
+        if self._arrays is None:
+            import zarr
+
+            root = zarr.open_group(self.path, mode="r")
+            self._arrays = (root[self.coarse_name], root[self.fine_name])
+        return self._arrays
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        coarse, fine = self._open()
+        r = int(self.rows[i])
+        return torch.from_numpy(coarse[r]), torch.from_numpy(fine[r])
+
+    def many(self, items: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """A batch ((B, s, s, s), (B, 2s, 2s, 2s)) of bools."""
+        pairs = [self[i] for i in items]
+        return torch.stack([c for c, _ in pairs]), torch.stack([f for _, f in pairs])

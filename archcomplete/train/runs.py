@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import hashlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from archcomplete.errors import InputError
+from archcomplete.models.diffusion import Schedule, make_schedule
 from archcomplete.models.transformer import GPTShape, MiniGPT
+from archcomplete.models.unet3d import UNet3D, UNetShape
 from archcomplete.models.vqgan import VQGAN, VQGANShape
 from archcomplete.train.checkpoint import load_checkpoint
+from archcomplete.train.config import UpsamplerTrain
 from archcomplete.train.engine import CHECKPOINT
 
 
@@ -35,6 +39,42 @@ def load_gpt(run: str | Path, device: str | torch.device = "cpu") -> tuple[MiniG
     model = MiniGPT(_shape(GPTShape, state["config"]["gpt"]["shape"]))
     model.load_state_dict(state["modules"]["gpt"])
     return model.to(device).eval(), state["metadata"]
+
+
+@dataclass
+class UpsamplerRun:
+    """A trained stage-2 level, ready to sample: its EMA network and diffusion settings."""
+
+    path: Path
+    model: UNet3D
+    train: UpsamplerTrain
+    schedule: Schedule
+
+    @property
+    def level(self) -> int:
+        return self.train.level
+
+    @property
+    def patch(self) -> int:
+        """The level's input patch edge (8, 16 or 32 coarse voxels)."""
+        return self.train.coarse_size
+
+    def denoiser(self):
+        return lambda x_t, cond, t: self.model(x_t, cond, t)
+
+
+def load_upsampler(run: str | Path, device: str | torch.device = "cpu") -> UpsamplerRun:
+    path = Path(run) / CHECKPOINT
+    state = load_checkpoint(path, kind="upsampler")
+    d = dict(state["config"]["ddpm"])
+    d["shape"] = _shape(UNetShape, d["shape"])
+    try:
+        train = UpsamplerTrain(**d)
+        model = UNet3D(train.shape)
+        model.load_state_dict(state["modules"]["ema"])
+    except (TypeError, ValueError, RuntimeError, KeyError) as exc:
+        raise InputError(path, f"weights or settings do not fit the model ({str(exc).splitlines()[0]})") from None
+    return UpsamplerRun(Path(run), model.to(device).eval(), train, make_schedule(train.schedule, train.timesteps))
 
 
 def checkpoint_digest(run: str | Path) -> str:

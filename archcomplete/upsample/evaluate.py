@@ -1,0 +1,53 @@
+"""Held-out quality of a stage-2 level: the trained model against nearest-neighbour
+subdivision (the level's input, subdivided: what the model starts from and must prune),
+in IoU with the true fine patch, on chunk pairs of houses the run never saw."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from archcomplete.models.diffusion import EMPTY, Sampler, subdivide
+from archcomplete.upsample.level import denoise_batch
+
+
+def sample_patches(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, batch: int = 8,
+                   device: str | torch.device = "cpu") -> torch.Tensor:
+    """Fine bool patches (B, 2s, 2s, 2s) for independent coarse bool patches (B, s, s, s)."""
+    mask = subdivide(coarse.bool())
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.where(mask, torch.randn(mask.shape, generator=gen), torch.full(mask.shape, EMPTY))
+    ts = sampler.timesteps(run.schedule)
+    denoiser = run.denoiser()
+    for i, t in enumerate(ts):
+        noise = torch.randn(mask.shape, generator=gen) if sampler.stochastic() else None
+        for s in range(0, len(x), batch):
+            sl = slice(s, s + batch)
+            eps = denoise_batch(denoiser, x[sl], mask[sl], t, batch, device)
+            step = sampler.step(x[sl], eps, i, ts, run.schedule, None if noise is None else noise[sl])
+            x[sl] = torch.where(mask[sl], step, torch.full_like(step, EMPTY))
+    return (x > 0) & mask
+
+
+def iou(pred: torch.Tensor, truth: torch.Tensor) -> float:
+    """Pooled IoU over a batch (every voxel of every patch counts once)."""
+    inter = (pred & truth).sum().item()
+    union = (pred | truth).sum().item()
+    return inter / union if union else 1.0
+
+
+def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
+                batch: int = 8) -> dict:
+    """IoU of the model's samples and of plain subdivision on up to ``limit`` chunk pairs of
+    the given valid-house positions (chosen evenly over them)."""
+    from archcomplete.train.data import StorePatchPairs
+
+    data = StorePatchPairs(store, run.level, houses, validate=False)
+    items = np.linspace(0, len(data) - 1, min(limit, len(data))).round().astype(int).tolist()
+    coarse, fine = data.many(items)
+    pred = sample_patches(run, coarse, sampler, seed=seed, batch=batch)
+    base = subdivide(coarse)
+    return {"level": run.level, "patches": len(items), "model_iou": iou(pred, fine), "subdivision_iou": iou(base, fine),
+            "sampler": f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")}

@@ -1,0 +1,161 @@
+"""One upsampling level applied to a whole grid (paper §4.3, inference): a coarse R^3
+occupancy grid -> a fine (2R)^3 one, by unfolding into overlapping patches of the level's
+input size, denoising every patch whose coarse input has mass, and folding back.
+
+Two fusions:
+
+* ``average`` (the paper): every patch is denoised on its own; the final patch predictions
+  are averaged where they overlap.
+* ``gaussian`` (the journal version's guided denoising): the patches share one state; at
+  every step their noise estimates are fused with Gaussian windows and the state is
+  updated once, so overlapping patches agree throughout instead of only at the end.
+
+Both keep the state in a sparse :class:`TileGrid` (only tiles the subdivided input touches)
+and both keep every voxel outside the subdivided input at -1 (fine ⊆ coarse, as in
+training). Skipping the patches whose input is empty is therefore exact: those patches
+cover only known-empty tiles. Batches have a fixed size (the last one padded) so that a
+patch's prediction never depends on which other patches share its batch; with skipping
+on or off the output is bit-identical.
+
+Noise comes from one generator per level drawn over the stored tiles, so a patch's
+starting noise is a crop of one field (overlaps start equal) and does not depend on the
+skipping.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from archcomplete.models.diffusion import EMPTY, Sampler, Schedule, subdivide
+from archcomplete.upsample.patches import gaussian_window, patch_corners, tile_size
+from archcomplete.upsample.tiles import TileGrid
+
+# (x_t, cond, t) -> predicted epsilon, all (B, 1, P, P, P) but t (B,)
+Denoiser = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+FUSIONS = ("average", "gaussian")
+
+
+@dataclass
+class LevelStats:
+    coarse_size: int
+    patch: int                 # the level's input patch edge (coarse voxels)
+    patches: int               # all patches of the grid
+    denoised: int              # patches run through the network
+    skipped: int               # patches whose input is empty
+    tiles_stored: int
+    tiles_total: int
+    seconds: float = 0.0
+
+
+def _mask_tiles(coarse: np.ndarray, tiles: TileGrid) -> torch.Tensor:
+    """The subdivided coarse grid on the stored tiles, built tile by tile (never the dense
+    fine grid); the sentinel tile is all False."""
+    h, n = tiles.g // 2, tiles.n
+    blocks = coarse.reshape(n, h, n, h, n, h).transpose(0, 2, 4, 1, 3, 5)[tuple(tiles.coords.T)]
+    fine = torch.from_numpy(np.ascontiguousarray(blocks))
+    fine = subdivide(fine)
+    return torch.cat([fine, torch.zeros((1, tiles.g, tiles.g, tiles.g), dtype=torch.bool)])
+
+
+def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule: Schedule,
+                   sampler: Sampler = Sampler(), fusion: str = "average", batch: int = 8, seed: int = 0,
+                   skip_empty: bool = True, progress: Callable[[int, int], None] | None = None,
+                   device: str | torch.device = "cpu") -> tuple[np.ndarray, LevelStats]:
+    """The fine (2R)^3 bool grid of a coarse R^3 bool grid, and what it took."""
+    import time
+
+    if fusion not in FUSIONS:
+        raise ValueError(f"unknown fusion {fusion!r} ({' or '.join(FUSIONS)})")
+    coarse = np.asarray(coarse, dtype=bool)
+    R = coarse.shape[0]
+    if coarse.shape != (R, R, R):
+        raise ValueError(f"expected a cubic grid, got {coarse.shape}")
+    t0 = time.perf_counter()
+    P = 2 * patch
+    corners_c = patch_corners(R, patch)
+    has_mass = np.array([coarse[z:z + patch, y:y + patch, x:x + patch].any() for z, y, x in corners_c], bool)
+    run = np.arange(len(corners_c)) if not skip_empty else np.nonzero(has_mass)[0]
+    corners = corners_c * 2                                         # fine corners
+    g = tile_size(2 * R, P)
+    n = 2 * R // g
+    active = coarse.reshape(n, g // 2, n, g // 2, n, g // 2).any(axis=(1, 3, 5))
+    tiles = TileGrid(active, g)
+    mask = _mask_tiles(coarse, tiles)
+    stats = LevelStats(R, patch, len(corners_c), len(run), len(corners_c) - len(run), tiles.count, n ** 3)
+
+    gen = torch.Generator().manual_seed(seed)
+    ts = sampler.timesteps(schedule)
+
+    def noise_field() -> torch.Tensor:
+        z = torch.randn((tiles.count, g, g, g), generator=gen)
+        return torch.cat([z, torch.zeros((1, g, g, g))])
+
+    state = torch.where(mask, noise_field(), torch.full_like(mask, EMPTY, dtype=torch.float32))
+    ids_all = tiles.ids(corners[run], P) if len(run) else torch.zeros((0, P // g, P // g, P // g), dtype=torch.long)
+    window = torch.from_numpy(gaussian_window(P)) if fusion == "gaussian" else torch.ones((P, P, P))
+    per_patch = None
+    if fusion == "average":   # each patch's own trajectory, starting from its crop of the field
+        per_patch = tiles.gather(state, ids_all)
+    batches = [list(range(s, min(len(run), s + batch))) for s in range(0, len(run), batch)]
+    total, done = len(ts) * len(batches), 0
+
+    for i, t in enumerate(ts):
+        z = noise_field() if sampler.stochastic() and (i + 1 < len(ts) or sampler.kind == "ddpm") else None
+        if fusion == "gaussian":
+            eps_sum, w_sum = tiles.new(0.0), tiles.new(0.0)
+        for b in batches:
+            ids = ids_all[b]
+            x = tiles.gather(state, ids) if fusion == "gaussian" else per_patch[b]
+            cond = tiles.gather(mask, ids)
+            eps = denoise_batch(denoiser, x, cond, t, batch, device)
+            if fusion == "gaussian":
+                tiles.scatter_add(eps_sum, ids, eps * window)
+                tiles.scatter_add(w_sum, ids, window.expand_as(eps))
+            else:
+                noise = tiles.gather(z, ids) if z is not None else None
+                x_new = sampler.step(x, eps, i, ts, schedule, noise)
+                per_patch[b] = torch.where(cond, x_new, torch.full_like(x_new, EMPTY))
+            done += 1
+            if progress:
+                progress(done, total)
+        if fusion == "gaussian":
+            eps = torch.where(w_sum > 0, eps_sum / w_sum.clamp(min=1e-12), torch.zeros_like(eps_sum))
+            state = sampler.step(state, eps, i, ts, schedule, z)
+            state = torch.where(mask, state, torch.full_like(state, EMPTY))
+
+    if fusion == "average":   # the paper's aggregation: the mean of the final patch predictions
+        acc, cnt = tiles.new(0.0), tiles.new(0.0)
+        for b in batches:
+            ids = ids_all[b]
+            tiles.scatter_add(acc, ids, per_patch[b])
+            tiles.scatter_add(cnt, ids, torch.ones_like(per_patch[b]))
+        state = torch.where(cnt > 0, acc / cnt.clamp(min=1), torch.full_like(acc, EMPTY))
+    fine = (state > 0) & mask
+    out = tiles.to_dense(fine, empty=False)
+    stats.seconds = time.perf_counter() - t0
+    return out, stats
+
+
+@torch.no_grad()
+def denoise_batch(denoiser: Denoiser, x: torch.Tensor, cond: torch.Tensor, t: int, batch: int,
+             device) -> torch.Tensor:
+    """Epsilon for a batch, padded to the fixed ``batch`` size (so results never depend on
+    the batch's other members), on ``device``, back on the CPU as float32."""
+    B = x.shape[0]
+    if B < batch:
+        pad = batch - B
+        x = torch.cat([x, x[-1:].expand(pad, *x.shape[1:])])
+        cond = torch.cat([cond, cond[-1:].expand(pad, *cond.shape[1:])])
+    xt = x[:, None].to(device)
+    c = (cond[:, None].to(device).float() * 2 - 1)
+    steps = torch.full((x.shape[0],), t, dtype=torch.long, device=device)
+    if torch.device(device).type == "cuda":
+        with torch.autocast("cuda", dtype=torch.bfloat16):
+            eps = denoiser(xt, c, steps)
+    else:
+        eps = denoiser(xt, c, steps)
+    return eps[:B, 0].float().cpu()

@@ -1,0 +1,63 @@
+"""One way in for every command that takes "a voxel grid": an npz grid, a house of a dataset
+store (``STORE.zarr#N``, N the house row), or a house file (mesh or IFC) voxelised on the
+fly. Each refuses bad input with one line naming the file and the reason."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from archcomplete.errors import InputError
+from archcomplete.geometry.voxelize import VoxelGrid
+
+HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".ifc"}
+
+
+def load_voxel_input(spec: str | Path, resolution: int = 64, ingest=None) -> VoxelGrid:
+    """The grid ``spec`` names; house files are voxelised at ``resolution``."""
+    text = str(spec)
+    if "#" in text and text.split("#", 1)[0].rstrip("/").endswith(".zarr"):
+        store, row = text.split("#", 1)
+        return store_house(store, row)
+    path = Path(text)
+    suffix = path.suffix.lower()
+    if path.is_dir() and suffix == ".zarr":
+        raise InputError(path, "a dataset store: name one house as STORE.zarr#N")
+    if suffix == ".npz":
+        from archcomplete.voxels.npz import load_grid
+
+        return load_grid(path)
+    if suffix in HOUSE_SUFFIXES:
+        from archcomplete.geometry.ingest import load_house
+        from archcomplete.geometry.voxelize import voxelize_parts
+
+        house = load_house(path, ingest)
+        try:
+            return voxelize_parts(house.parts, resolution)
+        except ValueError as exc:   # e.g. every part dropped
+            raise InputError(path, str(exc)) from None
+    raise InputError(path, f"unsupported input {suffix or '(no suffix)'}: an npz grid, STORE.zarr#N, "
+                           f"or a house file ({', '.join(sorted(HOUSE_SUFFIXES))})")
+
+
+def store_house(store: str | Path, row: str | int) -> VoxelGrid:
+    """House ``row`` of a dataset store as a 64^3 grid at the design cube's frame."""
+    from archcomplete.store.layout import DESIGN_SPACE_M
+    from archcomplete.store.zarr_store import open_root
+
+    root = open_root(store)
+    name = f"{store}#{row}"
+    try:
+        i = int(row)
+    except ValueError:
+        raise InputError(name, "the house row after '#' must be an integer") from None
+    n = root["houses"].shape[0]
+    if not 0 <= i < n:
+        raise InputError(name, f"no house {i}: the store holds {n}")
+    if not bool(root["house_valid"][i]):
+        raise InputError(name, "that house failed to build (house_valid is false)")
+    occ = np.asarray(root["houses"][i], dtype=bool)
+    # as modelled: the cube in the source's frame; augmented: the design cube's own frame
+    origin = np.asarray(root["house_origin_m"][i], float) if int(root["house_aug_id"][i]) == 0 else np.zeros(3)
+    return VoxelGrid(occ, origin, DESIGN_SPACE_M / occ.shape[0])
