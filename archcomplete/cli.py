@@ -510,7 +510,7 @@ def detail_cmd(
     steps: Annotated[Optional[int], typer.Option("--steps", min=1, help="DDIM steps (default: the run's).")] = None,
     fusion: Annotated[str, typer.Option("--fusion", help="average (the paper) or gaussian (per-step).")] = "average",
     sampler_kind: Annotated[str, typer.Option("--sampler", help="ddim or ddpm (all T steps).")] = "ddim",
-    eta: Annotated[float, typer.Option("--eta", min=0.0, help="DDIM eta (0: deterministic).")] = 0.0,
+    eta: Annotated[Optional[float], typer.Option("--eta", min=0.0, help="DDIM eta, 0 deterministic (default: the run's).")] = None,
     batch: Annotated[int, typer.Option("--batch", min=1, max=1024, help="Patches per network call.")] = 8,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     dense: Annotated[bool, typer.Option("--dense", help="Also run patches whose input is empty.")] = False,
@@ -527,7 +527,10 @@ def detail_cmd(
         raise ValueError(f"--out must end in .npz or .zarr, got {out.name}")
     grid = load_voxel_input(input_spec, 64)
     runs = [load_upsampler(r.strip(), device) for r in upsamplers.split(",") if r.strip()]
-    sampler = Sampler(sampler_kind, steps or 100, eta) if (steps or sampler_kind != "ddim" or eta) else None
+    sampler = None   # each level's own default, unless the options say otherwise
+    if steps is not None or eta is not None or sampler_kind != "ddim":
+        sampler = Sampler(sampler_kind, steps or runs[0].train.sample_steps,
+                          runs[0].train.sample_eta if eta is None else eta)
     with _progress() as prog:
         tasks: dict[int, object] = {}
 

@@ -1,10 +1,12 @@
-"""The stage-1 training flow: train-vqgan -> encode-dataset -> train-transformer.
+"""The training flows. Stage 1: train-vqgan -> encode-dataset -> train-transformer.
+Stage 2: the three upsampler levels, independent of each other and of stage 1, as
+parallel tasks.
 
 Each training task starts ``python -m archcomplete.train`` in a subprocess (under
 ``torch.distributed.run`` when ``gpus > 1``), so a retry gets a fresh process and CUDA
 context, and any task can run on a GPU worker; its output streams into the flow's logs.
 
-    python -m flows.train --data dataset.zarr --out runs/ --preset tiny
+    python -m flows.train --data dataset.zarr --out runs/ --preset tiny [--stage 1|2|all]
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 from prefect import flow, get_run_logger, task
 
 
-def _launch(args: list[str], gpus: int) -> None:
+def _launch(args: list[str], gpus: int, devices: str | None = None) -> None:
     if gpus > 1:
         cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={gpus}",
                "-m", "archcomplete.train", *args]
@@ -25,7 +27,13 @@ def _launch(args: list[str], gpus: int) -> None:
         cmd = [sys.executable, "-m", "archcomplete.train", *args]
     log = get_run_logger()
     log.info("launching %s", " ".join(cmd))
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env = None
+    if devices is not None:   # pin this task's processes to its own GPUs
+        import os
+
+        env = {**os.environ, "CUDA_VISIBLE_DEVICES": devices}
+        log.info("CUDA_VISIBLE_DEVICES=%s", devices)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     for line in proc.stdout:
         log.info(line.rstrip())
     if proc.wait():
@@ -76,6 +84,24 @@ def train_stage1(data: str, out: str, preset: str = "tiny", vqgan_steps: int | N
     return {"vqgan": vq, "transformer": gpt}
 
 
+@task(name="train-upsampler", retries=1, task_run_name="train-upsampler-level-{level}")
+def train_upsampler(data: str, level: int, run: str, preset: str, max_steps: int | None, gpus: int,
+                    resume: bool, devices: str | None = None) -> str:
+    _launch(["upsampler", "--level", str(level), "--data", data, "--out", run,
+             *_common(preset, max_steps, resume)], gpus, devices)
+    return run
+
+
+@flow(name="train-stage2")
+def train_stage2(data: str, out: str, preset: str = "tiny", steps: int | None = None, gpus: int = 1,
+                 resume: bool = False, devices: dict[int, str] | None = None, levels: tuple[int, ...] = (1, 2, 3)) -> dict:
+    """Train the upsampler levels in parallel; ``devices`` maps a level to its GPUs
+    ("0", "1,2") so each level can hold its own. Returns the runs by level."""
+    futures = {lv: train_upsampler.submit(data, lv, str(Path(out) / f"upsampler{lv}"), preset, steps, gpus, resume,
+                                          (devices or {}).get(lv)) for lv in levels}
+    return {lv: f.result() for lv, f in futures.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
@@ -85,8 +111,13 @@ def main() -> None:
     ap.add_argument("--transformer-steps", type=int)
     ap.add_argument("--gpus", type=int, default=1)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--stage", choices=["1", "2", "all"], default="1")
+    ap.add_argument("--upsampler-steps", type=int)
     a = ap.parse_args()
-    print(train_stage1(a.data, a.out, a.preset, a.vqgan_steps, a.transformer_steps, a.gpus, a.resume))
+    if a.stage in ("1", "all"):
+        print(train_stage1(a.data, a.out, a.preset, a.vqgan_steps, a.transformer_steps, a.gpus, a.resume))
+    if a.stage in ("2", "all"):
+        print(train_stage2(a.data, a.out, a.preset, a.upsampler_steps, a.gpus, a.resume))
 
 
 if __name__ == "__main__":

@@ -53,3 +53,18 @@ def test_stage1_flow_trains_encodes_and_trains(harness, tmp_path):
     assert vq["step"] == 2 and gpt["step"] == 2
     assert gpt["metadata"]["vqgan_run"] == str((tmp_path / "runs" / "vqgan").resolve())
     assert runs["transformer"].endswith("transformer")
+
+
+def test_stage2_flow_trains_the_three_levels_in_parallel(harness, tmp_path):
+    from archcomplete.dataset.build import BuildConfig, run_build
+    from archcomplete.train.checkpoint import load_checkpoint
+    from flows import train as train_flow
+
+    store = tmp_path / "ds.zarr"
+    run_build([], store, 1, BuildConfig(houses_per_shard=1), workers=1)
+    runs = train_flow.train_stage2(str(store), str(tmp_path / "runs"), preset="tiny", steps=1)
+    assert sorted(runs) == [1, 2, 3]
+    for level, run in runs.items():
+        state = load_checkpoint(f"{run}/checkpoint.pt", "upsampler")
+        assert state["step"] == 1 and state["config"]["ddpm"]["level"] == level
+        assert state["metadata"]["fine"] == f"l{8 << level}"

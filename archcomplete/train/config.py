@@ -48,6 +48,7 @@ class UpsamplerTrain:
     lr: float = 1e-4
     ema_decay: float = 0.999
     sample_steps: int = 100           # DDIM steps the run's samples default to
+    sample_eta: float = 0.0           # and their eta (0: deterministic DDIM)
 
     def __post_init__(self) -> None:
         if self.level not in (1, 2, 3):
@@ -112,7 +113,8 @@ PRESETS[("upsampler", "paper")] = TrainConfig("upsampler", "paper", batch_size=3
                                               ckpt_every=5000, log_every=100, ddpm=UpsamplerTrain(shape=PAPER_UNET))
 PRESETS[("upsampler", "tiny")] = TrainConfig("upsampler", "tiny", batch_size=8, max_steps=400, ckpt_every=100,
                                              log_every=10, ddpm=UpsamplerTrain(shape=TINY_UNETS[1], lr=1e-3,
-                                                                               ema_decay=0.99, sample_steps=25))
+                                                                               ema_decay=0.99, sample_steps=10,
+                                                                               sample_eta=1.0))
 
 
 def upsampler_preset(name: str, level: int) -> TrainConfig:

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from archcomplete.errors import InputError
-from archcomplete.models.diffusion import Schedule, make_schedule
+from archcomplete.models.diffusion import Sampler, Schedule, make_schedule
 from archcomplete.models.transformer import GPTShape, MiniGPT
 from archcomplete.models.unet3d import UNet3D, UNetShape
 from archcomplete.models.vqgan import VQGAN, VQGANShape
@@ -58,6 +58,9 @@ class UpsamplerRun:
     def patch(self) -> int:
         """The level's input patch edge (8, 16 or 32 coarse voxels)."""
         return self.train.coarse_size
+
+    def default_sampler(self) -> Sampler:
+        return Sampler("ddim", self.train.sample_steps, self.train.sample_eta)
 
     def denoiser(self):
         return lambda x_t, cond, t: self.model(x_t, cond, t)

@@ -46,11 +46,11 @@ def detail(grid: VoxelGrid, runs: Sequence, to: int = 512, sampler: Sampler | No
            fusion: str = "average", batch: int = 8, seed: int = 0, skip_empty: bool = True,
            device: str = "cpu", progress: Callable[[int, int, int], None] | None = None) -> tuple[VoxelGrid, list[LevelStats]]:
     """The grid detailed to ``to``^3 and each level's statistics. ``sampler`` defaults to
-    DDIM with each run's own default step count."""
+    each run's own (DDIM with the step count and eta validated for it)."""
     chain = level_chain(runs, grid.resolution, to)
     occ, stats = np.asarray(grid.occ, bool), []
     for run in chain:
-        s = sampler or Sampler("ddim", run.train.sample_steps)
+        s = sampler or run.default_sampler()
         report = (lambda done, total, lv=run.level: progress(lv, done, total)) if progress else None
         occ, st = upsample_level(occ, run.denoiser(), run.patch, run.schedule, s, fusion, batch,
                                  seed * 1000 + run.level, skip_empty, report, device)

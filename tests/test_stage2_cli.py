@@ -1,0 +1,123 @@
+"""The stage-2 commands end to end on a small store: train upsampler per level, detail a
+house 64^3 -> 512^3 into npz and Zarr, a store sample as input; exact resume; refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import zarr
+from typer.testing import CliRunner
+
+from archcomplete.cli import app
+from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.geometry.procedural import generate_house
+from archcomplete.geometry.raster import or_pool
+from archcomplete.geometry.voxelize import voxelize_parts
+from archcomplete.train.checkpoint import load_checkpoint
+from archcomplete.voxels.npz import load_grid, save_grid
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("stage2")
+    store = root / "ds.zarr"
+    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    out = []
+    for level in (1, 2, 3):
+        run = root / f"up{level}"
+        res = runner.invoke(app, ["train", "upsampler", "--level", str(level), "--data", str(store),
+                                  "--out", str(run), "--max-steps", "2"])
+        assert res.exit_code == 0, res.output
+        out.append(run)
+    grid = voxelize_parts(generate_house(0, 3)[0], 64)
+    save_grid(grid, root / "house.npz")
+    return root, store, out
+
+
+def test_runs_know_their_level_and_data(runs):
+    _, _, ups = runs
+    for level, run in enumerate(ups, start=1):
+        state = load_checkpoint(run / "checkpoint.pt", "upsampler")
+        assert state["config"]["ddpm"]["level"] == level
+        assert (state["metadata"]["coarse"], state["metadata"]["fine"]) == (f"l{4 << level}", f"l{8 << level}")
+        assert set(state["modules"]) == {"unet", "ema"}
+
+
+def test_detail_to_512_stays_inside_the_input_and_zarr_equals_npz(runs, tmp_path):
+    root, _, ups = runs
+    chain = ",".join(map(str, ups))
+    res = runner.invoke(app, ["detail", str(root / "house.npz"), "--upsamplers", chain, "--to", "512",
+                              "--steps", "1", "--out", str(tmp_path / "d.npz")])
+    assert res.exit_code == 0, res.output
+    assert "skipped (empty input)" in res.output
+    coarse = load_grid(root / "house.npz")
+    fine = load_grid(tmp_path / "d.npz")
+    assert fine.occ.shape == (512,) * 3 and fine.pitch_m == pytest.approx(48 / 512)
+    assert np.array_equal(fine.origin_m, coarse.origin_m)
+    assert not (or_pool(fine.occ, 8) & ~coarse.occ).any()          # never leaves the input
+    res = runner.invoke(app, ["detail", str(root / "house.npz"), "--upsamplers", chain, "--to", "512",
+                              "--steps", "1", "--fusion", "average", "--out", str(tmp_path / "d.zarr")])
+    assert res.exit_code == 0, res.output
+    group = zarr.open_group(str(tmp_path / "d.zarr"), mode="r")
+    assert group.attrs["schema_name"] == "archcomplete.detail" and group.attrs["pitch_m"] == pytest.approx(48 / 512)
+    assert group["occupancy"].chunks == (64, 64, 64)
+    assert np.array_equal(group["occupancy"][:], fine.occ)          # same seed, same result
+    assert [lv["coarse_size"] for lv in group.attrs["levels"]] == [64, 128, 256]
+    assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_detail_to_128_with_one_level_from_a_store_sample(runs, tmp_path):
+    _, store, ups = runs
+    res = runner.invoke(app, ["detail", f"{store}#1", "--upsamplers", str(ups[0]), "--to", "128", "--steps", "2",
+                              "--fusion", "gaussian", "--eta", "1", "--out", str(tmp_path / "s.npz")])
+    assert res.exit_code == 0, res.output
+    house = zarr.open_group(str(store), mode="r")["houses"][1]
+    out = load_grid(tmp_path / "s.npz").occ
+    assert out.shape == (128,) * 3 and not (or_pool(out, 2) & ~house).any()
+
+
+def test_refusals_name_the_problem(runs, tmp_path):
+    root, store, ups = runs
+    house = str(root / "house.npz")
+    res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "512", "--out", str(tmp_path / "x.npz")])
+    assert res.exit_code != 0 and "needs upsampler level(s) 2, 3" in res.output
+    res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--out", str(tmp_path / "x.vtk")])
+    assert res.exit_code != 0 and "must end in .npz or .zarr" in res.output
+    vq = tmp_path / "vq"
+    runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "1"])
+    res = runner.invoke(app, ["detail", house, "--upsamplers", str(vq), "--to", "128", "--out", str(tmp_path / "x.npz")])
+    assert res.exit_code != 0 and "a vqgan checkpoint, expected upsampler" in res.output
+    res = runner.invoke(app, ["detail", f"{store}#99", "--upsamplers", str(ups[0]), "--to", "128",
+                              "--out", str(tmp_path / "x.npz")])
+    assert res.exit_code != 0 and "no house 99" in res.output
+    small = tmp_path / "small.npz"
+    save_grid(voxelize_parts(generate_house(0, 3)[0], 64).pooled(2), small)
+    res = runner.invoke(app, ["detail", str(small), "--upsamplers", str(ups[0]), "--to", "128",
+                              "--out", str(tmp_path / "x.npz")])
+    assert res.exit_code != 0 and "32^3 input cannot be detailed" in res.output
+    res = runner.invoke(app, ["train", "upsampler", "--level", "4", "--data", str(store), "--out", str(tmp_path / "u")])
+    assert res.exit_code != 0 and "--level must be 1, 2 or 3" in res.output
+    assert not (tmp_path / "x.npz").exists() and not (tmp_path / "u").exists()
+
+
+def test_upsampler_resume_equals_an_uninterrupted_run(runs, tmp_path):
+    _, store, _ = runs
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    assert runner.invoke(app, ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(whole),
+                               "--max-steps", "4"]).exit_code == 0
+    assert runner.invoke(app, ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(parts),
+                               "--max-steps", "2"]).exit_code == 0
+    assert runner.invoke(app, ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(parts),
+                               "--max-steps", "4", "--resume"]).exit_code == 0
+    a = load_checkpoint(whole / "checkpoint.pt", "upsampler")["modules"]
+    b = load_checkpoint(parts / "checkpoint.pt", "upsampler")["modules"]
+    for name in ("unet", "ema"):
+        for k in a[name]:
+            assert torch.equal(a[name][k], b[name][k]), (name, k)
+    import json
+
+    last = lambda run: json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])  # noqa: E731
+    assert last(whole)["step"] == last(parts)["step"] == 4 and last(whole)["loss"] == last(parts)["loss"]
