@@ -554,6 +554,54 @@ def detail_cmd(
                       markup=False, highlight=False)
 
 
+@app.command("evaluate")
+@_guard
+def evaluate_cmd(
+    runs: Annotated[str, typer.Option("--runs", help="Run folders, comma-separated: a transformer run (it knows its "
+                                                     "VQGAN) and optionally upsampler runs.")],
+    data: Annotated[Path, typer.Option("--data", help="The dataset store (its houses are the references).")],
+    out: Annotated[Path, typer.Option("--out", help="Report folder.")] = Path("evaluation"),
+    samples: Annotated[int, typer.Option("--samples", min=2, max=10_000, help="Generated shapes.")] = 256,
+    refs: Annotated[int, typer.Option("--refs", min=2, max=10_000, help="Reference houses from the store.")] = 256,
+    points: Annotated[int, typer.Option("--points", min=16, max=100_000)] = 2048,
+    completion_inputs: Annotated[int, typer.Option("--completion-inputs", min=0)] = 8,
+    completions: Annotated[int, typer.Option("--completions", min=2, help="k completions per input.")] = 10,
+    keep: Annotated[str, typer.Option("--keep", help="Observed part: half-x, half-y, half-z or Z0:Z1,Y0:Y1,X0:X1.")] = "half-x",
+    top_k: Annotated[Optional[int], typer.Option("--top-k", min=1)] = 100,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+) -> None:
+    """The paper's metrics (COV, MMD, 1-NNA; UHD, TMD; novelty; IoU) as a Markdown + HTML report."""
+    from archcomplete.apps.completion import keep_cells
+    from archcomplete.evaluate.report import write_report
+    from archcomplete.evaluate.suite import EvalConfig, evaluate_models
+    from archcomplete.train.checkpoint import load_checkpoint
+
+    keep_cells(keep)   # refuse a bad --keep before any work
+    gpt_run, ups = None, []
+    for r in [x.strip() for x in runs.split(",") if x.strip()]:
+        kind = load_checkpoint(Path(r) / "checkpoint.pt").get("kind")
+        if kind == "transformer":
+            if gpt_run is not None:
+                raise ValueError(f"--runs names two transformer runs: {gpt_run} and {r}")
+            gpt_run = r
+        elif kind == "upsampler":
+            ups.append(r)
+        elif kind != "vqgan":   # a VQGAN run is known through its transformer
+            raise ValueError(f"{r}: a {kind} run cannot be evaluated")
+    if gpt_run is None:
+        raise ValueError("--runs must include a transformer run")
+    cfg = EvalConfig(samples=samples, refs=refs, points=points, completion_inputs=completion_inputs,
+                     completions=completions, keep=keep, top_k=top_k, seed=seed)
+    tables = evaluate_models(gpt_run, data, out, cfg, ups,
+                             progress=lambda msg: err_console.print(f"evaluate: {msg}", markup=False))
+    paths = write_report(tables, out)
+    u = tables.get("unconditional") or {}
+    c = tables["completion"]
+    out_console.print(f"COV {100 * u.get('cov', float('nan')):.1f} %, MMD {u.get('mmd', float('nan')):.4g}, "
+                      f"1-NNA {100 * u.get('nna', float('nan')):.1f} %; UHD {c['uhd']}, TMD {c['tmd']}", markup=False)
+    out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False)
+
+
 def _vqgan_input(path: Path):
     """(grid, tensor (1, 1, 64, 64, 64)) of a 64^3 grid file, refusing other sizes."""
     import numpy as np

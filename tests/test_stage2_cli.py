@@ -67,6 +67,24 @@ def test_detail_to_512_stays_inside_the_input_and_zarr_equals_npz(runs, tmp_path
     assert np.array_equal(group["occupancy"][:], fine.occ)          # same seed, same result
     assert [lv["coarse_size"] for lv in group.attrs["levels"]] == [64, 128, 256]
     assert not list(tmp_path.glob("*.tmp*"))
+    import json
+    from pathlib import Path
+
+    import jsonschema
+
+    schema = json.loads((Path(__file__).parents[1] / "storage_schemas" / "detail.v1.json").read_text())
+    jsonschema.validate(dict(group.attrs), schema)
+    # the result reads back as an input (for exports and further commands)
+    from archcomplete.voxels.inputs import load_voxel_input
+
+    back = load_voxel_input(tmp_path / "d.zarr")
+    assert np.array_equal(back.occ, fine.occ) and back.pitch_m == pytest.approx(48 / 512)
+    group_w = zarr.open_group(str(tmp_path / "d.zarr"), mode="r+")
+    group_w.attrs["schema_name"] = "something.else"
+    from archcomplete.errors import InputError
+
+    with pytest.raises(InputError, match="a dataset store"):
+        load_voxel_input(tmp_path / "d.zarr")
 
 
 def test_detail_to_128_with_one_level_from_a_store_sample(runs, tmp_path):

@@ -113,8 +113,11 @@ class MiniGPT(nn.Module):
 
     @torch.no_grad()
     def generate(self, n: int, length: int = 512, top_k: int | None = None, temperature: float = 1.0,
-                 generator: torch.Generator | None = None, use_cache: bool = True) -> torch.Tensor:
-        """Sample ``n`` sequences of ``length`` codes (B, length)."""
+                 generator: torch.Generator | None = None, use_cache: bool = True,
+                 known: torch.Tensor | None = None) -> torch.Tensor:
+        """Sample ``n`` sequences of ``length`` codes (B, length). ``known`` (n or 1, length),
+        -1 where free, fixes the other positions (shape completion: observed tokens are kept
+        and condition everything after them; the rest is sampled)."""
         device = self.pos.weight.device
         seq = torch.full((n, 1), self.sos, dtype=torch.long, device=device)
         caches = [[] for _ in self.blocks] if use_cache else None
@@ -123,7 +126,11 @@ class MiniGPT(nn.Module):
                 logits = self(seq[:, -1:], caches, start=step)[:, -1]
             else:
                 logits = self(seq)[:, -1]
-            seq = torch.cat([seq, _sample(logits, top_k, temperature, generator)], dim=1)
+            nxt = _sample(logits, top_k, temperature, generator)
+            if known is not None:
+                k = known[:, step:step + 1].to(device).expand(n, 1)
+                nxt = torch.where(k >= 0, k, nxt)
+            seq = torch.cat([seq, nxt], dim=1)
         return seq[:, 1:]
 
 

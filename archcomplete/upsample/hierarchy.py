@@ -77,8 +77,10 @@ def write_detail(grid: VoxelGrid, out: str | Path, source: str, meta: dict) -> P
     try:
         root = zarr.open_group(str(tmp), mode="w")
         R = grid.resolution
+        from archcomplete.store.zarr_store import COMPRESSOR
+
         arr = root.create_array("occupancy", shape=(R, R, R), chunks=(min(R, ZARR_CHUNK),) * 3, dtype="bool",
-                                dimension_names=("z", "y", "x"))
+                                dimension_names=("z", "y", "x"), compressors=COMPRESSOR, fill_value=False)
         for z in range(0, R, ZARR_CHUNK):   # slab by slab: the encoder never sees the whole grid at once
             arr[z:z + ZARR_CHUNK] = grid.occ[z:z + ZARR_CHUNK]
         root.attrs.update({"schema_name": DETAIL_SCHEMA, "schema_version": DETAIL_VERSION,
@@ -92,6 +94,30 @@ def write_detail(grid: VoxelGrid, out: str | Path, source: str, meta: dict) -> P
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def read_detail(path: str | Path) -> VoxelGrid:
+    """A grid written by :func:`write_detail` as OUT.zarr, refusing anything else."""
+    import zarr
+
+    from archcomplete.errors import InputError
+
+    path = Path(path)
+    try:
+        root = zarr.open_group(str(path), mode="r")
+        attrs = dict(root.attrs)
+    except Exception as exc:
+        raise InputError(path, f"not a Zarr group ({exc.__class__.__name__})") from None
+    if attrs.get("schema_name") != DETAIL_SCHEMA:
+        raise InputError(path, f"not an {DETAIL_SCHEMA} result (schema_name is {attrs.get('schema_name')!r})")
+    if attrs.get("schema_version") != DETAIL_VERSION:
+        raise InputError(path, f"schema version {attrs.get('schema_version')!r}, this code reads {DETAIL_VERSION}")
+    if "occupancy" not in root:
+        raise InputError(path, "no occupancy array")
+    arr = root["occupancy"]
+    if arr.ndim != 3 or len(set(arr.shape)) != 1 or arr.dtype != bool or arr.shape[0] > 1024:
+        raise InputError(path, f"occupancy must be a cubic bool grid of at most 1024, got {arr.shape} {arr.dtype}")
+    return VoxelGrid(np.asarray(arr[:], bool), np.asarray(attrs["origin_m"], float), float(attrs["pitch_m"]))
 
 
 def stats_table(stats: list[LevelStats]) -> list[dict]:

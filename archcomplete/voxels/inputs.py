@@ -1,6 +1,6 @@
 """One way in for every command that takes "a voxel grid": an npz grid, a house of a dataset
-store (``STORE.zarr#N``, N the house row), or a house file (mesh or IFC) voxelised on the
-fly. Each refuses bad input with one line naming the file and the reason."""
+store (``STORE.zarr#N``, N the house row), a detail result (OUT.zarr), or a house file
+(mesh or IFC) voxelised on the fly. Each refuses bad input with one line naming the file and the reason."""
 
 from __future__ import annotations
 
@@ -23,6 +23,16 @@ def load_voxel_input(spec: str | Path, resolution: int = 64, ingest=None) -> Vox
     path = Path(text)
     suffix = path.suffix.lower()
     if path.is_dir() and suffix == ".zarr":
+        import json
+
+        try:
+            name = json.loads((path / "zarr.json").read_text()).get("attributes", {}).get("schema_name")
+        except (OSError, ValueError, AttributeError):
+            name = None
+        if name == "archcomplete.detail":
+            from archcomplete.upsample.hierarchy import read_detail
+
+            return read_detail(path)
         raise InputError(path, "a dataset store: name one house as STORE.zarr#N")
     if suffix == ".npz":
         from archcomplete.voxels.npz import load_grid

@@ -40,7 +40,7 @@ def preview_panels(grid: VoxelGrid, cut_height_m: float = 1.2) -> list[tuple[str
             (f"section cut y={(y_cut + start[1]) * grid.pitch_m:.2f} m", section)]
 
 
-def _to_image(a: np.ndarray) -> Image.Image:
+def panel_image(a: np.ndarray) -> Image.Image:
     shade = np.where(a > 0, 0.15 + 0.85 * np.sqrt(np.clip(a / max(a.max(), 1e-9), 0, 1)), 0.0)
     rgb = np.empty(a.shape + (3,), dtype=np.uint8)
     bg = np.array([246, 244, 238])
@@ -63,7 +63,7 @@ def write_preview(grid: VoxelGrid, path: str | Path, title: str = "") -> Path:
         draw.text((pad, 6), title, fill=(0, 0, 0))
     for k, (caption, arr) in enumerate(panels):
         x = pad + k * (PANEL_PX + pad)
-        img.paste(_to_image(arr), (x, head + pad))
+        img.paste(panel_image(arr), (x, head + pad))
         draw.rectangle([x - 1, head + pad - 1, x + PANEL_PX, head + pad + PANEL_PX], outline=(180, 180, 180))
         draw.text((x, head + pad + PANEL_PX + 4), caption, fill=(40, 40, 40))
     path.parent.mkdir(parents=True, exist_ok=True)

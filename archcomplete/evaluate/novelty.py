@@ -1,0 +1,76 @@
+"""Shape novelty (paper §5.2, Figure 9; after HyperDiffusion and MeshGPT): for every
+generated shape its five nearest training shapes by Chamfer distance, the distribution of
+those distances as a histogram, and the closest pairs rendered side by side — a model
+that only retrieves training houses shows a spike at zero."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from archcomplete.evaluate.metrics import pairwise_chamfer
+
+
+def nearest_training(generated: list[np.ndarray], training: list[np.ndarray], k: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """(indices (G, k), CDs (G, k)) of each generated cloud's k nearest training clouds."""
+    cd = pairwise_chamfer(generated, training)
+    k = min(k, cd.shape[1])
+    idx = np.argsort(cd, axis=1)[:, :k]
+    return idx, np.take_along_axis(cd, idx, axis=1)
+
+
+def plot_distribution(cds: np.ndarray, path: str | Path, title: str = "") -> Path:
+    """Histogram of the nearest (and 2nd-5th nearest) training CDs of the generated shapes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.4), dpi=120)
+    bins = np.linspace(0, max(float(cds.max()), 1e-6) * 1.05, 30)
+    ax.hist(cds.reshape(-1), bins=bins, color="#9fb3d1", label=f"top-{cds.shape[1]} neighbours")
+    ax.hist(cds[:, 0], bins=bins, color="#26385c", alpha=0.85, label="nearest")
+    ax.set_xlabel("Chamfer distance to the training set (design-space units²)")
+    ax.set_ylabel("generated shapes")
+    ax.set_title(title or "Shape novelty")
+    ax.legend(frameon=False)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def render_pairs(generated_grids: list, training_grids: list, idx: np.ndarray, cds: np.ndarray, path: str | Path,
+                 rows: int = 4) -> Path:
+    """The generated shapes with the smallest nearest CD beside their nearest training
+    shape (top and front projections of each), one row per pair."""
+    from PIL import Image, ImageDraw
+
+    from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.voxels.preview import PANEL_PX, panel_image, preview_panels
+
+    order = np.argsort(cds[:, 0])[:rows]
+    pad, cap = 8, 18
+    W = 4 * (PANEL_PX + pad) + pad
+    H = len(order) * (PANEL_PX + cap + pad) + pad
+    img = Image.new("RGB", (W, H), (255, 255, 255))
+    draw = ImageDraw.Draw(img)
+    for r, g in enumerate(order):
+        y = pad + r * (PANEL_PX + cap + pad)
+        pair = [(generated_grids[g], f"generated {g}"), (training_grids[idx[g, 0]], f"training {idx[g, 0]}")]
+        for c, (grid, name) in enumerate(pair):
+            if not isinstance(grid, VoxelGrid):
+                grid = VoxelGrid(np.asarray(grid, bool), np.zeros(3), 48.0 / np.shape(grid)[0])
+            panels = preview_panels(grid)
+            for p in range(2):
+                x = pad + (2 * c + p) * (PANEL_PX + pad)
+                img.paste(panel_image(panels[p][1]), (x, y + cap))
+            draw.text((pad + 2 * c * (PANEL_PX + pad), y), f"{name}" + (f"  CD {cds[g, 0]:.2e}" if c == 0 else ""),
+                      fill=(0, 0, 0))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    img.save(path)
+    return path

@@ -1,0 +1,113 @@
+"""The evaluation report: the tables of ``suite.evaluate_models`` (and the memory table, when
+measured) as Markdown and as a self-contained HTML page beside the figures, plus
+``tables.json``. COV and 1-NNA are shown in percent as in the paper; CDs are in
+design-space units squared (metres / 48)."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+
+def _fmt(v, digits: int = 4) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def _table(header: list[str], rows: list[list]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + \
+        ["| " + " | ".join(_fmt(c) for c in r) + " |" for r in rows]
+
+
+def markdown(tables: dict) -> str:
+    lines = ["# ArchComplete evaluation", "",
+             f"Transformer `{tables['transformer_run']}`, VQGAN `{tables['vqgan_run']}`, store `{tables['store']}`.", ""]
+    s = tables.get("samples", {})
+    u = tables.get("unconditional")
+    lines += ["## Unconditional synthesis (paper Table 1)", ""]
+    if u:
+        lines += _table(["samples", "references", "COV (%) ↑", "MMD ↓", "1-NNA (%) → 50"],
+                        [[u["samples"], u["refs"], 100 * u["cov"], u["mmd"], 100 * u["nna"]]])
+        lines += ["", f"{s.get('empty', 0)} of {s.get('generated', 0)} generated shapes were empty after clean-up "
+                      "and are left out.", "", "![samples](samples.png)", ""]
+    else:
+        lines += ["Every generated shape was empty: no metrics.", ""]
+    c = tables.get("completion", {})
+    lines += ["## Shape completion (paper Table 2)", ""]
+    lines += _table(["inputs", "k", "observed", "UHD ↓", "TMD ↑"], [[c.get("inputs"), c.get("k"), c.get("keep"),
+                                                                     c.get("uhd"), c.get("tmd")]])
+    n = tables.get("novelty")
+    if n:
+        lines += ["", "## Novelty (paper Figure 9)", "",
+                  f"Median CD of a generated shape to its nearest training house: {_fmt(n['median_nearest_cd'])}; "
+                  f"median CD of a training house to its nearest other training house: "
+                  f"{_fmt(n['training_self_cd_median'])}.", "",
+                  "![novelty](novelty.png)", "", "The generated shapes closest to a training house, beside it:", "",
+                  "![pairs](novelty_pairs.png)"]
+    r = tables.get("reconstruction")
+    if r:
+        lines += ["", "## VQGAN reconstruction", ""]
+        lines += _table(["houses", "mean IoU", "min IoU"], [[r["houses"], r["iou_mean"], r["iou_min"]]])
+    ups = tables.get("upsamplers")
+    if ups:
+        lines += ["", "## Upsamplers on held-out patches", ""]
+        lines += _table(["level", "sampler", "patches", "model IoU", "subdivision IoU"],
+                        [[x["level"], x["sampler"], x["patches"], x["model_iou"], x["subdivision_iou"]] for x in ups])
+    mem = tables.get("memory")
+    if mem:
+        lines += ["", "## Training memory, batch 32 (paper Table 3)", "", f"Measured as: {mem['measure']}.", ""]
+        lines += _table(["model", "resolution", "parameters", "peak memory (GB)"],
+                        [[m["model"], m["resolution"], m["parameters"], m["peak"]] for m in mem["rows"]])
+    return "\n".join(lines) + "\n"
+
+
+def to_html(md: str, title: str = "ArchComplete evaluation") -> str:
+    """A small Markdown subset (headings, tables, images, paragraphs) as one HTML page."""
+    out, table = [], []
+
+    def flush_table():
+        if not table:
+            return
+        rows = [r.strip().strip("|").split("|") for r in table if not set(r.replace("|", "").strip()) <= {"-"}]
+        out.append("<table>")
+        for i, r in enumerate(rows):
+            tag = "th" if i == 0 else "td"
+            out.append("<tr>" + "".join(f"<{tag}>{html.escape(c.strip())}</{tag}>" for c in r) + "</tr>")
+        out.append("</table>")
+        table.clear()
+
+    for line in md.splitlines():
+        if line.startswith("|"):
+            table.append(line)
+            continue
+        flush_table()
+        if line.startswith("## "):
+            out.append(f"<h2>{html.escape(line[3:])}</h2>")
+        elif line.startswith("# "):
+            out.append(f"<h1>{html.escape(line[2:])}</h1>")
+        elif line.startswith("!["):
+            alt, src = line[2:].split("](", 1)
+            out.append(f'<p><img alt="{html.escape(alt)}" src="{html.escape(src.rstrip(")"))}"></p>')
+        elif line.strip():
+            out.append(f"<p>{html.escape(line).replace('`', '')}</p>")
+    flush_table()
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#223}"
+             "table{border-collapse:collapse}td,th{border:1px solid #bbc;padding:4px 10px;text-align:right}"
+             "img{max-width:100%}")
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+            f"<style>{style}</style></head><body>" + "\n".join(out) + "</body></html>\n")
+
+
+def write_report(tables: dict, out: str | Path) -> dict[str, Path]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    md = markdown(tables)
+    paths = {"markdown": out / "report.md", "html": out / "report.html", "tables": out / "tables.json"}
+    paths["markdown"].write_text(md)
+    paths["html"].write_text(to_html(md))
+    paths["tables"].write_text(json.dumps(tables, indent=1, default=str))
+    return paths

@@ -1,0 +1,125 @@
+"""The evaluation metrics on hand-computed cases, and the surface sampler."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from archcomplete.evaluate.metrics import (
+    chamfer_distance,
+    mmd_cov_1nna,
+    mmd_cov_1nna_from,
+    pairwise_chamfer,
+    tmd,
+    uhd,
+    voxel_iou,
+)
+from archcomplete.evaluate.points import sample_points, voxel_faces
+
+
+def test_chamfer_on_hand_computed_sets():
+    a = np.array([[0.0, 0, 0], [1, 0, 0]])
+    b = np.array([[0.0, 0, 0], [0, 2, 0]])
+    # a -> b: 0 and 1 (squared 0, 1) -> mean 0.5; b -> a: 0 and 4 -> mean 2
+    assert chamfer_distance(a, b) == pytest.approx(2.5)
+    assert chamfer_distance(b, a) == pytest.approx(2.5)
+    assert chamfer_distance(a, a) == 0.0
+    shifted = a + [0, 0, 0.1]
+    assert chamfer_distance(a, shifted) == pytest.approx(2 * 0.01)     # squared, both directions
+
+
+def test_pairwise_matrix_equals_single_pairs_and_is_symmetric():
+    rng = np.random.default_rng(0)
+    clouds = [rng.random((50, 3)) for _ in range(5)]
+    m = pairwise_chamfer(clouds)
+    assert np.allclose(m, m.T) and np.all(np.diag(m) == 0)
+    assert m[1, 3] == pytest.approx(chamfer_distance(clouds[1], clouds[3]))
+    other = [rng.random((50, 3)) for _ in range(3)]
+    r = pairwise_chamfer(clouds, other)
+    assert r.shape == (5, 3) and r[4, 2] == pytest.approx(chamfer_distance(clouds[4], other[2]))
+
+
+def test_set_metrics_on_known_cases():
+    rng = np.random.default_rng(1)
+    refs = [rng.normal(0, 1, (64, 3)) for _ in range(6)]
+    same = mmd_cov_1nna(refs, refs)
+    assert same["mmd"] == 0.0 and same["cov"] == 1.0
+    # disjoint clusters: every cloud's nearest other is from its own set
+    far = [c + 100 for c in refs]
+    dis = mmd_cov_1nna(far, refs)
+    assert dis["nna"] == 1.0 and dis["mmd"] > 1e4
+    # all samples the same cloud: it covers one reference only
+    one = mmd_cov_1nna([refs[2]] * 4, refs)
+    assert one["cov"] == pytest.approx(1 / 6)
+
+
+def test_1nna_tends_to_half_for_one_distribution():
+    rng = np.random.default_rng(2)
+    clouds = [rng.normal(0, 1, (16, 3)) for _ in range(240)]
+    m = pairwise_chamfer(clouds)
+    s, r = slice(0, 120), slice(120, 240)
+    got = mmd_cov_1nna_from(m[s, r], m[s, s], m[r, r])
+    assert 0.4 < got["nna"] < 0.6
+
+
+def test_1nna_by_hand():
+    # samples at 0 and 1, references at 10 and 11 (1-D, as CD matrices): all classified right
+    pos_s, pos_r = np.array([0.0, 1.0]), np.array([10.0, 11.0])
+    d = lambda a, b: (a[:, None] - b[None]) ** 2  # noqa: E731
+    got = mmd_cov_1nna_from(d(pos_s, pos_r), d(pos_s, pos_s), d(pos_r, pos_r))
+    assert got["nna"] == 1.0 and got["mmd"] == pytest.approx(np.mean([81.0, 100.0]))
+    assert got["cov"] == 0.5            # both samples pick reference 10
+
+
+def test_uhd_and_tmd():
+    partial = np.array([[0.0, 0, 0], [3, 0, 0]])
+    contains = np.array([[0.0, 0, 0], [3, 0, 0], [5, 5, 5]])
+    assert uhd(partial, [contains, contains]) == 0.0
+    off = np.array([[0.0, 0, 0], [0, 1, 0]])   # the second partial point is 3 from its nearest
+    assert uhd(partial, [contains, off]) == pytest.approx(1.5)    # mean of 0 and 3, not squared
+    rng = np.random.default_rng(3)
+    c = rng.random((30, 3))
+    assert tmd([c, c, c]) == 0.0
+    d = c + [0, 0, 0.5]
+    # k = 2: each completion's mean CD to the other one, summed: 2 * CD
+    assert tmd([c, d]) == pytest.approx(2 * chamfer_distance(c, d))
+    with pytest.raises(ValueError):
+        tmd([c])
+
+
+def test_bad_clouds_are_refused():
+    with pytest.raises(ValueError, match=r"shape \(n, 3\)"):
+        chamfer_distance(np.zeros((4, 2)), np.zeros((4, 3)))
+    with pytest.raises(ValueError):
+        chamfer_distance(np.zeros((0, 3)), np.zeros((4, 3)))
+
+
+def test_voxel_iou():
+    a = np.zeros((4, 4, 4), bool)
+    b = a.copy()
+    a[0, 0, :2] = True
+    b[0, 0, 1:3] = True
+    assert voxel_iou(a, b) == pytest.approx(1 / 3)
+    assert voxel_iou(a, a) == 1.0
+
+
+def test_surface_points_lie_on_the_voxel_surface_in_design_units():
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:4, 10:20, 30:32] = True                        # z 0-4, y 10-20, x 30-32 voxels
+    corners, axes = voxel_faces(occ)
+    assert len(corners) == 2 * (4 * 10 + 4 * 2 + 10 * 2)
+    pts = sample_points(occ, 2048, seed=0)
+    assert pts.shape == (2048, 3)
+    lo, hi = np.array([30, 10, 0]) / 64, np.array([32, 20, 4]) / 64      # x, y, z
+    assert (pts >= lo - 1e-12).all() and (pts <= hi + 1e-12).all()
+    on_face = np.isclose(pts, lo) | np.isclose(pts, hi)
+    assert on_face.any(axis=1).all()                     # every point on some face of the box
+    assert np.array_equal(pts, sample_points(occ, 2048, seed=0))
+    assert not np.array_equal(pts, sample_points(occ, 2048, seed=1))
+    # a 512^3 grid of the same box gives the same cloud up to sampling: scale is kept
+    fine = occ.repeat(8, 0).repeat(8, 1).repeat(8, 2)
+    assert chamfer_distance(pts, sample_points(fine, 2048, seed=0)) < 1e-4
+    mc = sample_points(occ, 512, seed=0, method="mc")
+    assert (mc >= lo - 1 / 64).all() and (mc <= hi + 1 / 64).all()
+    with pytest.raises(ValueError, match="empty"):
+        sample_points(np.zeros((8, 8, 8), bool))
