@@ -68,3 +68,26 @@ def test_stage2_flow_trains_the_three_levels_in_parallel(harness, tmp_path):
         state = load_checkpoint(f"{run}/checkpoint.pt", "upsampler")
         assert state["step"] == 1 and state["config"]["ddpm"]["level"] == level
         assert state["metadata"]["fine"] == f"l{8 << level}"
+
+
+def test_evaluate_flow_publishes_the_report(harness, tmp_path):
+    import asyncio
+
+    from prefect.client.orchestration import get_client
+
+    from archcomplete.dataset.build import BuildConfig, run_build
+    from flows import evaluate as eval_flow
+    from flows import train as train_flow
+
+    store = tmp_path / "ds.zarr"
+    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    runs = train_flow.train_stage1(str(store), str(tmp_path / "runs"), preset="tiny", vqgan_steps=1, transformer_steps=1)
+    paths = eval_flow.evaluate(runs["transformer"], str(store), str(tmp_path / "eval"),
+                               config={"samples": 2, "refs": 2, "points": 64, "completion_inputs": 1, "completions": 2})
+    assert paths["markdown"].endswith("report.md")
+
+    async def latest():
+        async with get_client() as client:
+            return await client.read_latest_artifacts()
+    keys = {a.key for a in asyncio.run(latest())}
+    assert {"evaluation-report", "evaluation-metrics"} <= keys
