@@ -569,6 +569,7 @@ def evaluate_cmd(
     keep: Annotated[str, typer.Option("--keep", help="Observed part: half-x, half-y, half-z or Z0:Z1,Y0:Y1,X0:X1.")] = "half-x",
     top_k: Annotated[Optional[int], typer.Option("--top-k", min=1)] = 100,
     seed: Annotated[int, typer.Option("--seed")] = 0,
+    memory: Annotated[bool, typer.Option("--memory", help="Add the training-memory table (paper Table 3).")] = False,
 ) -> None:
     """The paper's metrics (COV, MMD, 1-NNA; UHD, TMD; novelty; IoU) as a Markdown + HTML report."""
     from archcomplete.apps.completion import keep_cells
@@ -594,6 +595,12 @@ def evaluate_cmd(
                      completions=completions, keep=keep, top_k=top_k, seed=seed)
     tables = evaluate_models(gpt_run, data, out, cfg, ups,
                              progress=lambda msg: err_console.print(f"evaluate: {msg}", markup=False))
+    if memory:
+        from archcomplete.evaluate.memory import memory_table
+        from archcomplete.train.config import upsampler_preset
+
+        shapes = {lv: upsampler_preset("paper", lv).ddpm.shape for lv in (1, 2, 3)}
+        tables["memory"] = memory_table(shapes, progress=lambda msg: err_console.print(f"memory: {msg}", markup=False))
     paths = write_report(tables, out)
     u = tables.get("unconditional") or {}
     c = tables["completion"]

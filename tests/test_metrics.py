@@ -123,3 +123,24 @@ def test_surface_points_lie_on_the_voxel_surface_in_design_units():
     assert (mc >= lo - 1 / 64).all() and (mc <= hi + 1 / 64).all()
     with pytest.raises(ValueError, match="empty"):
         sample_points(np.zeros((8, 8, 8), bool))
+
+
+def test_memory_benchmark_pieces():
+    import torch
+
+    from archcomplete.evaluate.memory import DecorGenerator2x, _decor_step, _estimate, _level_step
+    from archcomplete.models.unet3d import UNetShape
+
+    net = DecorGenerator2x(g=4)
+    coarse = torch.zeros(1, 1, 8, 8, 8)
+    coarse[0, 0, 2:4, 2:4, 2:4] = 1
+    out = net(coarse)
+    assert out.shape == (1, 1, 16, 16, 16)
+    assert (out[0, 0][coarse[0, 0].repeat_interleave(2, 0).repeat_interleave(2, 1).repeat_interleave(2, 2) == 0] == 0).all()
+    shape = UNetShape(base=8, mults=(1, 2), res_blocks=1)
+    small, big = _estimate(_level_step(1, shape, 2)), _estimate(_level_step(1, shape, 8))
+    params = sum(p.numel() for p in __import__("archcomplete.models.unet3d", fromlist=["UNet3D"]).UNet3D(shape).parameters())
+    assert small > 4 * params * 4 / 2 ** 30            # weights, grads and two Adam moments at least
+    assert big > 2.5 * (small - 4 * params * 4 / 2 ** 30)   # activations grow with the batch
+    # a whole 16^3 -> 32^3 grid through the baseline needs more than a 32^3 patch batch through a level net
+    assert _estimate(_decor_step(16, 8)) > _estimate(_level_step(2, shape, 8))

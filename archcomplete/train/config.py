@@ -104,7 +104,7 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
 
 
 # stage 2, per level. paper: Adam 1e-4, batch 32, 256 epochs over 150k patch sets
-PAPER_UNET = UNetShape(base=32, mults=(1, 2, 4), res_blocks=2)
+PAPER_UNET = UNetShape(base=32, mults=(1, 2, 4), res_blocks=2, light_top=True)   # ~5.6 GB of tensors at 64^3 x 32
 # tiny: every level runs at ~16^3 feature maps or less on 2 CPU cores
 TINY_UNETS = {1: UNetShape(base=16, mults=(1, 2), res_blocks=1),
               2: UNetShape(base=16, mults=(1, 2), res_blocks=1, light_top=True),
