@@ -1,6 +1,6 @@
 """One way in for every command that takes "a voxel grid": an npz grid, a house of a dataset
-store (``STORE.zarr#N``, N the house row), a detail result (OUT.zarr), or a house file
-(mesh or IFC) voxelised on the fly. Each refuses bad input with one line naming the file and the reason."""
+store (``STORE.zarr#N``, N the house row), a detail result (OUT.zarr), a MagicaVoxel or
+Goxel model, or a house file (mesh or IFC) voxelised on the fly. Each refuses bad input with one line naming the file and the reason."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from archcomplete.errors import InputError
 from archcomplete.geometry.voxelize import VoxelGrid
 
 HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".ifc"}
+VOXEL_SUFFIXES = {".vox", ".gox"}
 
 
 def load_voxel_input(spec: str | Path, resolution: int = 64, ingest=None) -> VoxelGrid:
@@ -38,6 +39,8 @@ def load_voxel_input(spec: str | Path, resolution: int = 64, ingest=None) -> Vox
         from archcomplete.voxels.npz import load_grid
 
         return load_grid(path)
+    if suffix in VOXEL_SUFFIXES:
+        return voxel_file(path, resolution)
     if suffix in HOUSE_SUFFIXES:
         from archcomplete.geometry.ingest import load_house
         from archcomplete.geometry.voxelize import voxelize_parts
@@ -47,8 +50,28 @@ def load_voxel_input(spec: str | Path, resolution: int = 64, ingest=None) -> Vox
             return voxelize_parts(house.parts, resolution)
         except ValueError as exc:   # e.g. every part dropped
             raise InputError(path, str(exc)) from None
-    raise InputError(path, f"unsupported input {suffix or '(no suffix)'}: an npz grid, STORE.zarr#N, "
-                           f"or a house file ({', '.join(sorted(HOUSE_SUFFIXES))})")
+    raise InputError(path, f"unsupported input {suffix or '(no suffix)'}: an npz grid, a .vox or .gox model, "
+                           f"STORE.zarr#N, or a house file ({', '.join(sorted(HOUSE_SUFFIXES))})")
+
+
+def voxel_file(path: str | Path, resolution: int = 64) -> VoxelGrid:
+    """A MagicaVoxel or Goxel model as a design: one file voxel = one grid voxel (at 64^3,
+    0.75 m), placed as every design is (centred in x and y, resting on the floor)."""
+    from archcomplete.store.layout import DESIGN_SPACE_M
+
+    path = Path(path)
+    if path.suffix.lower() == ".vox":
+        from archcomplete.formats.vox import vox_occupancy as read
+    else:
+        from archcomplete.formats.gox import gox_occupancy as read
+    occ, _ = read(path)
+    dz, dy, dx = occ.shape
+    if max(occ.shape) > resolution:
+        raise InputError(path, f"a {dx} x {dy} x {dz} model does not fit the {resolution}^3 design space")
+    grid = np.zeros((resolution,) * 3, bool)
+    y0, x0 = (resolution - dy) // 2, (resolution - dx) // 2
+    grid[:dz, y0:y0 + dy, x0:x0 + dx] = occ
+    return VoxelGrid(grid, np.zeros(3), DESIGN_SPACE_M / resolution)
 
 
 def store_house(store: str | Path, row: str | int) -> VoxelGrid:

@@ -1,0 +1,307 @@
+"""MagicaVoxel ``.vox`` files (``../shared/realdata/spec``): read versions 150 and 200 with
+the scene graph (nTRN / nGRP / nSHP: every model placed by its transforms, several models
+unioned), the palette or the default one; write one model per file.
+
+Written by hand: no maintained Python library reads the scene-graph chunks. Hostile input
+is refused with one line naming the file: a truncated chunk, a chunk running past its
+parent, more than ``MAX_MODELS`` models, a model over 256 on an axis or with more voxels
+than its box holds, a scene graph with a cycle or a missing node. Memory stays bounded by
+the file size and those limits.
+
+Axes: .vox stores (x, y, z) with z up, as we do; grids here are indexed [z, y, x].
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from archcomplete.errors import InputError
+
+MAX_FILE_BYTES = 256 << 20
+MAX_MODELS = 4096
+MAX_SIZE = 256
+MAX_NODES = 1 << 16
+MAX_EXTENT = 2048          # the union of placed models, per axis
+
+
+def _default_palette() -> np.ndarray:
+    """The spec's default palette, (256, 4) RGBA by colour index (index 0 unused): the
+    6 x 6 x 6 colour cube without black, then red, green, blue and grey ramps."""
+    steps = (0xFF, 0xCC, 0x99, 0x66, 0x33, 0x00)
+    words = [0]
+    for r in steps:
+        for g in steps:
+            for b in steps:
+                if r or g or b:
+                    words.append(0xFF000000 | b << 16 | g << 8 | r)
+    ramp = (0xEE, 0xDD, 0xBB, 0xAA, 0x88, 0x77, 0x55, 0x44, 0x22, 0x11)
+    for shift in (0, 8, 16):
+        words += [0xFF000000 | v << shift for v in ramp]
+    words += [0xFF000000 | v << 16 | v << 8 | v for v in ramp]
+    return np.array(words, dtype="<u4").view(np.uint8).reshape(256, 4).copy()
+
+
+DEFAULT_PALETTE = _default_palette()
+
+
+@dataclass
+class VoxModel:
+    size: tuple[int, int, int]            # x, y, z
+    xyzi: np.ndarray                      # (n, 4) uint8: x, y, z, colour index
+
+
+@dataclass
+class VoxFile:
+    version: int
+    models: list[VoxModel]
+    palette: np.ndarray                   # (256, 4) RGBA by colour index
+    placements: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # (model, R 3x3, t)
+
+
+class _Reader:
+    def __init__(self, data: bytes, path: Path):
+        self.data, self.path, self.pos = data, path, 0
+
+    def fail(self, reason: str):
+        raise InputError(self.path, reason)
+
+    def take(self, n: int, end: int | None = None) -> bytes:
+        end = len(self.data) if end is None else end
+        if n < 0 or self.pos + n > end:
+            self.fail(f"truncated at byte {self.pos} (needs {n} more)")
+        out = self.data[self.pos:self.pos + n]
+        self.pos += n
+        return out
+
+    def i32(self, end: int | None = None) -> int:
+        return struct.unpack("<i", self.take(4, end))[0]
+
+    def string(self, end: int) -> str:
+        n = self.i32(end)
+        if n > 1 << 16:
+            self.fail(f"a string of {n} bytes at byte {self.pos}")
+        return self.take(n, end).decode("utf-8", "replace")
+
+    def dict(self, end: int) -> dict[str, str]:
+        n = self.i32(end)
+        if not 0 <= n <= 1024:
+            self.fail(f"a dictionary of {n} entries at byte {self.pos}")
+        return {self.string(end): self.string(end) for _ in range(n)}
+
+
+def read_vox(path: str | Path) -> VoxFile:
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise InputError(path, f"cannot read ({exc.strerror})") from None
+    if size > MAX_FILE_BYTES:
+        raise InputError(path, f"{size} bytes is over the {MAX_FILE_BYTES >> 20} MB limit for .vox files")
+    data = path.read_bytes()
+    r = _Reader(data, path)
+    if r.take(4) != b"VOX ":
+        r.fail("not a MagicaVoxel file (no 'VOX ' magic)")
+    version = r.i32()
+    if version not in (150, 200):
+        r.fail(f"version {version} (150 and 200 are read)")
+    if r.take(4) != b"MAIN":
+        r.fail("no MAIN chunk")
+    content, children = r.i32(), r.i32()
+    if content < 0 or children < 0 or r.pos + content + children > len(data):
+        r.fail("the MAIN chunk is longer than the file (truncated)")
+    r.pos += content
+    end = r.pos + children
+    models: list[VoxModel] = []
+    palette = None
+    nodes: dict[int, tuple] = {}
+    pending_size = None
+    while r.pos < end:
+        cid = r.take(4, end)
+        n, m = r.i32(end), r.i32(end)
+        if n < 0 or m < 0 or r.pos + n + m > end:
+            r.fail(f"chunk {cid.decode('latin-1')!r} at byte {r.pos - 12} runs past its parent (truncated?)")
+        body_end = r.pos + n
+        if cid == b"SIZE":
+            sx, sy, sz = (r.i32(body_end) for _ in range(3))
+            if not all(1 <= s <= MAX_SIZE for s in (sx, sy, sz)):
+                r.fail(f"model size {sx} x {sy} x {sz} (each axis must be 1-{MAX_SIZE})")
+            pending_size = (sx, sy, sz)
+        elif cid == b"XYZI":
+            if pending_size is None:
+                r.fail("an XYZI chunk without a SIZE chunk before it")
+            count = r.i32(body_end)
+            if count < 0 or count > np.prod(pending_size) or 4 + 4 * count > n:
+                r.fail(f"{count} voxels do not fit a {pending_size} model in a {n}-byte chunk")
+            xyzi = np.frombuffer(r.take(4 * count, body_end), np.uint8).reshape(-1, 4).copy()
+            if len(xyzi) and (xyzi[:, :3] >= np.array(pending_size)).any():
+                r.fail(f"voxels outside their {pending_size} model")
+            models.append(VoxModel(pending_size, xyzi))
+            pending_size = None
+            if len(models) > MAX_MODELS:
+                r.fail(f"more than {MAX_MODELS} models")
+        elif cid == b"RGBA":
+            if n < 1024:
+                r.fail(f"an RGBA chunk of {n} bytes (1024 expected)")
+            rgba = np.frombuffer(r.take(1024, body_end), np.uint8).reshape(256, 4)
+            palette = np.zeros((256, 4), np.uint8)
+            palette[1:] = rgba[:255]          # chunk entry i is colour index i + 1
+        elif cid in (b"nTRN", b"nGRP", b"nSHP"):
+            if len(nodes) >= MAX_NODES:
+                r.fail(f"more than {MAX_NODES} scene-graph nodes")
+            nid = r.i32(body_end)
+            r.dict(body_end)
+            if cid == b"nTRN":
+                child, _reserved, _layer, frames = r.i32(body_end), r.i32(body_end), r.i32(body_end), r.i32(body_end)
+                if not 1 <= frames <= 1 << 12:
+                    r.fail(f"transform node {nid} with {frames} frames")
+                attrs = r.dict(body_end)          # frame 0 places the model; later frames animate
+                for _ in range(frames - 1):
+                    r.dict(body_end)
+                nodes[nid] = ("T", child, _rotation(attrs.get("_r"), r), _translation(attrs.get("_t"), r))
+            elif cid == b"nGRP":
+                count = r.i32(body_end)
+                if not 0 <= count <= MAX_NODES:
+                    r.fail(f"group node {nid} with {count} children")
+                nodes[nid] = ("G", [r.i32(body_end) for _ in range(count)])
+            else:
+                count = r.i32(body_end)
+                if not 1 <= count <= MAX_MODELS:
+                    r.fail(f"shape node {nid} with {count} models")
+                ids = []
+                for _ in range(count):
+                    ids.append(r.i32(body_end))
+                    r.dict(body_end)
+                nodes[nid] = ("S", ids)
+        r.pos = body_end + m                       # skip children and unknown chunks
+    if pending_size is not None:
+        r.fail("a SIZE chunk without its XYZI chunk")
+    if not models:
+        r.fail("no models")
+    vf = VoxFile(version, models, DEFAULT_PALETTE.copy() if palette is None else palette)
+    vf.placements = _place(nodes, models, r) if nodes else [(0, np.eye(3, dtype=int), np.zeros(3, int))] \
+        if len(models) == 1 else [(i, np.eye(3, dtype=int), np.zeros(3, int)) for i in range(len(models))]
+    return vf
+
+
+def _rotation(code: str | None, r: _Reader) -> np.ndarray:
+    """The spec's ROTATION byte as a 3x3 signed permutation matrix (row-major)."""
+    if code is None:
+        return np.eye(3, dtype=int)
+    try:
+        b = int(code)
+    except ValueError:
+        r.fail(f"rotation {code!r} is not an integer")
+    i0, i1 = b & 3, (b >> 2) & 3
+    if i0 > 2 or i1 > 2 or i0 == i1:
+        r.fail(f"rotation byte {b} is not a permutation")
+    i2 = 3 - i0 - i1
+    R = np.zeros((3, 3), int)
+    for row, (col, bit) in enumerate(((i0, 4), (i1, 5), (i2, 6))):
+        R[row, col] = -1 if b >> bit & 1 else 1
+    return R
+
+
+def _translation(text: str | None, r: _Reader) -> np.ndarray:
+    if text is None:
+        return np.zeros(3, int)
+    try:
+        t = np.array([int(v) for v in text.split()], int)
+    except ValueError:
+        r.fail(f"translation {text!r} is not three integers")
+    if t.shape != (3,) or np.abs(t).max() > 1 << 20:
+        r.fail(f"translation {text!r} is not three integers of sensible size")
+    return t
+
+
+def _place(nodes: dict, models: list[VoxModel], r: _Reader) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """Walk the scene graph from node 0 composing transforms; (model, R, t) per shape."""
+    out = []
+    stack = [(0, np.eye(3, dtype=int), np.zeros(3, int), frozenset())]
+    while stack:
+        nid, R, t, seen = stack.pop()
+        if nid in seen:
+            r.fail(f"the scene graph has a cycle through node {nid}")
+        if nid not in nodes:
+            r.fail(f"the scene graph refers to a missing node {nid}")
+        node, seen = nodes[nid], seen | {nid}
+        if node[0] == "T":
+            _, child, Rn, tn = node
+            stack.append((child, R @ Rn, R @ tn + t, seen))
+        elif node[0] == "G":
+            stack += [(c, R, t, seen) for c in node[1]]
+        else:
+            for mid in node[1]:
+                if not 0 <= mid < len(models):
+                    r.fail(f"shape node {nid} refers to model {mid}; the file has {len(models)}")
+                out.append((mid, R, t))
+        if len(out) > MAX_MODELS:
+            r.fail(f"more than {MAX_MODELS} placed models")
+    return out
+
+
+def placed_voxels(vf: VoxFile) -> tuple[np.ndarray, np.ndarray]:
+    """(world x, y, z (n, 3) int, colour index (n,)) of every placed voxel. As MagicaVoxel
+    does, a model's voxel v lands at R (v - floor(size / 2)) + t."""
+    pts, cols = [], []
+    for mid, R, t in vf.placements:
+        m = vf.models[mid]
+        centre = np.array(m.size) // 2
+        v = m.xyzi[:, :3].astype(np.int64) - centre
+        pts.append(v @ R.T + t)
+        cols.append(m.xyzi[:, 3])
+    if not pts:
+        return np.zeros((0, 3), np.int64), np.zeros(0, np.uint8)
+    return np.concatenate(pts), np.concatenate(cols)
+
+
+def vox_occupancy(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(occupancy [z, y, x] bool of the union's bounding box, its min corner x, y, z)."""
+    pts, _ = placed_voxels(read_vox(path))
+    if not len(pts):
+        raise InputError(path, "the file holds no voxels")
+    lo = pts.min(axis=0)
+    ext = pts.max(axis=0) - lo + 1
+    if (ext > MAX_EXTENT).any():
+        raise InputError(path, f"the placed models span {tuple(ext)} voxels (at most {MAX_EXTENT} per axis)")
+    occ = np.zeros(tuple(ext[::-1]), bool)
+    q = pts - lo
+    occ[q[:, 2], q[:, 1], q[:, 0]] = True
+    return occ, lo
+
+
+def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121) -> Path:
+    """One model (each axis at most 256) with the default palette stored, atomically."""
+    import os
+    import tempfile
+
+    occ = np.asarray(occ, bool)
+    if occ.ndim != 3 or any(s > MAX_SIZE or s < 1 for s in occ.shape):
+        raise ValueError(f"a .vox model holds at most {MAX_SIZE} voxels per axis, got {occ.shape}")
+    if not 1 <= colour_index <= 255:
+        raise ValueError("colour_index must lie in 1-255")
+    zyx = np.argwhere(occ)
+    xyzi = np.concatenate([zyx[:, ::-1], np.full((len(zyx), 1), colour_index)], axis=1).astype(np.uint8)
+    sz, sy, sx = occ.shape
+
+    def chunk(cid: bytes, content: bytes, children: bytes = b"") -> bytes:
+        return cid + struct.pack("<ii", len(content), len(children)) + content + children
+
+    palette = DEFAULT_PALETTE[1:].tobytes() + b"\x00\x00\x00\x00"   # chunk entry i = colour index i + 1
+    body = chunk(b"SIZE", struct.pack("<iii", sx, sy, sz)) + \
+        chunk(b"XYZI", struct.pack("<i", len(xyzi)) + xyzi.tobytes()) + chunk(b"RGBA", palette)
+    data = b"VOX " + struct.pack("<i", 150) + chunk(b"MAIN", b"", body)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

@@ -1,0 +1,145 @@
+"""Voxel file formats: MagicaVoxel .vox (read with the scene graph, write, round trip) and
+Goxel .gox (blocks and procedural layers), on the real files in ../shared/realdata, and
+hostile files refused with one line."""
+
+from __future__ import annotations
+
+import re
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from archcomplete.errors import InputError
+from archcomplete.formats.gox import gox_occupancy, read_gox
+from archcomplete.formats.vox import DEFAULT_PALETTE, read_vox, vox_occupancy, write_vox
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+needs_real = pytest.mark.skipif(not REAL.is_dir(), reason="../shared/realdata not present")
+
+# voxel counts as SOURCES.tsv states them, each checked by hand against the file's XYZI/BL16 data
+VOX_COUNTS = {"chr_knight.vox": ((20, 21, 20), 398), "maze2D.vox": ((125, 125, 1), 7938),
+              "vengi_gox-shape-3-layers.vox": ((19, 19, 8), 1208), "warrenlei_house.vox": ((40, 40, 40), 6289)}
+
+
+@needs_real
+def test_default_palette_is_the_specs_table():
+    spec = (REAL / "spec" / "MagicaVoxel-file-format-vox.txt").read_text()
+    words = [int(w, 16) for w in re.findall(r"0x[0-9a-f]{8}", spec)]
+    assert len(words) == 256
+    assert np.array_equal(np.array(words, dtype="<u4").view(np.uint8).reshape(256, 4), DEFAULT_PALETTE)
+
+
+@needs_real
+@pytest.mark.parametrize("name", sorted(VOX_COUNTS))
+def test_every_real_vox_file_reads_with_its_voxel_count(name):
+    vf = read_vox(REAL / "vox" / name)
+    size, count = VOX_COUNTS[name]
+    assert vf.version == 150 and len(vf.models) == 1 and vf.models[0].size == size
+    occ, _ = vox_occupancy(REAL / "vox" / name)
+    assert occ.sum() == count
+    nz = np.asarray(occ.nonzero())
+    assert occ.shape == tuple(nz.max(axis=1) - nz.min(axis=1) + 1)          # the tight box
+
+
+@needs_real
+def test_scene_graph_file_places_its_model():
+    vf = read_vox(REAL / "vox" / "warrenlei_house.vox")      # nTRN/nGRP/nSHP present
+    assert len(vf.placements) == 1
+    occ, lo = vox_occupancy(REAL / "vox" / "warrenlei_house.vox")
+    assert occ.shape[0] == 18 and lo[2] == 0                 # occupied z 0-17, as the source says
+    assert (vf.palette[1:] != DEFAULT_PALETTE[1:]).any()     # its own RGBA palette
+
+
+@needs_real
+def test_gox_files():
+    blocks, layers = read_gox(REAL / "gox" / "vengi_test.gox")
+    assert len(blocks) == 8 and [ly.name for ly in layers] == ["Layer.1"]
+    occ, _ = gox_occupancy(REAL / "gox" / "vengi_test.gox")
+    assert occ.sum() == 98
+    blocks, layers = read_gox(REAL / "gox" / "vengi_chr_knight.gox")
+    assert len(layers) == 19 and "K_Leg_Right_u" in [ly.name for ly in layers]     # trailing NULs stripped
+    assert sum(int(blocks[b].sum()) for ly in layers for b, *_ in ly.blocks) == 2721
+
+
+@needs_real
+def test_vox_and_gox_twins_read_to_the_same_voxels():
+    g, _ = gox_occupancy(REAL / "gox" / "vengi_gox-shape-3-layers.gox")    # three procedural layers
+    v, _ = vox_occupancy(REAL / "vox" / "vengi_gox-shape-3-layers.vox")    # Goxel's export of them
+    assert g.sum() == 1208 and np.array_equal(g, v)
+
+
+def test_vox_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    occ = rng.random((7, 20, 33)) < 0.2
+    occ[0, 0, 0] = occ[-1, -1, -1] = True                     # keep the tight box
+    write_vox(occ, tmp_path / "a.vox")
+    back, lo = vox_occupancy(tmp_path / "a.vox")
+    assert np.array_equal(back, occ)
+    vf = read_vox(tmp_path / "a.vox")
+    assert vf.models[0].size == (33, 20, 7) and np.array_equal(vf.palette, DEFAULT_PALETTE)
+    with pytest.raises(ValueError, match="at most 256"):
+        write_vox(np.ones((300, 2, 2), bool), tmp_path / "big.vox")
+
+
+def _vox_bytes(chunks: bytes, version=150, main_children=None) -> bytes:
+    n = len(chunks) if main_children is None else main_children
+    return b"VOX " + struct.pack("<i", version) + b"MAIN" + struct.pack("<ii", 0, n) + chunks
+
+
+def _chunk(cid: bytes, content: bytes) -> bytes:
+    return cid + struct.pack("<ii", len(content), 0) + content
+
+
+@pytest.mark.parametrize("data,reason", [
+    (b"RIFF0000", "no 'VOX ' magic"),
+    (_vox_bytes(b"", version=7), "version 7"),
+    (_vox_bytes(_chunk(b"SIZE", struct.pack("<iii", 2, 2, 2)), main_children=400), "longer than the file"),
+    (_vox_bytes(_chunk(b"SIZE", struct.pack("<iii", 100000, 2, 2))), "each axis must be 1-256"),
+    (_vox_bytes(_chunk(b"SIZE", struct.pack("<iii", 2, 2, 2)) + _chunk(b"XYZI", struct.pack("<i", 9) + bytes(36))),
+     "do not fit"),
+    (_vox_bytes(_chunk(b"SIZE", struct.pack("<iii", 2, 2, 2)) + _chunk(b"XYZI", struct.pack("<i", 1) + bytes([5, 0, 0, 1]))),
+     "outside their"),
+    (_vox_bytes(_chunk(b"SIZE", struct.pack("<iii", 2, 2, 2)) + _chunk(b"XYZI", struct.pack("<i", 1) + bytes(4))
+                + _chunk(b"nGRP", struct.pack("<ii", 0, 0) + struct.pack("<ii", 1, 0))), "cycle"),
+    (_vox_bytes(_chunk(b"SIZE", struct.pack("<iii", 2, 2, 2))[:-4]), "truncated"),
+    (_vox_bytes(b""), "no models"),
+])
+def test_hostile_vox_files_are_refused_with_one_line(tmp_path, data, reason):
+    path = tmp_path / "bad.vox"
+    path.write_bytes(data)
+    with pytest.raises(InputError, match=re.escape(reason)) as exc:
+        vox_occupancy(path)
+    assert str(exc.value).startswith(str(path)) and "\n" not in str(exc.value)
+
+
+def test_hostile_gox_files_are_refused(tmp_path):
+    bad = tmp_path / "bad.gox"
+    bad.write_bytes(b"GOX " + struct.pack("<i", 2) + b"BL16" + struct.pack("<i", 1000) + b"\x89PNG")
+    with pytest.raises(InputError, match="runs past the end"):
+        gox_occupancy(bad)
+    bad.write_bytes(b"GOX " + struct.pack("<i", 2) + b"BL16" + struct.pack("<i", 4) + b"abcd" + bytes(4))
+    with pytest.raises(InputError, match="not a 64 x 64 PNG"):
+        gox_occupancy(bad)
+    layer = struct.pack("<i", 1) + struct.pack("<iiiii", 3, 0, 0, 0, 0) + struct.pack("<i", 0)
+    bad.write_bytes(b"GOX " + struct.pack("<i", 2) + b"LAYR" + struct.pack("<i", len(layer)) + layer + bytes(4))
+    with pytest.raises(InputError, match="refers to block 3"):
+        gox_occupancy(bad)
+    bad.write_bytes(b"GOX " + struct.pack("<i", 3))
+    with pytest.raises(InputError, match="version 2"):
+        gox_occupancy(bad)
+
+
+@needs_real
+def test_a_vox_model_becomes_a_design_on_the_floor():
+    from archcomplete.voxels.inputs import load_voxel_input
+
+    grid = load_voxel_input(REAL / "vox" / "warrenlei_house.vox")
+    assert grid.occ.shape == (64, 64, 64) and grid.occ.sum() == 6289 and grid.pitch_m == 0.75
+    nz = np.argwhere(grid.occ)
+    assert nz[:, 0].min() == 0                                   # resting on the floor
+    assert abs((nz[:, 2].min() + nz[:, 2].max()) / 2 - 31.5) <= 1  # centred in x
+    with pytest.raises(InputError, match="does not fit the 64"):
+        load_voxel_input(REAL / "vox" / "maze2D.vox")            # 125 x 125 voxels
+    assert load_voxel_input(REAL / "vox" / "maze2D.vox", resolution=128).occ.sum() == 7938
