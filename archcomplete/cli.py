@@ -609,6 +609,27 @@ def evaluate_cmd(
     out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False)
 
 
+@app.command("convert")
+@_guard
+def convert_cmd(
+    input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="npz, .vox, .gox, OUT.zarr, STORE.zarr#N or a house file.")],
+    out: Annotated[Path, typer.Option("--out", help="OUT.npz, .zarr, .vox, .glb, .obj, .ply or .png.")],
+    smooth: Annotated[bool, typer.Option("--smooth", help="Meshes: marching cubes instead of voxel faces.")] = False,
+    resolution: Annotated[Optional[int], typer.Option("--resolution", help="Grid for house files (64) and .vox/.gox "
+                                                                           "models (default: the smallest that fits).")] = None,
+) -> None:
+    """Convert between voxel grids, voxel-editor files, meshes and previews."""
+    from archcomplete.formats.export import export_grid
+    from archcomplete.voxels.inputs import load_voxel_input
+
+    if resolution is not None and resolution not in (64, 128, 256, 512):
+        raise ValueError("--resolution must be 64, 128, 256 or 512")
+    grid = load_voxel_input(input_spec, resolution)
+    export_grid(grid, out, source=str(input_spec), smooth=smooth, title=f"{input_spec}")
+    out_console.print(f"{input_spec} -> {out}: {grid.resolution}^3 at {grid.pitch_m:g} m, "
+                      f"{int(grid.occ.sum())} mass voxels", markup=False, highlight=False)
+
+
 def _vqgan_input(path: Path):
     """(grid, tensor (1, 1, 64, 64, 64)) of a 64^3 grid file, refusing other sizes."""
     import numpy as np

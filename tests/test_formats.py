@@ -143,3 +143,51 @@ def test_a_vox_model_becomes_a_design_on_the_floor():
     with pytest.raises(InputError, match="does not fit the 64"):
         load_voxel_input(REAL / "vox" / "maze2D.vox")            # 125 x 125 voxels
     assert load_voxel_input(REAL / "vox" / "maze2D.vox", resolution=128).occ.sum() == 7938
+
+
+def test_exported_meshes_reload_with_the_expected_faces(tmp_path):
+    import trimesh
+
+    from archcomplete.formats.export import export_grid
+    from archcomplete.geometry.voxelize import VoxelGrid
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0, 10, 10:12] = True                       # two voxels side by side: 10 squares = 20 triangles
+    occ[5, 40, 40] = True                          # one more voxel: 12 triangles
+    grid = VoxelGrid(occ, np.array([1.0, 2.0, 3.0]), 0.75)
+    for suffix in (".glb", ".obj", ".ply"):
+        export_grid(grid, tmp_path / f"m{suffix}")
+        mesh = trimesh.load(tmp_path / f"m{suffix}", force="mesh")
+        assert len(mesh.faces) == 32, suffix
+        assert mesh.volume == pytest.approx(3 * 0.75 ** 3)   # outward normals, closed
+        assert np.allclose(mesh.bounds[0], [1 + 10 * 0.75, 2 + 10 * 0.75, 3.0])
+    export_grid(grid, tmp_path / "s.glb", smooth=True)
+    smooth = trimesh.load(tmp_path / "s.glb", force="mesh")
+    assert smooth.is_watertight and 0 < smooth.volume < 3 * 0.75 ** 3   # marching cubes cuts the corners
+    export_grid(grid, tmp_path / "g.vox")
+    back, _ = vox_occupancy(tmp_path / "g.vox")
+    assert back.sum() == 3 and back.shape == (6, 31, 31)
+    with pytest.raises(ValueError, match="must end in"):
+        export_grid(grid, tmp_path / "g.stl")
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+@needs_real
+def test_convert_command_round_trips_through_vox(tmp_path):
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+    from archcomplete.voxels.npz import load_grid
+
+    runner = CliRunner()
+    src = REAL / "vox" / "maze2D.vox"
+    res = runner.invoke(app, ["convert", str(src), "--out", str(tmp_path / "m.npz")])
+    assert res.exit_code == 0, res.output
+    grid = load_grid(tmp_path / "m.npz")
+    assert grid.resolution == 128 and grid.occ.sum() == 7938           # native resolution kept
+    assert runner.invoke(app, ["convert", str(tmp_path / "m.npz"), "--out", str(tmp_path / "m.vox")]).exit_code == 0
+    back, _ = vox_occupancy(tmp_path / "m.vox")
+    orig, _ = vox_occupancy(src)
+    assert np.array_equal(back, orig)
+    res = runner.invoke(app, ["convert", str(tmp_path / "missing.vox"), "--out", str(tmp_path / "x.npz")])
+    assert res.exit_code != 0 and "missing.vox" in res.output and not (tmp_path / "x.npz").exists()

@@ -15,16 +15,10 @@ N_POINTS = 2048
 
 def voxel_faces(occ: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(min corners (F, 3) in voxel units [z, y, x], normal axes (F,)) of the exposed faces."""
-    padded = np.pad(np.asarray(occ, bool), 1).astype(np.int8)
-    corners, axes = [], []
-    for axis in range(3):
-        # a face between padded layers i and i + 1 along ``axis`` lies at unpadded coordinate i
-        # there; along the other axes padded index j covers unpadded [j - 1, j)
-        idx = np.argwhere(np.diff(padded, axis=axis) != 0).astype(np.float64) - 1
-        idx[:, axis] += 1
-        corners.append(idx)
-        axes.append(np.full(len(idx), axis))
-    return np.concatenate(corners), np.concatenate(axes)
+    from archcomplete.voxels.surface import exposed_faces
+
+    corners, axes, _ = exposed_faces(occ)
+    return corners, axes
 
 
 def sample_points(occ: np.ndarray, n: int = N_POINTS, seed: int = 0, method: str = "faces") -> np.ndarray:

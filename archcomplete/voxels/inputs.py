@@ -15,8 +15,10 @@ HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".ifc"}
 VOXEL_SUFFIXES = {".vox", ".gox"}
 
 
-def load_voxel_input(spec: str | Path, resolution: int = 64, ingest=None) -> VoxelGrid:
-    """The grid ``spec`` names; house files are voxelised at ``resolution``."""
+def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None) -> VoxelGrid:
+    """The grid ``spec`` names; house files are voxelised at ``resolution`` (None: 64), and
+    .vox / .gox models placed in a ``resolution`` grid (None: the smallest of 64, 128, 256
+    and 512 that holds them, so every model voxel stays one grid voxel)."""
     text = str(spec)
     if "#" in text and text.split("#", 1)[0].rstrip("/").endswith(".zarr"):
         store, row = text.split("#", 1)
@@ -41,6 +43,7 @@ def load_voxel_input(spec: str | Path, resolution: int = 64, ingest=None) -> Vox
         return load_grid(path)
     if suffix in VOXEL_SUFFIXES:
         return voxel_file(path, resolution)
+    resolution = resolution or 64
     if suffix in HOUSE_SUFFIXES:
         from archcomplete.geometry.ingest import load_house
         from archcomplete.geometry.voxelize import voxelize_parts
@@ -54,7 +57,7 @@ def load_voxel_input(spec: str | Path, resolution: int = 64, ingest=None) -> Vox
                            f"STORE.zarr#N, or a house file ({', '.join(sorted(HOUSE_SUFFIXES))})")
 
 
-def voxel_file(path: str | Path, resolution: int = 64) -> VoxelGrid:
+def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
     """A MagicaVoxel or Goxel model as a design: one file voxel = one grid voxel (at 64^3,
     0.75 m), placed as every design is (centred in x and y, resting on the floor)."""
     from archcomplete.store.layout import DESIGN_SPACE_M
@@ -66,6 +69,8 @@ def voxel_file(path: str | Path, resolution: int = 64) -> VoxelGrid:
         from archcomplete.formats.gox import gox_occupancy as read
     occ, _ = read(path)
     dz, dy, dx = occ.shape
+    if resolution is None:
+        resolution = next((r for r in (64, 128, 256, 512) if r >= max(occ.shape)), 512)
     if max(occ.shape) > resolution:
         raise InputError(path, f"a {dx} x {dy} x {dz} model does not fit the {resolution}^3 design space")
     grid = np.zeros((resolution,) * 3, bool)

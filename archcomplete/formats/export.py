@@ -1,0 +1,68 @@
+"""Writing a voxel grid in the formats designers and analysts open: npz (the project's grid
+file), Zarr (large results), MagicaVoxel .vox, meshes (GLB, OBJ, PLY: cubic voxel faces, or
+smooth marching cubes), and PNG previews. Every writer leaves either the whole file or
+nothing."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from archcomplete.geometry.voxelize import VoxelGrid
+
+SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".png")
+
+
+def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool = False, title: str = "") -> Path:
+    out = Path(out)
+    suffix = out.suffix.lower()
+    if suffix == ".npz":
+        from archcomplete.voxels.npz import save_grid
+
+        return save_grid(grid, out, source=source)
+    if suffix == ".zarr":
+        from archcomplete.upsample.hierarchy import write_detail
+
+        return write_detail(grid, out, source, {"upsamplers": [], "fusion": "none", "seed": 0, "levels": []})
+    if suffix == ".vox":
+        from archcomplete.formats.vox import MAX_SIZE, write_vox
+
+        occ = np.asarray(grid.occ, bool)
+        if not occ.any():
+            raise ValueError("an empty grid cannot be written as .vox (MagicaVoxel needs a model)")
+        nz = np.argwhere(occ)
+        lo, hi = nz.min(axis=0), nz.max(axis=0) + 1
+        box = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+        if max(box.shape) > MAX_SIZE:
+            raise ValueError(f"the mass spans {box.shape[::-1]} voxels; a .vox model holds at most {MAX_SIZE} per "
+                             "axis (write .npz or .zarr, or pool the grid)")
+        return write_vox(box, out)
+    if suffix in (".glb", ".obj", ".ply"):
+        from archcomplete.voxels.surface import smooth_mesh, voxel_mesh
+
+        if not grid.occ.any():
+            raise ValueError("an empty grid has no surface to export")
+        mesh = (smooth_mesh if smooth else voxel_mesh)(grid.occ, grid.pitch_m, grid.origin_m)
+        data = mesh.export(file_type=suffix[1:])
+        return _atomic_bytes(out, data if isinstance(data, bytes) else data.encode())
+    if suffix == ".png":
+        from archcomplete.voxels.preview import write_preview
+
+        return write_preview(grid, out, title=title)
+    raise ValueError(f"cannot write {out.name}: the output must end in {', '.join(SUFFIXES)}")
+
+
+def _atomic_bytes(path: Path, data: bytes) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
