@@ -315,6 +315,15 @@ def data_build_cmd(
         _fail(f"{f['source']}: {f['reason']}")
 
 
+def _overrides(cfg, max_steps: int | None, seed: int | None):
+    """A preset with the command line's --max-steps and --seed applied."""
+    if max_steps is not None:
+        cfg = cfg.replace(max_steps=max_steps)
+    if seed is not None:
+        cfg = cfg.replace(seed=seed)
+    return cfg
+
+
 @train_app.command("vqgan")
 @_guard
 def train_vqgan_cmd(
@@ -329,11 +338,7 @@ def train_vqgan_cmd(
     from archcomplete.train.engine import train
     from archcomplete.train.vqgan import vqgan_recipe
 
-    cfg = preset("vqgan", preset_name)
-    if max_steps is not None:
-        cfg = cfg.replace(max_steps=max_steps)
-    if seed is not None:
-        cfg = cfg.replace(seed=seed)
+    cfg = _overrides(preset("vqgan", preset_name), max_steps, seed)
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
     metrics = train(vqgan_recipe(str(data)), cfg, out, resume=resume)
@@ -354,11 +359,7 @@ def train_transformer_cmd(
     from archcomplete.train.engine import train
     from archcomplete.train.transformer import transformer_recipe
 
-    cfg = preset("transformer", preset_name)
-    if max_steps is not None:
-        cfg = cfg.replace(max_steps=max_steps)
-    if seed is not None:
-        cfg = cfg.replace(seed=seed)
+    cfg = _overrides(preset("transformer", preset_name), max_steps, seed)
     metrics = train(transformer_recipe(str(data), str(vqgan), str(out)), cfg, out, resume=resume)
     _report_run(out, metrics)
 
@@ -379,11 +380,7 @@ def train_upsampler_cmd(
 
     if level not in (1, 2, 3):
         raise ValueError(f"--level must be 1, 2 or 3, got {level}")
-    cfg = upsampler_preset(preset_name, level)
-    if max_steps is not None:
-        cfg = cfg.replace(max_steps=max_steps)
-    if seed is not None:
-        cfg = cfg.replace(seed=seed)
+    cfg = _overrides(upsampler_preset(preset_name, level), max_steps, seed)
     metrics = train(upsampler_recipe(str(data)), cfg, out, resume=resume)
     _report_run(out, metrics)
 
@@ -464,40 +461,151 @@ def reconstruct_cmd(
     out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")
 
 
+RunOpt = Annotated[Path, typer.Option("--run", help="A transformer run (it knows its VQGAN).")]
+NOpt = Annotated[int, typer.Option("--n", min=1, max=10_000, help="Results to generate.")]
+OutDirOpt = Annotated[Path, typer.Option("--out", help="Output folder.")]
+TopKOpt = Annotated[Optional[int], typer.Option("--top-k", min=1, help="Sample among the k likeliest codes.")]
+SeedOpt = Annotated[int, typer.Option("--seed")]
+UpsamplersOpt = Annotated[Optional[str], typer.Option("--upsamplers", help="Upsampler runs for --detail, comma-separated.")]
+DetailOpt = Annotated[Optional[int], typer.Option("--detail", help="Also detail every result to 128, 256 or 512.")]
+
+
+def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
+    if detail is None:
+        return None
+    if detail not in (128, 256, 512):
+        raise ValueError("--detail must be 128, 256 or 512")
+    if not upsamplers:
+        raise ValueError("--detail needs --upsamplers")
+    from archcomplete.train.runs import load_upsampler
+    from archcomplete.upsample.hierarchy import level_chain
+
+    runs = [load_upsampler(r.strip()) for r in upsamplers.split(",") if r.strip()]
+    level_chain(runs, 64, detail)      # refuse a chain that cannot reach --detail before any work
+    return runs
+
+
+def _design_input(spec: str):
+    from archcomplete.voxels.inputs import load_voxel_input
+
+    grid = load_voxel_input(spec, 64)
+    if grid.resolution != 64:
+        from archcomplete.errors import InputError
+
+        raise InputError(spec, f"a {grid.resolution}^3 grid; the applications take 64^3 designs")
+    return grid.occ
+
+
+def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sidecar=None) -> None:
+    from archcomplete.apps.designs import write_results
+
+    write_results(grids, ids, out, app_name, params, ups, detail, sidecar_name=sidecar)
+    empty = sum(1 for g in grids if not g.any())
+    out_console.print(f"wrote {len(grids)} {app_name} results to {out}" + (f" ({empty} empty)" if empty else ""),
+                      markup=False, highlight=False)
+
+
 @app.command("sample")
 @_guard
 def sample_cmd(
-    run: Annotated[Path, typer.Option("--run", help="A transformer run (it knows its VQGAN).")],
-    n: Annotated[int, typer.Option("--n", min=1, max=10_000)] = 4,
-    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("samples"),
-    top_k: Annotated[Optional[int], typer.Option("--top-k", min=1)] = None,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    run: RunOpt, n: NOpt = 4, out: OutDirOpt = Path("samples"), top_k: TopKOpt = None, seed: SeedOpt = 0,
     cleanup_iterations: Annotated[int, typer.Option("--cleanup", min=0, help="Clean-up passes.")] = 32,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
 ) -> None:
-    """Unconditional synthesis: sample tokens, decode, clean up, write npz grids and previews."""
-    import json as _json
+    """Unconditional synthesis: sample tokens, decode, clean up; npz grids, .vox, .glb and previews."""
+    from archcomplete.apps.designs import Models
 
-    import numpy as np
-    import torch
+    ups = _detail_runs(upsamplers, detail)
+    models = Models(run)
+    ids = models.gpt.generate(n, top_k=top_k, generator=__import__("torch").Generator().manual_seed(seed))
+    grids = models.decode(ids, cleanup_iterations)
+    _finish("sample", grids, ids, out, {"run": str(run), "n": n, "top_k": top_k, "seed": seed,
+                                        "cleanup": cleanup_iterations, "vqgan_run": models.vqgan_run}, ups, detail,
+            sidecar="samples.json")
 
-    from archcomplete.geometry.voxelize import VoxelGrid
-    from archcomplete.train.runs import load_gpt, load_vqgan
-    from archcomplete.voxels import cleanup
-    from archcomplete.voxels.npz import save_grid
-    from archcomplete.voxels.preview import write_preview
 
-    gpt, meta = load_gpt(run)
-    vq = load_vqgan(meta["vqgan_run"])
-    ids = gpt.generate(n, top_k=top_k, generator=torch.Generator().manual_seed(seed))
-    out.mkdir(parents=True, exist_ok=True)
-    for i, seq in enumerate(ids):
-        occ = cleanup(vq.decode(seq[None])[0, 0].numpy() > 0.5, iterations=cleanup_iterations)
-        grid = VoxelGrid(occ, np.zeros(3), 0.75)
-        save_grid(grid, out / f"sample_{i:03d}.npz", source=str(run))
-        write_preview(grid, out / f"sample_{i:03d}.png", title=f"sample {i} (seed {seed})")
-    (out / "samples.json").write_text(_json.dumps({"run": str(run), "n": n, "top_k": top_k, "seed": seed,
-                                                   "cleanup": cleanup_iterations, "vqgan_run": meta["vqgan_run"]}))
-    out_console.print(f"wrote {n} samples to {out}")
+@app.command("complete")
+@_guard
+def complete_cmd(
+    input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A partial design: mesh, IFC, .vox, .gox or npz.")],
+    run: RunOpt, keep: Annotated[str, typer.Option("--keep", help="half-x, half-y, half-z or a token box "
+                                                                  "Z0:Z1,Y0:Y1,X0:X1 (cells 0-8).")] = "half-x",
+    n: NOpt = 4, out: OutDirOpt = Path("completions"), top_k: TopKOpt = 100, seed: SeedOpt = 0,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
+) -> None:
+    """Shape completion: the observed part's tokens kept, the rest sampled."""
+    from archcomplete.apps import designs
+
+    designs.keep_cells(keep)
+    ups = _detail_runs(upsamplers, detail)
+    occ = _design_input(input_spec)
+    models = designs.Models(run)
+    grids, ids = designs.complete(models, occ, keep, n, top_k, seed)
+    _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
+                                          "keep": keep, "n": n, "top_k": top_k, "seed": seed}, ups, detail)
+
+
+@app.command("plan")
+@_guard
+def plan_cmd(
+    input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A plan: .vox/.gox (as Goxel saves it), npz, or a "
+                                                                    "black-and-white PNG.")],
+    run: RunOpt, n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = 100, seed: SeedOpt = 0,
+    scale: Annotated[float, typer.Option("--scale", min=0.01, max=10.0, help="PNG: metres per pixel.")] = 0.75,
+    height: Annotated[int, typer.Option("--height", min=1, max=8, help="PNG: voxel layers of the plan.")] = 1,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
+) -> None:
+    """Plan-drawing completion: a plan on the floor of the design space, completed to houses."""
+    from archcomplete.apps import designs
+
+    ups = _detail_runs(upsamplers, detail)
+    if input_spec.lower().endswith(".png"):
+        plan_grid = designs.plan_from_png(input_spec, scale, height)
+    else:
+        plan_grid = _design_input(input_spec)
+    models = designs.Models(run)
+    grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
+    _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
+                                      "kept_cells": int(cells.sum()), "n": n, "top_k": top_k, "seed": seed,
+                                      "scale_m": scale, "height": height}, ups, detail)
+
+
+@app.command("interpolate")
+@_guard
+def interpolate_cmd(
+    a: Annotated[str, typer.Argument(metavar="A", help="First parent design.")],
+    b: Annotated[str, typer.Argument(metavar="B", help="Second parent design.")],
+    run: RunOpt, n: NOpt = 4, out: OutDirOpt = Path("interpolations"), seed: SeedOpt = 0,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
+) -> None:
+    """Genetic interpolation: uniform crossover (p = 0.5) of two designs' tokens."""
+    from archcomplete.apps import designs
+
+    ups = _detail_runs(upsamplers, detail)
+    occ_a, occ_b = _design_input(a), _design_input(b)
+    models = designs.Models(run)
+    grids, ids = designs.interpolate(models, occ_a, occ_b, n, seed)
+    _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs._sha(a),
+                                             "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5}, ups, detail)
+
+
+@app.command("vary")
+@_guard
+def vary_cmd(
+    a: Annotated[str, typer.Argument(metavar="A", help="The design to vary.")],
+    run: RunOpt, swaps: Annotated[int, typer.Option("--swaps", min=1, max=100_000)] = 128,
+    n: NOpt = 4, out: OutDirOpt = Path("variations"), seed: SeedOpt = 0,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
+) -> None:
+    """Genetic variation: swap mutation of token pairs."""
+    from archcomplete.apps import designs
+
+    ups = _detail_runs(upsamplers, detail)
+    occ = _design_input(a)
+    models = designs.Models(run)
+    grids, ids = designs.vary(models, occ, swaps, n, seed)
+    _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs._sha(a), "swaps": swaps, "n": n,
+                                      "seed": seed}, ups, detail)
 
 
 @app.command("detail")

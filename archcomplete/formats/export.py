@@ -5,12 +5,11 @@ nothing."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from archcomplete.formats.common import write_bytes_atomic
 from archcomplete.geometry.voxelize import VoxelGrid
 
 SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".png")
@@ -47,22 +46,9 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
             raise ValueError("an empty grid has no surface to export")
         mesh = (smooth_mesh if smooth else voxel_mesh)(grid.occ, grid.pitch_m, grid.origin_m)
         data = mesh.export(file_type=suffix[1:])
-        return _atomic_bytes(out, data if isinstance(data, bytes) else data.encode())
+        return write_bytes_atomic(out, data if isinstance(data, bytes) else data.encode())
     if suffix == ".png":
         from archcomplete.voxels.preview import write_preview
 
         return write_preview(grid, out, title=title)
     raise ValueError(f"cannot write {out.name}: the output must end in {', '.join(SUFFIXES)}")
-
-
-def _atomic_bytes(path: Path, data: bytes) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
+from archcomplete.formats.common import occupancy_box
 
 MAX_FILE_BYTES = 256 << 20
 MAX_BLOCKS = 1 << 16
@@ -130,16 +131,7 @@ def gox_occupancy(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             zyx = np.argwhere(blocks[b])
             pts.append(zyx[:, ::-1] + np.array([x, y, z]))
     pts = np.unique(np.concatenate(pts), axis=0) if pts else np.zeros((0, 3), int)
-    if not len(pts):
-        raise InputError(path, "the file holds no voxels")
-    lo = pts.min(axis=0)
-    ext = pts.max(axis=0) - lo + 1
-    if (ext > MAX_EXTENT).any():
-        raise InputError(path, f"the layers span {tuple(ext)} voxels (at most {MAX_EXTENT} per axis)")
-    occ = np.zeros(tuple(ext[::-1]), bool)
-    q = pts - lo
-    occ[q[:, 2], q[:, 1], q[:, 0]] = True
-    return occ, lo
+    return occupancy_box(pts, path, "layers", MAX_EXTENT)
 
 
 SHAPES = ("sphere", "cube", "cylinder")

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
+from archcomplete.formats.common import occupancy_box, write_bytes_atomic
 
 MAX_FILE_BYTES = 256 << 20
 MAX_MODELS = 4096
@@ -261,23 +262,11 @@ def placed_voxels(vf: VoxFile) -> tuple[np.ndarray, np.ndarray]:
 def vox_occupancy(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(occupancy [z, y, x] bool of the union's bounding box, its min corner x, y, z)."""
     pts, _ = placed_voxels(read_vox(path))
-    if not len(pts):
-        raise InputError(path, "the file holds no voxels")
-    lo = pts.min(axis=0)
-    ext = pts.max(axis=0) - lo + 1
-    if (ext > MAX_EXTENT).any():
-        raise InputError(path, f"the placed models span {tuple(ext)} voxels (at most {MAX_EXTENT} per axis)")
-    occ = np.zeros(tuple(ext[::-1]), bool)
-    q = pts - lo
-    occ[q[:, 2], q[:, 1], q[:, 0]] = True
-    return occ, lo
+    return occupancy_box(pts, path, "placed models", MAX_EXTENT)
 
 
 def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121) -> Path:
     """One model (each axis at most 256) with the default palette stored, atomically."""
-    import os
-    import tempfile
-
     occ = np.asarray(occ, bool)
     if occ.ndim != 3 or any(s > MAX_SIZE or s < 1 for s in occ.shape):
         raise ValueError(f"a .vox model holds at most {MAX_SIZE} voxels per axis, got {occ.shape}")
@@ -294,14 +283,4 @@ def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121) -> Pat
     body = chunk(b"SIZE", struct.pack("<iii", sx, sy, sz)) + \
         chunk(b"XYZI", struct.pack("<i", len(xyzi)) + xyzi.tobytes()) + chunk(b"RGBA", palette)
     data = b"VOX " + struct.pack("<i", 150) + chunk(b"MAIN", b"", body)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_bytes_atomic(path, data)

@@ -1,0 +1,179 @@
+"""The design applications of the paper (§5.1), each a function of a transformer run (it
+knows its VQGAN) that writes its results to a folder: npz grids, exports designers open
+(.vox, .glb, .png) and a JSON sidecar with every parameter and seed. Same inputs and seed,
+same outputs, bit for bit, on CPU.
+
+* ``sample`` — unconditional synthesis.
+* ``complete`` — shape completion: the observed part's tokens kept, the rest sampled.
+* ``plan`` — plan-drawing completion: a plan drawn as voxel layers (or a black-and-white
+  PNG) on the design space's floor, its tokens kept, the house above it sampled.
+* ``interpolate`` — uniform crossover (p = 0.5) of two designs' token sequences.
+* ``vary`` — swap mutation: ``swaps`` random pairs of token positions exchanged.
+
+Every result can be detailed on (``upsamplers``, ``detail`` = 128, 256 or 512).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, observed_voxels
+from archcomplete.geometry.voxelize import VoxelGrid
+
+EXPORTS = (".vox", ".glb", ".png")
+
+
+class Models:
+    """A transformer run and its VQGAN, loaded once."""
+
+    def __init__(self, run: str | Path):
+        from archcomplete.train.runs import load_gpt, load_vqgan
+
+        self.run = str(run)
+        self.gpt, meta = load_gpt(run)
+        self.vqgan_run = meta["vqgan_run"]
+        self.vq = load_vqgan(self.vqgan_run)
+
+    @torch.no_grad()
+    def encode(self, occ: np.ndarray) -> torch.Tensor:
+        occ = np.asarray(occ, bool)
+        if occ.shape != (64, 64, 64):
+            raise ValueError(f"the applications take 64^3 designs, got {occ.shape}")
+        return self.vq.encode(torch.from_numpy(occ.astype(np.float32))[None, None])[0]
+
+    @torch.no_grad()
+    def decode(self, ids: torch.Tensor, cleanup_iterations: int = 32) -> list[np.ndarray]:
+        from archcomplete.voxels.regularise import cleanup
+
+        probs = self.vq.decode(ids.reshape(-1, 512).long())
+        return [cleanup(p[0].numpy() > 0.5, iterations=cleanup_iterations) for p in probs]
+
+
+def _sha(path: str | Path) -> str:
+    p = Path(str(path).split("#")[0])
+    if p.is_file():
+        return hashlib.sha256(p.read_bytes()).hexdigest()
+    return ""
+
+
+def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path, app: str, params: dict,
+                  upsamplers: list | None = None, detail: int | None = None, exports=EXPORTS,
+                  sidecar_name: str | None = None) -> list[Path]:
+    """``{app}_{i:03d}.npz`` (+ exports, + ``_{detail}.zarr`` when detailing) per result and
+    ``{app}.json`` (or ``sidecar_name``) with the parameters; returns the npz paths."""
+    from archcomplete.formats.export import export_grid
+    from archcomplete.voxels.npz import save_grid
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths, details = [], []
+    for i, occ in enumerate(grids):
+        grid = VoxelGrid(occ, np.zeros(3), 0.75)
+        stem = out / f"{app}_{i:03d}"
+        paths.append(save_grid(grid, stem.with_suffix(".npz"), source=params.get("run", "")))
+        np.save(stem.with_suffix(".tokens.npy"), tokens[i].numpy().astype(np.int16))
+        for suffix in exports:
+            if occ.any() or suffix == ".png":
+                export_grid(grid, stem.with_suffix(suffix), title=f"{app} {i}")
+        if detail and occ.any():
+            from archcomplete.upsample.hierarchy import detail as run_detail
+            from archcomplete.upsample.hierarchy import stats_table, write_detail
+
+            fine, stats = run_detail(grid, upsamplers, detail, seed=params.get("seed", 0) + i)
+            target = Path(f"{stem}_{detail}.zarr")
+            write_detail(fine, target, str(stem.with_suffix(".npz")),
+                         {"upsamplers": [str(r.path) for r in upsamplers], "fusion": "average",
+                          "seed": params.get("seed", 0) + i, "levels": stats_table(stats)})
+            export_grid(fine, Path(f"{stem}_{detail}.png"), title=f"{app} {i} at {detail}^3")
+            details.append(str(target))
+    sidecar = {"app": app, **params, "results": [p.name for p in paths], "detailed": details,
+               "empty_results": [i for i, g in enumerate(grids) if not g.any()]}
+    (out / (sidecar_name or f"{app}.json")).write_text(json.dumps(sidecar, indent=1, default=str))
+    return paths
+
+
+def sample(models: Models, n: int, top_k: int | None = 100, seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
+    ids = models.gpt.generate(n, top_k=top_k, generator=torch.Generator().manual_seed(seed))
+    return models.decode(ids), ids
+
+
+def complete(models: Models, occ: np.ndarray, keep: str, n: int, top_k: int | None = 100,
+             seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
+    cells = keep_cells(keep)
+    tokens = models.encode(observed_voxels(occ, cells))
+    ids = complete_tokens(models.gpt, tokens, cells, n, top_k, seed)
+    return models.decode(ids), ids
+
+
+def plan_cells(plan: np.ndarray) -> np.ndarray:
+    """The token cells (8, 8, 8) holding the plan's voxels: the ones kept."""
+    cells = np.asarray(plan, bool).reshape(8, BLOCK, 8, BLOCK, 8, BLOCK).any(axis=(1, 3, 5))
+    if not cells.any():
+        raise ValueError("the plan is empty")
+    return cells
+
+
+def plan(models: Models, plan_grid: np.ndarray, n: int, top_k: int | None = 100,
+         seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor, np.ndarray]:
+    """Completions of a plan lying on the floor of a 64^3 grid; the plan's cells are kept."""
+    cells = plan_cells(plan_grid)
+    tokens = models.encode(plan_grid)
+    ids = complete_tokens(models.gpt, tokens, cells, n, top_k, seed)
+    return models.decode(ids), ids, cells
+
+
+def interpolate(models: Models, a: np.ndarray, b: np.ndarray, n: int, seed: int = 0,
+                p: float = 0.5) -> tuple[list[np.ndarray], torch.Tensor]:
+    """Uniform crossover: each token from parent A with probability p, else from B."""
+    ta, tb = models.encode(a), models.encode(b)
+    g = torch.Generator().manual_seed(seed)
+    take_a = torch.rand((n, ta.numel()), generator=g) < p
+    ids = torch.where(take_a, ta[None], tb[None])
+    return models.decode(ids), ids
+
+
+def swap_mutation(tokens: torch.Tensor, swaps: int, n: int, seed: int = 0) -> torch.Tensor:
+    """``n`` variants of a token sequence, each with ``swaps`` random position pairs swapped."""
+    g = torch.Generator().manual_seed(seed)
+    out = tokens[None].repeat(n, 1).clone()
+    L = tokens.numel()
+    for k in range(n):
+        pairs = torch.randint(0, L, (swaps, 2), generator=g)
+        for i, j in pairs.tolist():
+            out[k, i], out[k, j] = out[k, j].clone(), out[k, i].clone()
+    return out
+
+
+def vary(models: Models, a: np.ndarray, swaps: int, n: int, seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
+    ids = swap_mutation(models.encode(a), swaps, n, seed)
+    return models.decode(ids), ids
+
+
+def plan_from_png(path: str | Path, scale_m: float = 0.75, height: int = 1, threshold: int = 128) -> np.ndarray:
+    """A black-and-white plan drawing (dark = wall) at ``scale_m`` metres per pixel as a
+    64^3 grid: ``height`` voxel layers on the floor, centred in x and y."""
+    from PIL import Image
+
+    from archcomplete.errors import InputError
+
+    try:
+        img = Image.open(path)
+        img.load()
+    except Exception as exc:
+        raise InputError(path, f"not a readable image ({exc.__class__.__name__})") from None
+    if img.width * img.height > 16_000_000:
+        raise InputError(path, f"{img.width} x {img.height} pixels is over the 16 Mpx limit")
+    w_m, h_m = img.width * scale_m, img.height * scale_m
+    if max(w_m, h_m) > 48:
+        raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m} m per pixel; the design space is 48 m")
+    nx, ny = max(1, round(w_m / 0.75)), max(1, round(h_m / 0.75))
+    dark = np.asarray(img.convert("L").resize((nx, ny), Image.NEAREST)) < threshold
+    grid = np.zeros((64, 64, 64), bool)
+    y0, x0 = (64 - ny) // 2, (64 - nx) // 2
+    grid[:height, y0:y0 + ny, x0:x0 + nx] = dark[::-1]       # image rows run north to south
+    return grid

@@ -1,0 +1,156 @@
+"""The design applications end to end on tiny runs: every command writes npz grids, .vox,
+.glb and PNG exports and a JSON sidecar, reproducibly; and their token-level contracts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from archcomplete.apps.designs import plan_cells, plan_from_png, swap_mutation
+from archcomplete.cli import app
+from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.formats.vox import vox_occupancy, write_vox
+from archcomplete.geometry.procedural import generate_house
+from archcomplete.geometry.voxelize import voxelize_parts
+from archcomplete.voxels.npz import load_grid, save_grid
+
+runner = CliRunner()
+REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("apps")
+    store = root / "ds.zarr"
+    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    vq, gpt, up1 = root / "vq", root / "gpt", root / "up1"
+    for args in (["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2"],
+                 ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt), "--max-steps", "2"],
+                 ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(up1), "--max-steps", "1"]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 0, res.output
+    for i in range(2):
+        save_grid(voxelize_parts(generate_house(0, i)[0], 64), root / f"h{i}.npz")
+    return root, gpt, up1
+
+
+def _tokens(folder: Path, app_name: str) -> np.ndarray:
+    return np.stack([np.load(p) for p in sorted(folder.glob(f"{app_name}_*.tokens.npy"))])
+
+
+def _check_outputs(folder: Path, app_name: str, n: int) -> dict:
+    side = json.loads((folder / f"{app_name}.json").read_text())
+    assert len(side["results"]) == n
+    for i in range(n):
+        stem = folder / f"{app_name}_{i:03d}"
+        assert load_grid(stem.with_suffix(".npz")).occ.shape == (64, 64, 64)
+        assert stem.with_suffix(".png").exists()
+        if i not in side["empty_results"]:
+            import trimesh
+
+            assert len(trimesh.load(stem.with_suffix(".glb"), force="mesh").faces) > 0
+            assert vox_occupancy(stem.with_suffix(".vox"))[0].sum() == load_grid(stem.with_suffix(".npz")).occ.sum()
+    return side
+
+
+def test_complete_keeps_the_observed_half(setup, tmp_path):
+    root, gpt, _ = setup
+    res = runner.invoke(app, ["complete", str(root / "h0.npz"), "--run", str(gpt), "--keep", "half-z", "--n", "2",
+                              "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    side = _check_outputs(tmp_path, "complete", 2)
+    assert side["keep"] == "half-z" and side["input_sha256"]
+    tok = _tokens(tmp_path, "complete")
+    from archcomplete.apps.completion import observed_voxels, keep_cells
+    from archcomplete.apps.designs import Models
+
+    m = Models(gpt)
+    observed = m.encode(observed_voxels(load_grid(root / "h0.npz").occ, keep_cells("half-z"))).numpy()
+    assert (tok[:, :256] == observed[:256]).all()                      # the lower half, token for token
+
+
+def test_interpolate_takes_every_token_from_a_parent_and_is_reproducible(setup, tmp_path):
+    root, gpt, _ = setup
+    args = ["interpolate", str(root / "h0.npz"), str(root / "h1.npz"), "--run", str(gpt), "--n", "3", "--seed", "4"]
+    assert runner.invoke(app, args + ["--out", str(tmp_path / "a")]).exit_code == 0
+    assert runner.invoke(app, args + ["--out", str(tmp_path / "b")]).exit_code == 0
+    _check_outputs(tmp_path / "a", "interpolate", 3)
+    from archcomplete.apps.designs import Models
+
+    m = Models(gpt)
+    ta, tb = (m.encode(load_grid(root / f"h{i}.npz").occ).numpy() for i in (0, 1))
+    tok = _tokens(tmp_path / "a", "interpolate")
+    assert ((tok == ta) | (tok == tb)).all()
+    assert ((tok == ta) & (tok != tb)).any() and ((tok == tb) & (tok != ta)).any()    # both parents contribute
+    for i in range(3):
+        f = f"interpolate_{i:03d}.npz"
+        assert np.array_equal(load_grid(tmp_path / "a" / f).occ, load_grid(tmp_path / "b" / f).occ)
+
+
+def test_vary_changes_at_most_twice_the_swaps_and_keeps_the_multiset(setup, tmp_path):
+    root, gpt, _ = setup
+    assert runner.invoke(app, ["vary", str(root / "h1.npz"), "--run", str(gpt), "--swaps", "16", "--n", "2",
+                               "--out", str(tmp_path)]).exit_code == 0
+    _check_outputs(tmp_path, "vary", 2)
+    tokens = torch.randint(0, 512, (512,), generator=torch.Generator().manual_seed(0))
+    out = swap_mutation(tokens, swaps=16, n=5, seed=1)
+    for row in out:
+        assert int((row != tokens).sum()) <= 32
+        assert torch.equal(torch.sort(row).values, torch.sort(tokens).values)
+    assert (out != tokens).any()
+
+
+def test_plan_keeps_the_plan_tokens(setup, tmp_path):
+    root, gpt, _ = setup
+    plan = np.zeros((40, 40), bool)
+    plan[0, :] = plan[-1, :] = plan[:, 0] = plan[:, -1] = plan[:, 20] = True
+    write_vox(plan[None], tmp_path / "plan.vox")                 # one voxel layer, as Goxel saves a plan
+    res = runner.invoke(app, ["plan", str(tmp_path / "plan.vox"), "--run", str(gpt), "--n", "2",
+                              "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    side = _check_outputs(tmp_path / "out", "plan", 2)
+    from archcomplete.apps.designs import Models
+    from archcomplete.voxels.inputs import load_voxel_input
+
+    grid = load_voxel_input(tmp_path / "plan.vox").occ
+    cells = plan_cells(grid).reshape(-1)
+    assert side["kept_cells"] == cells.sum() > 0
+    kept = Models(gpt).encode(grid).numpy()[cells]
+    assert (_tokens(tmp_path / "out", "plan")[:, cells] == kept).all()
+
+
+def test_plan_from_a_png_drawing(tmp_path):
+    from PIL import Image
+
+    img = np.full((20, 30), 255, np.uint8)
+    img[5, 5:25] = 0
+    Image.fromarray(img).save(tmp_path / "p.png")
+    grid = plan_from_png(tmp_path / "p.png", scale_m=0.75, height=2)
+    assert grid.sum() == 2 * 20 and grid[:2].sum() == grid.sum()
+    with pytest.raises(Exception, match="design space is 48 m"):
+        plan_from_png(tmp_path / "p.png", scale_m=5.0)
+
+
+def test_results_chain_into_detail(setup, tmp_path):
+    _, gpt, up1 = setup
+    from archcomplete.apps.designs import write_results
+    from archcomplete.train.runs import load_upsampler
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:3, 20:30, 20:22] = True                                 # a small wall: few patches to denoise
+    write_results([occ], torch.zeros((1, 512), dtype=torch.long), tmp_path, "sample", {"seed": 0},
+                  [load_upsampler(up1)], 128, sidecar_name="samples.json")
+    side = json.loads((tmp_path / "samples.json").read_text())
+    import zarr
+
+    fine = zarr.open_group(side["detailed"][0], mode="r")["occupancy"][:]
+    assert fine.shape == (128,) * 3 and not (fine & ~occ.repeat(2, 0).repeat(2, 1).repeat(2, 2)).any()
+    assert (tmp_path / "sample_000_128.png").exists()
+    res = runner.invoke(app, ["sample", "--run", str(gpt), "--out", str(tmp_path), "--upsamplers", str(up1),
+                              "--detail", "512"])
+    assert res.exit_code != 0 and "needs upsampler level(s) 2, 3" in res.output
