@@ -191,3 +191,36 @@ def test_convert_command_round_trips_through_vox(tmp_path):
     assert np.array_equal(back, orig)
     res = runner.invoke(app, ["convert", str(tmp_path / "missing.vox"), "--out", str(tmp_path / "x.npz")])
     assert res.exit_code != 0 and "missing.vox" in res.output and not (tmp_path / "x.npz").exists()
+
+
+def _binvox(path, occ_xyz: np.ndarray, runs_extra: bytes = b"") -> None:
+    dx, dy, dz = occ_xyz.shape
+    flat = occ_xyz.transpose(0, 2, 1).reshape(-1)             # x slowest, then z, then y
+    out, i = bytearray(), 0
+    while i < len(flat):
+        j = i
+        while j < len(flat) and flat[j] == flat[i] and j - i < 255:
+            j += 1
+        out += bytes([int(flat[i]), j - i])
+        i = j
+    path.write_bytes(f"#binvox 1\ndim {dx} {dy} {dz}\ntranslate 0 0 0\nscale 1\ndata\n".encode() + bytes(out) + runs_extra)
+
+
+def test_binvox_reads_with_its_axis_order(tmp_path):
+    from archcomplete.formats.binvox import read_binvox
+
+    xyz = np.zeros((4, 5, 6), bool)
+    xyz[1, 2, 3] = xyz[3, 0, 5] = True
+    xyz[:, 4, 0] = True
+    _binvox(tmp_path / "a.binvox", xyz)
+    zyx = read_binvox(tmp_path / "a.binvox")
+    assert zyx.shape == (6, 5, 4) and np.array_equal(zyx, xyz.transpose(2, 1, 0))
+    _binvox(tmp_path / "b.binvox", xyz, runs_extra=bytes([1, 9]))
+    with pytest.raises(InputError, match="the runs cover"):
+        read_binvox(tmp_path / "b.binvox")
+    (tmp_path / "c.binvox").write_bytes(b"#binvox 1\ndim 0 4 4\ndata\n")
+    with pytest.raises(InputError, match="dimensions"):
+        read_binvox(tmp_path / "c.binvox")
+    from archcomplete.voxels.inputs import load_voxel_input
+
+    assert load_voxel_input(tmp_path / "a.binvox").occ.sum() == 6

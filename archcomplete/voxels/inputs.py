@@ -12,7 +12,7 @@ from archcomplete.errors import InputError
 from archcomplete.geometry.voxelize import VoxelGrid
 
 HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".ifc"}
-VOXEL_SUFFIXES = {".vox", ".gox"}
+VOXEL_SUFFIXES = {".vox", ".gox", ".binvox"}
 
 
 def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None) -> VoxelGrid:
@@ -63,10 +63,21 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
     from archcomplete.store.layout import DESIGN_SPACE_M
 
     path = Path(path)
-    if path.suffix.lower() == ".vox":
+    suffix = path.suffix.lower()
+    if suffix == ".vox":
         from archcomplete.formats.vox import vox_occupancy as read
-    else:
+    elif suffix == ".gox":
         from archcomplete.formats.gox import gox_occupancy as read
+    else:
+        from archcomplete.formats.binvox import read_binvox
+
+        def read(p):
+            occ = read_binvox(p)
+            nz = np.argwhere(occ)
+            if not len(nz):
+                raise InputError(p, "the file holds no voxels")
+            lo, hi = nz.min(axis=0), nz.max(axis=0) + 1
+            return occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], lo[::-1]
     occ, _ = read(path)
     dz, dy, dx = occ.shape
     if resolution is None:
