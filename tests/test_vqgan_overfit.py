@@ -3,6 +3,7 @@ steps (about 5 CPU minutes on 2 cores): the codebook does not collapse."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from archcomplete.dataset.build import BuildConfig, run_build
@@ -13,6 +14,7 @@ from archcomplete.train.runs import load_vqgan
 from archcomplete.train.vqgan import vqgan_recipe
 
 
+@pytest.mark.timeout(1200)   # ~5 min alone on 2 cores; the safety net allows a busy machine
 def test_tiny_vqgan_overfits_two_houses(tmp_path):
     store = tmp_path / "ds.zarr"
     run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
