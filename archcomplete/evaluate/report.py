@@ -61,7 +61,9 @@ def markdown(tables: dict) -> str:
     if mem:
         lines += ["", "## Training memory, batch 32 (paper Table 3)", "", f"Measured as: {mem['measure']}.", ""]
         lines += _table(["model", "resolution", "parameters", "peak memory (GB)"],
-                        [[m["model"], m["resolution"], m["parameters"], m["peak"]] for m in mem["rows"]])
+                        [[m["model"], m["resolution"], m["parameters"],
+                          f"OOM ({m['estimate_gb']:g} GB)" if m["peak"] == "OOM" and m.get("estimate_gb") else m["peak"]]
+                         for m in mem["rows"]])
     return "\n".join(lines) + "\n"
 
 
