@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
+from archcomplete.formats.common import read_bytes_bounded
 
 MAX_DIM = 1024
 MAX_FILE_BYTES = 256 << 20
@@ -21,12 +22,7 @@ MAX_FILE_BYTES = 256 << 20
 
 def read_binvox(path: str | Path) -> np.ndarray:
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(path, f"cannot read ({exc.strerror})") from None
-    if len(data) > MAX_FILE_BYTES:
-        raise InputError(path, f"{len(data)} bytes is over the {MAX_FILE_BYTES >> 20} MB limit")
+    data = read_bytes_bounded(path, MAX_FILE_BYTES, "binvox")   # the size is checked before reading
     if not data.startswith(b"#binvox"):
         raise InputError(path, "not a binvox file (no '#binvox' header)")
     dims, pos = None, 0

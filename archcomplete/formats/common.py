@@ -27,6 +27,18 @@ def occupancy_box(pts: np.ndarray, path: str | Path, what: str, max_extent: int)
     return occ, lo
 
 
+def read_bytes_bounded(path: str | Path, limit: int, kind: str) -> bytes:
+    """The file's bytes, refusing a missing file or one over ``limit`` before reading it."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise InputError(path, f"cannot read ({exc.strerror})") from None
+    if size > limit:
+        raise InputError(path, f"{size} bytes is over the {limit >> 20} MB limit for {kind} files")
+    return path.read_bytes()
+
+
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     """Write via a temporary file renamed into place: the whole file or nothing."""
     path = Path(path)

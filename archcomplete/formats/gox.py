@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
-from archcomplete.formats.common import occupancy_box
+from archcomplete.formats.common import occupancy_box, read_bytes_bounded
 
 MAX_FILE_BYTES = 256 << 20
 MAX_BLOCKS = 1 << 16
@@ -59,13 +59,7 @@ def read_gox(path: str | Path) -> tuple[list[np.ndarray], list[GoxLayer]]:
     from PIL import Image
 
     path = Path(path)
-    try:
-        size = path.stat().st_size
-    except OSError as exc:
-        raise InputError(path, f"cannot read ({exc.strerror})") from None
-    if size > MAX_FILE_BYTES:
-        raise InputError(path, f"{size} bytes is over the {MAX_FILE_BYTES >> 20} MB limit for .gox files")
-    data = path.read_bytes()
+    data = read_bytes_bounded(path, MAX_FILE_BYTES, ".gox")
     if data[:4] != b"GOX ":
         raise InputError(path, "not a Goxel file (no 'GOX ' magic)")
     if len(data) < 8 or struct.unpack_from("<i", data, 4)[0] != 2:

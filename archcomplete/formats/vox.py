@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
-from archcomplete.formats.common import occupancy_box, write_bytes_atomic
+from archcomplete.formats.common import occupancy_box, read_bytes_bounded, write_bytes_atomic
 
 MAX_FILE_BYTES = 256 << 20
 MAX_MODELS = 4096
@@ -96,13 +96,7 @@ class _Reader:
 
 def read_vox(path: str | Path) -> VoxFile:
     path = Path(path)
-    try:
-        size = path.stat().st_size
-    except OSError as exc:
-        raise InputError(path, f"cannot read ({exc.strerror})") from None
-    if size > MAX_FILE_BYTES:
-        raise InputError(path, f"{size} bytes is over the {MAX_FILE_BYTES >> 20} MB limit for .vox files")
-    data = path.read_bytes()
+    data = read_bytes_bounded(path, MAX_FILE_BYTES, ".vox")
     r = _Reader(data, path)
     if r.take(4) != b"VOX ":
         r.fail("not a MagicaVoxel file (no 'VOX ' magic)")
