@@ -14,7 +14,11 @@ from archcomplete.evaluate.metrics import pairwise_chamfer
 
 def nearest_training(generated: list[np.ndarray], training: list[np.ndarray], k: int = 5) -> tuple[np.ndarray, np.ndarray]:
     """(indices (G, k), CDs (G, k)) of each generated cloud's k nearest training clouds."""
-    cd = pairwise_chamfer(generated, training)
+    return nearest_in(pairwise_chamfer(generated, training), k)
+
+
+def nearest_in(cd: np.ndarray, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """The same from a precomputed (generated x training) CD matrix."""
     k = min(k, cd.shape[1])
     idx = np.argsort(cd, axis=1)[:, :k]
     return idx, np.take_along_axis(cd, idx, axis=1)

@@ -41,8 +41,8 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
                     upsamplers: list[str | Path] | None = None,
                     progress: Callable[[str], None] | None = None) -> dict:
     from archcomplete.apps.completion import complete_grid, keep_cells, observed_voxels
-    from archcomplete.evaluate.metrics import mmd_cov_1nna, tmd, uhd, voxel_iou
-    from archcomplete.evaluate.novelty import nearest_training
+    from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer, tmd, uhd, voxel_iou
+    from archcomplete.evaluate.novelty import nearest_in
     from archcomplete.evaluate.points import sample_points
     from archcomplete.train.runs import load_gpt, load_vqgan
     from archcomplete.voxels.regularise import cleanup
@@ -74,12 +74,14 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
 
     say("COV, MMD, 1-NNA")
     if gen_pts:
-        tables["unconditional"] = mmd_cov_1nna(gen_pts, ref_pts)
-        idx, cds = nearest_training(gen_pts, ref_pts, k=5)
+        # the three CD matrices once: the set metrics, novelty and the training scale all read them
+        sr, ss, rr = pairwise_chamfer(gen_pts, ref_pts), pairwise_chamfer(gen_pts), pairwise_chamfer(ref_pts)
+        tables["unconditional"] = mmd_cov_1nna_from(sr, ss, rr)
+        idx, cds = nearest_in(sr, k=5)
         tables["novelty"] = {"nearest_cd": cds[:, 0].tolist(), "top5_cd": cds.tolist(),
                              "nearest_row": [ref_rows[i] for i in idx[:, 0]],
                              "median_nearest_cd": float(np.median(cds[:, 0])),
-                             "training_self_cd_median": _median_nn_within(ref_pts)}
+                             "training_self_cd_median": _median_nn_within(rr)}
         np.save(out / "novelty_top5_cd.npy", cds)
         from archcomplete.evaluate.novelty import plot_distribution, render_pairs
 
@@ -127,14 +129,13 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     return tables
 
 
-def _median_nn_within(clouds: list[np.ndarray]) -> float | None:
-    """Median CD from each training house to its nearest other training house: the scale
-    against which a generated shape's nearest CD reads as 'copy' or 'novel'."""
-    from archcomplete.evaluate.metrics import pairwise_chamfer
-
-    if len(clouds) < 2:
+def _median_nn_within(rr: np.ndarray) -> float | None:
+    """Median CD from each training house to its nearest other training house (from their
+    CD matrix): the scale against which a generated shape's nearest CD reads as 'copy' or
+    'novel'."""
+    if len(rr) < 2:
         return None
-    cd = pairwise_chamfer(clouds)
+    cd = rr.copy()
     np.fill_diagonal(cd, np.inf)
     return float(np.median(cd.min(axis=1)))
 
