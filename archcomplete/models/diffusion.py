@@ -14,6 +14,7 @@ The reverse steps work on any tensor shape (patches or a fused grid's tiles), wi
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -32,8 +33,9 @@ class Schedule:
     def T(self) -> int:
         return len(self.betas)
 
-    @property
+    @functools.cached_property
     def alpha_bar(self) -> torch.Tensor:
+        """Computed once: the samplers read it at every step of every batch."""
         return torch.cumprod(1.0 - self.betas, dim=0)
 
 
