@@ -77,14 +77,17 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
     t0 = time.perf_counter()
     P = 2 * patch
     corners_c = patch_corners(R, patch)
-    has_mass = np.array([coarse[z:z + patch, y:y + patch, x:x + patch].any() for z, y, x in corners_c], bool)
-    run = np.arange(len(corners_c)) if not skip_empty else np.nonzero(has_mass)[0]
     corners = corners_c * 2                                         # fine corners
     g = tile_size(2 * R, P)
     n = 2 * R // g
     active = coarse.reshape(n, g // 2, n, g // 2, n, g // 2).any(axis=(1, 3, 5))
     tiles = TileGrid(active, g)
     mask = _mask_tiles(coarse, tiles)
+    # a patch is a union of whole tiles, and a tile is stored iff its input has mass: so a
+    # patch's input is empty exactly when all its tiles are the sentinel
+    ids_every = tiles.ids(corners, P)
+    has_mass = (ids_every < tiles.count).flatten(1).any(dim=1).numpy()
+    run = np.arange(len(corners_c)) if not skip_empty else np.nonzero(has_mass)[0]
     stats = LevelStats(R, patch, len(corners_c), len(run), len(corners_c) - len(run), tiles.count, n ** 3)
 
     gen = torch.Generator().manual_seed(seed)
@@ -95,7 +98,7 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
         return torch.cat([z, torch.zeros((1, g, g, g))])
 
     state = torch.where(mask, noise_field(), torch.full_like(mask, EMPTY, dtype=torch.float32))
-    ids_all = tiles.ids(corners[run], P) if len(run) else torch.zeros((0, P // g, P // g, P // g), dtype=torch.long)
+    ids_all = ids_every[torch.from_numpy(run)]
     window = torch.from_numpy(gaussian_window(P)) if fusion == "gaussian" else torch.ones((P, P, P))
     per_patch = None
     if fusion == "average":   # each patch's own trajectory, starting from its crop of the field
