@@ -27,16 +27,22 @@ def checked_store(path: str | Path, sample: int = 64) -> Path:
     return Path(path)
 
 
+def valid_houses(store: str | Path, positions: list[int] | None = None, validate: bool = True) -> tuple[str, np.ndarray]:
+    """(the store's path, checked unless ``validate`` is off; the house rows of its valid
+    houses, or of the given positions among them: a split)."""
+    import zarr
+
+    path = str(checked_store(store) if validate else store)
+    valid = np.nonzero(zarr.open_group(path, mode="r")["house_valid"][:])[0]
+    return path, (valid if positions is None else valid[np.asarray(positions, dtype=np.int64)])
+
+
 class StoreHouses(Dataset):
     """The valid houses of a store as float tensors (1, 64, 64, 64) in {0, 1}."""
 
     def __init__(self, store: str | Path, indices: list[int] | None = None, validate: bool = True):
-        import zarr
-
-        self.path = str(checked_store(store) if validate else store)
-        root = zarr.open_group(self.path, mode="r")
-        valid = np.nonzero(root["house_valid"][:])[0]
-        self.indices = [int(i) for i in (valid if indices is None else np.asarray(valid)[indices])]
+        self.path, rows = valid_houses(store, indices, validate)
+        self.indices = [int(i) for i in rows]
         self._houses = None
 
     def __len__(self) -> int:
@@ -66,17 +72,12 @@ class StorePatchPairs(Dataset):
     with ``houses`` only the chunks of those valid-house positions (a held-out split)."""
 
     def __init__(self, store: str | Path, level: int, houses: list[int] | None = None, validate: bool = True):
-        import zarr
-
         from archcomplete.store.layout import CHUNKS_PER_HOUSE
 
         if level not in (1, 2, 3):
             raise ValueError(f"level must be 1, 2 or 3, got {level}")
-        self.path = str(checked_store(store) if validate else store)
+        self.path, chosen = valid_houses(store, houses, validate)
         self.coarse_name, self.fine_name = f"l{4 << level}", f"l{8 << level}"
-        root = zarr.open_group(self.path, mode="r")
-        valid = np.nonzero(root["house_valid"][:])[0]
-        chosen = valid if houses is None else np.asarray(valid)[houses]
         self.rows = (np.asarray(chosen, np.int64)[:, None] * CHUNKS_PER_HOUSE
                      + np.arange(CHUNKS_PER_HOUSE)).reshape(-1)
         self._arrays = None

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from archcomplete.evaluate.metrics import voxel_iou
 from archcomplete.models.diffusion import EMPTY, Sampler, subdivide
 from archcomplete.upsample.level import denoise_batch
 
@@ -31,13 +32,6 @@ def sample_patches(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, b
     return (x > 0) & mask
 
 
-def iou(pred: torch.Tensor, truth: torch.Tensor) -> float:
-    """Pooled IoU over a batch (every voxel of every patch counts once)."""
-    inter = (pred & truth).sum().item()
-    union = (pred | truth).sum().item()
-    return inter / union if union else 1.0
-
-
 def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
                 batch: int = 8) -> dict:
     """IoU of the model's samples and of plain subdivision on up to ``limit`` chunk pairs of
@@ -49,5 +43,7 @@ def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, lim
     coarse, fine = data.many(items)
     pred = sample_patches(run, coarse, sampler, seed=seed, batch=batch)
     base = subdivide(coarse)
-    return {"level": run.level, "patches": len(items), "model_iou": iou(pred, fine), "subdivision_iou": iou(base, fine),
+    # pooled over the batch: every voxel of every patch counts once
+    return {"level": run.level, "patches": len(items), "model_iou": voxel_iou(pred.numpy(), fine.numpy()),
+            "subdivision_iou": voxel_iou(base.numpy(), fine.numpy()),
             "sampler": f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")}
