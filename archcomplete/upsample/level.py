@@ -106,10 +106,14 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
     batches = [list(range(s, min(len(run), s + batch))) for s in range(0, len(run), batch)]
     total, done = len(ts) * len(batches), 0
 
+    if fusion == "gaussian":   # the windows' total per voxel: the same patches run at every step
+        w_sum = tiles.new(0.0)
+        for b in batches:
+            tiles.scatter_add(w_sum, ids_all[b], window.expand(len(b), P, P, P))
     for i, t in enumerate(ts):
         z = noise_field() if sampler.stochastic() and (i + 1 < len(ts) or sampler.kind == "ddpm") else None
         if fusion == "gaussian":
-            eps_sum, w_sum = tiles.new(0.0), tiles.new(0.0)
+            eps_sum = tiles.new(0.0)
         for b in batches:
             ids = ids_all[b]
             x = tiles.gather(state, ids) if fusion == "gaussian" else per_patch[b]
@@ -117,7 +121,6 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
             eps = denoise_batch(denoiser, x, cond, t, batch, device)
             if fusion == "gaussian":
                 tiles.scatter_add(eps_sum, ids, eps * window)
-                tiles.scatter_add(w_sum, ids, window.expand_as(eps))
             else:
                 noise = tiles.gather(z, ids) if z is not None else None
                 x_new = sampler.step(x, eps, i, ts, schedule, noise)
