@@ -30,7 +30,6 @@ from archcomplete.errors import InputError
 from archcomplete.geometry.part import DEFAULT_DROP
 from archcomplete.geometry.raster import or_pool
 from archcomplete.store.layout import (
-    BUILD_DIR,
     CHUNKS_PER_HOUSE,
     DESIGN_SPACE_M,
     FINE_PITCH_M,
@@ -169,10 +168,11 @@ def _house_samples(jobs: Sequence[HouseJob], cfg: BuildConfig) -> tuple[dict, di
 def build_shard(store: str, shard: int, jobs: Sequence[HouseJob], cfg: BuildConfig) -> dict:
     """Compute and write one shard's houses and chunks, then mark it complete.
     Bad sources are recorded (house_valid false, the reason in the stats) and skipped."""
-    from archcomplete.store.zarr_store import done_shards, mark_done, marker_path, write_rows
+    from archcomplete.store.zarr_store import mark_done, read_marker, write_rows
 
-    if shard in done_shards(store):
-        return json.loads(marker_path(store, shard).read_text())
+    done = read_marker(store, shard)
+    if done is not None:
+        return done
     t0 = time.perf_counter()
     n = len(jobs)
     arrays = _empty_arrays(n)
@@ -262,30 +262,84 @@ def root_attributes(jobs: Sequence[HouseJob], cfg: BuildConfig) -> dict:
     }
 
 
-def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig, overwrite: bool = False) -> str:
+OVERWRITE_MODES = {False: "never", True: "always", "never": "never", "always": "always", "changed": "changed"}
+
+
+def overwrite_mode(overwrite: bool | str) -> str:
+    """``False``/"never": resume the same plan, refuse another; ``True``/"always": replace
+    whatever is there; "changed": resume the same plan, replace a store of another plan."""
+    try:
+        return OVERWRITE_MODES[overwrite]
+    except (KeyError, TypeError):
+        raise ValueError(f"overwrite must be True, False or 'changed', got {overwrite!r}") from None
+
+
+def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
+                  overwrite: bool | str = False) -> str:
     """Create the store for this plan, or reopen it to resume the same plan.
 
-    Creation happens in a temporary folder renamed into place, so a store that exists was
-    created whole. A store of another plan is refused unless ``overwrite``."""
-    from archcomplete.store.zarr_store import create_store, open_root
+    A store of another plan is refused, unless ``overwrite`` is True (replace whatever is
+    there) or "changed" (replace it; the same plan is resumed, not rebuilt). A local store
+    is created in a temporary folder renamed into place, so a store that exists was
+    created whole. Object stores have no rename: a URL is created in place and its plan
+    (``_build/plan.json``) written last, so a group without a plan is an interrupted
+    creation, and is created again."""
+    from archcomplete.store.location import Location
+    from archcomplete.store.zarr_store import PLAN_FILE, create_store, write_plan
 
-    out = Path(out)
+    mode = overwrite_mode(overwrite)
+    loc = Location(out)
     attrs = root_attributes(jobs, cfg)
-    if out.exists():
-        if not overwrite:
-            root = open_root(out)
-            if root.attrs.get("plan_hash") != attrs["plan_hash"]:
-                raise InputError(out, "holds a store of other inputs or settings; pass --overwrite to replace it")
-            return str(out)
-        shutil.rmtree(out)
+    plan = [{"index": j.index, "source": j.source, "sha256": j.sha256, "aug": asdict(j.aug)} for j in jobs]
+    if loc.exists():
+        if loc.is_url and _interrupted_creation(loc):
+            loc.remove(first=PLAN_FILE)
+        elif mode == "always":
+            loc.remove(first=PLAN_FILE)
+        elif _held_plan(loc, mode) == attrs["plan_hash"]:
+            return loc.text
+        elif mode == "never":
+            raise InputError(loc.path or loc.text, "holds a store of other inputs or settings; pass --overwrite "
+                                                   "(or --replace-changed) to replace it")
+        else:
+            loc.remove(first=PLAN_FILE)
+    if loc.is_url:
+        create_store(loc.text, len(jobs), cfg.houses_per_shard, attrs)
+        write_plan(loc.text, plan)
+        return loc.text
+    out = loc.path
     tmp = out.with_name(out.name + ".creating")
     if tmp.exists():
         shutil.rmtree(tmp)
     create_store(tmp, len(jobs), cfg.houses_per_shard, attrs)
-    (tmp / BUILD_DIR / "plan.json").write_text(json.dumps(
-        [{"index": j.index, "source": j.source, "sha256": j.sha256, "aug": asdict(j.aug)} for j in jobs]))
+    write_plan(tmp, plan)
     os.replace(tmp, out)
     return str(out)
+
+
+def _interrupted_creation(loc) -> bool:
+    """A URL holding our group (or a bare one: its attributes come after its arrays) but no
+    plan: a creation or a removal that was cut short."""
+    from archcomplete.store.zarr_store import PLAN_FILE, root_attributes_raw
+
+    if loc.has(PLAN_FILE):
+        return False
+    attrs = root_attributes_raw(loc.text)
+    return attrs is not None and (not attrs or attrs.get("schema_name") == SCHEMA_NAME)
+
+
+def _held_plan(loc, mode: str) -> str | None:
+    """The plan hash of the dataset store at ``loc``; what is not one is refused, except that
+    "changed" counts a dataset store of another schema version as another plan (None)."""
+    from archcomplete.store.zarr_store import open_root, root_attributes_raw
+
+    try:
+        return open_root(loc.path or loc.text).attrs.get("plan_hash")
+    except InputError:
+        attrs = root_attributes_raw(loc.path or loc.text)
+        if mode == "changed" and attrs and attrs.get("schema_name") == SCHEMA_NAME:
+            return None
+        raise
 
 
 def finalize_store(out: str | Path, shard_stats: Sequence[dict]) -> dict:
@@ -312,14 +366,23 @@ def finalize_store(out: str | Path, shard_stats: Sequence[dict]) -> dict:
 
 
 def _bytes_on_disk(path: str | Path) -> int:
-    return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+    from archcomplete.store.location import Location
+
+    return Location(path).nbytes()
 
 
 def run_build(sources: Sequence[str | Path], out: str | Path, procedural: int = 0,
               cfg: BuildConfig | None = None, workers: int = 2, dask_address: str | None = None,
-              overwrite: bool = False, progress: Callable[[int, int], None] | None = None) -> dict:
-    """Plan, create (or resume) the store, build every shard on Dask, finalise."""
+              overwrite: bool | str = False, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Plan, create (or resume) the store, build every shard on Dask, finalise.
+    ``overwrite``: False, True or "changed" (see ``prepare_store``)."""
+    from archcomplete.store.location import is_url, protocol
+
     cfg = cfg or BuildConfig()
+    overwrite_mode(overwrite)
+    if is_url(out) and protocol(str(out)) == "memory":
+        raise InputError(out, "a memory:// store lives in one process; the build's Dask workers cannot write it "
+                              "(build to a path or an object-store URL, then copy)")
     jobs = plan_build(sources, procedural, cfg)
     if not jobs:
         raise ValueError("nothing to build: give SOURCE files or folders, or --procedural N")

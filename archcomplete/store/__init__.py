@@ -2,7 +2,8 @@
 
 
 def open_dataset(path):
-    """The store as an ``xarray.Dataset`` (lazy, dask-backed): houses, l8..l64, metadata."""
+    """The store (a local path or an fsspec URL such as ``s3://bucket/ds.zarr``) as an
+    ``xarray.Dataset`` (lazy, dask-backed): houses, l8..l64, metadata."""
     from archcomplete.store.zarr_store import open_dataset as _open
 
     return _open(path)

@@ -13,10 +13,10 @@ import json
 from pathlib import Path
 
 import numpy as np
-import zarr
 
 from archcomplete.errors import InputError
 from archcomplete.store.layout import CHUNKS_PER_HOUSE, LEVEL_SIZES, array_specs, leading, shard_rows
+from archcomplete.store.location import Location
 
 SCHEMA_PATH = Path(__file__).resolve().parents[2] / "storage_schemas" / "dataset.v1.json"
 
@@ -24,7 +24,7 @@ SCHEMA_PATH = Path(__file__).resolve().parents[2] / "storage_schemas" / "dataset
 def describe_store(path: str | Path) -> dict:
     """Root attributes and, per array, dtype, shape, dimension names, chunks, shards, codecs."""
     try:
-        root = zarr.open_group(str(path), mode="r")
+        root = Location(path).open_group(mode="r")
     except Exception as exc:
         raise InputError(path, f"not a Zarr store ({exc.__class__.__name__}: {exc})") from None
     arrays = {}
@@ -45,11 +45,14 @@ def describe_store(path: str | Path) -> dict:
 
 
 def validate_store(path: str | Path, sample: int = 256, seed: int = 0) -> list[str]:
-    """Every problem found, one line each naming what is wrong; empty if the store is good."""
+    """Every problem found, one line each naming what is wrong; empty if the store is good.
+    ``path`` is a local path or a URL; a URL whose filesystem is not installed raises
+    ``InputError`` (nothing about the store is known then)."""
     import jsonschema
 
-    path = Path(path)
-    if not path.exists():
+    loc = Location(path)
+    path = loc.path if not loc.is_url else loc.text
+    if not loc.exists():
         return [f"{path}: no such store"]
     try:
         desc = describe_store(path)
@@ -85,8 +88,8 @@ def validate_store(path: str | Path, sample: int = 256, seed: int = 0) -> list[s
     return problems + _check_containment(path, sample, seed)
 
 
-def _check_containment(path: Path, sample: int, seed: int) -> list[str]:
-    root = zarr.open_group(str(path), mode="r")
+def _check_containment(path: str | Path, sample: int, seed: int) -> list[str]:
+    root = Location(path).open_group(mode="r")
     m = root["l8"].shape[0]
     if m == 0:
         return []

@@ -4,12 +4,15 @@ Every array is chunked so that one shard's rows belong to one writer: the bool v
 sharded (Blosc zstd + bitshuffle inside), the metadata arrays chunked by the same rows.
 Two writers in one shard lose data (DESIGN.md §4), so the build gives each shard to one
 task, and a shard counts as written only once its marker exists.
+
+A store is a local path or an fsspec URL (``store.location``): every function here takes
+either, and Dask workers are handed the same text.
 """
 
 from __future__ import annotations
 
 import json
-import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +29,14 @@ from archcomplete.store.layout import (
     leading,
     shard_rows,
 )
+from archcomplete.store.location import Location
 
 COMPRESSOR = BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle")
 
 
 def create_store(path: str | Path, n_houses: int, houses_per_shard: int, attrs: dict) -> zarr.Group:
     """Create the empty store (overwriting nothing: the path must not hold a store)."""
-    root = zarr.open_group(str(path), mode="w-", zarr_format=3)
+    root = Location(path).open_group(mode="w-", zarr_format=3)
     for spec in array_specs():
         n = leading(spec, n_houses)
         rows = shard_rows(spec, houses_per_shard)
@@ -57,39 +61,85 @@ def create_store(path: str | Path, n_houses: int, houses_per_shard: int, attrs: 
 def write_rows(path: str | Path, house_rows: slice, arrays: dict[str, np.ndarray]) -> None:
     """Write one shard's rows of every array (house arrays at ``house_rows``, chunk arrays
     at the matching chunk rows)."""
-    root = zarr.open_group(str(path), mode="r+")
+    root = Location(path).open_group(mode="r+")
     chunk_rows = slice(house_rows.start * CHUNKS_PER_HOUSE, house_rows.stop * CHUNKS_PER_HOUSE)
     for spec in array_specs():
         rows = house_rows if spec.per == "house" else chunk_rows
         root[spec.name][rows] = arrays[spec.name]
 
 
-def marker_path(path: str | Path, shard: int) -> Path:
-    return Path(path) / BUILD_DIR / f"shard_{shard:05d}.json"
+PLAN_FILE = f"{BUILD_DIR}/plan.json"
+_MARKER = re.compile(r"shard_(\d+)\.json")
+
+
+def _marker_rel(shard: int) -> str:
+    return f"{BUILD_DIR}/shard_{shard:05d}.json"
+
+
+def marker_path(path: str | Path, shard: int) -> Path | str:
+    """The marker file of a shard: a Path for a local store, a URL for a remote one."""
+    loc = Location(path)
+    return loc.path / _marker_rel(shard) if not loc.is_url else f"{loc.text}/{_marker_rel(shard)}"
 
 
 def mark_done(path: str | Path, shard: int, stats: dict) -> None:
     """Atomically record a shard as complete (after all its rows are written)."""
-    target = marker_path(path, shard)
-    tmp = target.with_suffix(".tmp")
-    tmp.write_text(json.dumps(stats, sort_keys=True))
-    os.replace(tmp, target)
+    Location(path).write_text(_marker_rel(shard), json.dumps(stats, sort_keys=True))
+
+
+def read_marker(path: str | Path, shard: int) -> dict | None:
+    """A complete shard's stats; None when it is not marked (or its marker is unreadable)."""
+    try:
+        return json.loads(Location(path).read_text(_marker_rel(shard)))
+    except (OSError, ValueError):
+        return None
 
 
 def done_shards(path: str | Path) -> set[int]:
-    folder = Path(path) / BUILD_DIR
-    if not folder.is_dir():
-        return set()
-    return {int(p.stem.split("_")[1]) for p in folder.glob("shard_*.json")}
+    return {int(_MARKER.fullmatch(n).group(1)) for n in Location(path).list_names(BUILD_DIR, _MARKER.pattern)}
+
+
+def write_plan(path: str | Path, plan: list) -> None:
+    """The build plan, ``_build/plan.json``: the last thing a creation writes."""
+    Location(path).write_text(PLAN_FILE, json.dumps(plan))
+
+
+def creation_stamp(path: str | Path) -> str:
+    """Text that changes whenever the store is created anew (its plan file's modification
+    time, or its object's ETag / last-modified on an object store); "" with no plan."""
+    loc = Location(path)
+    if not loc.is_url:
+        plan = loc.path / PLAN_FILE
+        return str(plan.stat().st_mtime_ns) if plan.is_file() else ""
+    loc.refresh(BUILD_DIR)
+    try:
+        info = loc.fs.info(f"{loc.root}/{PLAN_FILE}")
+    except FileNotFoundError:
+        return ""
+    for key in ("mtime", "LastModified", "last_modified", "updated", "created", "ETag", "etag"):
+        if info.get(key) is not None:
+            return str(info[key])
+    return str(info.get("size", ""))
+
+
+def root_attributes_raw(path: str | Path) -> dict | None:
+    """The root group's attributes as stored, without opening the store (None when there
+    is no root ``zarr.json`` or it is not JSON)."""
+    try:
+        return json.loads(Location(path).read_text("zarr.json")).get("attributes") or {}
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def open_root(path: str | Path, mode: str = "r") -> zarr.Group:
-    """Open a dataset store, refusing what is not one with a one-line reason."""
-    path = Path(path)
-    if not path.exists():
+    """Open a dataset store (a local path or a URL), refusing what is not one with a
+    one-line reason."""
+    loc = Location(path)
+    path = loc.path if not loc.is_url else loc.text
+    if not loc.exists():
         raise InputError(path, "no such store")
     try:
-        root = zarr.open_group(str(path), mode=mode)
+        root = loc.open_group(mode=mode)
     except Exception as exc:
         raise InputError(path, f"not a Zarr store ({exc.__class__.__name__}: {exc})") from None
     if root.attrs.get("schema_name") != SCHEMA_NAME:
@@ -104,4 +154,5 @@ def open_dataset(path: str | Path):
     import xarray as xr
 
     open_root(path)  # refuse what is not a dataset store
-    return xr.open_zarr(str(path), consolidated=False, zarr_format=3, mask_and_scale=False)
+    loc = Location(path)
+    return xr.open_zarr(loc.store_like(), consolidated=False, zarr_format=3, mask_and_scale=False, **loc.zarr_kwargs())
