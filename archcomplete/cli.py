@@ -40,6 +40,10 @@ ForceOpt = Annotated[bool, typer.Option("--force", help="Accept a house outside 
 DropOpt = Annotated[Optional[str], typer.Option("--drop", help="Also drop these labels (comma-separated).")]
 KeepOpt = Annotated[Optional[str], typer.Option("--keep", help="Keep these labels, dropped by default (comma-separated).")]
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML or YAML config file.")]
+# a dataset store is a local path or an fsspec URL (s3://bucket/ds.zarr): taken as text, since
+# a Path would turn s3://x into s3:/x; the store layer makes local text a Path itself
+StoreHelp = "A dataset store: a path, or a URL (file://, s3://, gs://; see storage_schemas/README.md)."
+DataOpt = Annotated[str, typer.Option("--data", help=StoreHelp)]
 
 
 def _fail(message: str) -> None:
@@ -277,7 +281,8 @@ def demo_cmd(
 @_guard
 def data_build_cmd(
     sources: Annotated[Optional[list[Path]], typer.Argument(help="House files or folders (none needed with --procedural).")] = None,
-    out: Annotated[Path, typer.Option("--out", help="The store to write (a .zarr folder).")] = Path("dataset.zarr"),
+    out: Annotated[str, typer.Option("--out", help="The store to write: a .zarr folder, or a URL "
+                                                   "(s3://bucket/ds.zarr; see storage_schemas/README.md).")] = "dataset.zarr",
     procedural: Annotated[int, typer.Option("--procedural", min=0, help="Add N procedural houses.")] = 0,
     augment: Annotated[int, typer.Option("--augment", min=1, help="K variants per house (variant 0 is as modelled).")] = 1,
     free_angle: Annotated[bool, typer.Option("--free-angle", help="Variants also turn by a free angle (re-voxelised).")] = False,
@@ -285,19 +290,24 @@ def data_build_cmd(
     workers: Annotated[int, typer.Option("--workers", min=1, help="Local Dask workers (processes).")] = 2,
     dask_address: Annotated[Optional[str], typer.Option("--dask-address", help="An existing Dask scheduler, e.g. tcp://HOST:8786.")] = None,
     houses_per_shard: Annotated[int, typer.Option("--houses-per-shard", min=1, help="Houses per shard (one writer each).")] = 16,
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a store built from other inputs.")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace whatever store is at --out.")] = False,
+    replace_changed: Annotated[bool, typer.Option("--replace-changed", help="Replace the store only if it was built "
+                                                  "from other inputs or settings; resume it otherwise.")] = False,
     unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
     drop: DropOpt = None, keep: KeepOpt = None, config: ConfigOpt = None,
 ) -> None:
     """Build (or resume) the dataset store: houses at 64^3 and 100 chunk pyramids per house."""
     from archcomplete.dataset.build import BuildConfig, run_build
 
+    if overwrite and replace_changed:
+        raise ValueError("--overwrite (always replace) and --replace-changed (replace only another build) exclude each other")
     ing, cfg = _ingest_config(config, unit, up, force)
     build_cfg = BuildConfig(augment=augment, free_angle=free_angle, houses_per_shard=houses_per_shard, seed=seed,
                             drop=tuple(sorted(_drop_set(cfg, drop, keep))), ingest=ing)
     with _progress() as prog:
         task = prog.add_task("building shards", total=None)
-        summary = run_build(sources or [], out, procedural, build_cfg, workers, dask_address, overwrite,
+        summary = run_build(sources or [], out, procedural, build_cfg, workers, dask_address,
+                            "changed" if replace_changed else overwrite,
                             progress=lambda done, total: prog.update(task, completed=done, total=total))
     table = Table(title=f"dataset {out}")
     table.add_column("what")
@@ -327,11 +337,12 @@ def _overrides(cfg, max_steps: int | None, seed: int | None):
 @train_app.command("vqgan")
 @_guard
 def train_vqgan_cmd(
-    data: Annotated[Path, typer.Option("--data", help="A dataset store.")],
+    data: DataOpt,
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
     perceptual_weights: Annotated[Optional[str], typer.Option("--perceptual-weights", help="VGG-16 state dict, or 'random'.")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+    holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
 ) -> None:
     """Train the 3D Voxel VQGAN on the store's houses."""
     from archcomplete.train.config import preset
@@ -341,14 +352,16 @@ def train_vqgan_cmd(
     cfg = _overrides(preset("vqgan", preset_name), max_steps, seed)
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
-    metrics = train(vqgan_recipe(str(data)), cfg, out, resume=resume)
+    from archcomplete.train.data import training_positions
+
+    metrics = train(vqgan_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume)
     _report_run(out, metrics)
 
 
 @train_app.command("transformer")
 @_guard
 def train_transformer_cmd(
-    data: Annotated[Path, typer.Option("--data", help="A dataset store.")],
+    data: DataOpt,
     vqgan: Annotated[Path, typer.Option("--vqgan", help="The VQGAN run whose tokens to model.")],
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
@@ -368,10 +381,11 @@ def train_transformer_cmd(
 @_guard
 def train_upsampler_cmd(
     level: Annotated[int, typer.Option("--level", help="1 (8->16), 2 (16->32) or 3 (32->64).")],
-    data: Annotated[Path, typer.Option("--data", help="A dataset store.")],
+    data: DataOpt,
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+    holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
 ) -> None:
     """Train one stage-2 level (a 3D conditional DDPM) on the store's chunk pyramids."""
     from archcomplete.train.config import upsampler_preset
@@ -381,7 +395,9 @@ def train_upsampler_cmd(
     if level not in (1, 2, 3):
         raise ValueError(f"--level must be 1, 2 or 3, got {level}")
     cfg = _overrides(upsampler_preset(preset_name, level), max_steps, seed)
-    metrics = train(upsampler_recipe(str(data)), cfg, out, resume=resume)
+    from archcomplete.train.data import training_positions
+
+    metrics = train(upsampler_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume)
     _report_run(out, metrics)
 
 
@@ -667,7 +683,8 @@ def detail_cmd(
 def evaluate_cmd(
     runs: Annotated[str, typer.Option("--runs", help="Run folders, comma-separated: a transformer run (it knows its "
                                                      "VQGAN) and optionally upsampler runs.")],
-    data: Annotated[Path, typer.Option("--data", help="The dataset store (its houses are the references).")],
+    data: Annotated[str, typer.Option("--data", help="The dataset store (its houses are the references): a path "
+                                                     "or a URL (s3://bucket/ds.zarr).")],
     out: Annotated[Path, typer.Option("--out", help="Report folder.")] = Path("evaluation"),
     samples: Annotated[int, typer.Option("--samples", min=2, max=10_000, help="Generated shapes.")] = 256,
     refs: Annotated[int, typer.Option("--refs", min=2, max=10_000, help="Reference houses from the store.")] = 256,
@@ -755,7 +772,7 @@ def _vqgan_input(path: Path):
 @app.command("validate")
 @_guard
 def validate_cmd(
-    store: Annotated[Path, typer.Argument(help="A dataset store (.zarr).")],
+    store: Annotated[str, typer.Argument(help=StoreHelp)],
     sample: Annotated[int, typer.Option("--sample", min=1, help="Chunks checked for containment.")] = 256,
 ) -> None:
     """Check a store's metadata, shapes, dtypes, chunking and containment; name what is wrong."""

@@ -71,3 +71,16 @@ def test_refusals_name_the_file(runs, tmp_path):
     assert res.exit_code == 2 and "--resume" in res.stderr
     res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(tmp_path / "r"), "--preset", "huge"])
     assert res.exit_code == 2 and "no preset 'huge'" in res.stderr
+
+
+def test_holdout_keeps_the_last_valid_houses_out_of_training(runs, tmp_path):
+    from archcomplete.train.data import StoreHouses, training_positions
+
+    root, store, vq, gpt = runs
+    assert training_positions(store, 0) is None
+    assert training_positions(store, 1) == [0]
+    houses = StoreHouses(store, training_positions(store, 1))
+    assert len(houses) == 1 and houses.indices == [0]
+    res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(tmp_path / "h"), "--holdout", "2"])
+    assert res.exit_code == 1 and "--holdout 2 leaves no house to train on (2 valid houses)" in res.stderr
+    assert not (tmp_path / "h" / "checkpoint.pt").exists()

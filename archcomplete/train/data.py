@@ -3,7 +3,8 @@
 Arrays are opened lazily in the process that reads them and dropped when pickled, so the
 datasets work in ``spawn`` DataLoader workers (Zarr's async loop and ``fork`` deadlock:
 DESIGN.md §4). Only valid house samples are served; a store that fails validation is
-refused before any training starts.
+refused before any training starts. A store is a local path or an fsspec URL; a dataset
+keeps it as text (what pickles to a worker) and opens it there.
 """
 
 from __future__ import annotations
@@ -17,24 +18,42 @@ from torch.utils.data import Dataset
 from archcomplete.errors import InputError
 
 
-def checked_store(path: str | Path, sample: int = 64) -> Path:
-    """The store's path, or a one-line error naming what is wrong with it."""
+def checked_store(path: str | Path, sample: int = 64) -> Path | str:
+    """The store's path (a URL stays a URL), or a one-line error naming what is wrong with it."""
+    from archcomplete.store.location import is_url, store_text
     from archcomplete.store.validate import validate_store
 
     problems = validate_store(path, sample=sample)
     if problems:
         raise InputError(path, f"fails validation: {problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
-    return Path(path)
+    return store_text(path) if is_url(path) else Path(path)
+
+
+def _open_group(path: str):
+    from archcomplete.store.location import Location
+
+    return Location(path).open_group(mode="r")
 
 
 def valid_houses(store: str | Path, positions: list[int] | None = None, validate: bool = True) -> tuple[str, np.ndarray]:
     """(the store's path, checked unless ``validate`` is off; the house rows of its valid
     houses, or of the given positions among them: a split)."""
-    import zarr
+    from archcomplete.store.location import store_text
 
-    path = str(checked_store(store) if validate else store)
-    valid = np.nonzero(zarr.open_group(path, mode="r")["house_valid"][:])[0]
+    path = store_text(checked_store(store) if validate else store)
+    valid = np.nonzero(_open_group(path)["house_valid"][:])[0]
     return path, (valid if positions is None else valid[np.asarray(positions, dtype=np.int64)])
+
+
+def training_positions(store: str | Path, holdout: int) -> list[int] | None:
+    """Positions among the store's valid houses that train when the last ``holdout`` valid
+    houses are kept out (the evaluation's held-out houses); None for all of them."""
+    if not holdout:
+        return None
+    _, rows = valid_houses(store, validate=False)
+    if holdout >= len(rows):
+        raise InputError(store, f"--holdout {holdout} leaves no house to train on ({len(rows)} valid houses)")
+    return list(range(len(rows) - holdout))
 
 
 class StoreHouses(Dataset):
@@ -53,9 +72,7 @@ class StoreHouses(Dataset):
 
     def _array(self):
         if self._houses is None:
-            import zarr
-
-            self._houses = zarr.open_group(self.path, mode="r")["houses"]
+            self._houses = _open_group(self.path)["houses"]
         return self._houses
 
     def __getitem__(self, i: int) -> torch.Tensor:
@@ -90,9 +107,7 @@ class StorePatchPairs(Dataset):
 
     def _open(self):
         if self._arrays is None:
-            import zarr
-
-            root = zarr.open_group(self.path, mode="r")
+            root = _open_group(self.path)
             self._arrays = (root[self.coarse_name], root[self.fine_name])
         return self._arrays
 

@@ -139,7 +139,7 @@ class Engine:
                     metrics = self.recipe.step(micro, self.step, self._no_sync)
                 metrics = self._mean_over_ranks(metrics)
                 self.step += 1
-                metrics |= {"step": self.step, "seconds": time.perf_counter() - t0}
+                metrics |= {"step": self.step, "seconds": time.perf_counter() - t0, "world_size": self.world}
                 if self.step % self.cfg.log_every == 0 or self.step == last:
                     log.write(metrics)
                 if self.step % self.cfg.ckpt_every == 0 or self.step == last:
@@ -222,22 +222,39 @@ class _MetricsLog:
 
 
 class _Progress:
-    def __init__(self, total: int, start: int, enabled: bool):
-        self.p = None
-        if enabled:
-            import sys
+    """A rich bar on a terminal; elsewhere (a log, a Prefect task) one plain line on stderr
+    at most every ``every_s`` seconds, so progress stays visible without flooding the log."""
 
+    def __init__(self, total: int, start: int, enabled: bool, every_s: float = 10.0):
+        import sys
+        import time
+
+        self.p = None
+        self.total, self.enabled, self.every_s = total, enabled, every_s
+        self.plain = enabled and not sys.stderr.isatty()
+        self.t0 = self.last = time.monotonic()
+        self.start = start
+        if enabled and not self.plain:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
             self.p = Progress(TextColumn("training"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                              TextColumn("{task.fields[info]}"), disable=not sys.stderr.isatty())
+                              TextColumn("{task.fields[info]}"))
             self.task = self.p.add_task("train", total=total, completed=start, info="")
             self.p.start()
 
     def update(self, step: int, metrics: dict) -> None:
+        info = f"loss {metrics.get('loss', float('nan')):.4f}"
         if self.p:
-            info = f"loss {metrics.get('loss', float('nan')):.4f}"
             self.p.update(self.task, completed=step, info=info)
+        elif self.plain:
+            import sys
+            import time
+
+            now = time.monotonic()
+            if now - self.last >= self.every_s or step >= self.total:
+                self.last = now
+                rate = (step - self.start) / max(now - self.t0, 1e-9)
+                print(f"step {step}/{self.total}, {info}, {rate:.2f} steps/s", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self.p:

@@ -88,6 +88,15 @@ def checkpoint_digest(run: str | Path) -> str:
     return h.hexdigest()
 
 
+def tokens_source(store: str | Path, vqgan_run: str | Path) -> str:
+    """What a token file was made from (the store and the VQGAN checkpoint's sha256): the
+    stamp the transformer recipe compares before reusing cached tokens."""
+    from archcomplete.store.location import is_url, store_text
+
+    where = store_text(store) if is_url(store) else Path(store).resolve()   # a URL has no resolve()
+    return f"{where} {checkpoint_digest(vqgan_run)}"
+
+
 @torch.no_grad()
 def encode_store(vqgan_run: str | Path, store: str | Path, out: str | Path, batch: int = 8) -> Path:
     """Tokens (N, 512) int16 of the store's valid houses, written atomically to ``out``."""

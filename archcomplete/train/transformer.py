@@ -69,12 +69,12 @@ class TransformerRecipe:
 def transformer_recipe(store: str, vqgan_run: str, run: str):
     """Encodes the store with the VQGAN run (once, cached in the run folder), then trains."""
     def make(cfg: TrainConfig, device: torch.device, world: int) -> TransformerRecipe:
-        from archcomplete.train.runs import checkpoint_digest, encode_store
+        from archcomplete.train.runs import checkpoint_digest, encode_store, tokens_source
 
         tokens_path = Path(run) / "tokens.npy"
         digest = checkpoint_digest(vqgan_run)
         stamp = Path(run) / "tokens.source"
-        source = f"{Path(store).resolve()} {digest}"
+        source = tokens_source(store, vqgan_run)
         if not tokens_path.exists() or not stamp.exists() or stamp.read_text() != source:
             if int(__import__("os").environ.get("RANK", "0")) == 0:
                 encode_store(vqgan_run, store, tokens_path)
