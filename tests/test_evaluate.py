@@ -44,8 +44,15 @@ def test_evaluate_writes_the_report_with_the_papers_tables(runs, tmp_path):
     md = (tmp_path / "report.md").read_text()
     assert "COV (%)" in md and "UHD" in md and "TMD" in md
     html = (tmp_path / "report.html").read_text()
-    assert "<table>" in html and "novelty.png" in html
+    assert "<table>" in html and "novelty.png" in md
     assert (tmp_path / "novelty.png").stat().st_size > 1000
+    # the page stands alone: every figure is embedded, none is linked
+    import base64
+    import re
+
+    embedded = re.findall(r'<img alt="([^"]+)" src="data:image/png;base64,([^"]+)"', html)
+    assert [alt for alt, _ in embedded] == ["samples", "novelty", "pairs"]
+    assert base64.b64decode(embedded[1][1]) == (tmp_path / "novelty.png").read_bytes()
 
 
 def test_evaluate_refuses_bad_runs_and_keep(runs, tmp_path):

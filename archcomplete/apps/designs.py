@@ -63,9 +63,10 @@ def _sha(path: str | Path) -> str:
 
 def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path, app: str, params: dict,
                   upsamplers: list | None = None, detail: int | None = None, exports=EXPORTS,
-                  sidecar_name: str | None = None) -> list[Path]:
+                  sidecar_name: str | None = None, detail_only: list[int] | None = None) -> list[Path]:
     """``{app}_{i:03d}.npz`` (+ exports, + ``_{detail}.zarr`` when detailing) per result and
-    ``{app}.json`` (or ``sidecar_name``) with the parameters; returns the npz paths."""
+    ``{app}.json`` (or ``sidecar_name``) with the parameters; returns the npz paths. With
+    ``detail_only`` only the results at those positions are detailed (detailing dominates)."""
     from archcomplete.formats.export import export_grid
     from archcomplete.voxels.npz import save_grid
 
@@ -80,7 +81,7 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
         for suffix in exports:
             if occ.any() or suffix == ".png":
                 export_grid(grid, stem.with_suffix(suffix), title=f"{app} {i}")
-        if detail and occ.any():
+        if detail and occ.any() and (detail_only is None or i in detail_only):
             from archcomplete.upsample.hierarchy import detail as run_detail
             from archcomplete.upsample.hierarchy import stats_table, write_detail
 

@@ -5,6 +5,7 @@ design-space units squared (metres / 48)."""
 
 from __future__ import annotations
 
+import base64
 import html
 import json
 from pathlib import Path
@@ -51,7 +52,11 @@ def markdown(tables: dict) -> str:
     r = tables.get("reconstruction")
     if r:
         lines += ["", "## VQGAN reconstruction", ""]
-        lines += _table(["houses", "mean IoU", "min IoU"], [[r["houses"], r["iou_mean"], r["iou_min"]]])
+        rows = [["reference (training) houses", r["houses"], r["iou_mean"], r["iou_min"]]]
+        if "heldout_houses" in r:
+            rows.append(["last valid houses (held out with --holdout)", r["heldout_houses"], r["heldout_iou_mean"],
+                         r["heldout_iou_min"]])
+        lines += _table(["houses", "n", "mean IoU", "min IoU"], rows)
     ups = tables.get("upsamplers")
     if ups:
         lines += ["", "## Upsamplers on held-out patches", ""]
@@ -67,8 +72,9 @@ def markdown(tables: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def to_html(md: str, title: str = "ArchComplete evaluation") -> str:
-    """A small Markdown subset (headings, tables, images, paragraphs) as one HTML page."""
+def to_html(md: str, title: str = "ArchComplete evaluation", images: Path | None = None) -> str:
+    """A small Markdown subset (headings, tables, images, paragraphs) as one HTML page; with
+    ``images`` (the folder the figures are in) they are embedded, so the page stands alone."""
     out, table = [], []
 
     def flush_table():
@@ -93,7 +99,10 @@ def to_html(md: str, title: str = "ArchComplete evaluation") -> str:
             out.append(f"<h1>{html.escape(line[2:])}</h1>")
         elif line.startswith("!["):
             alt, src = line[2:].split("](", 1)
-            out.append(f'<p><img alt="{html.escape(alt)}" src="{html.escape(src.rstrip(")"))}"></p>')
+            src = src.rstrip(")")
+            if images is not None and (images / src).is_file():
+                src = "data:image/png;base64," + base64.b64encode((images / src).read_bytes()).decode()
+            out.append(f'<p><img alt="{html.escape(alt)}" src="{html.escape(src)}"></p>')
         elif line.strip():
             out.append(f"<p>{html.escape(line).replace('`', '')}</p>")
     flush_table()
@@ -110,6 +119,6 @@ def write_report(tables: dict, out: str | Path) -> dict[str, Path]:
     md = markdown(tables)
     paths = {"markdown": out / "report.md", "html": out / "report.html", "tables": out / "tables.json"}
     paths["markdown"].write_text(md)
-    paths["html"].write_text(to_html(md))
+    paths["html"].write_text(to_html(md, images=out))
     paths["tables"].write_text(json.dumps(tables, indent=1, default=str))
     return paths

@@ -37,6 +37,15 @@ def _store_grids(store: str | Path, limit: int) -> tuple[list[np.ndarray], list[
     return [np.asarray(root["houses"][int(i)], bool) for i in valid], [int(i) for i in valid]
 
 
+def _last_valid_grids(store: str | Path, n: int) -> list[np.ndarray]:
+    """The store's last ``n`` valid houses (the held-out ones of ``train --holdout n``)."""
+    from archcomplete.store.zarr_store import open_root
+
+    root = open_root(store)
+    valid = np.nonzero(root["house_valid"][:])[0]
+    return [np.asarray(root["houses"][int(i)], bool) for i in valid[len(valid) - n:]] if 0 < n < len(valid) else []
+
+
 def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | Path, cfg: EvalConfig = EvalConfig(),
                     upsamplers: list[str | Path] | None = None,
                     progress: Callable[[str], None] | None = None) -> dict:
@@ -105,12 +114,21 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
                             "uhd": float(np.mean(uhds)) if uhds else None, "tmd": float(np.mean(tmds)) if tmds else None}
 
     say("VQGAN reconstruction IoU")
-    ious = []
-    for s in range(0, len(refs), 8):
-        x = torch.from_numpy(np.stack(refs[s:s + 8]).astype(np.float32))[:, None]
-        rec = vq.decode(vq.encode(x)).numpy()[:, 0] > 0.5
-        ious += [voxel_iou(r, g) for r, g in zip(rec, refs[s:s + 8])]
+
+    def reconstruction_ious(grids: list[np.ndarray]) -> list[float]:
+        ious = []
+        for s in range(0, len(grids), 8):
+            x = torch.from_numpy(np.stack(grids[s:s + 8]).astype(np.float32))[:, None]
+            rec = vq.decode(vq.encode(x)).numpy()[:, 0] > 0.5
+            ious += [voxel_iou(r, g) for r, g in zip(rec, grids[s:s + 8])]
+        return ious
+    ious = reconstruction_ious(refs)
     tables["reconstruction"] = {"houses": len(ious), "iou_mean": float(np.mean(ious)), "iou_min": float(np.min(ious))}
+    held_grids = _last_valid_grids(store, cfg.heldout_houses)
+    if held_grids:   # the houses a run trained with --holdout never saw
+        held = reconstruction_ious(held_grids)
+        tables["reconstruction"] |= {"heldout_houses": len(held), "heldout_iou_mean": float(np.mean(held)),
+                                     "heldout_iou_min": float(np.min(held))}
 
     if upsamplers:
         from archcomplete.train.runs import load_upsampler
