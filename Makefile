@@ -1,5 +1,5 @@
 # The two commands of the README:
-#   make demo  — set up .venv and run the main job on the embedded default data
+#   make demo  — set up .venv and run the whole pipeline DAG on the embedded default data
 #   make test  — set up .venv and run the test suite (what .ci/run calls)
 PYTHON ?= python3
 VENV   ?= .venv
@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/archcomplete demo --out $(OUT)
+	$(BIN)/python -m flows.demo --out $(OUT)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests

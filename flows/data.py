@@ -18,25 +18,26 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-from prefect import flow, task
+from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 
 from archcomplete import __version__
 from archcomplete.dataset import build as lib
-from archcomplete.store.layout import BUILD_DIR
 
 
 def _shard_key(context, parameters) -> str:
-    store = Path(parameters["store"]).resolve()
-    plan = store / BUILD_DIR / "plan.json"
-    created = plan.stat().st_mtime_ns if plan.exists() else 0
+    from archcomplete.store.zarr_store import creation_stamp
+
+    raw = str(parameters["store"])
+    store = raw if "://" in raw else str(Path(raw).resolve())
+    created = creation_stamp(parameters["store"])   # a store made anew is rebuilt
     jobs = [[j.source, j.sha256, asdict(j.aug)] for j in parameters["jobs"]]
-    blob = json.dumps([str(store), created, parameters["shard"], jobs, parameters["cfg"].hash(), __version__])
+    blob = json.dumps([store, created, parameters["shard"], jobs, parameters["cfg"].hash(), __version__])
     return "archcomplete-shard-" + hashlib.sha256(blob.encode()).hexdigest()
 
 
 @task(name="plan-and-create-store")
-def plan_store(sources: list[str], out: str, procedural: int, cfg: lib.BuildConfig, overwrite: bool):
+def plan_store(sources: list[str], out: str, procedural: int, cfg: lib.BuildConfig, overwrite: bool | str):
     jobs = lib.plan_build(sources, procedural, cfg)
     if not jobs:
         raise ValueError("nothing to build: give sources or procedural > 0")
@@ -73,11 +74,26 @@ def validate(store: str) -> str:
     return store
 
 
+@task(name="trigger-retrain")
+def trigger_retrain(deployment: str, store: str, parameters: dict) -> str:
+    """Schedule a run of the retrain deployment (on its GPU pool) on the new store; returns
+    the flow run's id without waiting for it."""
+    from prefect.deployments import run_deployment
+
+    run = run_deployment(name=deployment, parameters={**parameters, "data": store}, timeout=0,
+                         as_subflow=False)
+    get_run_logger().info("scheduled %s as flow run %s (%s)", deployment, run.name, run.id)
+    return str(run.id)
+
+
 @flow(name="data-build")
 def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", procedural: int = 0,
                augment: int = 1, seed: int = 0, houses_per_shard: int = 16, workers: int = 2,
-               dask_address: str | None = None, overwrite: bool = False) -> dict:
-    """Build (or resume) the dataset store; returns the build summary."""
+               dask_address: str | None = None, overwrite: bool | str = False,
+               retrain_deployment: str | None = None, retrain_parameters: dict | None = None) -> dict:
+    """Build (or resume) the dataset store; returns the build summary. ``overwrite="changed"``
+    replaces a store of other inputs and resumes one of the same. With ``retrain_deployment``
+    (e.g. ``archcomplete-retrain/retrain``) a valid store then triggers that deployment."""
     cfg = lib.BuildConfig(augment=augment, seed=seed, houses_per_shard=houses_per_shard)
     store, shards = plan_store(list(sources or []), out, procedural, cfg, overwrite)
     cluster = None
@@ -95,6 +111,8 @@ def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", proc
             cluster.close()
     summary = finalise(store, stats)
     validate(store)
+    if retrain_deployment:
+        summary["retrain_flow_run"] = trigger_retrain(retrain_deployment, store, dict(retrain_parameters or {}))
     return summary
 
 
@@ -109,9 +127,10 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--dask-address")
     ap.add_argument("--overwrite", action="store_true")
+    ap.add_argument("--retrain-deployment", help="then trigger this deployment, e.g. archcomplete-retrain/retrain")
     a = ap.parse_args()
     summary = data_build(a.sources, a.out, a.procedural, a.augment, a.seed, a.houses_per_shard, a.workers,
-                         a.dask_address, a.overwrite)
+                         a.dask_address, a.overwrite, a.retrain_deployment)
     print(json.dumps({k: v for k, v in summary.items() if k != "failures"}, indent=1))
 
 

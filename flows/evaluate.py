@@ -23,9 +23,9 @@ def evaluate_task(transformer: str, data: str, out: str, cfg: dict, upsamplers: 
     return evaluate_models(transformer, data, out, EvalConfig(**cfg), upsamplers, progress=log.info)
 
 
-@task(name="write-report")
-def report_task(tables: dict, out: str) -> dict:
-    paths = write_report(tables, out)
+def publish_report(tables: dict) -> None:
+    """The report as the ``evaluation-report`` Markdown artifact and its headline numbers as
+    the ``evaluation-metrics`` table."""
     create_markdown_artifact(key="evaluation-report", markdown=markdown(tables),
                              description=f"evaluation of {tables['transformer_run']}")
     u = tables.get("unconditional") or {}
@@ -37,6 +37,12 @@ def report_task(tables: dict, out: str) -> dict:
     rows += [{"metric": f"upsampler level {x['level']} IoU (subdivision)",
               "value": f"{x['model_iou']:.3f} ({x['subdivision_iou']:.3f})"} for x in tables.get("upsamplers", [])]
     create_table_artifact(key="evaluation-metrics", table=[r for r in rows if r], description="the paper's metrics")
+
+
+@task(name="write-report")
+def report_task(tables: dict, out: str) -> dict:
+    paths = write_report(tables, out)
+    publish_report(tables)
     return {k: str(v) for k, v in paths.items()}
 
 

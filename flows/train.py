@@ -2,9 +2,10 @@
 Stage 2: the three upsampler levels, independent of each other and of stage 1, as
 parallel tasks.
 
-Each training task starts ``python -m archcomplete.train`` in a subprocess (under
-``torch.distributed.run`` when ``gpus > 1``), so a retry gets a fresh process and CUDA
-context, and any task can run on a GPU worker; its output streams into the flow's logs.
+Each training task starts ``python -m archcomplete.train`` in a subprocess (``torchrun
+--nproc_per_node GPUS`` when ``gpus > 1``; ``flows/launch.py``), so a retry gets a fresh
+process and CUDA context, and any task can run on a GPU worker; its output streams into the
+flow's logs and rank 0's metrics become artifacts.
 
     python -m flows.train --data dataset.zarr --out runs/ --preset tiny [--stage 1|2|all]
 """
@@ -12,32 +13,19 @@ context, and any task can run on a GPU worker; its output streams into the flow'
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 from pathlib import Path
 
-from prefect import flow, get_run_logger, task
+from prefect import flow, task
+
+from flows.launch import launch, publish_metrics
 
 
 def _launch(args: list[str], gpus: int, devices: str | None = None) -> None:
-    if gpus > 1:
-        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={gpus}",
-               "-m", "archcomplete.train", *args]
-    else:
-        cmd = [sys.executable, "-m", "archcomplete.train", *args]
-    log = get_run_logger()
-    log.info("launching %s", " ".join(cmd))
-    env = None
-    if devices is not None:   # pin this task's processes to its own GPUs
-        import os
-
-        env = {**os.environ, "CUDA_VISIBLE_DEVICES": devices}
-        log.info("CUDA_VISIBLE_DEVICES=%s", devices)
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    for line in proc.stdout:
-        log.info(line.rstrip())
-    if proc.wait():
-        raise RuntimeError(f"training exited with {proc.returncode}: {' '.join(cmd)}")
+    """``torchrun --nproc_per_node GPUS`` (one plain process when GPUS is 1), then rank 0's
+    metrics as artifacts named after the run folder."""
+    launch(args, gpus, devices)
+    run = Path(args[args.index("--out") + 1])
+    publish_metrics(run, f"{run.name}-metrics")
 
 
 def _common(preset: str, max_steps: int | None, resume: bool) -> list[str]:
@@ -58,10 +46,10 @@ def train_vqgan(data: str, run: str, preset: str, max_steps: int | None, gpus: i
 @task(name="encode-dataset")
 def encode_dataset(data: str, vqgan_run: str, run: str) -> str:
     """The store's houses as tokens, cached where the transformer run looks for them."""
-    from archcomplete.train.runs import checkpoint_digest, encode_store
+    from archcomplete.train.runs import encode_store, tokens_source
 
     out = encode_store(vqgan_run, data, Path(run) / "tokens.npy")
-    (Path(run) / "tokens.source").write_text(f"{Path(data).resolve()} {checkpoint_digest(vqgan_run)}")
+    (Path(run) / "tokens.source").write_text(tokens_source(data, vqgan_run))
     return str(out)
 
 

@@ -91,3 +91,33 @@ def test_evaluate_flow_publishes_the_report(harness, tmp_path):
             return await client.read_latest_artifacts()
     keys = {a.key for a in asyncio.run(latest())}
     assert {"evaluation-report", "evaluation-metrics"} <= keys
+
+
+def test_torchrun_two_gloo_processes_from_the_flow(harness, tmp_path):
+    """A training task launched as `torchrun --nproc_per_node 2` (gloo on CPU) completes,
+    both ranks trained (world size 2 in rank 0's metrics) and the metrics became artifacts."""
+    import asyncio
+
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterKey
+
+    from archcomplete.dataset.build import BuildConfig, run_build
+    from archcomplete.train.checkpoint import load_checkpoint
+    from flows import train as train_flow
+    from flows.launch import read_metrics, torchrun_command
+
+    assert torchrun_command(["vqgan"], 2)[1:4] == ["--standalone", "--nproc_per_node", "2"]
+    store = tmp_path / "ds.zarr"
+    run_build([], store, 1, BuildConfig(houses_per_shard=1), workers=1)
+    runs = train_flow.train_stage2(str(store), str(tmp_path / "runs"), preset="tiny", steps=2, gpus=2, levels=(1,))
+    state = load_checkpoint(f"{runs[1]}/checkpoint.pt", "upsampler")
+    assert state["step"] == 2
+    metrics = read_metrics(runs[1])
+    assert metrics[-1]["step"] == 2 and metrics[-1]["world_size"] == 2
+
+    async def artifact():
+        async with get_client() as client:
+            return await client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=["upsampler1-metrics"])))
+    found = asyncio.run(artifact())
+    assert found and found[0].type == "table"
+    assert '"world_size": 2' in str(found[0].data).replace("'", '"')

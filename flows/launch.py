@@ -1,0 +1,95 @@
+"""Training as a subprocess of a Prefect task: ``torchrun --nproc_per_node N -m
+archcomplete.train ...`` (or plain ``python -m archcomplete.train`` for one process), its
+output streamed into the task's log, and rank 0's ``metrics.jsonl`` published as artifacts.
+
+A subprocess, not an in-process call, so that every retry starts with a fresh CUDA context
+and a crashed or killed trainer cannot take the worker down with it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from prefect import get_run_logger
+from prefect.artifacts import create_markdown_artifact, create_table_artifact
+
+
+def torchrun_command(args: list[str], nproc_per_node: int = 1) -> list[str]:
+    """The command line of one training run; torchrun (standalone rendezvous) when N > 1."""
+    if nproc_per_node <= 1:
+        return [sys.executable, "-m", "archcomplete.train", *args]
+    exe = Path(sys.executable).with_name("torchrun")
+    launcher = [str(exe)] if exe.exists() else ([shutil.which("torchrun")] if shutil.which("torchrun") else
+                                                 [sys.executable, "-m", "torch.distributed.run"])
+    return [*launcher, "--standalone", "--nproc_per_node", str(nproc_per_node), "-m", "archcomplete.train", *args]
+
+
+def training_env(devices: str | None = None, threads: int | None = None, nproc_per_node: int = 1) -> dict:
+    """The subprocess environment: pinned GPUs (``CUDA_VISIBLE_DEVICES``) and CPU threads per
+    process, so parallel training tasks on one machine do not oversubscribe its cores."""
+    env = dict(os.environ)
+    if devices is not None:
+        env["CUDA_VISIBLE_DEVICES"] = devices
+    if threads:
+        per_proc = str(max(1, threads // max(1, nproc_per_node)))
+        env.update(OMP_NUM_THREADS=per_proc, MKL_NUM_THREADS=per_proc)
+    return env
+
+
+def launch(args: list[str], nproc_per_node: int = 1, devices: str | None = None, threads: int | None = None) -> None:
+    """Run one training command to the end, every output line into the Prefect log."""
+    cmd = torchrun_command(args, nproc_per_node)
+    log = get_run_logger()
+    log.info("launching %s%s", " ".join(cmd), f" on CUDA_VISIBLE_DEVICES={devices}" if devices is not None else "")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=training_env(devices, threads, nproc_per_node))
+    for line in proc.stdout:
+        if line.strip():
+            log.info(line.rstrip())
+    if proc.wait():
+        raise RuntimeError(f"training exited with status {proc.returncode}: {' '.join(cmd)}")
+
+
+def read_metrics(run: str | Path) -> list[dict]:
+    """The run's metric records (rank 0 writes them), oldest first."""
+    path = Path(run) / "metrics.jsonl"
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:   # a line cut short by a kill: the rest is still good
+            continue
+    return rows
+
+
+def publish_metrics(run: str | Path, key: str, max_rows: int = 50) -> dict:
+    """Rank 0's metrics as a table artifact (at most ``max_rows`` evenly spaced records, the
+    last always included) and a Markdown summary; returns the last record."""
+    rows = read_metrics(run)
+    if not rows:
+        return {}
+    key = re.sub(r"[^a-z0-9-]+", "-", key.lower()).strip("-")   # artifact keys: lowercase, digits, dashes
+    stride = max(1, -(-len(rows) // max_rows))
+    shown = rows[::stride]
+    if shown[-1] is not rows[-1]:
+        shown.append(rows[-1])
+    create_table_artifact(key=key, table=[{k: _short(v) for k, v in r.items()} for r in shown],
+                          description=f"training metrics of {run}")
+    last = rows[-1]
+    lines = [f"# {key}", "", f"run `{run}`: {len(rows)} records, last step {int(last.get('step', 0))}", "",
+             "| metric | first | last |", "| --- | --- | --- |"]
+    lines += [f"| {k} | {_short(rows[0].get(k))} | {_short(v)} |" for k, v in sorted(last.items()) if k != "step"]
+    create_markdown_artifact(key=f"{key}-summary", markdown="\n".join(lines), description=f"training of {run}")
+    return last
+
+
+def _short(v):
+    return round(v, 5) if isinstance(v, float) else v

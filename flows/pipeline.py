@@ -1,0 +1,365 @@
+"""The whole DAG, raw files to evaluated models:
+
+    data build -> ( train VQGAN -> encode dataset -> train transformer )   -> evaluate -> designs -> publish
+               -> ( train upsampler level 1 | level 2 | level 3 )          /
+
+``pipeline`` runs all of it; ``retrain`` everything after the data build, from an existing
+store (the deployment the GPU pool runs). Every step is cached on a key made of its inputs'
+content hashes (the store's plan and summary, the upstream checkpoints' sha256) and its fully
+resolved config, so changing one level's config retrains that level (and what reads it)
+only. Each step's cache record is kept inside the step's own output folder: delete a run and
+the step runs again. A failed training step is retried, continuing from its last checkpoint
+when the key is unchanged; the steps that succeeded are not redone on the next run.
+
+Training runs as ``torchrun --nproc_per_node N -m archcomplete.train ...`` subprocesses
+(``flows/launch.py``); ``parallel`` bounds how many run at once and splits the CPU threads
+between them; ``devices`` pins steps to GPUs (``{"upsampler1": "0", "vqgan": "1,2"}``).
+
+    python -m flows.pipeline --out out/pipeline --procedural 8 [--realdata DIR] [--steps vqgan=300,upsampler3=200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import asdict
+from pathlib import Path
+
+from prefect import flow, get_run_logger, task
+from prefect.artifacts import create_table_artifact
+
+from archcomplete import __version__
+
+MODELS = ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")
+LEVELS_TO = {128: 1, 256: 2, 512: 3}   # detailing to R needs the levels up to this one
+KEY_FILE = "pipeline-key"          # in a training run: the key of the step that owns it
+CACHE_DIR = ".prefect-cache"       # in every step's output: its Prefect cache record
+
+
+# -- keys -------------------------------------------------------------------------------
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def store_fingerprint(store: str) -> str:
+    """The store's content hash. The build is deterministic in its plan (inputs' sha256,
+    augmentations, settings, code version), so the plan hash plus the recorded summary
+    identify the content without reading every chunk."""
+    from archcomplete.store.zarr_store import open_root
+
+    attrs = open_root(store).attrs
+    blob = [attrs.get("plan_hash"), attrs.get("code_version"), attrs.get("summary"), attrs.get("complete")]
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def step_key(step: str, **inputs) -> str:
+    blob = json.dumps({"step": step, "code_version": __version__, **inputs}, sort_keys=True, default=str)
+    return f"archcomplete-{step}-" + hashlib.sha256(blob.encode()).hexdigest()[:32]
+
+
+def _given_key(context, parameters) -> str:
+    return parameters["key"]
+
+
+def resolved_config(model: str, preset: str, max_steps: int | None) -> dict:
+    """The training config a step will run with (a preset, its steps overridden), as a dict."""
+    from archcomplete.train.config import preset as named_preset
+    from archcomplete.train.config import upsampler_preset
+
+    cfg = upsampler_preset(preset, int(model[-1])) if model.startswith("upsampler") else named_preset(model, preset)
+    if max_steps:
+        cfg = cfg.replace(max_steps=int(max_steps))
+    return json.loads(json.dumps(asdict(cfg), default=str))
+
+
+# -- steps ------------------------------------------------------------------------------
+_SLOTS: dict[int, threading.BoundedSemaphore] = {}
+_SLOTS_LOCK = threading.Lock()
+
+
+@contextmanager
+def _training_slot(slots: int):
+    """At most ``slots`` training subprocesses at once in this worker process."""
+    with _SLOTS_LOCK:
+        sem = _SLOTS.setdefault(slots, threading.BoundedSemaphore(slots))
+    if not sem.acquire(blocking=False):
+        get_run_logger().info("waiting for one of %d training slots", slots)
+        sem.acquire()
+    try:
+        yield
+    finally:
+        sem.release()
+
+
+def _claim_run(run: Path, key: str) -> bool:
+    """Make ``run`` this step's folder; True if it already holds this key's partial run
+    (a retry, or a run killed earlier), which then continues from its checkpoint."""
+    marker = run / KEY_FILE
+    if marker.exists() and marker.read_text() == key:
+        return True
+    if run.exists():
+        shutil.rmtree(run)   # another key's run: stale, its cache record goes with it
+    run.mkdir(parents=True)
+    marker.write_text(key)
+    return False
+
+
+@task(retries=1, retry_delay_seconds=5, persist_result=True, cache_key_fn=_given_key, task_run_name="train-{name}")
+def train_model(key: str, name: str, args: list[str], run: str, nproc_per_node: int = 1, devices: str | None = None,
+                threads: int | None = None, slots: int = 1, tokens: str | None = None) -> dict:
+    """One training run (``archcomplete.train ARGS --out RUN``) as a subprocess; returns the
+    run, its checkpoint's sha256 and its last metrics (also published as artifacts)."""
+    from flows.launch import launch, publish_metrics
+
+    run_dir = Path(run)
+    resume = _claim_run(run_dir, key)
+    if tokens:   # the transformer trains on the tokens the encode step cached
+        for f in ("tokens.npy", "tokens.source"):
+            shutil.copy2(Path(tokens) / f, run_dir / f)
+    with _training_slot(slots):
+        t0 = time.monotonic()
+        launch([*args, "--out", run, *(["--resume"] if resume else [])], nproc_per_node, devices, threads)
+    last = publish_metrics(run_dir, f"{name}-metrics")
+    return {"run": run, "sha256": sha256_file(run_dir / "checkpoint.pt"), "metrics": last,
+            "seconds": round(time.monotonic() - t0, 1)}
+
+
+@task(name="encode-dataset", retries=1, persist_result=True, cache_key_fn=_given_key)
+def encode_dataset(key: str, data: str, vqgan_run: str, out: str) -> dict:
+    """The store's houses as VQGAN tokens, stamped the way the transformer recipe checks."""
+    from archcomplete.train.runs import encode_store, tokens_source
+
+    t0 = time.monotonic()
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = encode_store(vqgan_run, data, folder / "tokens.npy")
+    (folder / "tokens.source").write_text(tokens_source(data, vqgan_run))
+    return {"tokens": str(folder), "sha256": sha256_file(path), "seconds": round(time.monotonic() - t0, 1)}
+
+
+@task(name="evaluate-models", retries=1, persist_result=True, cache_key_fn=_given_key)
+def evaluate_models(key: str, transformer: str, data: str, out: str, config: dict, upsamplers: list[str]) -> dict:
+    from archcomplete.evaluate.report import write_report
+    from archcomplete.evaluate.suite import EvalConfig
+    from archcomplete.evaluate.suite import evaluate_models as run_suite
+
+    t0 = time.monotonic()
+    tables = run_suite(transformer, data, out, EvalConfig(**config), upsamplers or None, progress=get_run_logger().info)
+    return {**{k: str(v) for k, v in write_report(tables, out).items()}, "seconds": round(time.monotonic() - t0, 1)}
+
+
+@task(name="sample-designs", retries=1, persist_result=True, cache_key_fn=_given_key)
+def sample_designs(key: str, transformer: str, out: str, n: int, seed: int, top_k: int | None,
+                   upsamplers: list[str], detail_to: int | None, detail_designs: int | None = None) -> dict:
+    """Unconditional designs as npz, .vox, GLB and PNG; the ``detail_designs`` with the most
+    mass (all when None) also detailed through stage 2 to ``detail_to``."""
+    import torch
+
+    from archcomplete.apps.designs import Models, write_results
+    from archcomplete.train.runs import load_upsampler
+
+    t0 = time.monotonic()
+    models = Models(transformer)
+    ids = models.gpt.generate(n, top_k=top_k, generator=torch.Generator().manual_seed(seed))
+    grids = models.decode(ids)
+    by_mass = sorted(range(len(grids)), key=lambda i: -int(grids[i].sum()))
+    chosen = by_mass[:detail_designs] if detail_designs is not None else None
+    ups = [load_upsampler(r) for r in upsamplers] if detail_to else None
+    paths = write_results(grids, ids, out, "sample", {"run": transformer, "n": n, "top_k": top_k, "seed": seed,
+                                                      "vqgan_run": models.vqgan_run},
+                          ups, detail_to, sidecar_name="samples.json", detail_only=chosen)
+    return {"designs": out, "files": sorted(p.name for p in Path(out).iterdir() if not p.name.startswith(".")),
+            "results": [str(p) for p in paths], "seconds": round(time.monotonic() - t0, 1)}
+
+
+@task(name="publish")
+def publish(out: str, evaluation: dict, steps: list[dict]) -> str:
+    """The report and metrics as artifacts, and ``pipeline.json`` beside the outputs."""
+    from flows.evaluate import publish_report
+
+    publish_report(json.loads(Path(evaluation["tables"]).read_text()))
+    create_table_artifact(key="pipeline-steps", table=steps, description=f"the pipeline's steps into {out}")
+    summary = Path(out) / "pipeline.json"
+    summary.write_text(json.dumps({"out": out, "evaluation": evaluation, "steps": steps}, indent=1))
+    return str(summary)
+
+
+# -- the flows --------------------------------------------------------------------------
+def check_parameters(preset: str, levels: list[int], steps: dict | None, detail_to: int | None,
+                     devices: dict | None = None) -> None:
+    """Refuse a bad parameter before anything runs, with one line naming it."""
+    if not set(levels) <= {1, 2, 3}:
+        raise ValueError(f"levels must be among 1, 2, 3, got {levels}")
+    for name, table in (("steps", steps or {}), ("devices", devices or {})):
+        unknown = set(table) - set(MODELS)
+        if unknown:
+            raise ValueError(f"{name} has unknown keys {sorted(unknown)}; keys are {', '.join(MODELS)}")
+    if detail_to not in (None, 0, 128, 256, 512):
+        raise ValueError(f"detail_to must be 128, 256 or 512 (or 0: none), got {detail_to}")
+    if detail_to and not set(range(1, LEVELS_TO[detail_to] + 1)) <= set(levels):
+        raise ValueError(f"detail_to={detail_to} needs upsampler levels 1 to {LEVELS_TO[detail_to]}, got {levels}")
+    for model in MODELS:
+        resolved_config(model, preset, (steps or {}).get(model))   # an unknown preset fails here
+
+
+def _record(name: str, key: str, state) -> dict:
+    """One line of ``pipeline.json``: the step, its key, and whether it came from the cache
+    (then its seconds are the original run's)."""
+    result = state.result()
+    return {"step": name, "key": key, "state": state.name, "cached": state.name == "Cached",
+            "seconds": result.get("seconds")}
+
+
+@flow(name="archcomplete-retrain")
+def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] = [1, 2, 3], steps: dict[str, int] | None = None,
+            nproc_per_node: int = 1, parallel: int = 2, evaluation: dict | None = None, designs: int = 4,
+            detail_to: int | None = 256, devices: dict[str, str] | None = None, seed: int = 0,
+            detail_designs: int = 1) -> dict:
+    """Stage 1 (VQGAN -> encode -> transformer) beside stage 2 (the upsampler levels), then
+    evaluation, sample designs (the first ``detail_designs`` of them detailed to
+    ``detail_to``) and the published report; every step cached on its key."""
+    from archcomplete.evaluate.suite import EvalConfig
+
+    log = get_run_logger()
+    levels = sorted(set(int(x) for x in levels))
+    check_parameters(preset, levels, steps, detail_to, devices)
+    steps, devices = dict(steps or {}), dict(devices or {})
+    runs = Path(out) / "runs"
+    fp = store_fingerprint(data)
+    threads = None if devices else max(1, (os.cpu_count() or 1) // max(1, parallel))
+    records = []
+
+    def submit_training(name: str, args: list[str], inputs: dict, tokens: str | None = None):
+        cfg = resolved_config(name, preset, steps.get(name))
+        key = step_key(name, config=cfg, nproc_per_node=nproc_per_node, **inputs)
+        run = str(runs / name)
+        fut = train_model.with_options(result_storage=Path(run) / CACHE_DIR).submit(
+            key, name, [*args, "--preset", preset, *(["--max-steps", str(steps[name])] if name in steps else [])],
+            run, nproc_per_node, devices.get(name), threads, parallel, tokens)
+        return key, fut
+
+    # the store's last valid houses stay out of VQGAN and upsampler training: the report's
+    # held-out reconstruction and upsampler IoU are measured on them
+    eval_cfg = asdict(EvalConfig()) | dict(evaluation or {})
+    holdout = ["--holdout", str(eval_cfg["heldout_houses"])]
+    # stage 1's first step and every stage-2 level start together
+    vq_key, vq = submit_training("vqgan", ["vqgan", "--data", data, *holdout], {"store": fp, "holdout": holdout})
+    ups = {lv: submit_training(f"upsampler{lv}", ["upsampler", "--level", str(lv), "--data", data, *holdout],
+                               {"store": fp, "holdout": holdout}) for lv in levels}
+    vq_run = vq.result()
+    records.append(_record("train-vqgan", vq_key, vq.state))
+
+    enc_key = step_key("encode", store=fp, vqgan=vq_run["sha256"])
+    enc_state = encode_dataset.with_options(result_storage=runs / "tokens" / CACHE_DIR)(
+        enc_key, data, vq_run["run"], str(runs / "tokens"), return_state=True)
+    enc = enc_state.result()
+    records.append(_record("encode-dataset", enc_key, enc_state))
+
+    gpt_key, gpt = submit_training("transformer", ["transformer", "--data", data, "--vqgan", vq_run["run"]],
+                                   {"store": fp, "vqgan": vq_run["sha256"], "tokens": enc["sha256"]}, enc["tokens"])
+    gpt_run = gpt.result()
+    records.append(_record("train-transformer", gpt_key, gpt.state))
+    up_runs = {}
+    for lv, (key, fut) in ups.items():
+        up_runs[lv] = fut.result()
+        records.append(_record(f"train-upsampler{lv}", key, fut.state))
+    up_paths = [up_runs[lv]["run"] for lv in levels]
+    up_hashes = [up_runs[lv]["sha256"] for lv in levels]
+
+    ev_key = step_key("evaluate", store=fp, transformer=gpt_run["sha256"], upsamplers=up_hashes, config=eval_cfg)
+    eval_dir = Path(out) / "evaluation"
+    ev_state = evaluate_models.with_options(result_storage=eval_dir / CACHE_DIR)(
+        ev_key, gpt_run["run"], data, str(eval_dir), eval_cfg, up_paths, return_state=True)
+    report = ev_state.result()
+    records.append(_record("evaluate-models", ev_key, ev_state))
+
+    design_dir = Path(out) / "designs"
+    result = {"data": data, "runs": {"vqgan": vq_run["run"], "transformer": gpt_run["run"],
+                                     **{f"upsampler{lv}": up_runs[lv]["run"] for lv in levels}},
+              "evaluation": report}
+    if designs:
+        detail_ups = up_paths[:LEVELS_TO.get(detail_to or 0, 0)]
+        ds_key = step_key("designs", transformer=gpt_run["sha256"], upsamplers=up_hashes[:len(detail_ups)],
+                          n=designs, seed=seed, detail_to=detail_to, detail_designs=detail_designs)
+        ds_state = sample_designs.with_options(result_storage=design_dir / CACHE_DIR)(
+            ds_key, gpt_run["run"], str(design_dir), designs, seed, eval_cfg["top_k"], detail_ups, detail_to,
+            detail_designs, return_state=True)
+        result["designs"] = ds_state.result()
+        records.append(_record("sample-designs", ds_key, ds_state))
+    cached = sum(r["cached"] for r in records)
+    log.info("%d of %d steps taken from the cache", cached, len(records))
+    result["pipeline"] = publish(out, report, records)
+    result["steps"] = records
+    return result
+
+
+@flow(name="archcomplete-pipeline")
+def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, procedural: int = 8, augment: int = 2,
+             seed: int = 0, houses_per_shard: int = 4, workers: int = 2, dask_address: str | None = None,
+             preset: str = "tiny", levels: list[int] = [1, 2, 3], steps: dict[str, int] | None = None,
+             nproc_per_node: int = 1, parallel: int = 2, evaluation: dict | None = None, designs: int = 4,
+             detail_to: int | None = 256, realdata: str | None = None, detail_designs: int = 1) -> dict:
+    """Build (or reuse) the store from ``sources``, the house files under ``realdata`` and
+    ``procedural`` generated houses, then ``retrain`` from it into ``out``."""
+    from archcomplete.demo import real_house_files
+    from flows.data import data_build
+
+    check_parameters(preset, levels, steps, detail_to)
+    files = [str(p) for p in real_house_files(Path(realdata))] if realdata else []
+    store = str(Path(out) / "dataset.zarr")
+    summary = data_build(list(sources or []) + files, store, procedural, augment, seed, houses_per_shard, workers,
+                         dask_address, overwrite="changed")
+    get_run_logger().info("store %s: %d houses valid, %d chunks, %d failures", store, summary["houses_valid"],
+                          summary["chunks_written"], len(summary["failures"]))
+    result = retrain(store, out, preset, levels, steps, nproc_per_node, parallel, evaluation, designs, detail_to,
+                     None, seed, detail_designs)
+    return {"store": store, "build": {k: v for k, v in summary.items() if k != "failures"},
+            "failures": summary["failures"], **result}
+
+
+def _steps_arg(text: str | None) -> dict[str, int]:
+    pairs = [p.split("=", 1) for p in (text or "").split(",") if p]
+    return {k.strip(): int(v) for k, v in pairs}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sources", nargs="*")
+    ap.add_argument("--out", default="out/pipeline")
+    ap.add_argument("--data", help="retrain from this existing store (skips the data build)")
+    ap.add_argument("--procedural", type=int, default=8)
+    ap.add_argument("--augment", type=int, default=2)
+    ap.add_argument("--realdata", help="also every house file under this folder")
+    ap.add_argument("--preset", default="tiny")
+    ap.add_argument("--levels", default="1,2,3")
+    ap.add_argument("--steps", help="max steps per model, e.g. vqgan=300,upsampler3=200")
+    ap.add_argument("--nproc-per-node", type=int, default=1)
+    ap.add_argument("--parallel", type=int, default=2)
+    ap.add_argument("--designs", type=int, default=4)
+    ap.add_argument("--detail-to", type=int, default=256)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--dask-address")
+    a = ap.parse_args()
+    levels = [int(x) for x in a.levels.split(",") if x]
+    common = dict(preset=a.preset, levels=levels, steps=_steps_arg(a.steps), nproc_per_node=a.nproc_per_node,
+                  parallel=a.parallel, designs=a.designs, detail_to=a.detail_to or None)
+    if a.data:
+        result = retrain(a.data, a.out, **common)
+    else:
+        result = pipeline(a.out, a.sources, a.procedural, a.augment, workers=a.workers, dask_address=a.dask_address,
+                          realdata=a.realdata, **common)
+    print(json.dumps(result.get("steps"), indent=1))
+
+
+if __name__ == "__main__":
+    main()
