@@ -19,7 +19,6 @@ import shlex
 import subprocess
 import sys
 import time
-import urllib.request
 import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -28,7 +27,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flows.server import free_port, stop
+from flows.server import free_port, stop, wait_healthy
 
 REPO = Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy"
@@ -358,17 +357,7 @@ def prefect_stack(tmp_path_factory):
 
     try:
         server = start("server", "server", "start", "--host", "127.0.0.1", "--port", str(port))
-        deadline = time.monotonic() + 180
-        while True:
-            try:
-                with urllib.request.urlopen(f"{stack.api_url}/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            assert server.poll() is None, f"prefect server exited {server.returncode}:\n{_tail(stack.logs['server'])}"
-            assert time.monotonic() < deadline, f"no /api/health in 180 s:\n{_tail(stack.logs['server'])}"
-            time.sleep(0.5)
+        wait_healthy(stack.api_url, server, stack.logs["server"], timeout_s=180)
         stack.cli("work-pool", "create", pool, "--type", "process", "--base-job-template", str(POOLS / "process.json"),
                   "--overwrite")
         stack.worker = start("worker", "worker", "start", "--pool", pool, "--type", "process")

@@ -84,3 +84,12 @@ def test_holdout_keeps_the_last_valid_houses_out_of_training(runs, tmp_path):
     res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(tmp_path / "h"), "--holdout", "2"])
     assert res.exit_code == 1 and "--holdout 2 leaves no house to train on (2 valid houses)" in res.stderr
     assert not (tmp_path / "h" / "checkpoint.pt").exists()
+
+
+def test_holdout_also_keeps_out_the_other_variants_of_a_held_out_source(tmp_path):
+    from archcomplete.train.data import training_positions
+
+    store = tmp_path / "aug.zarr"
+    run_build([], store, 2, BuildConfig(houses_per_shard=4, augment=2), workers=1)   # rows: s0 v0, s0 v1, s1 v0, s1 v1
+    assert training_positions(store, 1) == [0, 1]      # row 2 shares its source with the held-out row 3
+    assert training_positions(store, 2) == [0, 1]

@@ -52,9 +52,9 @@ def markdown(tables: dict) -> str:
     r = tables.get("reconstruction")
     if r:
         lines += ["", "## VQGAN reconstruction", ""]
-        rows = [["reference (training) houses", r["houses"], r["iou_mean"], r["iou_min"]]]
+        rows = [["the reference houses (the store's first valid ones)", r["houses"], r["iou_mean"], r["iou_min"]]]
         if "heldout_houses" in r:
-            rows.append(["last valid houses (held out with --holdout)", r["heldout_houses"], r["heldout_iou_mean"],
+            rows.append(["the last valid houses (unseen when trained with --holdout)", r["heldout_houses"], r["heldout_iou_mean"],
                          r["heldout_iou_min"]])
         lines += _table(["houses", "n", "mean IoU", "min IoU"], rows)
     ups = tables.get("upsamplers")

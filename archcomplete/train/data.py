@@ -47,13 +47,19 @@ def valid_houses(store: str | Path, positions: list[int] | None = None, validate
 
 def training_positions(store: str | Path, holdout: int) -> list[int] | None:
     """Positions among the store's valid houses that train when the last ``holdout`` valid
-    houses are kept out (the evaluation's held-out houses); None for all of them."""
+    houses (the evaluation's held-out houses) are kept out, and with them every other
+    augmented variant of their sources, so nothing of a held-out house is seen; None for all."""
     if not holdout:
         return None
-    _, rows = valid_houses(store, validate=False)
+    path, rows = valid_houses(store, validate=False)
     if holdout >= len(rows):
         raise InputError(store, f"--holdout {holdout} leaves no house to train on ({len(rows)} valid houses)")
-    return list(range(len(rows) - holdout))
+    sources = _open_group(path)["house_source"][:]
+    held = {str(sources[r]) for r in rows[len(rows) - holdout:]}
+    keep = [i for i, r in enumerate(rows[:len(rows) - holdout]) if str(sources[r]) not in held]
+    if not keep:
+        raise InputError(store, f"--holdout {holdout} leaves no house to train on (every source has a held-out variant)")
+    return keep
 
 
 class StoreHouses(Dataset):
