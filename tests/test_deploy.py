@@ -391,11 +391,24 @@ def test_data_build_deployment_runs_on_a_process_worker_then_hits_the_cache(pref
     shards = sorted(t.state.name for t in tasks if t.name.startswith("build-shard"))
     assert shards == ["Completed", "Completed"], [(t.name, t.state.name) for t in tasks]
 
-    second = stack.run_deployment_and_wait("data-build/data-build", params)
-    tasks = stack.task_runs(second.id, expect=5)
+    # the retrain deployment on a GPU pool with no worker: the trigger schedules it, nothing runs it
+    gpu_pool = "archcomplete-test-gpu"
+    stack.cli("work-pool", "create", gpu_pool, "--type", "process", "--overwrite")
+    stack.deploy("retrain", "--pool", gpu_pool)
+    trigger = {"retrain_deployment": "archcomplete-retrain/retrain", "retrain_parameters": {"preset": "tiny"}}
+    second = stack.run_deployment_and_wait("data-build/data-build", params | trigger)
+    tasks = stack.task_runs(second.id, expect=6)
     shards = sorted(t.state.name for t in tasks if t.name.startswith("build-shard"))
     assert shards == ["Cached", "Cached"], f"the second run rebuilt shards: {[(t.name, t.state.name) for t in tasks]}"
     assert validate_store(store) == []
+    from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterName
+
+    with stack.client() as c:
+        (retrain,) = c.read_flow_runs(deployment_filter=DeploymentFilter(name=DeploymentFilterName(any_=["retrain"])))
+        c.delete_flow_run(retrain.id)
+    assert retrain.parameters["data"] == str(store) and retrain.parameters["preset"] == "tiny"
+    assert retrain.parameters["nproc_per_node"] == deployment("retrain")["parameters"]["nproc_per_node"]
+    assert retrain.state.is_scheduled() and retrain.work_pool_name == gpu_pool
 
 
 def test_pipeline_deployment_runs_the_dag_then_takes_each_step_from_the_cache(prefect_stack, tmp_path):
