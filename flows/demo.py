@@ -56,7 +56,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     realdata = a.realdata or default_realdata()
 
-    from flows.server import local_server, server_env
+    from flows.server import drain_prefect_clients, local_server, server_env
 
     t0 = time.monotonic()
     home = out / ".prefect"
@@ -70,6 +70,7 @@ def main() -> None:
                           realdata=str(realdata) if realdata else None, preset="tiny", steps=DEMO_STEPS,
                           parallel=2, evaluation=DEMO_EVALUATION, designs=a.designs, detail_to=256,
                           detail_designs=1)
+        drain_prefect_clients()
     wall = time.monotonic() - t0
     cached = sum(s["cached"] for s in result["steps"])
     print(f"\ndemo finished in {wall / 60:.1f} min ({cached} of {len(result['steps'])} steps from the cache)")

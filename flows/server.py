@@ -93,6 +93,16 @@ def local_server(home: str | Path, host: str = "127.0.0.1", port: int | None = N
         stop(proc)
 
 
+def drain_prefect_clients(timeout_s: float = 30.0) -> None:
+    """Send this process's queued logs and events before the server goes away (otherwise
+    they are sent at exit, to a server that is gone, and each batch prints an error)."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    APILogWorker.drain_all(timeout=timeout_s)
+    EventsWorker.drain_all(timeout=timeout_s)
+
+
 def _tail(log: Path, lines: int = 15) -> str:
     try:
         return " | ".join(log.read_text(errors="replace").splitlines()[-lines:])
