@@ -18,7 +18,7 @@ from archcomplete.errors import InputError
 from archcomplete.store.layout import CHUNKS_PER_HOUSE, LEVEL_SIZES, array_specs, leading, shard_rows
 from archcomplete.store.location import Location
 
-SCHEMA_PATH = Path(__file__).resolve().parents[2] / "storage_schemas" / "dataset.v1.json"
+SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "dataset.v1.json"   # storage_schemas/ links here
 
 
 def describe_store(path: str | Path) -> dict:

@@ -73,7 +73,7 @@ def _stored_shape(path: Path, member: str) -> tuple[int, ...]:
     return tuple(describe_npz(path)[member.removesuffix(".npy")]["shape"])
 
 
-SCHEMA_PATH = Path(__file__).resolve().parents[2] / "storage_schemas" / "voxel_grid_npz.v1.json"
+SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "voxel_grid_npz.v1.json"   # storage_schemas/ links here
 
 
 def describe_npz(path: str | Path) -> dict:
