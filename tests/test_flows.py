@@ -139,5 +139,7 @@ def test_torchrun_two_gloo_processes_from_the_flow(harness, tmp_path):
         async with get_client() as client:
             return await client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=["upsampler1-metrics"])))
     found = asyncio.run(artifact())
-    assert found and found[0].type == "table"
-    assert '"world_size": 2' in str(found[0].data).replace("'", '"')
+    assert found
+    latest = max(found, key=lambda a: a.created)   # earlier tests published this key too
+    assert latest.type == "table"
+    assert '"world_size": 2' in str(latest.data).replace("'", '"')
