@@ -43,14 +43,6 @@ CACHE_DIR = ".prefect-cache"       # in every step's output: its Prefect cache r
 
 
 # -- keys -------------------------------------------------------------------------------
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def store_fingerprint(store: str) -> str:
     """The store's content hash. The build is deterministic in its plan (inputs' sha256,
     augmentations, settings, code version), so the plan hash plus the recorded summary
@@ -119,6 +111,7 @@ def train_model(key: str, name: str, args: list[str], run: str, nproc_per_node: 
                 threads: int | None = None, slots: int = 1, tokens: str | None = None) -> dict:
     """One training run (``archcomplete.train ARGS --out RUN``) as a subprocess; returns the
     run, its checkpoint's sha256 and its last metrics (also published as artifacts)."""
+    from archcomplete.train.runs import checkpoint_digest
     from flows.launch import launch, publish_metrics
 
     run_dir = Path(run)
@@ -130,13 +123,14 @@ def train_model(key: str, name: str, args: list[str], run: str, nproc_per_node: 
         t0 = time.monotonic()
         launch([*args, "--out", run, *(["--resume"] if resume else [])], nproc_per_node, devices, threads)
     last = publish_metrics(run_dir, f"{name}-metrics")
-    return {"run": run, "sha256": sha256_file(run_dir / "checkpoint.pt"), "metrics": last,
+    return {"run": run, "sha256": checkpoint_digest(run_dir), "metrics": last,
             "seconds": round(time.monotonic() - t0, 1)}
 
 
 @task(name="encode-dataset", retries=1, persist_result=True, cache_key_fn=_given_key)
 def encode_dataset(key: str, data: str, vqgan_run: str, out: str) -> dict:
     """The store's houses as VQGAN tokens, stamped the way the transformer recipe checks."""
+    from archcomplete.formats.common import sha256_of
     from archcomplete.train.runs import encode_store, tokens_source
 
     t0 = time.monotonic()
@@ -144,7 +138,7 @@ def encode_dataset(key: str, data: str, vqgan_run: str, out: str) -> dict:
     folder.mkdir(parents=True, exist_ok=True)
     path = encode_store(vqgan_run, data, folder / "tokens.npy")
     (folder / "tokens.source").write_text(tokens_source(data, vqgan_run))
-    return {"tokens": str(folder), "sha256": sha256_file(path), "seconds": round(time.monotonic() - t0, 1)}
+    return {"tokens": str(folder), "sha256": sha256_of(path), "seconds": round(time.monotonic() - t0, 1)}
 
 
 @task(name="evaluate-models", retries=1, persist_result=True, cache_key_fn=_given_key)

@@ -6,7 +6,6 @@ naming the file and the reason.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import trimesh
 
 from archcomplete.config import IngestConfig
 from archcomplete.errors import InputError
+from archcomplete.formats.common import sha256_of
 from archcomplete.geometry.ifc import read_ifc_file
 from archcomplete.geometry.labels import Labeller
 from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file
@@ -86,13 +86,6 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
     _check_extent(parts, path, cfg.force)
     return House(path, parts, sha256_of(path), unit, up, notes)
 
-
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _check_file(path: Path, cfg: IngestConfig) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,11 +80,10 @@ def load_upsampler(run: str | Path, device: str | torch.device = "cpu") -> Upsam
 
 
 def checkpoint_digest(run: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(Path(run) / CHECKPOINT, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """The sha256 of the run's checkpoint: what downstream stamps and cache keys name it by."""
+    from archcomplete.formats.common import sha256_of
+
+    return sha256_of(Path(run) / CHECKPOINT)
 
 
 def tokens_source(store: str | Path, vqgan_run: str | Path) -> str:
