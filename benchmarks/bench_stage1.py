@@ -1,5 +1,6 @@
 """Stage-1 speed, measured side by side in one run: training steps/s of the tiny presets on
-this machine's CPU, and KV-cache sampling of 512 tokens against full recomputation.
+this machine's CPU (the VQGAN on its training box and on whole 64^3 grids), and KV-cache
+sampling of 512 tokens against full recomputation.
 
     python benchmarks/bench_stage1.py [--gpt-layers 8 --gpt-embd 512]
 """
@@ -7,6 +8,7 @@ this machine's CPU, and KV-cache sampling of 512 tokens against full recomputati
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shutil
 import tempfile
 import time
@@ -16,6 +18,7 @@ import torch
 
 from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.models.transformer import GPTShape, MiniGPT
+from archcomplete.train.checkpoint import load_checkpoint
 from archcomplete.train.config import preset
 from archcomplete.train.engine import train
 from archcomplete.train.transformer import transformer_recipe
@@ -39,10 +42,18 @@ def main() -> None:
         store = tmp / "ds.zarr"
         run_build([], store, 4, BuildConfig(houses_per_shard=4), workers=1)
         vq_cfg = preset("vqgan", "tiny")
-        train(vqgan_recipe(str(store)), vq_cfg, tmp / "vq", max_steps=2, progress=False)  # warm-up + a checkpoint
-        rate = steps_per_second(lambda n: train(vqgan_recipe(str(store)), vq_cfg.replace(max_steps=2 + n),
-                                                tmp / "vq", resume=True, progress=False), args.steps)
-        print(f"VQGAN tiny     : {rate:.2f} steps/s on CPU (batch {vq_cfg.batch_size}, {torch.get_num_threads()} threads)")
+        rates = {}
+        for name, cfg in (("box", vq_cfg), ("whole", vq_cfg.replace(vqgan=dataclasses.replace(vq_cfg.vqgan,
+                                                                                               box_margin=None)))):
+            run = tmp / f"vq-{name}"
+            train(vqgan_recipe(str(store)), cfg, run, max_steps=2, progress=False)  # warm-up + a checkpoint
+            rates[name] = steps_per_second(lambda n: train(vqgan_recipe(str(store)), cfg.replace(max_steps=2 + n),
+                                                           run, resume=True, progress=False), args.steps)
+        box = load_checkpoint(tmp / "vq-box" / "checkpoint.pt", "vqgan")["metadata"]["training_box"]
+        print(f"VQGAN tiny     : {rates['box']:.2f} steps/s on its training box ({box['fraction']:.0%} of the grid), "
+              f"{rates['whole']:.2f} on whole grids: {rates['box'] / rates['whole']:.1f}x "
+              f"(batch {vq_cfg.batch_size}, {torch.get_num_threads()} threads)")
+        shutil.copytree(tmp / "vq-box", tmp / "vq")
         gpt_cfg = preset("transformer", "tiny")
         train(transformer_recipe(str(store), str(tmp / "vq"), str(tmp / "gpt")), gpt_cfg, tmp / "gpt", max_steps=2,
               progress=False)

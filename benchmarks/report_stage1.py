@@ -3,6 +3,7 @@ VQGAN (houses whose every augmentation was kept out of training), codebook usage
 unconditional samples of the transformer as previews.
 
     python benchmarks/report_stage1.py --out out/report_stage1 [--houses 40 --holdout 6 --steps 1500]
+        [--lr-floor 0.05]
 
 The VQGAN trains in segments (resumed from its checkpoint), so the report also shows the
 held-out IoU as training goes on. Everything lands in --out: the store, both runs,
@@ -12,6 +13,7 @@ held-out IoU as training goes on. Everything lands in --out: the store, both run
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -74,6 +76,8 @@ def main() -> None:
     ap.add_argument("--holdout", type=int, default=6, help="source houses kept out of training")
     ap.add_argument("--steps", type=int, default=1500, help="VQGAN steps")
     ap.add_argument("--segment", type=int, default=250, help="evaluate every this many steps")
+    ap.add_argument("--lr-floor", type=float, default=None,
+                    help="cosine decay of the VQGAN's lr over --steps to lr * this (default: the preset's)")
     ap.add_argument("--gpt-steps", type=int, default=400)
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
@@ -89,6 +93,8 @@ def main() -> None:
 
     vq_run = out / "vqgan"
     cfg = preset("vqgan", "tiny").replace(max_steps=args.steps)
+    if args.lr_floor is not None:
+        cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, lr_floor=args.lr_floor))
     curve = []
     t0 = time.perf_counter()
     for stop in range(args.segment, args.steps + 1, args.segment):
@@ -110,7 +116,7 @@ def main() -> None:
                  progress=False)
     gpt_seconds = time.perf_counter() - t0
     sample_cmd(run=gpt_run, n=args.samples, out=out / "samples", top_k=None, seed=0, cleanup_iterations=32)
-    report = {"houses": args.houses, "augment": args.augment, "holdout_sources": args.holdout,
+    report = {"houses": args.houses, "lr_floor": cfg.vqgan.lr_floor, "box_margin": cfg.vqgan.box_margin, "augment": args.augment, "holdout_sources": args.holdout,
               "training_samples": len(train_pos), "held_out_samples": len(held_pos), "build_seconds": build_s,
               "vqgan_steps": args.steps, "vqgan_seconds": vq_seconds, "curve": curve,
               "codebook_training_set": usage, "transformer_steps": args.gpt_steps, "transformer_seconds": gpt_seconds,
@@ -118,6 +124,8 @@ def main() -> None:
     (out / "report.json").write_text(json.dumps(report, indent=1))
     lines = [f"# Stage-1 tiny report ({args.houses} procedural houses x {args.augment}, "
              f"{args.holdout} held out)", "",
+             f"VQGAN: tiny preset, {args.steps} steps, training box margin {cfg.vqgan.box_margin}, lr floor "
+             f"{cfg.vqgan.lr_floor}.", "",
              "| step | held-out IoU | min | training IoU | held-out codes | perplexity | s |", "|---|---|---|---|---|---|---|"]
     for c in curve:
         h = c["held_out"]

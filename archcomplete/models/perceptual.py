@@ -103,9 +103,15 @@ class Perceptual25D(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     @staticmethod
-    def projections(v: torch.Tensor) -> list[torch.Tensor]:
-        """Mean projections on the xy (over z), xz (over y) and yz (over x) planes."""
-        return [v.mean(dim=2), v.mean(dim=3), v.mean(dim=4)]
+    def projections(v: torch.Tensor, box=None) -> list[torch.Tensor]:
+        """Mean projections on the xy (over z), xz (over y) and yz (over x) planes. With a
+        ``train.box.Box``, ``v`` is that box of a grid empty outside it, and the projections are
+        the whole grid's: sums over the grid's edge, zero-padded out to the grid's planes."""
+        if box is None or box.full:
+            return [v.mean(dim=2), v.mean(dim=3), v.mean(dim=4)]
+        (z0, y0, x0), (z1, y1, x1), n = box.lo, box.hi, box.grid
+        pads = [(x0, n - x1, y0, n - y1), (x0, n - x1, z0, n - z1), (y0, n - y1, z0, n - z1)]  # (W, H) of each plane
+        return [F.pad(v.sum(dim=d) / n, pad) for d, pad in zip((2, 3, 4), pads)]
 
     def _features(self, img: torch.Tensor) -> list[torch.Tensor]:
         if self.size is not None and img.shape[-1] != self.size:
@@ -113,9 +119,10 @@ class Perceptual25D(nn.Module):
         x = (img.expand(-1, 3, -1, -1) - self.mean) / self.std
         return self.vgg(x)
 
-    def forward(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    def forward(self, pred: torch.Tensor, target: torch.Tensor, box=None) -> torch.Tensor:
+        """``box``: the grids are that ``train.box.Box`` of whole grids (the loss is the whole grids')."""
         total = pred.new_zeros(())
-        for p, t in zip(self.projections(pred), self.projections(target)):
+        for p, t in zip(self.projections(pred, box), self.projections(target, box)):
             for w, fp, ft in zip(self.layer_weights, self._features(p), self._features(t)):
                 fp = F.normalize(fp, dim=1, eps=1e-8)
                 ft = F.normalize(ft, dim=1, eps=1e-8)

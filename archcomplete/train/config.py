@@ -26,6 +26,8 @@ class VQGANTrain:
     lr_floor: float | None = None     # cosine decay of the autoencoder's lr to lr * floor (None: constant, as the paper)
     perceptual_weights: str | None = None   # a state-dict path, None: torch hub cache, "random"
     perceptual_size: int | None = None      # projections resampled to this size for VGG (None: 64)
+    box_margin: int | None = None     # train on the training houses' occupied box grown by this many
+                                      # voxels (train/box.py); None: on whole 64^3 grids
 
 
 @dataclass(frozen=True)
@@ -90,12 +92,13 @@ TINY_VQGAN = VQGANShape(channels=(16, 16, 32, 64), res_blocks=1, light_top=True,
 PRESETS: dict[tuple[str, str], TrainConfig] = {
     # paper: 128 epochs at effective batch 4, Adam 1e-4 / 1e-6, K = 512, D = 128
     ("vqgan", "paper"): TrainConfig("vqgan", "paper", batch_size=4, max_steps=48_000, ckpt_every=1000),
-    # tiny: overfits 2 houses to IoU > 0.95 in 300 steps (~5 CPU minutes); the discriminator
-    # joins after that (joining at step 200 cost ~0.1 IoU at step 300)
+    # tiny: overfits 2 houses to IoU > 0.95 in 300 steps (~2.5 CPU minutes, on the training box:
+    # half the step time of whole grids); the discriminator joins after that (joining at step
+    # 200 cost ~0.1 IoU at step 300)
     ("vqgan", "tiny"): TrainConfig("vqgan", "tiny", batch_size=2, max_steps=300, ckpt_every=50, log_every=10,
                                    vqgan=VQGANTrain(shape=TINY_VQGAN, disc_channels=8, disc_start=300,
                                                     pos_weight=2.0, lr=1e-3, perceptual_weights="random",
-                                                    perceptual_size=32)),
+                                                    perceptual_size=32, box_margin=8)),
     # paper: batch 32, AdamW with cosine annealing 2.5e-4 -> 1e-5, 128 epochs
     ("transformer", "paper"): TrainConfig("transformer", "paper", batch_size=32, max_steps=6_000, ckpt_every=500),
     ("transformer", "tiny"): TrainConfig("transformer", "tiny", batch_size=8, max_steps=200, ckpt_every=50,

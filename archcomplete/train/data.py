@@ -88,6 +88,13 @@ class StoreHouses(Dataset):
         """A batch (B, 1, 64, 64, 64), read in index order."""
         return torch.stack([self[i] for i in items])
 
+    def occupied(self, slab: int = 64) -> np.ndarray:
+        """(64, 64, 64) bool: the voxels any of these houses occupies (read ``slab`` houses at a time)."""
+        array, union = self._array(), np.zeros(self._array().shape[1:], dtype=bool)
+        for s in range(0, len(self.indices), slab):
+            union |= np.asarray(array.get_orthogonal_selection((self.indices[s:s + slab],))).any(axis=0)
+        return union
+
 
 class StorePatchPairs(Dataset):
     """(coarse, fine) chunk pairs of one stage-2 level as bool tensors: level 1 serves

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from archcomplete.models.discriminator import PatchGAN3D
 from archcomplete.models.perceptual import Perceptual25D, load_vgg16
 from archcomplete.models.vqgan import VQGAN
+from archcomplete.train.box import Box, occupied_box
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.data import StoreHouses
 
@@ -24,6 +25,9 @@ class VQGANRecipe:
         self.disc = PatchGAN3D(v.disc_channels).to(device)
         vgg, self.perceptual_provenance = load_vgg16(v.perceptual_weights)
         self.perceptual = Perceptual25D(vgg, size=v.perceptual_size).to(device)
+        # one box for the whole training set (train/box.py): a step convolves only where houses are
+        self.box = (occupied_box(data.occupied(), v.box_margin) if v.box_margin is not None
+                    else Box((0, 0, 0), (64, 64, 64)))
         self.modules = {"vqgan": self.model, "disc": self.disc}
         self.optimizers = {"vqgan": torch.optim.Adam(self.model.parameters(), lr=v.lr, betas=(0.5, 0.9)),
                            "disc": torch.optim.Adam(self.disc.parameters(), lr=v.disc_lr, betas=(0.5, 0.9))}
@@ -41,7 +45,8 @@ class VQGANRecipe:
 
     def metadata(self) -> dict:
         return {"perceptual_weights": self.perceptual_provenance, "store": self.data.path,
-                "houses": len(self.data)}
+                "houses": len(self.data), "training_box": {"lo": list(self.box.lo), "hi": list(self.box.hi),
+                                                           "fraction": round(self.box.fraction, 4)}}
 
     def wrap_ddp(self, device: torch.device) -> None:
         from torch.nn.parallel import DistributedDataParallel as DDP
@@ -51,7 +56,7 @@ class VQGANRecipe:
         self.disc = self.modules["disc"] = DDP(self.disc, device_ids=ids, broadcast_buffers=False)
 
     def batch(self, indices: list[int], device: torch.device) -> torch.Tensor:
-        return self.data.many(indices).to(device)
+        return self.box.cut(self.data.many(indices)).contiguous().to(device)
 
     def step(self, micro: list[torch.Tensor], step: int, sync) -> dict:
         v = self.v
@@ -66,7 +71,7 @@ class VQGANRecipe:
                 logits, vq_loss, stats = self.model(x)
                 p = torch.sigmoid(logits)
                 rec = F.binary_cross_entropy_with_logits(logits, x, pos_weight=torch.tensor(v.pos_weight, device=x.device))
-                perc = self.perceptual(p, x) if v.beta else logits.new_zeros(())
+                perc = self.perceptual(p, x, self.box) if v.beta else logits.new_zeros(())
                 loss = v.alpha * rec + v.beta * perc + v.gamma * vq_loss
                 if gan:
                     gen = -self.disc(p).mean()

@@ -1,0 +1,71 @@
+"""The training box (train/box.py): its arithmetic, the 2.5D loss on a box equal to the whole
+grid's, and a VQGAN run that trains on the box and records it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.models.perceptual import Perceptual25D, load_vgg16
+from archcomplete.train.box import Box, occupied_box
+from archcomplete.train.checkpoint import load_checkpoint
+from archcomplete.train.data import StoreHouses
+from archcomplete.train.engine import train
+from archcomplete.train.vqgan import vqgan_recipe
+from tests.test_engine import MICRO
+
+
+def _grid(*voxels):
+    g = np.zeros((64, 64, 64), dtype=bool)
+    for v in voxels:
+        g[v] = True
+    return g
+
+
+def test_box_grows_by_the_margin_and_out_to_whole_tokens():
+    box = occupied_box(_grid((3, 20, 40)), margin=8)
+    assert (box.lo, box.hi) == ((0, 8, 32), (16, 32, 56))
+    assert box.fraction == 16 * 24 * 24 / 64 ** 3
+    assert occupied_box(_grid((3, 20, 40), (63, 1, 60)), margin=8) == Box((0, 0, 32), (64, 32, 64))  # clipped
+    assert occupied_box(_grid((8, 8, 8)), margin=0) == Box((8, 8, 8), (16, 16, 16))   # a token exactly
+    assert occupied_box(_grid(), margin=8) == Box((0, 0, 0), (8, 8, 8))
+    assert occupied_box(np.ones((64,) * 3, bool), margin=8).full
+    with pytest.raises(ValueError, match="64"):
+        occupied_box(np.zeros((32, 32, 32), bool), margin=8)
+
+
+def test_perceptual_loss_on_the_box_is_the_whole_grids():
+    vgg, _ = load_vgg16("random")
+    loss = Perceptual25D(vgg, size=32)
+    g = torch.Generator().manual_seed(0)
+    box = Box((0, 8, 16), (24, 48, 56))
+    a, b = torch.zeros(2, 1, 64, 64, 64), torch.zeros(2, 1, 64, 64, 64)
+    inside = (slice(None), slice(None), slice(0, 20), slice(12, 44), slice(20, 50))
+    a[inside] = (torch.rand(a[inside].shape, generator=g) > 0.8).float()
+    b[inside] = torch.rand(b[inside].shape, generator=g)
+    whole = loss(b, a)
+    assert float(whole) > 0
+    assert float(loss(box.cut(b), box.cut(a), box)) == pytest.approx(float(whole), rel=1e-5)
+    for full, cut in zip(Perceptual25D.projections(b), Perceptual25D.projections(box.cut(b), box)):
+        assert torch.allclose(full, cut, atol=1e-6)
+
+
+def test_a_run_trains_on_the_box_of_its_houses_and_records_it(tmp_path):
+    store = tmp_path / "ds.zarr"
+    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    houses = StoreHouses(store)
+    union = np.asarray(houses.many([0, 1]))[:, 0].astype(bool).any(0)
+    assert np.array_equal(houses.occupied(slab=1), union)
+    expected = occupied_box(union, margin=8)
+    assert not expected.full and expected.fraction < 0.5
+
+    cfg = MICRO.replace(max_steps=2, vqgan=dataclasses.replace(MICRO.vqgan, box_margin=8))
+    recipe = vqgan_recipe(str(store))(cfg, torch.device("cpu"), 1)
+    assert recipe.batch([0, 1], torch.device("cpu")).shape[2:] == tuple(np.subtract(expected.hi, expected.lo))
+    train(vqgan_recipe(str(store)), cfg, tmp_path / "run", progress=False)
+    recorded = load_checkpoint(tmp_path / "run" / "checkpoint.pt")["metadata"]["training_box"]
+    assert (tuple(recorded["lo"]), tuple(recorded["hi"])) == (expected.lo, expected.hi)
