@@ -30,6 +30,8 @@ app.add_typer(train_app, name="train")
 PresetOpt = Annotated[str, typer.Option("--preset", help="paper (the paper's numbers) or tiny (2 CPU cores).")]
 MaxStepsOpt = Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps.")]
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")]
+CkptEveryOpt = Annotated[Optional[int], typer.Option("--ckpt-every", min=1, help="Checkpoint every this many steps (default: the preset's).")]
+LogEveryOpt = Annotated[Optional[int], typer.Option("--log-every", min=1, help="Write metrics every this many steps (default: the preset's).")]
 
 out_console = Console()
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -325,13 +327,11 @@ def data_build_cmd(
         _fail(f"{f['source']}: {f['reason']}")
 
 
-def _overrides(cfg, max_steps: int | None, seed: int | None):
-    """A preset with the command line's --max-steps and --seed applied."""
-    if max_steps is not None:
-        cfg = cfg.replace(max_steps=max_steps)
-    if seed is not None:
-        cfg = cfg.replace(seed=seed)
-    return cfg
+def _overrides(cfg, max_steps: int | None, seed: int | None, ckpt_every: int | None = None,
+               log_every: int | None = None):
+    """A preset with the command line's --max-steps, --seed, --ckpt-every and --log-every applied."""
+    given = {"max_steps": max_steps, "seed": seed, "ckpt_every": ckpt_every, "log_every": log_every}
+    return cfg.replace(**{k: v for k, v in given.items() if v is not None})
 
 
 @train_app.command("vqgan")
@@ -340,6 +340,7 @@ def train_vqgan_cmd(
     data: DataOpt,
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
+    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None,
     perceptual_weights: Annotated[Optional[str], typer.Option("--perceptual-weights", help="VGG-16 state dict, or 'random'.")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
     holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
@@ -349,7 +350,7 @@ def train_vqgan_cmd(
     from archcomplete.train.engine import train
     from archcomplete.train.vqgan import vqgan_recipe
 
-    cfg = _overrides(preset("vqgan", preset_name), max_steps, seed)
+    cfg = _overrides(preset("vqgan", preset_name), max_steps, seed, ckpt_every, log_every)
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
     from archcomplete.train.data import training_positions
@@ -365,6 +366,7 @@ def train_transformer_cmd(
     vqgan: Annotated[Path, typer.Option("--vqgan", help="The VQGAN run whose tokens to model.")],
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
+    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
 ) -> None:
     """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
@@ -372,7 +374,7 @@ def train_transformer_cmd(
     from archcomplete.train.engine import train
     from archcomplete.train.transformer import transformer_recipe
 
-    cfg = _overrides(preset("transformer", preset_name), max_steps, seed)
+    cfg = _overrides(preset("transformer", preset_name), max_steps, seed, ckpt_every, log_every)
     metrics = train(transformer_recipe(str(data), str(vqgan), str(out)), cfg, out, resume=resume)
     _report_run(out, metrics)
 
@@ -384,6 +386,7 @@ def train_upsampler_cmd(
     data: DataOpt,
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
+    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
     holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
 ) -> None:
@@ -394,7 +397,7 @@ def train_upsampler_cmd(
 
     if level not in (1, 2, 3):
         raise ValueError(f"--level must be 1, 2 or 3, got {level}")
-    cfg = _overrides(upsampler_preset(preset_name, level), max_steps, seed)
+    cfg = _overrides(upsampler_preset(preset_name, level), max_steps, seed, ckpt_every, log_every)
     from archcomplete.train.data import training_positions
 
     metrics = train(upsampler_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume)

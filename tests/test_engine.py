@@ -23,7 +23,7 @@ MICRO = TrainConfig("vqgan", "micro", batch_size=2, max_steps=6, log_every=1, ck
                     vqgan=VQGANTrain(shape=VQGANShape(channels=(4, 8, 8, 8), res_blocks=1, light_top=True,
                                                       codebook_size=16, code_dim=8, restart_every=2),
                                      disc_channels=4, disc_start=4, beta=0.0, lr=1e-3, disc_lr=1e-3,
-                                     perceptual_weights="random"))
+                                     perceptual_weights="random", box_margin=8))  # one box: ranks agree
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +51,8 @@ def test_resume_continues_exactly(store, tmp_path):
     train(vqgan_recipe(store), MICRO, part, max_steps=3, progress=False)
     with pytest.raises(ValueError, match="--resume"):
         train(vqgan_recipe(store), MICRO, part, progress=False)
+    with open(part / "metrics.jsonl", "a") as fh:   # what a kill -9 after the step-3 checkpoint leaves
+        fh.write(json.dumps({"step": 4, "loss": -1.0}) + "\n" + '{"step": 5, "lo')
     train(vqgan_recipe(store), MICRO, part, resume=True, progress=False)
     a, b = _losses(full), _losses(part)
     assert [r["step"] for r in b] == [1, 2, 3, 4, 5, 6]

@@ -143,3 +143,55 @@ def test_torchrun_two_gloo_processes_from_the_flow(harness, tmp_path):
     latest = max(found, key=lambda a: a.created)   # earlier tests published this key too
     assert latest.type == "table"
     assert '"world_size": 2' in str(latest.data).replace("'", '"')
+
+
+def test_a_killed_training_step_is_retried_and_resumes_its_checkpoint(harness, tmp_path):
+    """The pipeline's training task, its subprocess killed (SIGKILL) once the step-4
+    checkpoint is written: Prefect retries the task, the retry finds the run stamped with its
+    own key and continues it with --resume (the records up to step 4 are the first attempt's),
+    and the run ends at step 8 with every step's record once."""
+    import threading
+    import time
+
+    import psutil
+    from prefect import flow
+
+    from archcomplete.dataset.build import BuildConfig, run_build
+    from archcomplete.train.checkpoint import load_checkpoint
+    from flows.launch import read_metrics
+    from flows.pipeline import KEY_FILE, train_model
+
+    store = tmp_path / "ds.zarr"
+    run_build([], store, 1, BuildConfig(houses_per_shard=1), workers=1)
+    run = tmp_path / "upsampler1"
+    killed, before = [], []
+
+    def kill_at_the_first_checkpoint():
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and not killed:
+            if (run / "checkpoint.pt").exists():
+                for child in psutil.Process().children(recursive=True):
+                    if "archcomplete.train" in " ".join(child.cmdline()):
+                        child.kill()
+                        killed.append(child.pid)
+                before.extend(m for m in read_metrics(run) if m["step"] <= 4)
+            time.sleep(0.05)
+
+    @flow
+    def one_step():
+        return train_model("key-1", "upsampler1", ["upsampler", "--level", "1", "--data", str(store), "--preset",
+                                                   "tiny", "--max-steps", "8", "--ckpt-every", "4", "--log-every", "1"],
+                           str(run), threads=1, return_state=True)
+
+    watcher = threading.Thread(target=kill_at_the_first_checkpoint, daemon=True)
+    watcher.start()
+    state = one_step()
+    watcher.join(timeout=5)
+    assert killed, "the training subprocess was never killed"
+    assert state.is_completed(), state
+    assert state.result()["metrics"]["step"] == 8
+    assert (run / KEY_FILE).read_text() == "key-1"
+    assert load_checkpoint(run / "checkpoint.pt", "upsampler")["step"] == 8
+    after = read_metrics(run)
+    assert [m["step"] for m in after] == list(range(1, 9))
+    assert after[:4] == before   # continued from the checkpoint, not started again

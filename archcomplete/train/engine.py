@@ -125,7 +125,7 @@ class Engine:
     # -- the loop ----------------------------------------------------------------------
     def fit(self, max_steps: int | None = None, progress: bool = True) -> dict:
         last = max_steps if max_steps is not None else self.cfg.max_steps
-        log = _MetricsLog(self.run, self.rank == 0)
+        log = _MetricsLog(self.run, self.rank == 0, self.step)
         bar = _Progress(last, self.step, enabled=progress and self.rank == 0)
         metrics: dict = {}
         try:
@@ -192,15 +192,21 @@ def _unwrap(m: torch.nn.Module) -> torch.nn.Module:
 
 
 class _MetricsLog:
-    def __init__(self, run: Path, enabled: bool):
+    """metrics.jsonl (and TensorBoard) of a run starting at ``step``: records after that step,
+    written by a process killed after its last checkpoint, are dropped first, so a resumed run's
+    curve has each step once, as if it had never stopped."""
+
+    def __init__(self, run: Path, enabled: bool, step: int = 0):
         self.enabled = enabled
-        self.fh = open(run / METRICS, "a") if enabled else None
+        self.fh = None
         self.tb = None
         if enabled:
+            _keep_records_upto(run / METRICS, step)
+            self.fh = open(run / METRICS, "a")
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
-                self.tb = SummaryWriter(str(run / "tensorboard"))
+                self.tb = SummaryWriter(str(run / "tensorboard"), purge_step=step + 1 if step else None)
             except Exception:  # tensorboard is optional
                 self.tb = None
 
@@ -219,6 +225,25 @@ class _MetricsLog:
             self.fh.close()
         if self.tb is not None:
             self.tb.close()
+
+
+def _keep_records_upto(path: Path, step: int) -> None:
+    """Rewrite ``path`` (atomically) with its complete records of steps <= ``step``."""
+    if not path.exists():
+        return
+    kept, dropped = [], False
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["step"] <= step:
+                kept.append(line)
+                continue
+        except (json.JSONDecodeError, KeyError, TypeError):   # a line cut short by the kill
+            pass
+        dropped = True
+    if dropped:
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text("".join(line + "\n" for line in kept))
+        os.replace(tmp, path)
 
 
 class _Progress:
