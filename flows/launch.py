@@ -11,12 +11,13 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 from prefect import get_run_logger
+
+from flows.executables import console_script
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
 
@@ -24,10 +25,7 @@ def torchrun_command(args: list[str], nproc_per_node: int = 1) -> list[str]:
     """The command line of one training run; torchrun (standalone rendezvous) when N > 1."""
     if nproc_per_node <= 1:
         return [sys.executable, "-m", "archcomplete.train", *args]
-    exe = Path(sys.executable).with_name("torchrun")
-    launcher = [str(exe)] if exe.exists() else ([shutil.which("torchrun")] if shutil.which("torchrun") else
-                                                 [sys.executable, "-m", "torch.distributed.run"])
-    return [*launcher, "--standalone", "--nproc_per_node", str(nproc_per_node), "-m", "archcomplete.train", *args]
+    return [*console_script("torchrun", "torch.distributed.run"), "--standalone", "--nproc_per_node", str(nproc_per_node), "-m", "archcomplete.train", *args]
 
 
 def training_env(devices: str | None = None, threads: int | None = None, nproc_per_node: int = 1) -> dict:

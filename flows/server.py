@@ -8,15 +8,15 @@ child, when the block ends.
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
 import urllib.request
 from contextlib import contextmanager
 from pathlib import Path
+
+from flows.executables import console_script
 
 QUIET = {"PREFECT_SERVER_ANALYTICS_ENABLED": "false", "DO_NOT_TRACK": "1",
          "PREFECT_SERVER_UI_SHOW_PROMOTIONAL_CONTENT": "false"}
@@ -29,11 +29,7 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 def prefect_executable() -> list[str]:
-    exe = Path(sys.executable).with_name("prefect")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("prefect")
-    return [found] if found else [sys.executable, "-m", "prefect"]
+    return console_script("prefect", "prefect")
 
 
 def server_env(home: str | Path, api_url: str | None = None) -> dict:

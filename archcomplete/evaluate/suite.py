@@ -29,21 +29,20 @@ class EvalConfig:
     cleanup: int = 32
 
 
-def _store_grids(store: str | Path, limit: int) -> tuple[list[np.ndarray], list[int]]:
+def _valid_grids(store: str | Path, first: int | None = None, last: int | None = None
+                 ) -> tuple[list[np.ndarray], list[int]]:
+    """(occupancy, row) of the store's first ``first`` or last ``last`` valid houses; the last
+    ``n`` are the held-out houses of ``train --holdout n``, none when that would leave none to train on."""
     from archcomplete.store.zarr_store import open_root
+    from archcomplete.train.data import valid_houses
 
-    root = open_root(store)
-    valid = np.nonzero(root["house_valid"][:])[0][:limit]
-    return [np.asarray(root["houses"][int(i)], bool) for i in valid], [int(i) for i in valid]
-
-
-def _last_valid_grids(store: str | Path, n: int) -> list[np.ndarray]:
-    """The store's last ``n`` valid houses (the held-out ones of ``train --holdout n``)."""
-    from archcomplete.store.zarr_store import open_root
-
-    root = open_root(store)
-    valid = np.nonzero(root["house_valid"][:])[0]
-    return [np.asarray(root["houses"][int(i)], bool) for i in valid[len(valid) - n:]] if 0 < n < len(valid) else []
+    path, rows = valid_houses(store, validate=False)
+    if last is not None:
+        rows = rows[len(rows) - last:] if 0 < last < len(rows) else rows[:0]
+    else:
+        rows = rows[:first]
+    houses = open_root(path)["houses"]
+    return [np.asarray(houses[int(r)], bool) for r in rows], [int(r) for r in rows]
 
 
 def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | Path, cfg: EvalConfig = EvalConfig(),
@@ -61,7 +60,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     out.mkdir(parents=True, exist_ok=True)
     gpt, meta = load_gpt(transformer_run)
     vq = load_vqgan(meta["vqgan_run"])
-    refs, ref_rows = _store_grids(store, cfg.refs)
+    refs, ref_rows = _valid_grids(store, first=cfg.refs)
     if len(refs) < 2:
         raise ValueError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
     tables: dict = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
@@ -124,7 +123,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
         return ious
     ious = reconstruction_ious(refs)
     tables["reconstruction"] = {"houses": len(ious), "iou_mean": float(np.mean(ious)), "iou_min": float(np.min(ious))}
-    held_grids = _last_valid_grids(store, cfg.heldout_houses)
+    held_grids, _ = _valid_grids(store, last=cfg.heldout_houses)
     if held_grids:   # the houses a run trained with --holdout never saw
         held = reconstruction_ious(held_grids)
         tables["reconstruction"] |= {"heldout_houses": len(held), "heldout_iou_mean": float(np.mean(held)),
