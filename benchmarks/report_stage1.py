@@ -3,7 +3,7 @@ VQGAN (houses whose every augmentation was kept out of training), codebook usage
 unconditional samples of the transformer as previews.
 
     python benchmarks/report_stage1.py --out out/report_stage1 [--houses 40 --holdout 6 --steps 1500]
-        [--lr-floor 0.05]
+        [--lr-floor 0.05] [--channels 32,32,64,128 --code-dim 64] [--box-margin none] [--gpt-steps 0]
 
 The VQGAN trains in segments (resumed from its checkpoint), so the report also shows the
 held-out IoU as training goes on. Everything lands in --out: the store, both runs,
@@ -78,7 +78,10 @@ def main() -> None:
     ap.add_argument("--segment", type=int, default=250, help="evaluate every this many steps")
     ap.add_argument("--lr-floor", type=float, default=None,
                     help="cosine decay of the VQGAN's lr over --steps to lr * this (default: the preset's)")
-    ap.add_argument("--gpt-steps", type=int, default=400)
+    ap.add_argument("--channels", default=None, help="VQGAN channels per level, e.g. 32,32,64,128 (default: the preset's)")
+    ap.add_argument("--code-dim", type=int, default=None, help="VQGAN code dimension D (default: the preset's)")
+    ap.add_argument("--box-margin", default=None, help="training box margin, or 'none' for whole grids (default: the preset's)")
+    ap.add_argument("--gpt-steps", type=int, default=400, help="transformer steps (0: no transformer or samples)")
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
@@ -93,8 +96,17 @@ def main() -> None:
 
     vq_run = out / "vqgan"
     cfg = preset("vqgan", "tiny").replace(max_steps=args.steps)
+    v, shape = cfg.vqgan, cfg.vqgan.shape
+    if args.channels:
+        shape = dataclasses.replace(shape, channels=tuple(int(c) for c in args.channels.split(",")))
+    if args.code_dim:
+        shape = dataclasses.replace(shape, code_dim=args.code_dim)
+    v = dataclasses.replace(v, shape=shape)
     if args.lr_floor is not None:
-        cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, lr_floor=args.lr_floor))
+        v = dataclasses.replace(v, lr_floor=args.lr_floor)
+    if args.box_margin is not None:
+        v = dataclasses.replace(v, box_margin=None if args.box_margin == "none" else int(args.box_margin))
+    cfg = cfg.replace(vqgan=v)
     curve = []
     t0 = time.perf_counter()
     for stop in range(args.segment, args.steps + 1, args.segment):
@@ -109,14 +121,17 @@ def main() -> None:
 
     from archcomplete.cli import sample_cmd
 
-    gpt_run = out / "transformer"
-    gcfg = preset("transformer", "tiny").replace(max_steps=args.gpt_steps)
-    t0 = time.perf_counter()
-    last = train(transformer_recipe(str(store), str(vq_run), str(gpt_run)), gcfg, gpt_run, resume=True,
-                 progress=False)
-    gpt_seconds = time.perf_counter() - t0
-    sample_cmd(run=gpt_run, n=args.samples, out=out / "samples", top_k=None, seed=0, cleanup_iterations=32)
-    report = {"houses": args.houses, "lr_floor": cfg.vqgan.lr_floor, "box_margin": cfg.vqgan.box_margin, "augment": args.augment, "holdout_sources": args.holdout,
+    gpt_run, last, gpt_seconds = out / "transformer", {}, 0.0
+    if args.gpt_steps:
+        gcfg = preset("transformer", "tiny").replace(max_steps=args.gpt_steps)
+        t0 = time.perf_counter()
+        last = train(transformer_recipe(str(store), str(vq_run), str(gpt_run)), gcfg, gpt_run, resume=True,
+                     progress=False)
+        gpt_seconds = time.perf_counter() - t0
+        sample_cmd(run=gpt_run, n=args.samples, out=out / "samples", top_k=None, seed=0, cleanup_iterations=32)
+    report = {"houses": args.houses, "lr_floor": v.lr_floor, "box_margin": v.box_margin,
+              "channels": list(shape.channels), "code_dim": shape.code_dim, "augment": args.augment,
+              "holdout_sources": args.holdout,
               "training_samples": len(train_pos), "held_out_samples": len(held_pos), "build_seconds": build_s,
               "vqgan_steps": args.steps, "vqgan_seconds": vq_seconds, "curve": curve,
               "codebook_training_set": usage, "transformer_steps": args.gpt_steps, "transformer_seconds": gpt_seconds,
@@ -124,17 +139,19 @@ def main() -> None:
     (out / "report.json").write_text(json.dumps(report, indent=1))
     lines = [f"# Stage-1 tiny report ({args.houses} procedural houses x {args.augment}, "
              f"{args.holdout} held out)", "",
-             f"VQGAN: tiny preset, {args.steps} steps, training box margin {cfg.vqgan.box_margin}, lr floor "
-             f"{cfg.vqgan.lr_floor}.", "",
+             f"VQGAN: tiny preset, channels {list(shape.channels)}, D = {shape.code_dim}, {args.steps} steps, "
+             f"training box margin {v.box_margin}, lr floor {v.lr_floor}.", "",
              "| step | held-out IoU | min | training IoU | held-out codes | perplexity | s |", "|---|---|---|---|---|---|---|"]
     for c in curve:
         h = c["held_out"]
         lines.append(f"| {c['step']} | {h['iou_mean']:.3f} | {h['iou_min']:.3f} | {c['training']['iou_mean']:.3f} "
                      f"| {h['codes_used']} | {h['perplexity']:.1f} | {c['seconds']:.0f} |")
     lines += ["", f"Codebook over the training set: {usage['codes_used']} of 512 codes used, perplexity "
-              f"{usage['perplexity']:.1f}.", f"Transformer: {args.gpt_steps} steps in {gpt_seconds:.0f} s, last loss "
-              f"{report['transformer_last_loss']:.3f}.", "",
-              *[f"![sample {i}](samples/sample_{i:03d}.png)" for i in range(args.samples)]]
+              f"{usage['perplexity']:.1f}."]
+    if args.gpt_steps:
+        lines += [f"Transformer: {args.gpt_steps} steps in {gpt_seconds:.0f} s, last loss "
+                  f"{report['transformer_last_loss']:.3f}.", "",
+                  *[f"![sample {i}](samples/sample_{i:03d}.png)" for i in range(args.samples)]]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
