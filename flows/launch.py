@@ -8,7 +8,6 @@ and a crashed or killed trainer cannot take the worker down with it.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import subprocess
@@ -16,16 +15,17 @@ import sys
 from pathlib import Path
 
 from prefect import get_run_logger
+from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
 from flows.executables import console_script
-from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
 
 def torchrun_command(args: list[str], nproc_per_node: int = 1) -> list[str]:
     """The command line of one training run; torchrun (standalone rendezvous) when N > 1."""
     if nproc_per_node <= 1:
         return [sys.executable, "-m", "archcomplete.train", *args]
-    return [*console_script("torchrun", "torch.distributed.run"), "--standalone", "--nproc_per_node", str(nproc_per_node), "-m", "archcomplete.train", *args]
+    return [*console_script("torchrun", "torch.distributed.run"), "--standalone", "--nproc_per_node",
+            str(nproc_per_node), "-m", "archcomplete.train", *args]
 
 
 def training_env(devices: str | None = None, threads: int | None = None, nproc_per_node: int = 1) -> dict:
@@ -55,17 +55,10 @@ def launch(args: list[str], nproc_per_node: int = 1, devices: str | None = None,
 
 
 def read_metrics(run: str | Path) -> list[dict]:
-    """The run's metric records (rank 0 writes them), oldest first."""
-    path = Path(run) / "metrics.jsonl"
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:   # a line cut short by a kill: the rest is still good
-            continue
-    return rows
+    """The run's metric records, oldest first (the engine's reader)."""
+    from archcomplete.train.engine import read_metrics as engine_read_metrics
+
+    return engine_read_metrics(run)
 
 
 def publish_metrics(run: str | Path, key: str, max_rows: int = 50) -> dict:

@@ -227,22 +227,30 @@ class _MetricsLog:
             self.tb.close()
 
 
+def read_metrics(run: str | Path) -> list[dict]:
+    """The run's metric records (rank 0 writes them), oldest first; a line cut short by a kill
+    is skipped, the rest is still good."""
+    path = Path(run) / METRICS
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows
+
+
 def _keep_records_upto(path: Path, step: int) -> None:
     """Rewrite ``path`` (atomically) with its complete records of steps <= ``step``."""
     if not path.exists():
         return
-    kept, dropped = [], False
-    for line in path.read_text().splitlines():
-        try:
-            if json.loads(line)["step"] <= step:
-                kept.append(line)
-                continue
-        except (json.JSONDecodeError, KeyError, TypeError):   # a line cut short by the kill
-            pass
-        dropped = True
-    if dropped:
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    kept = [r for r in read_metrics(path.parent) if isinstance(r, dict) and r.get("step", step + 1) <= step]
+    if len(kept) < len(lines):
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text("".join(line + "\n" for line in kept))
+        tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))   # as write() writes them
         os.replace(tmp, path)
 
 
