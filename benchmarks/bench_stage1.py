@@ -49,15 +49,15 @@ def main() -> None:
             train(vqgan_recipe(str(store)), cfg, run, max_steps=2, progress=False)  # warm-up + a checkpoint
             rates[name] = steps_per_second(lambda n: train(vqgan_recipe(str(store)), cfg.replace(max_steps=2 + n),
                                                            run, resume=True, progress=False), args.steps)
-        box = load_checkpoint(tmp / "vq-box" / "checkpoint.pt", "vqgan")["metadata"]["training_box"]
+        vq = tmp / "vq-box"   # the preset's run: the transformer below models its tokens
+        box = load_checkpoint(vq / "checkpoint.pt", "vqgan")["metadata"]["training_box"]
         print(f"VQGAN tiny     : {rates['box']:.2f} steps/s on its training box ({box['fraction']:.0%} of the grid), "
               f"{rates['whole']:.2f} on whole grids: {rates['box'] / rates['whole']:.1f}x "
               f"(batch {vq_cfg.batch_size}, {torch.get_num_threads()} threads)")
-        shutil.copytree(tmp / "vq-box", tmp / "vq")
         gpt_cfg = preset("transformer", "tiny")
-        train(transformer_recipe(str(store), str(tmp / "vq"), str(tmp / "gpt")), gpt_cfg, tmp / "gpt", max_steps=2,
+        train(transformer_recipe(str(store), str(vq), str(tmp / "gpt")), gpt_cfg, tmp / "gpt", max_steps=2,
               progress=False)
-        rate = steps_per_second(lambda n: train(transformer_recipe(str(store), str(tmp / "vq"), str(tmp / "gpt")),
+        rate = steps_per_second(lambda n: train(transformer_recipe(str(store), str(vq), str(tmp / "gpt")),
                                                 gpt_cfg.replace(max_steps=2 + n), tmp / "gpt", resume=True,
                                                 progress=False), args.steps * 3)
         print(f"transformer tiny: {rate:.2f} steps/s on CPU (batch {gpt_cfg.batch_size})")

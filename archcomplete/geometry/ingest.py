@@ -87,7 +87,6 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
     return House(path, parts, sha256_of(path), unit, up, notes)
 
 
-
 def _check_file(path: Path, cfg: IngestConfig) -> None:
     if not path.exists():
         raise InputError(path, "no such file")

@@ -6,8 +6,9 @@ Houses fill a fraction of the 48 m design space (the procedural ones about a twe
 it), so most of every 64^3 forward pass convolves empty air. One box for the whole training
 set, not one per batch, keeps every sample's crop the same: the same batch gives the same loss
 whether it is split over micro-batches or DDP ranks, and tensor shapes never change. Aligned to
-the 8-voxel token footprint, the box's tokens sit on the full grid's token lattice. The margin keeps the zero padding at the box's faces away from the mass; the faces on the
-grid's own faces (the ground at z = 0) are the grid's.
+the 8-voxel token footprint, the box's tokens sit on the full grid's token lattice. The margin
+keeps the zero padding at the box's faces away from the mass; the faces on the grid's own faces
+(the ground at z = 0) are the grid's.
 """
 
 from __future__ import annotations

@@ -90,7 +90,8 @@ class StoreHouses(Dataset):
 
     def occupied(self, slab: int = 64) -> np.ndarray:
         """(64, 64, 64) bool: the voxels any of these houses occupies (read ``slab`` houses at a time)."""
-        array, union = self._array(), np.zeros(self._array().shape[1:], dtype=bool)
+        array = self._array()
+        union = np.zeros(array.shape[1:], dtype=bool)
         for s in range(0, len(self.indices), slab):
             union |= np.asarray(array.get_orthogonal_selection((self.indices[s:s + slab],))).any(axis=0)
         return union
