@@ -150,7 +150,9 @@ def read_vox(path: str | Path) -> VoxFile:
             nid = r.i32(body_end)
             r.dict(body_end)
             if cid == b"nTRN":
-                child, _reserved, _layer, frames = r.i32(body_end), r.i32(body_end), r.i32(body_end), r.i32(body_end)
+                child = r.i32(body_end)
+                r.i32(body_end), r.i32(body_end)   # reserved id, layer id: unused
+                frames = r.i32(body_end)
                 if not 1 <= frames <= 1 << 12:
                     r.fail(f"transform node {nid} with {frames} frames")
                 attrs = r.dict(body_end)          # frame 0 places the model; later frames animate

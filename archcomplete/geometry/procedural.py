@@ -277,13 +277,11 @@ def _stair(lay: _Layout, mask_lo, mask_hi, z0: float, z1: float, rng, taken: set
     if (n - 1) * GOING <= L - 2 * inset:  # one straight flight
         going = GOING
         flights = [(0, n, 0.0, +1)]
-        run_len = (n - 1) * going
     else:  # half-turn: two flights side by side and a landing
         landing = 1.0
         n1 = n // 2
         going = min(GOING, (L - 2 * inset - landing) / max(1, n1 - 1))
         flights = [(0, n1, 0.0, +1), (n1, n, width + 0.1, -1)]
-        run_len = (n1 - 1) * going + landing
     s0 = inset
     for f_start, f_end, offset, direction in flights:
         for k in range(f_start, f_end):
