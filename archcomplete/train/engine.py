@@ -231,10 +231,12 @@ def read_metrics(run: str | Path) -> list[dict]:
     """The run's metric records (rank 0 writes them), oldest first; a line cut short by a kill
     is skipped, the rest is still good."""
     path = Path(run) / METRICS
-    if not path.exists():
-        return []
+    return _parse_records(path.read_text().splitlines()) if path.exists() else []
+
+
+def _parse_records(lines: list[str]) -> list:
     rows = []
-    for line in path.read_text().splitlines():
+    for line in lines:
         try:
             rows.append(json.loads(line))
         except json.JSONDecodeError:
@@ -247,7 +249,7 @@ def _keep_records_upto(path: Path, step: int) -> None:
     if not path.exists():
         return
     lines = [line for line in path.read_text().splitlines() if line.strip()]
-    kept = [r for r in read_metrics(path.parent) if isinstance(r, dict) and r.get("step", step + 1) <= step]
+    kept = [r for r in _parse_records(lines) if isinstance(r, dict) and r.get("step", step + 1) <= step]
     if len(kept) < len(lines):
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))   # as write() writes them
