@@ -32,6 +32,8 @@ MaxStepsOpt = Annotated[Optional[int], typer.Option("--max-steps", min=1, help="
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")]
 CkptEveryOpt = Annotated[Optional[int], typer.Option("--ckpt-every", min=1, help="Checkpoint every this many steps (default: the preset's).")]
 LogEveryOpt = Annotated[Optional[int], typer.Option("--log-every", min=1, help="Write metrics every this many steps (default: the preset's).")]
+PrecisionOpt = Annotated[Optional[str], typer.Option(
+    "--precision", help="auto (bf16 where the CPU or GPU runs it natively, else fp32), fp32 or bf16 (default: the preset's).")]
 
 out_console = Console()
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -328,9 +330,11 @@ def data_build_cmd(
 
 
 def _overrides(cfg, max_steps: int | None, seed: int | None, ckpt_every: int | None = None,
-               log_every: int | None = None):
-    """A preset with the command line's --max-steps, --seed, --ckpt-every and --log-every applied."""
-    given = {"max_steps": max_steps, "seed": seed, "ckpt_every": ckpt_every, "log_every": log_every}
+               log_every: int | None = None, precision: str | None = None):
+    """A preset with the command line's --max-steps, --seed, --ckpt-every, --log-every and
+    --precision applied."""
+    given = {"max_steps": max_steps, "seed": seed, "ckpt_every": ckpt_every, "log_every": log_every,
+             "precision": precision}
     return cfg.replace(**{k: v for k, v in given.items() if v is not None})
 
 
@@ -340,7 +344,7 @@ def train_vqgan_cmd(
     data: DataOpt,
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
-    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None,
+    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     perceptual_weights: Annotated[Optional[str], typer.Option("--perceptual-weights", help="VGG-16 state dict, or 'random'.")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
     holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
@@ -350,7 +354,7 @@ def train_vqgan_cmd(
     from archcomplete.train.engine import train
     from archcomplete.train.vqgan import vqgan_recipe
 
-    cfg = _overrides(preset("vqgan", preset_name), max_steps, seed, ckpt_every, log_every)
+    cfg = _overrides(preset("vqgan", preset_name), max_steps, seed, ckpt_every, log_every, precision)
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
     from archcomplete.train.data import training_positions
@@ -366,7 +370,7 @@ def train_transformer_cmd(
     vqgan: Annotated[Path, typer.Option("--vqgan", help="The VQGAN run whose tokens to model.")],
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
-    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None,
+    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
 ) -> None:
     """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
@@ -374,7 +378,7 @@ def train_transformer_cmd(
     from archcomplete.train.engine import train
     from archcomplete.train.transformer import transformer_recipe
 
-    cfg = _overrides(preset("transformer", preset_name), max_steps, seed, ckpt_every, log_every)
+    cfg = _overrides(preset("transformer", preset_name), max_steps, seed, ckpt_every, log_every, precision)
     metrics = train(transformer_recipe(str(data), str(vqgan), str(out)), cfg, out, resume=resume)
     _report_run(out, metrics)
 
@@ -386,7 +390,7 @@ def train_upsampler_cmd(
     data: DataOpt,
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
-    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None,
+    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
     holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
 ) -> None:
@@ -397,7 +401,7 @@ def train_upsampler_cmd(
 
     if level not in (1, 2, 3):
         raise ValueError(f"--level must be 1, 2 or 3, got {level}")
-    cfg = _overrides(upsampler_preset(preset_name, level), max_steps, seed, ckpt_every, log_every)
+    cfg = _overrides(upsampler_preset(preset_name, level), max_steps, seed, ckpt_every, log_every, precision)
     from archcomplete.train.data import training_positions
 
     metrics = train(upsampler_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume)

@@ -13,6 +13,7 @@ import torch.multiprocessing as mp
 
 from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.errors import InputError
+from archcomplete.models.precision import resolve
 from archcomplete.models.vqgan import VQGANShape
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 from archcomplete.train.config import TrainConfig, VQGANTrain
@@ -59,16 +60,20 @@ def test_resume_continues_exactly(store, tmp_path):
     for ra, rb in zip(a, b):  # the loss curve continues as if never stopped (disc joins at 4)
         assert ra["loss"] == pytest.approx(rb["loss"], rel=1e-6, abs=1e-7), (ra, rb)
         assert ra["disc"] == pytest.approx(rb["disc"], rel=1e-6, abs=1e-7)
-    wa = load_checkpoint(full / "checkpoint.pt", "vqgan")["modules"]["vqgan"]
-    wb = load_checkpoint(part / "checkpoint.pt", "vqgan")["modules"]["vqgan"]
+    sa, sb = load_checkpoint(full / "checkpoint.pt", "vqgan"), load_checkpoint(part / "checkpoint.pt", "vqgan")
+    wa, wb = sa["modules"]["vqgan"], sb["modules"]["vqgan"]
     assert all(torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6) for k in wa)
+    # MICRO's precision is auto: bf16 on a CPU with AMX/AVX-512 BF16, recorded; the codebook
+    # (restarted every 2 steps from encoder outputs) stays fp32 under the autocast
+    assert sa["precision"] == resolve("auto", "cpu") == sb["precision"]
+    assert wa["quantizer.codebook.weight"].dtype == torch.float32
 
 
 def _ddp_worker(rank: int, world: int, port: int, store: str, run: str) -> None:
     os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port),
                       LOCAL_RANK=str(rank))
     torch.set_num_threads(1)
-    train(vqgan_recipe(store), MICRO.replace(batch_size=2, max_steps=3), run, progress=False)
+    train(vqgan_recipe(store), MICRO.replace(batch_size=2, max_steps=3, precision="fp32"), run, progress=False)
     torch.distributed.destroy_process_group()
 
 
@@ -77,8 +82,8 @@ def test_two_gloo_processes_match_one_process_with_the_doubled_batch(store, tmp_
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     mp.start_processes(_ddp_worker, args=(2, port, store, str(tmp_path / "ddp")), nprocs=2, start_method="spawn")
-    single = tmp_path / "single"
-    train(vqgan_recipe(store), MICRO.replace(batch_size=2, max_steps=3), single, progress=False)
+    single = tmp_path / "single"   # like with like: fp32 both (bf16 rounds the two splits apart by ~5e-4)
+    train(vqgan_recipe(store), MICRO.replace(batch_size=2, max_steps=3, precision="fp32"), single, progress=False)
     for ra, rb in zip(_losses(tmp_path / "ddp"), _losses(single)):
         assert ra["rec"] == pytest.approx(rb["rec"], rel=1e-4), (ra, rb)
         assert ra["loss"] == pytest.approx(rb["loss"], rel=1e-4), (ra, rb)

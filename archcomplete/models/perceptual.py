@@ -17,6 +17,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from archcomplete.models.precision import full_precision
+
 # torchvision's vgg16().features: (out channels or "M" for max-pool)
 _VGG16 = [64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512, "M"]
 # relu1_2, relu2_2, relu3_3, relu4_3, relu5_3 in torchvision's indices
@@ -113,18 +115,25 @@ class Perceptual25D(nn.Module):
         pads = [(x0, n - x1, y0, n - y1), (x0, n - x1, z0, n - z1), (y0, n - y1, z0, n - z1)]  # (W, H) of each plane
         return [F.pad(v.sum(dim=d) / n, pad) for d, pad in zip((2, 3, 4), pads)]
 
+    # bf16 autocast pays for VGG-16 from 64^2 projections up (1.5x per step); at 32^2 the casts
+    # cost more than they save (0.7x), so smaller projections compute in fp32 (DESIGN.md §4)
+    BF16_MIN_SIZE = 64
+
     def _features(self, img: torch.Tensor) -> list[torch.Tensor]:
         if self.size is not None and img.shape[-1] != self.size:
             img = F.interpolate(img, size=(self.size, self.size), mode="area")
         x = (img.expand(-1, 3, -1, -1) - self.mean) / self.std
+        if img.shape[-1] < self.BF16_MIN_SIZE:
+            with full_precision(x.device):
+                return self.vgg(x.float())
         return self.vgg(x)
 
     def forward(self, pred: torch.Tensor, target: torch.Tensor, box=None) -> torch.Tensor:
         """``box``: the grids are that ``train.box.Box`` of whole grids (the loss is the whole grids')."""
-        total = pred.new_zeros(())
+        total = pred.new_zeros((), dtype=torch.float32)
         for p, t in zip(self.projections(pred, box), self.projections(target, box)):
             for w, fp, ft in zip(self.layer_weights, self._features(p), self._features(t)):
-                fp = F.normalize(fp, dim=1, eps=1e-8)
-                ft = F.normalize(ft, dim=1, eps=1e-8)
+                fp = F.normalize(fp.float(), dim=1, eps=1e-8)
+                ft = F.normalize(ft.float(), dim=1, eps=1e-8)
                 total = total + w * (fp - ft).pow(2).sum(1).mean()
         return total / 3.0

@@ -14,6 +14,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from archcomplete.models.precision import autocast
+
 
 @dataclass(frozen=True)
 class GPTShape:
@@ -109,24 +111,26 @@ class MiniGPT(nn.Module):
             inputs = torch.where(keep, tokens, noise)
         sos = torch.full((tokens.shape[0], 1), self.sos, dtype=tokens.dtype, device=tokens.device)
         logits = (forward or self)(torch.cat([sos, inputs[:, :-1]], dim=1))
-        return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), tokens.reshape(-1))
+        return F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), tokens.reshape(-1))   # fp32 loss
 
     @torch.no_grad()
     def generate(self, n: int, length: int = 512, top_k: int | None = None, temperature: float = 1.0,
                  generator: torch.Generator | None = None, use_cache: bool = True,
-                 known: torch.Tensor | None = None) -> torch.Tensor:
+                 known: torch.Tensor | None = None, precision: str = "auto") -> torch.Tensor:
         """Sample ``n`` sequences of ``length`` codes (B, length). ``known`` (n or 1, length),
         -1 where free, fixes the other positions (shape completion: observed tokens are kept
-        and condition everything after them; the rest is sampled)."""
+        and condition everything after them; the rest is sampled). The network runs in
+        ``precision`` (models/precision.py), the sampling from its logits in fp32."""
         device = self.pos.weight.device
         seq = torch.full((n, 1), self.sos, dtype=torch.long, device=device)
         caches = [[] for _ in self.blocks] if use_cache else None
         for step in range(length):
-            if use_cache:
-                logits = self(seq[:, -1:], caches, start=step)[:, -1]
-            else:
-                logits = self(seq)[:, -1]
-            nxt = _sample(logits, top_k, temperature, generator)
+            with autocast(precision, device):
+                if use_cache:
+                    logits = self(seq[:, -1:], caches, start=step)[:, -1]
+                else:
+                    logits = self(seq)[:, -1]
+            nxt = _sample(logits.float(), top_k, temperature, generator)
             if known is not None:
                 k = known[:, step:step + 1].to(device).expand(n, 1)
                 nxt = torch.where(k >= 0, k, nxt)

@@ -16,6 +16,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from archcomplete.models.precision import autocast, full_precision
+
 
 @dataclass(frozen=True)
 class VQGANShape:
@@ -100,17 +102,24 @@ class VectorQuantizer(nn.Module):
         self.register_buffer("steps", torch.zeros((), dtype=torch.long), persistent=True)
 
     def codes(self, z: torch.Tensor) -> torch.Tensor:
-        """Token ids (B, 8, 8, 8) of encoder outputs z (B, D, 8, 8, 8)."""
-        flat = z.permute(0, 2, 3, 4, 1).reshape(-1, self.d)
-        w = self.codebook.weight
-        dist = flat.pow(2).sum(1, keepdim=True) - 2 * flat @ w.t() + w.pow(2).sum(1)[None]
-        return dist.argmin(1).view(z.shape[0], *z.shape[2:])
+        """Token ids (B, 8, 8, 8) of encoder outputs z (B, D, 8, 8, 8), from fp32 distances
+        whatever the autocast around (bf16 distances pick other codes)."""
+        with full_precision(z.device):
+            flat = z.float().permute(0, 2, 3, 4, 1).reshape(-1, self.d)
+            w = self.codebook.weight.float()
+            dist = flat.pow(2).sum(1, keepdim=True) - 2 * flat @ w.t() + w.pow(2).sum(1)[None]
+            return dist.argmin(1).view(z.shape[0], *z.shape[2:])
 
     def embed(self, ids: torch.Tensor) -> torch.Tensor:
         """Latents (B, D, 8, 8, 8) of token ids (B, 8, 8, 8)."""
         return self.codebook(ids).permute(0, 4, 1, 2, 3).contiguous()
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """In fp32 under any autocast: the codebook's distances, loss and restarts need it."""
+        with full_precision(z.device):
+            return self._quantise(z.float())
+
+    def _quantise(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
         ids = self.codes(z)
         zq = self.embed(ids)
         codebook_term = F.mse_loss(zq, z.detach())
@@ -135,7 +144,7 @@ class VectorQuantizer(nn.Module):
     def _restart_dead(self, z: torch.Tensor) -> None:
         dead = torch.nonzero(self.usage == 0).flatten()
         if len(dead):
-            flat = z.detach().permute(0, 2, 3, 4, 1).reshape(-1, self.d)
+            flat = z.detach().to(self.codebook.weight.dtype).permute(0, 2, 3, 4, 1).reshape(-1, self.d)
             if torch.distributed.is_available() and torch.distributed.is_initialized():
                 torch.distributed.broadcast(flat, src=0)  # every rank restarts to the same codes
             pick = torch.randint(0, flat.shape[0], (len(dead),), device=flat.device)
@@ -158,13 +167,17 @@ class VQGAN(nn.Module):
         zq, vq_loss, stats = self.quantizer(z)
         return self.decoder(zq), vq_loss, stats
 
+    # inference computes as training does where the device runs bf16 (models/precision.py)
     @torch.no_grad()
-    def encode(self, x: torch.Tensor) -> torch.Tensor:
+    def encode(self, x: torch.Tensor, precision: str = "auto") -> torch.Tensor:
         """Token ids in (z, y, x) raster order, (B, 512) for 64^3 input."""
-        return self.quantizer.codes(self.encoder(x)).flatten(1)
+        with autocast(precision, x.device):
+            return self.quantizer.codes(self.encoder(x)).flatten(1)
 
     @torch.no_grad()
-    def decode(self, ids: torch.Tensor) -> torch.Tensor:
-        """Occupancy probabilities (B, 1, 64, 64, 64) from (B, 512) token ids."""
+    def decode(self, ids: torch.Tensor, precision: str = "auto") -> torch.Tensor:
+        """Occupancy probabilities (B, 1, 64, 64, 64), fp32, from (B, 512) token ids."""
         side = round(ids.shape[1] ** (1 / 3))
-        return torch.sigmoid(self.decoder(self.quantizer.embed(ids.view(-1, side, side, side))))
+        with autocast(precision, ids.device):
+            logits = self.decoder(self.quantizer.embed(ids.view(-1, side, side, side)))
+        return torch.sigmoid(logits.float())

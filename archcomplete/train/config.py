@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from archcomplete.models.precision import PRECISIONS
 from archcomplete.models.transformer import GPTShape
 from archcomplete.models.unet3d import UNetShape
 from archcomplete.models.vqgan import VQGANShape
@@ -72,6 +73,7 @@ class TrainConfig:
     seed: int = 0
     log_every: int = 10
     ckpt_every: int = 100
+    precision: str = "auto"           # auto | fp32 | bf16 (models/precision.py); the run records what it used
     vqgan: VQGANTrain = field(default_factory=VQGANTrain)
     gpt: GPTTrain = field(default_factory=GPTTrain)
     ddpm: UpsamplerTrain = field(default_factory=UpsamplerTrain)
@@ -81,6 +83,8 @@ class TrainConfig:
             raise ValueError(f"unknown model {self.model!r}")
         if self.batch_size < 1 or self.grad_accum < 1 or self.batch_size % self.grad_accum:
             raise ValueError("batch_size must be a positive multiple of grad_accum")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"unknown precision {self.precision!r} ({', '.join(PRECISIONS)})")
 
     def replace(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, **changes)

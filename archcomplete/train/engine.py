@@ -1,5 +1,5 @@
 """The training engine, shared by every model: one process or ``torchrun`` DDP with the same
-code (gloo on CPU, nccl on CUDA), bf16 autocast on CUDA, gradient accumulation to a global
+code (gloo on CPU, nccl on CUDA), bf16 autocast where the device runs it (``precision``), gradient accumulation to a global
 batch, atomic checkpoints with every state needed to continue exactly (models, optimisers,
 schedulers, step, RNG), JSON-lines metrics (and TensorBoard when installed), a progress bar.
 
@@ -23,6 +23,7 @@ from typing import Protocol
 import torch
 import torch.distributed as dist
 
+from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 from archcomplete.train.config import TrainConfig
 
@@ -72,10 +73,6 @@ def batch_positions(step: int, batch_size: int, n: int, seed: int) -> list[int]:
     return out
 
 
-def autocast(device: torch.device):
-    return torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext()
-
-
 class Engine:
     def __init__(self, recipe: Recipe, cfg: TrainConfig, run_dir: str | Path, rank: int, world: int,
                  device: torch.device):
@@ -89,6 +86,7 @@ class Engine:
             raise ValueError("the training set is empty")
         self.micro = per_rank // cfg.grad_accum
         self.step = 0
+        self.precision = numerics.resolve(cfg.precision, device)   # what this run computes in
 
     # -- state -------------------------------------------------------------------------
     def state(self) -> dict:
@@ -96,6 +94,7 @@ class Engine:
             "kind": self.recipe.kind,
             "step": self.step,
             "config": json.loads(json.dumps(asdict(self.cfg), default=str)),
+            "precision": self.precision,
             "metadata": self.recipe.metadata(),
             "modules": {k: _unwrap(m).state_dict() for k, m in self.recipe.modules.items()},
             "optimizers": {k: o.state_dict() for k, o in self.recipe.optimizers.items()},
@@ -135,7 +134,7 @@ class Engine:
                 mine = idx[self.rank * self.micro * self.cfg.grad_accum:(self.rank + 1) * self.micro * self.cfg.grad_accum]
                 micro = [self.recipe.batch(mine[i:i + self.micro], self.device)
                          for i in range(0, len(mine), self.micro)]
-                with autocast(self.device):
+                with numerics.autocast(self.precision, self.device):
                     metrics = self.recipe.step(micro, self.step, self._no_sync)
                 metrics = self._mean_over_ranks(metrics)
                 self.step += 1

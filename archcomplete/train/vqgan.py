@@ -69,12 +69,13 @@ class VQGANRecipe:
         for k, x in enumerate(micro):
             with sync(self.model, k == len(micro) - 1):
                 logits, vq_loss, stats = self.model(x)
+                logits = logits.float()   # the losses in fp32 under any autocast
                 p = torch.sigmoid(logits)
                 rec = F.binary_cross_entropy_with_logits(logits, x, pos_weight=torch.tensor(v.pos_weight, device=x.device))
                 perc = self.perceptual(p, x, self.box) if v.beta else logits.new_zeros(())
                 loss = v.alpha * rec + v.beta * perc + v.gamma * vq_loss
                 if gan:
-                    gen = -self.disc(p).mean()
+                    gen = -self.disc(p).float().mean()
                     loss = loss + v.delta * gen
                     sums["gen"] += float(gen.detach()) / len(micro)
                 (loss / len(micro)).backward()
@@ -92,7 +93,7 @@ class VQGANRecipe:
             opt_d.zero_grad(set_to_none=True)
             for k, (x, fake) in enumerate(zip(micro, fakes)):
                 with sync(self.disc, k == len(micro) - 1):
-                    d_loss = F.relu(1 - self.disc(x)).mean() + F.relu(1 + self.disc(fake)).mean()
+                    d_loss = F.relu(1 - self.disc(x).float()).mean() + F.relu(1 + self.disc(fake).float()).mean()
                     (d_loss / len(micro)).backward()
                 sums["disc"] += float(d_loss.detach()) / len(micro)
             opt_d.step()

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from archcomplete.models.diffusion import EMPTY, Sampler, Schedule, subdivide
+from archcomplete.models.precision import autocast
 from archcomplete.upsample.patches import gaussian_window, patch_corners, tile_size
 from archcomplete.upsample.tiles import TileGrid
 
@@ -148,9 +149,10 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
 
 @torch.no_grad()
 def denoise_batch(denoiser: Denoiser, x: torch.Tensor, cond: torch.Tensor, t: int, batch: int,
-             device) -> torch.Tensor:
+                  device, precision: str = "auto") -> torch.Tensor:
     """Epsilon for a batch, padded to the fixed ``batch`` size (so results never depend on
-    the batch's other members), on ``device``, back on the CPU as float32."""
+    the batch's other members), on ``device`` in ``precision`` (models/precision.py), back on
+    the CPU as float32."""
     B = x.shape[0]
     if B < batch:
         pad = batch - B
@@ -159,9 +161,6 @@ def denoise_batch(denoiser: Denoiser, x: torch.Tensor, cond: torch.Tensor, t: in
     xt = x[:, None].to(device)
     c = (cond[:, None].to(device).float() * 2 - 1)
     steps = torch.full((x.shape[0],), t, dtype=torch.long, device=device)
-    if torch.device(device).type == "cuda":
-        with torch.autocast("cuda", dtype=torch.bfloat16):
-            eps = denoiser(xt, c, steps)
-    else:
+    with autocast(precision, device):
         eps = denoiser(xt, c, steps)
     return eps[:B, 0].float().cpu()
