@@ -76,3 +76,21 @@ def test_cleanup_command(tmp_path):
     assert np.array_equal(load_grid(tmp_path / "out.npz").occ, _room())
     bad = CliRunner().invoke(app, ["cleanup", str(tmp_path / "missing.npz")])
     assert bad.exit_code == 1 and "missing.npz: no such file" in bad.stderr
+
+
+def test_a_ground_terrace_beside_a_hollow_box_survives_and_a_floating_voxel_goes():
+    """A house on the cube's floor: a one-voxel ground slab reaching 4 voxels past a hollow
+    box's walls (a terrace). Algorithm 1 sums differences only inside the grid, so the floor
+    is not void and the terrace's corners (V_c = 3 there, 5 with a void floor) stay."""
+    g = np.zeros((16, 24, 24), bool)
+    g[0, 2:22, 2:22] = True                       # the ground slab, terrace all round
+    g[0:8, 6:18, 6:18] = True                     # the box ...
+    g[1:7, 7:17, 7:17] = False                    # ... hollow: walls, floor and roof one voxel thick
+    house = g.copy()
+    vc = variation(g)
+    assert vc[:, 0, 2, 2].tolist() == [1, 1, 1]   # the terrace's corner: floor below, void above
+    assert np.array_equal(cleanup(g, iterations=32), house)
+    g[12, 3, 3] = True                            # floating above the terrace: V_c = 6
+    g[0, 0, 12] = True                            # alone on the ground at the y = 0 face: {1, 1, 2}
+    assert variation(g)[:, 0, 0, 12].tolist() == [1, 1, 2]
+    assert np.array_equal(cleanup(g, iterations=32), house)

@@ -1,8 +1,11 @@
 """Voxel clean-up (paper §4.2, "Regularisation", Algorithm 1).
 
 Each occupied voxel's Variation Contribution V_c is the sum over the three axes of the L1
-differences to its two face neighbours (outside the grid is void): V_c,i in {0, 1, 2}, and
-V_c in 0..6. Floating voxels have V_c = 6 and sticking voxels 4 or 5. The text is right
+differences to its face neighbours inside the grid, as Algorithm 1 sums them: a voxel on a
+face of the grid has no neighbour beyond it, so the face counts as neither void nor mass.
+Houses stand on the cube's floor (z = 0): were the outside void, a one-voxel ground slab
+reaching past its walls (a terrace) would erode from its corners over the 32 passes.
+V_c,i is in {0, 1, 2}, and V_c in 0..6. Floating voxels have V_c = 6 and sticking voxels 4 or 5. The text is right
 where Algorithm 1 disagrees (DESIGN.md §5): occupied voxels with V_c in {5, 6} are removed,
 and those with V_c = 4 unless their axis-wise multiset {V_cx, V_cy, V_cz} is {0, 2, 2}, a
 voxel of a one-voxel column, which architecture needs. All voxels that meet the condition
@@ -17,7 +20,7 @@ import numpy as np
 def variation(occ: np.ndarray) -> np.ndarray:
     """Axis-wise V_c,i of every voxel, shape (3, *occ.shape), uint8 (axes in array order)."""
     v = occ.astype(np.uint8)
-    padded = np.pad(v, 1)
+    padded = np.pad(v, 1, mode="edge")   # beyond a face: the voxel itself, a difference of 0
     out = np.empty((3, *occ.shape), np.uint8)
     core = (slice(1, -1),) * 3
     for axis in range(3):
