@@ -1,13 +1,14 @@
 # The two commands of the README:
 #   make demo  — set up .venv and run the whole pipeline DAG on the embedded default data
 #   make test  — set up .venv and run the test suite (what .ci/run calls)
+#   make pretrained — train the shipped weights from nothing (flows/pretrained.py)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/demo
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench pretrained clean
 
 setup: $(STAMP)
 
@@ -19,6 +20,10 @@ $(STAMP): pyproject.toml constraints.txt
 
 demo: $(STAMP)
 	$(BIN)/python -m flows.demo --out $(OUT)
+
+# the shipped weights (archcomplete/pretrained/), trained from nothing: ~2.5 h on 2 idle cores
+pretrained: $(STAMP)
+	$(BIN)/python -m flows.pretrained --out out/pretrained
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests

@@ -32,6 +32,9 @@ MaxStepsOpt = Annotated[Optional[int], typer.Option("--max-steps", min=1, help="
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")]
 CkptEveryOpt = Annotated[Optional[int], typer.Option("--ckpt-every", min=1, help="Checkpoint every this many steps (default: the preset's).")]
 LogEveryOpt = Annotated[Optional[int], typer.Option("--log-every", min=1, help="Write metrics every this many steps (default: the preset's).")]
+InitFromOpt = Annotated[Optional[str], typer.Option(
+    "--init-from", help="Fine-tune: start from this run's weights (a run folder, or pretrained: the shipped model), "
+                        "in its architecture.")]
 PrecisionOpt = Annotated[Optional[str], typer.Option(
     "--precision", help="auto (bf16 where the CPU or GPU runs it natively, else fp32), fp32 or bf16 (default: the preset's).")]
 
@@ -345,6 +348,7 @@ def train_vqgan_cmd(
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
+    init_from: InitFromOpt = None,
     perceptual_weights: Annotated[Optional[str], typer.Option("--perceptual-weights", help="VGG-16 state dict, or 'random'.")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
     holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
@@ -359,7 +363,8 @@ def train_vqgan_cmd(
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
     from archcomplete.train.data import training_positions
 
-    metrics = train(vqgan_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume)
+    metrics = train(vqgan_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume,
+                    init_from=init_from)
     _report_run(out, metrics)
 
 
@@ -371,15 +376,20 @@ def train_transformer_cmd(
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
+    init_from: InitFromOpt = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+    holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
 ) -> None:
     """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
     from archcomplete.train.config import preset
+    from archcomplete.train.data import training_positions
     from archcomplete.train.engine import train
     from archcomplete.train.transformer import transformer_recipe
 
     cfg = _overrides(preset("transformer", preset_name), max_steps, seed, ckpt_every, log_every, precision)
-    metrics = train(transformer_recipe(str(data), str(vqgan), str(out)), cfg, out, resume=resume)
+    metrics = train(transformer_recipe(str(data), str(vqgan), str(out), training_positions(data, holdout)), cfg, out,
+                    resume=resume,
+                    init_from=init_from)
     _report_run(out, metrics)
 
 
@@ -391,6 +401,7 @@ def train_upsampler_cmd(
     out: Annotated[Path, typer.Option("--out", help="The run folder.")],
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
+    init_from: InitFromOpt = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
     holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
 ) -> None:
@@ -404,7 +415,8 @@ def train_upsampler_cmd(
     cfg = _overrides(upsampler_preset(preset_name, level), max_steps, seed, ckpt_every, log_every, precision)
     from archcomplete.train.data import training_positions
 
-    metrics = train(upsampler_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume)
+    metrics = train(upsampler_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume,
+                    init_from=init_from)
     _report_run(out, metrics)
 
 
@@ -484,12 +496,13 @@ def reconstruct_cmd(
     out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")
 
 
-RunOpt = Annotated[Path, typer.Option("--run", help="A transformer run (it knows its VQGAN).")]
+RunOpt = Annotated[str, typer.Option("--run", help="A transformer run (it knows its VQGAN); pretrained: the shipped one.")]
 NOpt = Annotated[int, typer.Option("--n", min=1, max=10_000, help="Results to generate.")]
 OutDirOpt = Annotated[Path, typer.Option("--out", help="Output folder.")]
 TopKOpt = Annotated[Optional[int], typer.Option("--top-k", min=1, help="Sample among the k likeliest codes.")]
 SeedOpt = Annotated[int, typer.Option("--seed")]
-UpsamplersOpt = Annotated[Optional[str], typer.Option("--upsamplers", help="Upsampler runs for --detail, comma-separated.")]
+UpsamplersOpt = Annotated[Optional[str], typer.Option("--upsamplers", help="Upsampler runs for --detail, comma-separated "
+                                                                             "(default: pretrained, the shipped levels).")]
 DetailOpt = Annotated[Optional[int], typer.Option("--detail", help="Also detail every result to 128, 256 or 512.")]
 
 
@@ -498,12 +511,10 @@ def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
         return None
     if detail not in (128, 256, 512):
         raise ValueError("--detail must be 128, 256 or 512")
-    if not upsamplers:
-        raise ValueError("--detail needs --upsamplers")
-    from archcomplete.train.runs import load_upsampler
+    from archcomplete.train.runs import load_upsamplers
     from archcomplete.upsample.hierarchy import level_chain
 
-    runs = [load_upsampler(r.strip()) for r in upsamplers.split(",") if r.strip()]
+    runs = load_upsamplers(upsamplers or "pretrained")
     level_chain(runs, 64, detail)      # refuse a chain that cannot reach --detail before any work
     return runs
 
@@ -531,7 +542,7 @@ def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sid
 @app.command("sample")
 @_guard
 def sample_cmd(
-    run: RunOpt, n: NOpt = 4, out: OutDirOpt = Path("samples"), top_k: TopKOpt = None, seed: SeedOpt = 0,
+    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("samples"), top_k: TopKOpt = None, seed: SeedOpt = 0,
     cleanup_iterations: Annotated[int, typer.Option("--cleanup", min=0, help="Clean-up passes.")] = 32,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
 ) -> None:
@@ -551,7 +562,7 @@ def sample_cmd(
 @_guard
 def complete_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A partial design: mesh, IFC, .vox, .gox or npz.")],
-    run: RunOpt, keep: Annotated[str, typer.Option("--keep", help="half-x, half-y, half-z or a token box "
+    run: RunOpt = "pretrained", keep: Annotated[str, typer.Option("--keep", help="half-x, half-y, half-z or a token box "
                                                                   "Z0:Z1,Y0:Y1,X0:X1 (cells 0-8).")] = "half-x",
     n: NOpt = 4, out: OutDirOpt = Path("completions"), top_k: TopKOpt = 100, seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
@@ -573,7 +584,7 @@ def complete_cmd(
 def plan_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A plan: .vox/.gox (as Goxel saves it), npz, or a "
                                                                     "black-and-white PNG.")],
-    run: RunOpt, n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = 100, seed: SeedOpt = 0,
+    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = 100, seed: SeedOpt = 0,
     scale: Annotated[float, typer.Option("--scale", min=0.01, max=10.0, help="PNG: metres per pixel.")] = 0.75,
     height: Annotated[int, typer.Option("--height", min=1, max=8, help="PNG: voxel layers of the plan.")] = 1,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
@@ -598,7 +609,7 @@ def plan_cmd(
 def interpolate_cmd(
     a: Annotated[str, typer.Argument(metavar="A", help="First parent design.")],
     b: Annotated[str, typer.Argument(metavar="B", help="Second parent design.")],
-    run: RunOpt, n: NOpt = 4, out: OutDirOpt = Path("interpolations"), seed: SeedOpt = 0,
+    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("interpolations"), seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
 ) -> None:
     """Genetic interpolation: uniform crossover (p = 0.5) of two designs' tokens."""
@@ -616,7 +627,7 @@ def interpolate_cmd(
 @_guard
 def vary_cmd(
     a: Annotated[str, typer.Argument(metavar="A", help="The design to vary.")],
-    run: RunOpt, swaps: Annotated[int, typer.Option("--swaps", min=1, max=100_000)] = 128,
+    run: RunOpt = "pretrained", swaps: Annotated[int, typer.Option("--swaps", min=1, max=100_000)] = 128,
     n: NOpt = 4, out: OutDirOpt = Path("variations"), seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
 ) -> None:
@@ -635,7 +646,8 @@ def vary_cmd(
 @_guard
 def detail_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A 64^3 npz grid, STORE.zarr#N, or a house file.")],
-    upsamplers: Annotated[str, typer.Option("--upsamplers", help="Upsampler runs, comma-separated (levels 1,2,3).")],
+    upsamplers: Annotated[str, typer.Option("--upsamplers", help="Upsampler runs, comma-separated (levels 1,2,3); "
+                                                                 "pretrained: the shipped levels.")] = "pretrained",
     to: Annotated[int, typer.Option("--to", help="128, 256 or 512.")] = 512,
     out: Annotated[Path, typer.Option("--out", help="OUT.npz or OUT.zarr.")] = Path("detailed.zarr"),
     steps: Annotated[Optional[int], typer.Option("--steps", min=1, help="DDIM steps (default: the run's).")] = None,
@@ -650,14 +662,14 @@ def detail_cmd(
 ) -> None:
     """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
     from archcomplete.models.diffusion import Sampler
-    from archcomplete.train.runs import load_upsampler
+    from archcomplete.train.runs import load_upsamplers
     from archcomplete.upsample.hierarchy import detail, stats_table, write_detail
     from archcomplete.voxels.inputs import load_voxel_input
 
     if out.suffix.lower() not in (".npz", ".zarr"):
         raise ValueError(f"--out must end in .npz or .zarr, got {out.name}")
     grid = load_voxel_input(input_spec, 64)
-    runs = [load_upsampler(r.strip(), device) for r in upsamplers.split(",") if r.strip()]
+    runs = load_upsamplers(upsamplers, device)
     sampler = None   # each level's own default, unless the options say otherwise
     if steps is not None or eta is not None or sampler_kind != "ddim":
         sampler = Sampler(sampler_kind, steps or runs[0].train.sample_steps,
@@ -688,10 +700,11 @@ def detail_cmd(
 @app.command("evaluate")
 @_guard
 def evaluate_cmd(
-    runs: Annotated[str, typer.Option("--runs", help="Run folders, comma-separated: a transformer run (it knows its "
-                                                     "VQGAN) and optionally upsampler runs.")],
     data: Annotated[str, typer.Option("--data", help="The dataset store (its houses are the references): a path "
                                                      "or a URL (s3://bucket/ds.zarr).")],
+    runs: Annotated[str, typer.Option("--runs", help="Run folders, comma-separated: a transformer run (it knows its "
+                                                     "VQGAN) and optionally upsampler runs; pretrained: the shipped "
+                                                     "transformer and levels.")] = "pretrained",
     out: Annotated[Path, typer.Option("--out", help="Report folder.")] = Path("evaluation"),
     samples: Annotated[int, typer.Option("--samples", min=2, max=10_000, help="Generated shapes.")] = 256,
     refs: Annotated[int, typer.Option("--refs", min=2, max=10_000, help="Reference houses from the store.")] = 256,
@@ -709,9 +722,15 @@ def evaluate_cmd(
     from archcomplete.evaluate.suite import EvalConfig, evaluate_models
     from archcomplete.train.checkpoint import load_checkpoint
 
+    from archcomplete.pretrained import UPSAMPLERS, run_folder
+
     keep_cells(keep)   # refuse a bad --keep before any work
     gpt_run, ups = None, []
-    for r in [x.strip() for x in runs.split(",") if x.strip()]:
+    named = [x.strip() for x in runs.split(",") if x.strip()]
+    named = sum(([f"pretrained:{m}" for m in ("transformer", *UPSAMPLERS)] if x == "pretrained" else [x]
+                 for x in named), [])
+    for r in named:
+        r = str(run_folder(r, "transformer"))
         kind = load_checkpoint(Path(r) / "checkpoint.pt").get("kind")
         if kind == "transformer":
             if gpt_run is not None:

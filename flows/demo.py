@@ -4,11 +4,13 @@ machine with no configuration.
 A Prefect server is started on loopback for the run (its UI shows the DAG live; the console
 shows every task's log), the store is built from procedural houses plus the real house
 files found beside the checkout (``../shared/realdata`` or ``$ARCHCOMPLETE_REALDATA``) on a
-local Dask cluster, every model trains with the ``tiny`` preset (step counts below fit
-~12 minutes on 2 cores), and the output folder ends up with the store, the runs, the
-evaluation report and sample designs. Run it again and every step comes from the cache.
+local Dask cluster, every model starts from the package's pretrained weights and is
+fine-tuned on that store (the ``finetune`` preset; ``--from-scratch`` trains the ``tiny``
+preset from nothing instead), and the output folder ends up with the store, the runs, the
+evaluation report and sample designs, within 15 minutes on 2 cores. Run it again and every
+step comes from the cache.
 
-    python -m flows.demo --out out/demo [--procedural 8] [--realdata DIR]
+    python -m flows.demo --out out/demo [--procedural 8] [--realdata DIR] [--from-scratch]
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ import os
 import time
 from pathlib import Path
 
-# tiny-preset step counts that keep the demo within its time on 2 CPU cores
+# fine-tuning steps from the shipped weights (the finetune preset) within the demo's time on 2 cores
+FINETUNE_STEPS = {"vqgan": 150, "transformer": 100, "upsampler1": 60, "upsampler2": 60, "upsampler3": 60}
+# --from-scratch: tiny-preset step counts that keep the demo within its time on 2 CPU cores
 DEMO_STEPS = {"vqgan": 200, "transformer": 150, "upsampler1": 150, "upsampler2": 120, "upsampler3": 60}
 DEMO_EVALUATION = {"samples": 32, "refs": 32, "points": 2048, "completion_inputs": 4, "completions": 4,
                    "upsampler_patches": 32, "heldout_houses": 4}
@@ -51,6 +55,8 @@ def main() -> None:
     ap.add_argument("--procedural", type=int, default=8)
     ap.add_argument("--realdata", help="folder of real house files (default: ../shared/realdata if present)")
     ap.add_argument("--designs", type=int, default=4)
+    ap.add_argument("--from-scratch", action="store_true",
+                    help="train the tiny preset from nothing instead of fine-tuning the shipped weights")
     a = ap.parse_args()
     out = Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -67,7 +73,10 @@ def main() -> None:
         from flows.pipeline import pipeline   # prefect reads PREFECT_API_URL on import
 
         result = pipeline(out=str(out), procedural=a.procedural, augment=2, houses_per_shard=4, workers=2,
-                          realdata=str(realdata) if realdata else None, preset="tiny", steps=DEMO_STEPS,
+                          realdata=str(realdata) if realdata else None,
+                          preset="tiny" if a.from_scratch else "finetune",
+                          steps=DEMO_STEPS if a.from_scratch else FINETUNE_STEPS,
+                          init_from=None if a.from_scratch else "pretrained",
                           parallel=2, evaluation=DEMO_EVALUATION, designs=a.designs, detail_to=256,
                           detail_designs=1)
         drain_prefect_clients()

@@ -28,25 +28,31 @@ def torchrun_command(args: list[str], nproc_per_node: int = 1) -> list[str]:
             str(nproc_per_node), "-m", "archcomplete.train", *args]
 
 
-def training_env(devices: str | None = None, threads: int | None = None, nproc_per_node: int = 1) -> dict:
+def training_env(devices: str | None = None, threads: int | None = None, nproc_per_node: int = 1,
+                 thread_share: str | Path | None = None) -> dict:
     """The subprocess environment: pinned GPUs (``CUDA_VISIBLE_DEVICES``) and CPU threads per
-    process, so parallel training tasks on one machine do not oversubscribe its cores."""
+    process, so parallel training tasks on one machine do not oversubscribe its cores; with
+    ``thread_share`` (a folder) the trainings that share it rebalance the cores as they come
+    and go (archcomplete/train/threads.py)."""
     env = dict(os.environ)
     if devices is not None:
         env["CUDA_VISIBLE_DEVICES"] = devices
     if threads:
         per_proc = str(max(1, threads // max(1, nproc_per_node)))
         env.update(OMP_NUM_THREADS=per_proc, MKL_NUM_THREADS=per_proc)
+    if thread_share is not None and nproc_per_node == 1:
+        env["ARCHCOMPLETE_THREAD_SHARE"] = str(thread_share)
     return env
 
 
-def launch(args: list[str], nproc_per_node: int = 1, devices: str | None = None, threads: int | None = None) -> None:
+def launch(args: list[str], nproc_per_node: int = 1, devices: str | None = None, threads: int | None = None,
+           thread_share: str | Path | None = None) -> None:
     """Run one training command to the end, every output line into the Prefect log."""
     cmd = torchrun_command(args, nproc_per_node)
     log = get_run_logger()
     log.info("launching %s%s", " ".join(cmd), f" on CUDA_VISIBLE_DEVICES={devices}" if devices is not None else "")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=training_env(devices, threads, nproc_per_node))
+                            env=training_env(devices, threads, nproc_per_node, thread_share))
     for line in proc.stdout:
         if line.strip():
             log.info(line.rstrip())

@@ -59,6 +59,14 @@ def step_key(step: str, **inputs) -> str:
     return f"archcomplete-{step}-" + hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
+def init_digest(init_from: str, model: str) -> str:
+    """The sha256 of the checkpoint a ``model`` step starts from under ``init_from``."""
+    from archcomplete.pretrained import run_folder
+    from archcomplete.train.runs import checkpoint_digest
+
+    return checkpoint_digest(run_folder(init_from, model))
+
+
 def _given_key(context, parameters) -> str:
     return parameters["key"]
 
@@ -121,7 +129,9 @@ def train_model(key: str, name: str, args: list[str], run: str, nproc_per_node: 
             shutil.copy2(Path(tokens) / f, run_dir / f)
     with _training_slot(slots):
         t0 = time.monotonic()
-        launch([*args, "--out", run, *(["--resume"] if resume else [])], nproc_per_node, devices, threads)
+        # CPU trainings of one pipeline share its cores (the last one running takes them all)
+        share = run_dir.parent / ".thread-share" if threads else None
+        launch([*args, "--out", run, *(["--resume"] if resume else [])], nproc_per_node, devices, threads, share)
     last = publish_metrics(run_dir, f"{name}-metrics")
     return {"run": run, "sha256": checkpoint_digest(run_dir), "metrics": last,
             "seconds": round(time.monotonic() - t0, 1)}
@@ -218,10 +228,11 @@ def _record(name: str, key: str, state) -> dict:
 def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] = [1, 2, 3], steps: dict[str, int] | None = None,
             nproc_per_node: int = 1, parallel: int = 2, evaluation: dict | None = None, designs: int = 4,
             detail_to: int | None = 256, devices: dict[str, str] | None = None, seed: int = 0,
-            detail_designs: int = 1) -> dict:
+            detail_designs: int = 1, init_from: str | None = None) -> dict:
     """Stage 1 (VQGAN -> encode -> transformer) beside stage 2 (the upsampler levels), then
     evaluation, sample designs (the first ``detail_designs`` of them detailed to
-    ``detail_to``) and the published report; every step cached on its key."""
+    ``detail_to``) and the published report; every step cached on its key. ``init_from``:
+    ``pretrained`` fine-tunes every model from the shipped weights (``--init-from``)."""
     from archcomplete.evaluate.suite import EvalConfig
 
     log = get_run_logger()
@@ -235,6 +246,9 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] = [1, 2
 
     def submit_training(name: str, args: list[str], inputs: dict, tokens: str | None = None):
         cfg = resolved_config(name, preset, steps.get(name))
+        if init_from:   # the weights started from are an input: new shipped weights retrain
+            args = [*args, "--init-from", init_from]
+            inputs = inputs | {"init_from": init_from, "init_sha256": init_digest(init_from, name)}
         key = step_key(name, config=cfg, nproc_per_node=nproc_per_node, **inputs)
         run = str(runs / name)
         fut = train_model.with_options(result_storage=Path(run) / CACHE_DIR).submit(
@@ -242,8 +256,8 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] = [1, 2
             run, nproc_per_node, devices.get(name), threads, parallel, tokens)
         return key, fut
 
-    # the store's last valid houses stay out of VQGAN and upsampler training: the report's
-    # held-out reconstruction and upsampler IoU are measured on them
+    # the store's last valid houses stay out of every model's training: the report's held-out
+    # figures are measured on them
     eval_cfg = asdict(EvalConfig()) | dict(evaluation or {})
     holdout = ["--holdout", str(eval_cfg["heldout_houses"])]
     # stage 1's first step and every stage-2 level start together
@@ -259,8 +273,9 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] = [1, 2
     enc = enc_state.result()
     records.append(_record("encode-dataset", enc_key, enc_state))
 
-    gpt_key, gpt = submit_training("transformer", ["transformer", "--data", data, "--vqgan", vq_run["run"]],
-                                   {"store": fp, "vqgan": vq_run["sha256"], "tokens": enc["sha256"]}, enc["tokens"])
+    gpt_key, gpt = submit_training("transformer", ["transformer", "--data", data, "--vqgan", vq_run["run"], *holdout],
+                                   {"store": fp, "vqgan": vq_run["sha256"], "tokens": enc["sha256"], "holdout": holdout},
+                                   enc["tokens"])
     gpt_run = gpt.result()
     records.append(_record("train-transformer", gpt_key, gpt.state))
     up_runs = {}
@@ -302,7 +317,8 @@ def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, proced
              seed: int = 0, houses_per_shard: int = 4, workers: int = 2, dask_address: str | None = None,
              preset: str = "tiny", levels: list[int] = [1, 2, 3], steps: dict[str, int] | None = None,
              nproc_per_node: int = 1, parallel: int = 2, evaluation: dict | None = None, designs: int = 4,
-             detail_to: int | None = 256, realdata: str | None = None, detail_designs: int = 1) -> dict:
+             detail_to: int | None = 256, realdata: str | None = None, detail_designs: int = 1,
+             init_from: str | None = None) -> dict:
     """Build (or reuse) the store from ``sources``, the house files under ``realdata`` and
     ``procedural`` generated houses, then ``retrain`` from it into ``out``."""
     from archcomplete.demo import real_house_files
@@ -316,7 +332,7 @@ def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, proced
     get_run_logger().info("store %s: %d houses valid, %d chunks, %d failures", store, summary["houses_valid"],
                           summary["chunks_written"], len(summary["failures"]))
     result = retrain(store, out, preset, levels, steps, nproc_per_node, parallel, evaluation, designs, detail_to,
-                     None, seed, detail_designs)
+                     None, seed, detail_designs, init_from)
     return {"store": store, "build": {k: v for k, v in summary.items() if k != "failures"},
             "failures": summary["failures"], **result}
 

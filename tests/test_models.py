@@ -21,7 +21,7 @@ def test_vqgan_shapes_and_token_counts():
     x = (torch.rand(2, 1, 64, 64, 64) > 0.9).float()
     logits, vq_loss, stats = m(x)
     assert logits.shape == x.shape and vq_loss.ndim == 0
-    ids = m.encode(x)
+    ids = m.encode(x, precision="fp32")    # as the forward above ran: no autocast
     assert ids.shape == (2, 512) and ids.dtype == torch.long and 0 <= int(ids.min()) and int(ids.max()) < 64
     assert torch.equal(stats["ids"].flatten(1), ids)
     probs = m.decode(ids)

@@ -102,6 +102,37 @@ def predict_x0(x_t: torch.Tensor, eps: torch.Tensor, ab: float) -> torch.Tensor:
     return ((x_t - math.sqrt(1 - ab) * eps) / math.sqrt(ab)).clamp(-1, 1)
 
 
+def eps_from_x0(x_t: torch.Tensor, x0: torch.Tensor, ab: torch.Tensor) -> torch.Tensor:
+    """The epsilon that x_t and a predicted x0 imply (``ab`` broadcast per sample): how an
+    x0-predicting network feeds the epsilon samplers below."""
+    ab = _bcast(ab, x_t)
+    return (x_t - ab.sqrt() * x0) / (1 - ab).sqrt()
+
+
+def masked_x0_loss(logits: torch.Tensor, fine: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy of x0 logits against the fine occupancy, over the voxels where the
+    process runs: the loss of ``prediction = "x0"`` (the network's x0 is 2 sigmoid(logit) - 1,
+    the posterior mean of a {-1, +1} voxel)."""
+    m = mask.to(torch.float32)
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(logits.float(), fine.float(), reduction="none")
+    return (bce * m).sum() / m.sum().clamp(min=1.0)
+
+
+def keep_one_child(state: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
+    """Fine occupancy (N, 2s, 2s, 2s) from a final sampling state and its coarse input
+    (N, s, s, s): ``state > 0`` inside the subdivided input, and wherever a coarse voxel is
+    mass but none of its 8 children came out so, its child with the highest state. The
+    pyramid is exact (a coarse voxel is the OR of its children), so every coarse mass voxel
+    has at least one fine one; a sample that prunes all 8 has made a hole the data never has."""
+    n, s = coarse.shape[0], coarse.shape[1]
+    octants = state.reshape(n, s, 2, s, 2, s, 2).permute(0, 1, 3, 5, 2, 4, 6).reshape(n, s, s, s, 8)
+    fine = octants > 0
+    lost = coarse.bool() & ~fine.any(dim=-1)
+    best = torch.nn.functional.one_hot(octants.argmax(dim=-1), 8).bool()
+    fine = (fine | (lost[..., None] & best)) & coarse.bool()[..., None]
+    return fine.reshape(n, s, s, s, 2, 2, 2).permute(0, 1, 4, 2, 5, 3, 6).reshape(n, 2 * s, 2 * s, 2 * s)
+
+
 def ddim_step(x_t: torch.Tensor, eps: torch.Tensor, ab_t: float, ab_prev: float, eta: float,
               noise: torch.Tensor | None) -> torch.Tensor:
     """One DDIM update from alpha_bar ``ab_t`` to ``ab_prev`` (Song et al. 2021, eq. 12):

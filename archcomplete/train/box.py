@@ -4,8 +4,10 @@ the whole grid.
 
 Houses fill a fraction of the 48 m design space (the procedural ones about a twentieth of
 it), so most of every 64^3 forward pass convolves empty air. One box for the whole training
-set, not one per batch, keeps every sample's crop the same: the same batch gives the same loss
-whether it is split over micro-batches or DDP ranks, and tensor shapes never change. Aligned to
+set keeps every sample's crop the same and tensor shapes never change. A large store's box is
+set by its largest houses, so a step can instead take the box of its own batch (the global
+batch, so the same batch still gives the same loss whether it is split over micro-batches or
+DDP ranks); its loss is then normalised by the set's box, as if it had run there. Aligned to
 the 8-voxel token footprint, the box's tokens sit on the full grid's token lattice. The margin
 keeps the zero padding at the box's faces away from the mass; the faces on the grid's own faces
 (the ground at z = 0) are the grid's.
@@ -44,17 +46,35 @@ class Box:
         return x[..., z0:z1, y0:y1, x0:x1]
 
 
+def occupied_bounds(occupancy: np.ndarray) -> np.ndarray:
+    """(6,) int: the tight (z, y, x) bounds ``lo`` (inclusive) and ``hi`` (exclusive) of the
+    True voxels of a 3D grid; an empty grid gives lo = the grid's size and hi = 0 (a union
+    with it changes nothing)."""
+    out = np.concatenate([np.array(occupancy.shape), np.zeros(3, int)]).astype(np.int64)
+    for axis in range(3):
+        hit = np.nonzero(occupancy.any(axis=tuple(a for a in range(3) if a != axis)))[0]
+        if len(hit):
+            out[axis], out[3 + axis] = hit[0], hit[-1] + 1
+    return out
+
+
+def bounds_box(bounds: np.ndarray, margin: int, grid: int = 64, align: int = TOKEN) -> Box:
+    """The box around the union of ``bounds`` (k, 6) (rows of ``occupied_bounds``), grown by
+    ``margin`` voxels each way and out to multiples of ``align``, clipped to the grid; no mass
+    at all gives one token's box at the origin."""
+    bounds = np.asarray(bounds, np.int64).reshape(-1, 6)
+    lo, hi = bounds[:, :3].min(axis=0), bounds[:, 3:].max(axis=0)
+    if len(bounds) == 0 or (hi <= lo).any():
+        return Box((0, 0, 0), (align,) * 3, grid)
+    lo = [max(0, (int(a) - margin) // align * align) for a in lo]
+    hi = [min(grid, -(-(int(b) + margin) // align) * align) for b in hi]
+    return Box(tuple(lo), tuple(hi), grid)
+
+
 def occupied_box(occupancy: np.ndarray, margin: int, grid: int = 64, align: int = TOKEN) -> Box:
     """The box around the True voxels of ``occupancy`` (grid, grid, grid), grown by ``margin``
     voxels each way and out to multiples of ``align``, clipped to the grid; an empty grid
     gives one token's box at the origin."""
     if occupancy.shape != (grid,) * 3:
         raise ValueError(f"occupancy must be {grid}^3, got {occupancy.shape}")
-    lo, hi = [], []
-    for axis in range(3):
-        hit = np.nonzero(occupancy.any(axis=tuple(a for a in range(3) if a != axis)))[0]
-        if not len(hit):
-            return Box((0, 0, 0), (align,) * 3, grid)
-        lo.append(max(0, (int(hit[0]) - margin) // align * align))
-        hi.append(min(grid, -(-(int(hit[-1]) + 1 + margin) // align) * align))
-    return Box(tuple(lo), tuple(hi), grid)
+    return bounds_box(occupied_bounds(occupancy), margin, grid, align)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 from archcomplete.models.precision import PRECISIONS
@@ -29,6 +30,7 @@ class VQGANTrain:
     perceptual_size: int | None = None      # projections resampled to this size for VGG (None: 64)
     box_margin: int | None = None     # train on the training houses' occupied box grown by this many
                                       # voxels (train/box.py); None: on whole 64^3 grids
+    box_per_batch: bool = False       # with box_margin: each step on its batch's box (train/box.py)
 
 
 @dataclass(frozen=True)
@@ -52,15 +54,29 @@ class UpsamplerTrain:
     ema_decay: float = 0.999
     sample_steps: int = 100           # DDIM steps the run's samples default to
     sample_eta: float = 0.0           # and their eta (0: deterministic DDIM)
+    prediction: str = "eps"           # what the network predicts: eps (the paper's Eq. 4) or x0
+                                      # (logits of the fine occupancy, trained with BCE)
+    patch: int | None = None          # coarse patch edge it trains and samples on; None: the
+                                      # level's whole 6 m chunk (8, 16, 32), as the paper; smaller:
+                                      # random crops of the chunks in training, such patches in use
 
     def __post_init__(self) -> None:
         if self.level not in (1, 2, 3):
             raise ValueError(f"level must be 1, 2 or 3, got {self.level}")
+        if self.prediction not in ("eps", "x0"):
+            raise ValueError(f"prediction must be eps or x0, got {self.prediction!r}")
+        if self.patch is not None and not 4 <= self.patch <= self.chunk_size:
+            raise ValueError(f"patch must lie in 4..{self.chunk_size} for level {self.level}, got {self.patch}")
+
+    @property
+    def chunk_size(self) -> int:
+        """Edge of the level's stored coarse chunk (8, 16, 32: 6 m)."""
+        return 4 << self.level
 
     @property
     def coarse_size(self) -> int:
-        """Edge of the level's input patch (8, 16, 32); its output patch is twice that."""
-        return 4 << self.level
+        """Edge of the level's input patch (the chunk, or ``patch``); its output patch is twice that."""
+        return self.patch or self.chunk_size
 
 
 @dataclass(frozen=True)
@@ -69,7 +85,8 @@ class TrainConfig:
     preset: str
     batch_size: int                   # per optimiser step, over all processes
     grad_accum: int = 1               # micro-batches per step
-    max_steps: int = 1000
+    max_steps: int = 1000             # the run's length, or with ``epochs`` its cap
+    epochs: float | None = None       # the length as the paper gives it: passes over the training set
     seed: int = 0
     log_every: int = 10
     ckpt_every: int = 100
@@ -83,15 +100,27 @@ class TrainConfig:
             raise ValueError(f"unknown model {self.model!r}")
         if self.batch_size < 1 or self.grad_accum < 1 or self.batch_size % self.grad_accum:
             raise ValueError("batch_size must be a positive multiple of grad_accum")
+        if self.epochs is not None and not self.epochs > 0:
+            raise ValueError(f"epochs must be > 0, got {self.epochs}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"unknown precision {self.precision!r} ({', '.join(PRECISIONS)})")
 
     def replace(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, **changes)
 
+    def steps_for(self, samples: int) -> int:
+        """Optimiser steps of a run over ``samples`` training samples: ``epochs`` passes at
+        ``batch_size`` (rounded up), capped by ``max_steps``; ``max_steps`` without epochs."""
+        if self.epochs is None:
+            return self.max_steps
+        return max(1, min(self.max_steps, math.ceil(self.epochs * samples / self.batch_size)))
+
 
 TINY_VQGAN = VQGANShape(channels=(16, 16, 32, 64), res_blocks=1, light_top=True, codebook_size=512, code_dim=32,
                         restart_every=10)
+# cpu: full resolution at 64^3 (16 channels: walls land on their voxel, not one off), 3.6 M parameters
+CPU_VQGAN = VQGANShape(channels=(16, 32, 64, 128), res_blocks=1, light_top=False, codebook_size=512, code_dim=64,
+                       restart_every=10)
 
 PRESETS: dict[tuple[str, str], TrainConfig] = {
     # paper: 128 epochs at effective batch 4, Adam 1e-4 / 1e-6, K = 512, D = 128
@@ -103,19 +132,44 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
                                    vqgan=VQGANTrain(shape=TINY_VQGAN, disc_channels=8, disc_start=300,
                                                     pos_weight=2.0, lr=1e-3, perceptual_weights="random",
                                                     perceptual_size=32, box_margin=8)),
+    # cpu: sized for 2 CPU cores in bf16 (benchmarks/bench_precision.py); see CPU_VQGAN below
+    ("vqgan", "cpu"): TrainConfig("vqgan", "cpu", batch_size=2, epochs=28, max_steps=20_000, ckpt_every=500,
+                                  log_every=50,
+                                  vqgan=VQGANTrain(shape=CPU_VQGAN, disc_channels=16, disc_start=20_000, beta=0.0,
+                                                   pos_weight=2.0, lr=1e-3, lr_floor=0.05,
+                                                   perceptual_weights="random", perceptual_size=32, box_margin=8,
+                                                   box_per_batch=True)),
+    # finetune: from a trained run (--init-from RUN|pretrained, whose shapes it takes); lower rates,
+    # no dead-code restarts (they would re-seed the codes the new houses do not use, which the
+    # shipped transformer still samples); lengths for the demo's few houses
+    ("vqgan", "finetune"): TrainConfig("vqgan", "finetune", batch_size=2, max_steps=150, ckpt_every=50, log_every=10,
+                                       vqgan=VQGANTrain(shape=dataclasses.replace(CPU_VQGAN, restart_every=0),
+                                                        disc_channels=16, disc_start=10 ** 9, beta=0.0,
+                                                        pos_weight=2.0, lr=2e-4, lr_floor=0.1,
+                                                        perceptual_weights="random", perceptual_size=32,
+                                                        box_margin=8, box_per_batch=True)),
     # paper: batch 32, AdamW with cosine annealing 2.5e-4 -> 1e-5, 128 epochs
     ("transformer", "paper"): TrainConfig("transformer", "paper", batch_size=32, max_steps=6_000, ckpt_every=500),
     ("transformer", "tiny"): TrainConfig("transformer", "tiny", batch_size=8, max_steps=200, ckpt_every=50,
                                          gpt=GPTTrain(shape=GPTShape(n_layer=2, n_head=2, n_embd=64), lr=1e-3)),
+    # cpu: 4 layers of 256 (3.3 M parameters), 64 epochs capped at 6000 steps
+    ("transformer", "finetune"): TrainConfig("transformer", "finetune", batch_size=8, max_steps=100, ckpt_every=50,
+                                             log_every=10, gpt=GPTTrain(shape=GPTShape(n_layer=4, n_head=4, n_embd=256),
+                                                                        lr=1e-4, min_lr=1e-5)),
+    ("transformer", "cpu"): TrainConfig("transformer", "cpu", batch_size=16, epochs=64, max_steps=6_000,
+                                        ckpt_every=500, log_every=50,
+                                        gpt=GPTTrain(shape=GPTShape(n_layer=4, n_head=4, n_embd=256), lr=5e-4)),
 }
 
 
 # stage 2, per level. paper: Adam 1e-4, batch 32, 256 epochs over 150k patch sets
-PAPER_UNET = UNetShape(base=32, mults=(1, 2, 4), res_blocks=2, light_top=True)   # ~5.6 GB of tensors at 64^3 x 32
-# tiny: every level runs at ~16^3 feature maps or less on 2 CPU cores
+# paper: a full-resolution U-Net (every level's network sees the fine voxels), four resolutions,
+# 12.3 M parameters: larger than the DECOR-GAN-style baseline (10.1 M), as the paper says its is
+PAPER_UNET = UNetShape(base=32, mults=(1, 2, 4, 4), res_blocks=2)
+# tiny: full resolution too, on 2 CPU cores in minutes; level 3 on 16^3 -> 32^3 patches (see cpu)
 TINY_UNETS = {1: UNetShape(base=16, mults=(1, 2), res_blocks=1),
-              2: UNetShape(base=16, mults=(1, 2), res_blocks=1, light_top=True),
-              3: UNetShape(base=8, mults=(1, 2), res_blocks=1, light_top=True)}
+              2: UNetShape(base=16, mults=(1, 2), res_blocks=1),
+              3: UNetShape(base=8, mults=(1, 2), res_blocks=1)}
 PRESETS[("upsampler", "paper")] = TrainConfig("upsampler", "paper", batch_size=32, max_steps=1_200_000,
                                               ckpt_every=5000, log_every=100, ddpm=UpsamplerTrain(shape=PAPER_UNET))
 PRESETS[("upsampler", "tiny")] = TrainConfig("upsampler", "tiny", batch_size=8, max_steps=400, ckpt_every=100,
@@ -124,11 +178,38 @@ PRESETS[("upsampler", "tiny")] = TrainConfig("upsampler", "tiny", batch_size=8, 
                                                                                sample_eta=1.0))
 
 
+# cpu: full-resolution U-Nets; level 3 trains and samples on 16^3 -> 32^3 patches (3 m, random
+# crops of the 6 m chunks): a 64^3 patch costs 8x as much per sample on 2 cores
+CPU_UNETS = {1: UNetShape(base=32, mults=(1, 2, 4), res_blocks=1),
+             2: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1),
+             3: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1)}
+CPU_LEVELS = {1: dict(epochs=0.35, max_steps=6_000), 2: dict(epochs=0.4, max_steps=7_000),
+              3: dict(epochs=0.4, max_steps=7_000, patch=16)}
+PRESETS[("upsampler", "cpu")] = TrainConfig("upsampler", "cpu", batch_size=8, max_steps=7_000, ckpt_every=500,
+                                            log_every=50, ddpm=UpsamplerTrain(shape=CPU_UNETS[1], lr=5e-4,
+                                                                              prediction="x0", sample_steps=10,
+                                                                              sample_eta=0.0))
+
+PRESETS[("upsampler", "finetune")] = TrainConfig("upsampler", "finetune", batch_size=8, max_steps=60, ckpt_every=20,
+                                                 log_every=10, ddpm=UpsamplerTrain(shape=CPU_UNETS[1], lr=1e-4,
+                                                                                   ema_decay=0.9, prediction="x0",
+                                                                                   sample_steps=10))
+
+
 def upsampler_preset(name: str, level: int) -> TrainConfig:
-    """The preset of one stage-2 level (tiny networks differ per level)."""
+    """The preset of one stage-2 level (the tiny and cpu networks and lengths differ per level)."""
     cfg = preset("upsampler", name)
-    shape = TINY_UNETS[level] if name == "tiny" and level in TINY_UNETS else cfg.ddpm.shape
-    return cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, level=level, shape=shape))
+    if name == "tiny":
+        return cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, level=level, shape=TINY_UNETS[level],
+                                                    patch=16 if level == 3 else None))
+    if name == "cpu":
+        length = {k: v for k, v in CPU_LEVELS[level].items() if k != "patch"}
+        return cfg.replace(**length, ddpm=dataclasses.replace(cfg.ddpm, level=level, shape=CPU_UNETS[level],
+                                                              patch=CPU_LEVELS[level].get("patch")))
+    if name == "finetune":
+        return cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, level=level, shape=CPU_UNETS[level],
+                                                    patch=CPU_LEVELS[level].get("patch")))
+    return cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, level=level))
 
 
 def preset(model: str, name: str) -> TrainConfig:

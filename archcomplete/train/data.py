@@ -88,6 +88,18 @@ class StoreHouses(Dataset):
         """A batch (B, 1, 64, 64, 64), read in index order."""
         return torch.stack([self[i] for i in items])
 
+    def bounds(self, slab: int = 64) -> np.ndarray:
+        """(N, 6) int: each house's tight occupied bounds (``train.box.occupied_bounds``),
+        read ``slab`` houses at a time."""
+        from archcomplete.train.box import occupied_bounds
+
+        array = self._array()
+        out = np.empty((len(self.indices), 6), np.int64)
+        for s in range(0, len(self.indices), slab):
+            block = np.asarray(array.get_orthogonal_selection((self.indices[s:s + slab],)))
+            out[s:s + len(block)] = [occupied_bounds(h) for h in block]
+        return out
+
     def occupied(self, slab: int = 64) -> np.ndarray:
         """(64, 64, 64) bool: the voxels any of these houses occupies (read ``slab`` houses at a time)."""
         array = self._array()
@@ -134,3 +146,23 @@ class StorePatchPairs(Dataset):
         """A batch ((B, s, s, s), (B, 2s, 2s, 2s)) of bools."""
         pairs = [self[i] for i in items]
         return torch.stack([c for c, _ in pairs]), torch.stack([f for _, f in pairs])
+
+
+def crop_pairs(coarse: torch.Tensor, fine: torch.Tensor, patch: int, generators: list[torch.Generator],
+               tries: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+    """Crops (B, p, p, p) / (B, 2p, 2p, 2p) of chunk pairs at the same place, one generator per
+    sample: the first of ``tries`` uniform positions whose coarse crop holds mass (a crop of
+    air teaches nothing: its loss mask is empty), else the last tried."""
+    size = coarse.shape[-1]
+    if patch >= size:
+        return coarse, fine
+    cs, fs = [], []
+    for c, f, g in zip(coarse, fine, generators):
+        for _ in range(tries):
+            z, y, x = torch.randint(0, size - patch + 1, (3,), generator=g).tolist()
+            crop = c[z:z + patch, y:y + patch, x:x + patch]
+            if crop.any():
+                break
+        cs.append(crop)
+        fs.append(f[2 * z:2 * (z + patch), 2 * y:2 * (y + patch), 2 * x:2 * (x + patch)])
+    return torch.stack(cs), torch.stack(fs)

@@ -26,6 +26,7 @@ import torch.distributed as dist
 from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 from archcomplete.train.config import TrainConfig
+from archcomplete.train.threads import ThreadShare
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
@@ -43,6 +44,7 @@ class Recipe(Protocol):
     def batch(self, indices: list[int], device) -> object: ...
     def step(self, micro_batches: list, step: int, sync: Callable) -> dict[str, float]: ...
     def metadata(self) -> dict: ...
+    # optional: plan(indices) is called with each step's whole (global) batch before batch()
 
 
 def distributed() -> tuple[int, int, torch.device]:
@@ -87,6 +89,7 @@ class Engine:
         self.micro = per_rank // cfg.grad_accum
         self.step = 0
         self.precision = numerics.resolve(cfg.precision, device)   # what this run computes in
+        self.init_from: dict | None = None                           # the run it started from, if any
 
     # -- state -------------------------------------------------------------------------
     def state(self) -> dict:
@@ -95,6 +98,7 @@ class Engine:
             "step": self.step,
             "config": json.loads(json.dumps(asdict(self.cfg), default=str)),
             "precision": self.precision,
+            "init_from": self.init_from,
             "metadata": self.recipe.metadata(),
             "modules": {k: _unwrap(m).state_dict() for k, m in self.recipe.modules.items()},
             "optimizers": {k: o.state_dict() for k, o in self.recipe.optimizers.items()},
@@ -114,6 +118,7 @@ class Engine:
         if self.device.type == "cuda" and len(state["rng"]["cuda"]):
             torch.cuda.set_rng_state(state["rng"]["cuda"])
         self.step = int(state["step"])
+        self.init_from = state.get("init_from")
 
     def checkpoint(self) -> None:
         if self.rank == 0:
@@ -123,14 +128,21 @@ class Engine:
 
     # -- the loop ----------------------------------------------------------------------
     def fit(self, max_steps: int | None = None, progress: bool = True) -> dict:
-        last = max_steps if max_steps is not None else self.cfg.max_steps
+        total = self.cfg.steps_for(len(self.recipe))   # the schedule's length
+        last = max_steps if max_steps is not None else total
         log = _MetricsLog(self.run, self.rank == 0, self.step)
         bar = _Progress(last, self.step, enabled=progress and self.rank == 0)
         metrics: dict = {}
+        share = ThreadShare(enabled=self.world == 1 and self.device.type == "cpu")
         try:
+            share.__enter__()
             while self.step < last:
+                if self.step % 20 == 0:
+                    share.adjust()   # alone on the machine's cores now? then take them (train/threads.py)
                 t0 = time.perf_counter()
                 idx = batch_positions(self.step, self.cfg.batch_size, len(self.recipe), self.cfg.seed)
+                if hasattr(self.recipe, "plan"):   # a recipe may shape its step by the whole batch
+                    self.recipe.plan(idx)
                 mine = idx[self.rank * self.micro * self.cfg.grad_accum:(self.rank + 1) * self.micro * self.cfg.grad_accum]
                 micro = [self.recipe.batch(mine[i:i + self.micro], self.device)
                          for i in range(0, len(mine), self.micro)]
@@ -145,6 +157,7 @@ class Engine:
                     self.checkpoint()
                 bar.update(self.step, metrics)
         finally:
+            share.__exit__()
             bar.close()
             log.close()
         return metrics
@@ -165,20 +178,34 @@ class Engine:
 
 
 def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resume: bool = False,
-          max_steps: int | None = None, progress: bool = True) -> dict:
-    """Build the recipe, resume if asked (and a checkpoint exists), train, return the last metrics."""
+          max_steps: int | None = None, progress: bool = True, init_from: str | Path | None = None) -> dict:
+    """Build the recipe, resume if asked (and a checkpoint exists), train, return the last
+    metrics. ``init_from`` (a run folder or ``pretrained``): start from that run's weights, in
+    its architecture (train/init.py); a resumed run continues from its own checkpoint."""
+    from archcomplete.train import init
+
     rank, world, device = distributed()
     run = Path(run_dir)
+    ckpt = run / CHECKPOINT
+    if ckpt.exists() and not resume:
+        raise ValueError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+    source = None
+    if init_from is not None:
+        path, state = init.load_source(init_from, cfg)
+        cfg = init.adopt_architecture(cfg, state)
+        source = (path, state)
     if rank == 0:
         run.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     recipe = recipe_factory(cfg, device, world)
     engine = Engine(recipe, cfg, run, rank, world, device)
-    ckpt = run / CHECKPOINT
     if resume and ckpt.exists():
         engine.restore(load_checkpoint(ckpt, kind=recipe.kind))
-    elif ckpt.exists() and not resume:
-        raise ValueError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+    elif source is not None:
+        from archcomplete.formats.common import sha256_of
+
+        init.load_weights(recipe.modules, source[1], source[0])
+        engine.init_from = {"spec": str(init_from), "path": str(source[0]), "sha256": sha256_of(source[0])}
     if rank == 0:
         (run / "config.json").write_text(json.dumps(asdict(cfg), indent=1, default=str))
     if world > 1:

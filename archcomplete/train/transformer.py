@@ -30,7 +30,7 @@ class TransformerRecipe:
         self.modules = {"gpt": self.model}
         opt = torch.optim.AdamW(self.model.parameters(), lr=g.lr, weight_decay=g.weight_decay, betas=(0.9, 0.95))
         floor = g.min_lr / g.lr
-        total = max(1, cfg.max_steps)
+        total = cfg.steps_for(len(self.tokens))
         cosine = lambda s: floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(s, total) / total))  # noqa: E731
         self.optimizers = {"gpt": opt}
         self.schedulers = {"gpt": torch.optim.lr_scheduler.LambdaLR(opt, cosine)}
@@ -66,18 +66,22 @@ class TransformerRecipe:
         return {"loss": total, "lr": self.schedulers["gpt"].get_last_lr()[0]}
 
 
-def transformer_recipe(store: str, vqgan_run: str, run: str):
-    """Encodes the store with the VQGAN run (once, cached in the run folder), then trains."""
+def transformer_recipe(store: str, vqgan_run: str, run: str, positions: list[int] | None = None):
+    """Encodes the store with the VQGAN run (once, cached in the run folder: every valid house),
+    then trains on the houses at ``positions`` among the valid ones (all when None: a split)."""
     def make(cfg: TrainConfig, device: torch.device, world: int) -> TransformerRecipe:
+        from archcomplete.pretrained import run_folder
         from archcomplete.train.runs import checkpoint_digest, encode_store, tokens_source
 
+        vqgan = run_folder(vqgan_run, "vqgan")   # ``pretrained``: the shipped VQGAN
+
         tokens_path = Path(run) / "tokens.npy"
-        digest = checkpoint_digest(vqgan_run)
+        digest = checkpoint_digest(vqgan)
         stamp = Path(run) / "tokens.source"
-        source = tokens_source(store, vqgan_run)
+        source = tokens_source(store, vqgan)
         if not tokens_path.exists() or not stamp.exists() or stamp.read_text() != source:
             if int(__import__("os").environ.get("RANK", "0")) == 0:
-                encode_store(vqgan_run, store, tokens_path)
+                encode_store(vqgan, store, tokens_path)
                 stamp.write_text(source)
             if world > 1:
                 torch.distributed.barrier()
@@ -85,6 +89,9 @@ def transformer_recipe(store: str, vqgan_run: str, run: str):
             tokens = np.load(tokens_path)
         except Exception as exc:
             raise InputError(tokens_path, f"unreadable tokens ({exc})") from None
-        meta = {"vqgan_run": str(Path(vqgan_run).resolve()), "vqgan_sha256": digest, "store": str(store)}
+        meta = {"vqgan_run": str(vqgan.resolve()), "vqgan_sha256": digest, "store": str(store),
+                "houses": len(tokens) if positions is None else len(positions)}
+        if positions is not None:
+            tokens = tokens[np.asarray(positions, dtype=np.int64)]
         return TransformerRecipe(cfg, device, world, tokens, meta)
     return make

@@ -3,7 +3,8 @@ store's (coarse, fine) chunk pairs with the epsilon loss, Adam 1e-4, and an EMA 
 weights that sampling uses.
 
 The diffusion runs only inside the subdivided coarse patch (see models/diffusion.py), so
-the loss averages over those voxels. Diffusion steps and noise come from a generator
+the loss averages over those voxels. The network predicts epsilon (the paper's loss) or,
+with ``prediction = "x0"``, the fine occupancy's logits (BCE). Diffusion steps and noise come from a generator
 seeded by (seed, step), so a resumed run draws what the uninterrupted one would have.
 """
 
@@ -13,10 +14,11 @@ import copy
 
 import torch
 
-from archcomplete.models.diffusion import make_schedule, masked_eps_loss, q_sample, subdivide, to_signed
+from archcomplete.models.diffusion import (make_schedule, masked_eps_loss, masked_x0_loss, q_sample, subdivide,
+                                           to_signed)
 from archcomplete.models.unet3d import UNet3D
 from archcomplete.train.config import TrainConfig
-from archcomplete.train.data import StorePatchPairs
+from archcomplete.train.data import StorePatchPairs, crop_pairs
 
 
 class UpsamplerRecipe:
@@ -51,11 +53,14 @@ class UpsamplerRecipe:
         return indices, coarse.to(device), fine.to(device)
 
     def noised(self, indices: list[int], coarse: torch.Tensor, fine: torch.Tensor, step: int):
-        """(x_t, cond, t, eps, mask) of a micro-batch; t and eps are seeded per sample."""
+        """(x_t, cond, t, eps, mask, fine) of a micro-batch, cropped to the level's patch when it
+        is smaller than the chunk; crops, t and eps are seeded per sample."""
         T = self.schedule.T
+        # per sample, so the draw does not depend on how the batch is split
+        gens = [torch.Generator().manual_seed((self.cfg.seed * 1_000_003 + step) * 1_000_033 + i) for i in indices]
+        coarse, fine = crop_pairs(coarse, fine, self.d.coarse_size, gens)
         ts, eps = [], []
-        for i in indices:   # per sample, so the draw does not depend on how the batch is split
-            g = torch.Generator().manual_seed((self.cfg.seed * 1_000_003 + step) * 1_000_033 + i)
+        for g in gens:
             ts.append(torch.randint(0, T, (1,), generator=g))
             eps.append(torch.randn(fine.shape[1:], generator=g))
         t = torch.cat(ts).to(fine.device)
@@ -63,7 +68,7 @@ class UpsamplerRecipe:
         mask = subdivide(coarse)[:, None]
         x0 = to_signed(fine)[:, None]
         x_t = q_sample(x0, t, eps, self.schedule, mask)
-        return x_t, to_signed(mask), t, eps, mask
+        return x_t, to_signed(mask), t, eps, mask, fine
 
     def step(self, micro: list, step: int, sync) -> dict:
         opt = self.optimizers["unet"]
@@ -71,8 +76,10 @@ class UpsamplerRecipe:
         total = 0.0
         for k, (indices, coarse, fine) in enumerate(micro):
             with sync(self.model, k == len(micro) - 1):
-                x_t, cond, t, eps, mask = self.noised(indices, coarse, fine, step)
-                loss = masked_eps_loss(self.model(x_t, cond, t), eps, mask)
+                x_t, cond, t, eps, mask, fine = self.noised(indices, coarse, fine, step)
+                out = self.model(x_t, cond, t)
+                loss = (masked_x0_loss(out, fine[:, None], mask) if self.d.prediction == "x0"
+                        else masked_eps_loss(out, eps, mask))
                 (loss / len(micro)).backward()
             total += float(loss.detach()) / len(micro)
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)

@@ -4,13 +4,14 @@ delta L_D; Adam 1e-4 for the autoencoder and 1e-6 for the discriminator, which j
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
 from archcomplete.models.discriminator import PatchGAN3D
 from archcomplete.models.perceptual import Perceptual25D, load_vgg16
 from archcomplete.models.vqgan import VQGAN
-from archcomplete.train.box import Box, occupied_box
+from archcomplete.train.box import Box, bounds_box
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.data import StoreHouses
 
@@ -25,9 +26,12 @@ class VQGANRecipe:
         self.disc = PatchGAN3D(v.disc_channels).to(device)
         vgg, self.perceptual_provenance = load_vgg16(v.perceptual_weights)
         self.perceptual = Perceptual25D(vgg, size=v.perceptual_size).to(device)
-        # one box for the whole training set (train/box.py): a step convolves only where houses are
-        self.box = (occupied_box(data.occupied(), v.box_margin) if v.box_margin is not None
+        # one box for the whole training set (train/box.py): a step convolves only where houses are;
+        # with box_per_batch a step takes its own batch's box (``plan``), the set's box normalising
+        self.bounds = data.bounds() if v.box_margin is not None else None
+        self.box = (bounds_box(self.bounds, v.box_margin) if v.box_margin is not None
                     else Box((0, 0, 0), (64, 64, 64)))
+        self.step_box = self.box
         self.modules = {"vqgan": self.model, "disc": self.disc}
         self.optimizers = {"vqgan": torch.optim.Adam(self.model.parameters(), lr=v.lr, betas=(0.5, 0.9)),
                            "disc": torch.optim.Adam(self.disc.parameters(), lr=v.disc_lr, betas=(0.5, 0.9))}
@@ -35,13 +39,18 @@ class VQGANRecipe:
         if v.lr_floor is not None:
             import math
 
-            total, floor = max(1, cfg.max_steps), v.lr_floor
+            total, floor = cfg.steps_for(len(data)), v.lr_floor
             self.schedulers["vqgan"] = torch.optim.lr_scheduler.LambdaLR(
                 self.optimizers["vqgan"],
                 lambda s: floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(s, total) / total)))
 
     def __len__(self) -> int:
         return len(self.data)
+
+    @property
+    def _box_voxels(self) -> int:
+        """What the reconstruction loss is a mean over: the set's box (the step's box may be smaller)."""
+        return int(np.prod(np.subtract(self.box.hi, self.box.lo)))
 
     def metadata(self) -> dict:
         return {"perceptual_weights": self.perceptual_provenance, "store": self.data.path,
@@ -55,8 +64,13 @@ class VQGANRecipe:
         self.model = self.modules["vqgan"] = DDP(self.model, device_ids=ids, broadcast_buffers=False)
         self.disc = self.modules["disc"] = DDP(self.disc, device_ids=ids, broadcast_buffers=False)
 
+    def plan(self, indices: list[int]) -> None:
+        """The engine's call with a step's whole (global) batch: its box, when boxes are per batch."""
+        if self.v.box_per_batch and self.bounds is not None:
+            self.step_box = bounds_box(self.bounds[np.asarray(indices)], self.v.box_margin)
+
     def batch(self, indices: list[int], device: torch.device) -> torch.Tensor:
-        return self.box.cut(self.data.many(indices)).contiguous().to(device)
+        return self.step_box.cut(self.data.many(indices)).contiguous().to(device)
 
     def step(self, micro: list[torch.Tensor], step: int, sync) -> dict:
         v = self.v
@@ -71,8 +85,9 @@ class VQGANRecipe:
                 logits, vq_loss, stats = self.model(x)
                 logits = logits.float()   # the losses in fp32 under any autocast
                 p = torch.sigmoid(logits)
-                rec = F.binary_cross_entropy_with_logits(logits, x, pos_weight=torch.tensor(v.pos_weight, device=x.device))
-                perc = self.perceptual(p, x, self.box) if v.beta else logits.new_zeros(())
+                rec = F.binary_cross_entropy_with_logits(logits, x, pos_weight=torch.tensor(v.pos_weight, device=x.device),
+                                                         reduction="sum") / (x.shape[0] * self._box_voxels)
+                perc = self.perceptual(p, x, self.step_box) if v.beta else logits.new_zeros(())
                 loss = v.alpha * rec + v.beta * perc + v.gamma * vq_loss
                 if gan:
                     gen = -self.disc(p).float().mean()

@@ -10,13 +10,14 @@ import numpy as np
 import torch
 
 from archcomplete.evaluate.metrics import voxel_iou
-from archcomplete.models.diffusion import EMPTY, Sampler, subdivide
+from archcomplete.models.diffusion import EMPTY, Sampler, keep_one_child, subdivide
 from archcomplete.upsample.level import denoise_batch
 
 
-def sample_patches(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, batch: int = 8,
-                   device: str | torch.device = "cpu") -> torch.Tensor:
-    """Fine bool patches (B, 2s, 2s, 2s) for independent coarse bool patches (B, s, s, s)."""
+def sample_states(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, batch: int = 8,
+                  device: str | torch.device = "cpu") -> torch.Tensor:
+    """The final sampling states (B, 2s, 2s, 2s), -1 outside the subdivided input, of
+    independent coarse bool patches (B, s, s, s): mass where > 0."""
     mask = subdivide(coarse.bool())
     gen = torch.Generator().manual_seed(seed)
     x = torch.where(mask, torch.randn(mask.shape, generator=gen), torch.full(mask.shape, EMPTY))
@@ -29,21 +30,35 @@ def sample_patches(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, b
             eps = denoise_batch(denoiser, x[sl], mask[sl], t, batch, device)
             step = sampler.step(x[sl], eps, i, ts, run.schedule, None if noise is None else noise[sl])
             x[sl] = torch.where(mask[sl], step, torch.full_like(step, EMPTY))
-    return (x > 0) & mask
+    return x
+
+
+def sample_patches(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, batch: int = 8,
+                   device: str | torch.device = "cpu", keep_child: bool = True) -> torch.Tensor:
+    """Fine bool patches (B, 2s, 2s, 2s) for independent coarse bool patches (B, s, s, s), as
+    ``upsample_level`` makes them (``keep_child``: see ``diffusion.keep_one_child``)."""
+    state = sample_states(run, coarse, sampler, seed, batch, device)
+    return keep_one_child(state, coarse) if keep_child else (state > 0) & subdivide(coarse.bool())
 
 
 def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
                 batch: int = 8) -> dict:
     """IoU of the model's samples and of plain subdivision on up to ``limit`` chunk pairs of
     the given valid-house positions (chosen evenly over them)."""
-    from archcomplete.train.data import StorePatchPairs
+    from archcomplete.train.data import StorePatchPairs, crop_pairs
 
     data = StorePatchPairs(store, run.level, houses, validate=False)
     items = np.linspace(0, len(data) - 1, min(limit, len(data))).round().astype(int).tolist()
     coarse, fine = data.many(items)
-    pred = sample_patches(run, coarse, sampler, seed=seed, batch=batch)
+    # a run on patches smaller than the chunk is measured on such patches (fixed crops with mass)
+    coarse, fine = crop_pairs(coarse, fine, run.patch, [torch.Generator().manual_seed(seed * 1_000_033 + i)
+                                                         for i in items])
+    state = sample_states(run, coarse, sampler, seed=seed, batch=batch)
     base = subdivide(coarse)
-    # pooled over the batch: every voxel of every patch counts once
-    return {"level": run.level, "patches": len(items), "model_iou": voxel_iou(pred.numpy(), fine.numpy()),
+    # pooled over the batch: every voxel of every patch counts once; the plain threshold of the
+    # same samples beside the shipped keep-one-child rule, so the rule's gain is measured
+    return {"level": run.level, "patches": len(items),
+            "model_iou": voxel_iou(keep_one_child(state, coarse).numpy(), fine.numpy()),
+            "model_iou_plain": voxel_iou(((state > 0) & base).numpy(), fine.numpy()),
             "subdivision_iou": voxel_iou(base.numpy(), fine.numpy()),
             "sampler": f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")}

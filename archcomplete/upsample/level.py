@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from archcomplete.models.diffusion import EMPTY, Sampler, Schedule, subdivide
+from archcomplete.models.diffusion import EMPTY, Sampler, Schedule, keep_one_child, subdivide
 from archcomplete.models.precision import autocast
 from archcomplete.upsample.patches import gaussian_window, patch_corners, tile_size
 from archcomplete.upsample.tiles import TileGrid
@@ -65,8 +65,9 @@ def _mask_tiles(coarse: np.ndarray, tiles: TileGrid) -> torch.Tensor:
 def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule: Schedule,
                    sampler: Sampler = Sampler(), fusion: str = "average", batch: int = 8, seed: int = 0,
                    skip_empty: bool = True, progress: Callable[[int, int], None] | None = None,
-                   device: str | torch.device = "cpu") -> tuple[np.ndarray, LevelStats]:
-    """The fine (2R)^3 bool grid of a coarse R^3 bool grid, and what it took."""
+                   device: str | torch.device = "cpu", keep_child: bool = True) -> tuple[np.ndarray, LevelStats]:
+    """The fine (2R)^3 bool grid of a coarse R^3 bool grid, and what it took. ``keep_child``:
+    every coarse mass voxel keeps at least one fine child (``diffusion.keep_one_child``)."""
     import time
 
     if fusion not in FUSIONS:
@@ -141,7 +142,11 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
             tiles.scatter_add(acc, ids, per_patch[b])
             tiles.scatter_add(cnt, ids, torch.ones_like(per_patch[b]))
         state = torch.where(cnt > 0, acc / cnt.clamp(min=1), torch.full_like(acc, EMPTY))
-    fine = (state > 0) & mask
+    if keep_child:   # tiles start at even fine coordinates: a tile's coarse voxels are its own
+        fine = keep_one_child(state[:tiles.count], mask[:tiles.count, ::2, ::2, ::2])
+        fine = torch.cat([fine, torch.zeros_like(mask[-1:])])
+    else:
+        fine = (state > 0) & mask
     out = tiles.to_dense(fine, empty=False)
     stats.seconds = time.perf_counter() - t0
     return out, stats

@@ -1,0 +1,83 @@
+"""The models on real house files none of them trained on (``../shared/realdata``): VQGAN
+reconstruction IoU at 64^3, and the whole-house detail test of stage 2 (``whole_house``).
+
+Each house is voxelised once at 512^3; its 64^3 grid is the OR-pool by 8, exactly the grid
+the models see, so the 512^3 grid is the truth the detailed house is held against.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from archcomplete.errors import InputError
+from archcomplete.evaluate.metrics import voxel_iou
+from archcomplete.evaluate.whole_house import compare, subdivided
+
+
+def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, object]]:
+    """(name, 512^3 VoxelGrid) of every readable house file under ``root``; a bad file is said and skipped."""
+    from archcomplete.demo import real_house_files
+    from archcomplete.geometry.ingest import load_house
+    from archcomplete.geometry.voxelize import voxelize_parts
+
+    out = []
+    for path in real_house_files(root):
+        try:
+            out.append((str(path.relative_to(root)), voxelize_parts(load_house(path).parts, 512)))
+        except (InputError, ValueError) as exc:
+            say(f"skipped {path}: {exc}")
+    return out
+
+
+@torch.no_grad()
+def reconstruction_iou(vqgan, occ64: np.ndarray) -> float:
+    """IoU of a 64^3 grid with its VQGAN reconstruction (encode, decode, threshold 0.5)."""
+    x = torch.from_numpy(np.asarray(occ64, np.float32))[None, None]
+    return voxel_iou(vqgan.decode(vqgan.encode(x))[0, 0].numpy() > 0.5, occ64)
+
+
+def evaluate_real_houses(houses: list[tuple[str, object]], vqgan=None, upsamplers: list | None = None,
+                         sampler=None, seed: int = 0, say: Callable[[str], None] | None = None) -> list[dict]:
+    """One row per house: its VQGAN IoU (given a VQGAN) and its 64^3 -> 512^3 detail against the
+    512^3 truth beside subdivision (given the three levels)."""
+    from archcomplete.upsample.hierarchy import detail
+
+    rows = []
+    for name, g512 in houses:
+        g64 = g512.pooled(8)
+        row = {"house": name, "mass64": int(g64.occ.sum()), "mass512": int(g512.occ.sum())}
+        if vqgan is not None:
+            row["vqgan_iou"] = reconstruction_iou(vqgan, g64.occ)
+        if upsamplers is not None:
+            t0 = time.perf_counter()
+            fine, stats = detail(g64, upsamplers, 512, sampler, seed=seed)
+            row["detail_s"] = round(time.perf_counter() - t0, 1)
+            row["levels"] = [{"level": r.level, "denoised": s.denoised, "skipped": s.skipped, "s": round(s.seconds, 1),
+                              "sampler": _name(sampler or r.default_sampler())} for s, r in zip(stats, upsamplers)]
+            row["model"] = compare(fine.occ, g512.occ)
+            row["subdivision"] = compare(subdivided(g64.occ, 8), g512.occ)
+        rows.append(row)
+        if say:
+            say(f"{name}: " + ", ".join(f"{k} {v}" for k, v in row.items() if k != "house"))
+    return rows
+
+
+def summary(rows: list[dict]) -> dict:
+    """Means over the houses of every figure the rows hold."""
+    out: dict = {"houses": len(rows)}
+    if rows and "vqgan_iou" in rows[0]:
+        out["vqgan_iou"] = float(np.mean([r["vqgan_iou"] for r in rows]))
+    if rows and "model" in rows[0]:
+        for who in ("model", "subdivision"):
+            for k in ("iou", "fscore", "isolated"):
+                out[f"{who}_{k}"] = float(np.mean([r[who][k] for r in rows]))
+    return out
+
+
+def _name(sampler) -> str:
+    return f"{sampler.kind}-{sampler.steps}-eta{sampler.eta:g}"

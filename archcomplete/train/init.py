@@ -1,0 +1,70 @@
+"""Fine-tuning: a run that starts from another run's weights (``--init-from RUN|pretrained``).
+
+The new run takes the source's architecture (a network cannot load weights of another
+shape) and, for a stage-2 level, the diffusion settings its weights were trained for
+(prediction, patch, schedule, validated sampler); the optimiser, learning rate and length
+come from the preset it runs. Only weights are taken: the optimisers start fresh, and the
+run records where it started (path and sha256).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from archcomplete.errors import InputError
+from archcomplete.models.transformer import GPTShape
+from archcomplete.models.unet3d import UNetShape
+from archcomplete.models.vqgan import VQGANShape
+from archcomplete.pretrained import run_folder
+from archcomplete.train.checkpoint import load_checkpoint
+from archcomplete.train.config import TrainConfig
+
+CHECKPOINT = "checkpoint.pt"
+# stage-2 settings that belong to the weights, not to the fine-tuning schedule
+_DIFFUSION_KEYS = ("prediction", "patch", "schedule", "timesteps", "sample_steps", "sample_eta")
+
+
+def _shape(cls, d: dict):
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def source_name(cfg: TrainConfig) -> str:
+    """The shipped model a config's run would start from under ``pretrained``."""
+    return f"upsampler{cfg.ddpm.level}" if cfg.model == "upsampler" else cfg.model
+
+
+def load_source(init_from: str | Path, cfg: TrainConfig) -> tuple[Path, dict]:
+    """(checkpoint path, state) of the run to start from, checked to be of the same kind and level."""
+    path = run_folder(init_from, source_name(cfg)) / CHECKPOINT
+    state = load_checkpoint(path, kind=cfg.model)
+    if cfg.model == "upsampler" and state["config"]["ddpm"]["level"] != cfg.ddpm.level:
+        raise InputError(path, f"a level-{state['config']['ddpm']['level']} upsampler, not level {cfg.ddpm.level}")
+    return path, state
+
+
+def adopt_architecture(cfg: TrainConfig, state: dict) -> TrainConfig:
+    """``cfg`` with the source's network shape (and a level's diffusion settings)."""
+    src = state["config"]
+    if cfg.model == "vqgan":   # how often dead codes restart is the schedule's, not the network's
+        shape = dataclasses.replace(_shape(VQGANShape, src["vqgan"]["shape"]), restart_every=cfg.vqgan.shape.restart_every)
+        return cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, shape=shape, disc_channels=src["vqgan"]["disc_channels"]))
+    if cfg.model == "transformer":
+        return cfg.replace(gpt=dataclasses.replace(cfg.gpt, shape=_shape(GPTShape, src["gpt"]["shape"])))
+    kept = {k: src["ddpm"][k] for k in _DIFFUSION_KEYS if k in src["ddpm"]}
+    return cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, shape=_shape(UNetShape, src["ddpm"]["shape"]), **kept))
+
+
+def load_weights(modules: dict, state: dict, path: Path) -> None:
+    """The source's weights into the recipe's modules; a module the source lacks starts from
+    the one it has instead (a shipped level keeps only its EMA: the network starts from it)."""
+    weights = state["modules"]
+    for name, module in modules.items():
+        net = module.module if hasattr(module, "module") else module
+        source = weights.get(name, weights.get("ema") if name == "unet" else None)
+        if source is None:
+            continue   # e.g. a discriminator the source does not ship: it starts fresh
+        try:
+            net.load_state_dict(source)
+        except RuntimeError as exc:
+            raise InputError(path, f"its {name} weights do not fit ({str(exc).splitlines()[0]})") from None

@@ -1,0 +1,121 @@
+"""bf16 against fp32 on this CPU, side by side in one run, for the five models of the ``cpu``
+preset: training steps/s through the real engine (warm-up excluded), and the loss curves of
+both over ``--curve-steps`` steps beside a second fp32 run with another seed, whose distance
+from the first is the run-to-run noise the bf16 curve must stay within.
+
+    python benchmarks/bench_precision.py [--data STORE] [--steps 10] [--curve-steps 300] [--threads 1]
+
+Prints one table and writes it as JSON (``--json``). The target of the models issue: >= 2x per
+step, curves within the noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.models.precision import bf16_native
+from archcomplete.train.config import preset, upsampler_preset
+from archcomplete.train.engine import read_metrics, train
+from archcomplete.train.transformer import transformer_recipe
+from archcomplete.train.upsampler import upsampler_recipe
+from archcomplete.train.vqgan import vqgan_recipe
+
+MODELS = ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")
+
+
+def config(model: str, precision: str, seed: int = 0):
+    cfg = upsampler_preset("cpu", int(model[-1])) if model.startswith("upsampler") else preset(model, "cpu")
+    return cfg.replace(precision=precision, seed=seed, log_every=1, ckpt_every=10 ** 9, epochs=None)
+
+
+def factory(model: str, store: str, vqgan_run: Path, run: Path):
+    if model == "vqgan":
+        return vqgan_recipe(store)
+    if model == "transformer":
+        return transformer_recipe(store, str(vqgan_run), str(run))
+    return upsampler_recipe(store)
+
+
+def timed(model: str, precision: str, store: str, vqgan_run: Path, tmp: Path, steps: int) -> float:
+    """Steps/s of ``steps`` training steps after 3 of warm-up, in one process."""
+    run = tmp / f"time-{model}-{precision}"
+    cfg = config(model, precision)
+    train(factory(model, store, vqgan_run, run), cfg.replace(max_steps=3), run, progress=False)
+    t0 = time.perf_counter()
+    train(factory(model, store, vqgan_run, run), cfg.replace(max_steps=3 + steps), run, resume=True, progress=False)
+    wall = time.perf_counter() - t0
+    per_step = [r["seconds"] for r in read_metrics(run)[3:]]
+    return len(per_step) / sum(per_step) if per_step else steps / wall
+
+
+def curve(model: str, precision: str, seed: int, store: str, vqgan_run: Path, tmp: Path, steps: int) -> np.ndarray:
+    run = tmp / f"curve-{model}-{precision}-{seed}"
+    train(factory(model, store, vqgan_run, run), config(model, precision, seed).replace(max_steps=steps), run,
+          progress=False)
+    return np.array([r["loss"] for r in read_metrics(run)])
+
+
+def smooth_tail(losses: np.ndarray, frac: float = 1 / 3) -> float:
+    """The mean loss over the last third of the curve: what a curve has reached."""
+    return float(losses[-max(1, int(len(losses) * frac)):].mean())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", help="A store to train on (default: 24 procedural houses built here).")
+    ap.add_argument("--steps", type=int, default=10, help="Timed steps per model and precision.")
+    ap.add_argument("--curve-steps", type=int, default=300, help="Steps of each loss curve (0: no curves).")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--models", default=",".join(MODELS))
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"CPU bf16 native (AMX / AVX-512 BF16): {bf16_native('cpu')}; {args.threads} thread(s)", flush=True)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_precision_"))
+    try:
+        store = args.data
+        if store is None:
+            store = str(tmp / "ds.zarr")
+            run_build([], store, 24, BuildConfig(houses_per_shard=8), workers=1)
+        vqgan_run = tmp / "vqgan-for-tokens"
+        train(vqgan_recipe(store), config("vqgan", "auto").replace(max_steps=2), vqgan_run, progress=False)
+        rows = []
+        for model in args.models.split(","):
+            rate = {p: timed(model, p, store, vqgan_run, tmp, args.steps) for p in ("fp32", "bf16")}
+            row = {"model": model, "fp32_steps_per_s": rate["fp32"], "bf16_steps_per_s": rate["bf16"],
+                   "speedup": rate["bf16"] / rate["fp32"]}
+            if args.curve_steps:
+                a = curve(model, "fp32", 0, store, vqgan_run, tmp, args.curve_steps)
+                b = curve(model, "bf16", 0, store, vqgan_run, tmp, args.curve_steps)
+                c = curve(model, "fp32", 1, store, vqgan_run, tmp, args.curve_steps)
+                row |= {"fp32_final": smooth_tail(a), "bf16_final": smooth_tail(b), "fp32_seed1_final": smooth_tail(c),
+                        "bf16_gap": abs(smooth_tail(b) - smooth_tail(a)), "noise": abs(smooth_tail(c) - smooth_tail(a))}
+                row["within_noise"] = row["bf16_gap"] <= max(row["noise"], 1e-9)
+            rows.append(row)
+            print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}), flush=True)
+        print()
+        print(f"{'model':12s} {'fp32 st/s':>10s} {'bf16 st/s':>10s} {'bf16/fp32':>9s}"
+              + ("  loss fp32 / bf16 / fp32 seed 1 (last third)   within noise" if args.curve_steps else ""))
+        for r in rows:
+            line = f"{r['model']:12s} {r['fp32_steps_per_s']:10.2f} {r['bf16_steps_per_s']:10.2f} {r['speedup']:8.2f}x"
+            if args.curve_steps:
+                line += (f"  {r['fp32_final']:.4f} / {r['bf16_final']:.4f} / {r['fp32_seed1_final']:.4f}"
+                         f"   gap {r['bf16_gap']:.4f} vs noise {r['noise']:.4f}: {'yes' if r['within_noise'] else 'no'}")
+            print(line)
+        if args.json:
+            args.json.write_text(json.dumps(rows, indent=1))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,62 @@
+"""The models on the real houses in ../shared/realdata, which no model trained on: VQGAN
+reconstruction IoU at 64^3, and the whole-house detail test of stage 2 (64^3 -> 512^3 against
+the same house voxelised at 512^3) beside plain subdivision, in voxel IoU, surface F-score at
+tau = 2 fine voxels and the share of isolated voxels (archcomplete/evaluate/realdata.py).
+
+    python benchmarks/bench_realdata.py [--vqgan pretrained] [--upsamplers pretrained] [--realdata DIR] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from archcomplete.demo import default_realdata
+from archcomplete.evaluate.realdata import evaluate_real_houses, real_house_grids, summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--vqgan", default="pretrained", help="A VQGAN run, or pretrained ('' to skip).")
+    ap.add_argument("--upsamplers", default="pretrained", help="Upsampler runs (levels 1-3), or pretrained ('' to skip).")
+    ap.add_argument("--realdata", type=Path, default=None)
+    ap.add_argument("--steps", type=int, default=None, help="DDIM steps (default: each run's own).")
+    ap.add_argument("--eta", type=float, default=None, help="DDIM eta (default: each run's own).")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    root = args.realdata or default_realdata()
+    if root is None:
+        raise SystemExit("no real data folder: pass --realdata DIR")
+    vq = runs = sampler = None
+    if args.vqgan:
+        from archcomplete.train.runs import load_vqgan
+
+        vq = load_vqgan(args.vqgan)
+    if args.upsamplers:
+        from archcomplete.models.diffusion import Sampler
+        from archcomplete.train.runs import load_upsamplers
+
+        runs = load_upsamplers(args.upsamplers)
+        if args.steps is not None or args.eta is not None:
+            first = runs[0].train
+            sampler = Sampler("ddim", args.steps or first.sample_steps, first.sample_eta if args.eta is None else args.eta)
+    rows = evaluate_real_houses(real_house_grids(Path(root)), vq, runs, sampler, args.seed,
+                                say=lambda m: print(m, flush=True))
+    print()
+    if vq is not None:
+        print("VQGAN reconstruction IoU at 64^3: " + ", ".join(f"{r['house']} {r['vqgan_iou']:.3f}" for r in rows))
+    if runs is not None:
+        print(f"{'house':48s} {'IoU model / subdiv':>19s} {'F@2 model / subdiv':>19s} {'isolated %':>10s}")
+        for r in rows:
+            m, s = r["model"], r["subdivision"]
+            print(f"{r['house']:48s} {m['iou']:8.3f} / {s['iou']:.3f} {m['fscore']:10.3f} / {s['fscore']:.3f}"
+                  f" {100 * m['isolated']:9.2f}   levels {r['levels']}")
+    print("means:", json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in summary(rows).items()}))
+    if args.json:
+        args.json.write_text(json.dumps({"rows": rows, "summary": summary(rows)}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,75 @@
+"""Fine-tuning and the shipped form of a run: --init-from takes the source's weights and
+architecture and records where it started; a weights-only export loads and predicts as the
+run it came from (bit for bit under bf16 autocast, whose casts its bf16 weights already are)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.errors import InputError
+from archcomplete.models.vqgan import VQGANShape
+from archcomplete.pretrained import run_folder, upsampler_folders
+from archcomplete.pretrained.export import export_run
+from archcomplete.train.checkpoint import load_checkpoint
+from archcomplete.train.config import TrainConfig, VQGANTrain, upsampler_preset
+from archcomplete.train.engine import train
+from archcomplete.train.runs import load_upsampler, load_vqgan
+from archcomplete.train.upsampler import upsampler_recipe
+from archcomplete.train.vqgan import vqgan_recipe
+
+SOURCE = TrainConfig("vqgan", "src", batch_size=2, max_steps=2, log_every=1, ckpt_every=2,
+                     vqgan=VQGANTrain(shape=VQGANShape(channels=(4, 8, 8, 16), res_blocks=1, codebook_size=16,
+                                                       code_dim=8, restart_every=2),
+                                      disc_channels=4, disc_start=100, beta=0.0, lr=1e-3,
+                                      perceptual_weights="random", box_margin=8))
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("finetune") / "ds.zarr"
+    run_build([], out, 2, BuildConfig(houses_per_shard=2), workers=1)
+    return str(out)
+
+
+def test_init_from_takes_the_weights_and_shape_and_records_the_source(store, tmp_path):
+    train(vqgan_recipe(store), SOURCE, tmp_path / "src", progress=False)
+    other = dataclasses.replace(SOURCE.vqgan, lr=0.0, shape=VQGANShape(channels=(2, 4, 4, 4), code_dim=4))
+    train(vqgan_recipe(store), SOURCE.replace(max_steps=1, vqgan=other), tmp_path / "ft", progress=False,
+          init_from=tmp_path / "src")
+    src, ft = (load_checkpoint(tmp_path / n / "checkpoint.pt", "vqgan") for n in ("src", "ft"))
+    assert ft["config"]["vqgan"]["shape"]["channels"] == [4, 8, 8, 16]          # the source's architecture
+    assert ft["init_from"]["path"].endswith("src/checkpoint.pt") and len(ft["init_from"]["sha256"]) == 64
+    w_src, w_ft = src["modules"]["vqgan"], ft["modules"]["vqgan"]
+    assert torch.equal(w_src["encoder.net.0.weight"], w_ft["encoder.net.0.weight"])  # lr 0: unchanged
+    with pytest.raises(InputError, match="a vqgan checkpoint, expected upsampler"):
+        train(upsampler_recipe(store), upsampler_preset("tiny", 1), tmp_path / "bad", progress=False,
+              init_from=tmp_path / "src")
+
+
+def test_a_weights_only_export_predicts_as_its_run(store, tmp_path):
+    train(vqgan_recipe(store), SOURCE, tmp_path / "run", progress=False)
+    path = export_run(tmp_path / "run", tmp_path / "shipped" / "vqgan", {"model": "vqgan", "figures": {"iou": 0.5}})
+    state = torch.load(path, weights_only=True)
+    assert set(state["modules"]) == {"vqgan"} and "optimizers" not in state and "rng" not in state
+    assert state["modules"]["vqgan"]["decoder.net.0.weight"].dtype == torch.bfloat16
+    assert state["modules"]["vqgan"]["quantizer.codebook.weight"].dtype == torch.float32
+    card = (tmp_path / "shipped" / "vqgan" / "card.json").read_text()
+    assert '"iou": 0.5' in card and (tmp_path / "shipped" / "vqgan" / "card.md").read_text().startswith("# vqgan")
+    full, shipped = load_vqgan(tmp_path / "run"), load_vqgan(tmp_path / "shipped" / "vqgan")
+    x = (torch.rand(1, 1, 64, 64, 64, generator=torch.Generator().manual_seed(0)) > 0.95).float()
+    ids = full.encode(x, precision="bf16")
+    assert torch.equal(ids, shipped.encode(x, precision="bf16"))
+    assert torch.equal(full.decode(ids, precision="bf16"), shipped.decode(ids, precision="bf16"))
+
+
+def test_pretrained_names_resolve_or_are_refused_clearly(tmp_path):
+    assert run_folder(tmp_path, "vqgan") == tmp_path
+    with pytest.raises(InputError, match="no such shipped model"):
+        run_folder("pretrained:nothing", "vqgan")
+    with pytest.raises(InputError, match="pretrained:upsampler1"):
+        load_upsampler("pretrained")
+    assert upsampler_folders(f"{tmp_path}/a, {tmp_path}/b") == [tmp_path / "a", tmp_path / "b"]
