@@ -48,13 +48,14 @@ def model_figures(name: str, tables: dict, real: dict) -> dict:
                 if k in u}
     level = int(name[-1])
     rows = [r for r in tables.get("upsamplers") or [] if r.get("level") == level]
-    out = dict(rows[0]) if rows else {}
-    if "model_iou" in real:
-        out |= {k: real[k] for k in real if k.startswith(("model_", "subdivision_"))}
+    out = {f"heldout_patches_{k}": v for k, v in (rows[0] if rows else {}).items() if k not in ("run", "level")}
+    # the whole-house test runs the three levels together: the same figures on every level's card
+    out |= {f"real_houses_512_{k}": round(v, 4) for k, v in real.items()}
     return out
 
 
-def export_all(out: Path, package: Path, result: dict, real_rows: list[dict], wall: dict) -> list[Path]:
+def export_all(out: Path, package: Path, result: dict, real_rows: list[dict], wall: dict,
+               heldout: int = HELDOUT) -> list[Path]:
     """Every run of the pipeline's result into ``package`` with its card."""
     from archcomplete.evaluate.realdata import summary
     from archcomplete.pretrained.export import export_run
@@ -71,8 +72,8 @@ def export_all(out: Path, package: Path, result: dict, real_rows: list[dict], wa
                 "data": {"store": "procedural houses, `archcomplete data build --procedural "
                                   f"{build.get('houses_in', '?')}` (seed 0, one variant each)",
                          "houses": build.get("houses_valid")},
-                "training_houses": (build.get("houses_valid") or 0) - HELDOUT,
-                "heldout": f"the store's last {HELDOUT} valid houses (whole sources), never trained on; "
+                "training_houses": (build.get("houses_valid") or 0) - heldout,
+                "heldout": f"the store's last {heldout} valid houses (whole sources), never trained on; "
                            "real-house figures: the files in ../shared/realdata, never trained on",
                 "wall_s": wall.get(name),
                 "figures": model_figures(name, tables, real_vq if name == "vqgan" else real_up)}
@@ -91,7 +92,15 @@ def main() -> None:
     ap.add_argument("--package", type=Path, default=Path(__file__).resolve().parents[1] / "archcomplete" / "pretrained",
                     help="where the shipped weights are written")
     ap.add_argument("--realdata", help="real house files for the never-seen figures (default: ../shared/realdata)")
+    ap.add_argument("--smoke", action="store_true",
+                    help="a check of the whole flow in minutes: 2 steps per model, 2 held-out houses, a small evaluation")
     a = ap.parse_args()
+    steps, evaluation, heldout = None, EVALUATION, HELDOUT
+    if a.smoke:
+        steps = {m: 2 for m in ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")}
+        heldout = 2
+        evaluation = EVALUATION | {"samples": 4, "refs": 2, "completion_inputs": 1, "completions": 2,
+                                   "upsampler_patches": 4, "heldout_houses": heldout}
     out = Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
 
@@ -104,8 +113,8 @@ def main() -> None:
         from flows.pipeline import pipeline
 
         result = pipeline(out=str(out), procedural=a.procedural, augment=1, houses_per_shard=16, workers=2,
-                          preset=PRESET, parallel=2, evaluation=EVALUATION, designs=8, detail_to=512,
-                          detail_designs=1)
+                          preset=PRESET, parallel=2, evaluation=evaluation, designs=2 if a.smoke else 8,
+                          detail_to=512, detail_designs=1, steps=steps)
         drain_prefect_clients()
     wall = {s["step"].removeprefix("train-"): s["seconds"] for s in result["steps"]}
     print(f"pipeline finished in {(time.monotonic() - t0) / 60:.1f} min", flush=True)
@@ -120,7 +129,7 @@ def main() -> None:
         rows = evaluate_real_houses(real_house_grids(Path(realdata)), load_vqgan(runs["vqgan"]),
                                     [load_upsampler(runs[f"upsampler{lv}"]) for lv in (1, 2, 3)],
                                     say=lambda m: print(m, flush=True))
-    for path in export_all(out, a.package, result, rows, wall):
+    for path in export_all(out, a.package, result, rows, wall, heldout):
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
 
 

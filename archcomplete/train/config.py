@@ -1,5 +1,8 @@
-"""Typed training configs with two presets per model: ``paper`` (the paper's numbers,
-§4.4) and ``tiny`` (2 CPU cores, minutes)."""
+"""Typed training configs with presets per model: ``paper`` (the paper's numbers, §4.4),
+``cpu`` (the best this 2-core machine buys in bf16 within 2.5 hours for all five models: the
+shipped weights), ``finetune`` (from a trained run, for a few houses) and ``tiny`` (2 CPU
+cores, minutes: tests and ``make demo --from-scratch``). The paper and cpu presets state their
+length in epochs over the training set, as the paper does; ``max_steps`` caps it."""
 
 from __future__ import annotations
 
@@ -118,13 +121,14 @@ class TrainConfig:
 
 TINY_VQGAN = VQGANShape(channels=(16, 16, 32, 64), res_blocks=1, light_top=True, codebook_size=512, code_dim=32,
                         restart_every=10)
-# cpu: full resolution at 64^3 (16 channels: walls land on their voxel, not one off), 3.6 M parameters
-CPU_VQGAN = VQGANShape(channels=(16, 32, 64, 128), res_blocks=1, light_top=False, codebook_size=512, code_dim=64,
+# cpu: twice the tiny network's width (3.5 M parameters); the light top (64^3 <-> 32^3 in one
+# strided layer) because a 16-channel full-resolution top costs 5x the step time on 2 cores
+CPU_VQGAN = VQGANShape(channels=(32, 32, 64, 128), res_blocks=1, light_top=True, codebook_size=512, code_dim=64,
                        restart_every=10)
 
 PRESETS: dict[tuple[str, str], TrainConfig] = {
     # paper: 128 epochs at effective batch 4, Adam 1e-4 / 1e-6, K = 512, D = 128
-    ("vqgan", "paper"): TrainConfig("vqgan", "paper", batch_size=4, max_steps=48_000, ckpt_every=1000),
+    ("vqgan", "paper"): TrainConfig("vqgan", "paper", batch_size=4, epochs=128, max_steps=10 ** 7, ckpt_every=1000),
     # tiny: overfits 2 houses to IoU > 0.95 in 300 steps (~2.5 CPU minutes, on the training box:
     # half the step time of whole grids); the discriminator joins after that (joining at step
     # 200 cost ~0.1 IoU at step 300)
@@ -133,9 +137,9 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
                                                     pos_weight=2.0, lr=1e-3, perceptual_weights="random",
                                                     perceptual_size=32, box_margin=8)),
     # cpu: sized for 2 CPU cores in bf16 (benchmarks/bench_precision.py); see CPU_VQGAN below
-    ("vqgan", "cpu"): TrainConfig("vqgan", "cpu", batch_size=2, epochs=28, max_steps=20_000, ckpt_every=500,
+    ("vqgan", "cpu"): TrainConfig("vqgan", "cpu", batch_size=2, epochs=34, max_steps=24_000, ckpt_every=500,
                                   log_every=50,
-                                  vqgan=VQGANTrain(shape=CPU_VQGAN, disc_channels=16, disc_start=20_000, beta=0.0,
+                                  vqgan=VQGANTrain(shape=CPU_VQGAN, disc_channels=16, disc_start=24_000, beta=0.0,
                                                    pos_weight=2.0, lr=1e-3, lr_floor=0.05,
                                                    perceptual_weights="random", perceptual_size=32, box_margin=8,
                                                    box_per_batch=True)),
@@ -149,14 +153,15 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
                                                         perceptual_weights="random", perceptual_size=32,
                                                         box_margin=8, box_per_batch=True)),
     # paper: batch 32, AdamW with cosine annealing 2.5e-4 -> 1e-5, 128 epochs
-    ("transformer", "paper"): TrainConfig("transformer", "paper", batch_size=32, max_steps=6_000, ckpt_every=500),
+    ("transformer", "paper"): TrainConfig("transformer", "paper", batch_size=32, epochs=128, max_steps=10 ** 7,
+                                          ckpt_every=500),
     ("transformer", "tiny"): TrainConfig("transformer", "tiny", batch_size=8, max_steps=200, ckpt_every=50,
                                          gpt=GPTTrain(shape=GPTShape(n_layer=2, n_head=2, n_embd=64), lr=1e-3)),
-    # cpu: 4 layers of 256 (3.3 M parameters), 64 epochs capped at 6000 steps
     ("transformer", "finetune"): TrainConfig("transformer", "finetune", batch_size=8, max_steps=100, ckpt_every=50,
                                              log_every=10, gpt=GPTTrain(shape=GPTShape(n_layer=4, n_head=4, n_embd=256),
                                                                         lr=1e-4, min_lr=1e-5)),
-    ("transformer", "cpu"): TrainConfig("transformer", "cpu", batch_size=16, epochs=64, max_steps=6_000,
+    # cpu: 4 layers of 256 (3.6 M parameters), batch 8 (~0.4 s a step in bf16 on a core), 24 epochs
+    ("transformer", "cpu"): TrainConfig("transformer", "cpu", batch_size=8, epochs=24, max_steps=4_500,
                                         ckpt_every=500, log_every=50,
                                         gpt=GPTTrain(shape=GPTShape(n_layer=4, n_head=4, n_embd=256), lr=5e-4)),
 }
@@ -170,7 +175,7 @@ PAPER_UNET = UNetShape(base=32, mults=(1, 2, 4, 4), res_blocks=2)
 TINY_UNETS = {1: UNetShape(base=16, mults=(1, 2), res_blocks=1),
               2: UNetShape(base=16, mults=(1, 2), res_blocks=1),
               3: UNetShape(base=8, mults=(1, 2), res_blocks=1)}
-PRESETS[("upsampler", "paper")] = TrainConfig("upsampler", "paper", batch_size=32, max_steps=1_200_000,
+PRESETS[("upsampler", "paper")] = TrainConfig("upsampler", "paper", batch_size=32, epochs=256, max_steps=10 ** 8,
                                               ckpt_every=5000, log_every=100, ddpm=UpsamplerTrain(shape=PAPER_UNET))
 PRESETS[("upsampler", "tiny")] = TrainConfig("upsampler", "tiny", batch_size=8, max_steps=400, ckpt_every=100,
                                              log_every=10, ddpm=UpsamplerTrain(shape=TINY_UNETS[1], lr=1e-3,
@@ -187,13 +192,13 @@ CPU_LEVELS = {1: dict(epochs=0.35, max_steps=6_000), 2: dict(epochs=0.4, max_ste
               3: dict(epochs=0.4, max_steps=7_000, patch=16)}
 PRESETS[("upsampler", "cpu")] = TrainConfig("upsampler", "cpu", batch_size=8, max_steps=7_000, ckpt_every=500,
                                             log_every=50, ddpm=UpsamplerTrain(shape=CPU_UNETS[1], lr=5e-4,
-                                                                              prediction="x0", sample_steps=10,
+                                                                              prediction="x0", sample_steps=5,
                                                                               sample_eta=0.0))
 
 PRESETS[("upsampler", "finetune")] = TrainConfig("upsampler", "finetune", batch_size=8, max_steps=60, ckpt_every=20,
                                                  log_every=10, ddpm=UpsamplerTrain(shape=CPU_UNETS[1], lr=1e-4,
                                                                                    ema_decay=0.9, prediction="x0",
-                                                                                   sample_steps=10))
+                                                                                   sample_steps=5))
 
 
 def upsampler_preset(name: str, level: int) -> TrainConfig:
