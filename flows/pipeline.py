@@ -83,17 +83,27 @@ def resolved_config(model: str, preset: str, max_steps: int | None) -> dict:
 
 
 # -- steps ------------------------------------------------------------------------------
-_SLOTS: dict[int, threading.BoundedSemaphore] = {}
+_SLOTS: dict[tuple[str, int], threading.BoundedSemaphore] = {}
 _SLOTS_LOCK = threading.Lock()
 
 
+def training_lane(model: str, parallel: int) -> tuple[str, int]:
+    """(lane, its slots) a training step runs in. Stage 1 is a chain (VQGAN -> encode ->
+    transformer) and the longest path, so with two or more slots it keeps one lane of its own
+    and the upsampler levels share the rest: a free slot never goes to a level while the
+    transformer waits for its tokens. With one slot everything takes turns."""
+    if parallel <= 1:
+        return "all", 1
+    return ("stage1", 1) if model in ("vqgan", "transformer") else ("stage2", parallel - 1)
+
+
 @contextmanager
-def _training_slot(slots: int):
-    """At most ``slots`` training subprocesses at once in this worker process."""
+def _training_slot(lane: str, slots: int):
+    """At most ``slots`` training subprocesses at once in ``lane`` of this worker process."""
     with _SLOTS_LOCK:
-        sem = _SLOTS.setdefault(slots, threading.BoundedSemaphore(slots))
+        sem = _SLOTS.setdefault((lane, slots), threading.BoundedSemaphore(slots))
     if not sem.acquire(blocking=False):
-        get_run_logger().info("waiting for one of %d training slots", slots)
+        get_run_logger().info("waiting for one of %d training slots (%s)", slots, lane)
         sem.acquire()
     try:
         yield
@@ -116,7 +126,7 @@ def _claim_run(run: Path, key: str) -> bool:
 
 @task(retries=1, retry_delay_seconds=5, persist_result=True, cache_key_fn=_given_key, task_run_name="train-{name}")
 def train_model(key: str, name: str, args: list[str], run: str, nproc_per_node: int = 1, devices: str | None = None,
-                threads: int | None = None, slots: int = 1, tokens: str | None = None) -> dict:
+                threads: int | None = None, parallel: int = 1, tokens: str | None = None) -> dict:
     """One training run (``archcomplete.train ARGS --out RUN``) as a subprocess; returns the
     run, its checkpoint's sha256 and its last metrics (also published as artifacts)."""
     from archcomplete.train.runs import checkpoint_digest
@@ -127,7 +137,7 @@ def train_model(key: str, name: str, args: list[str], run: str, nproc_per_node: 
     if tokens:   # the transformer trains on the tokens the encode step cached
         for f in ("tokens.npy", "tokens.source"):
             shutil.copy2(Path(tokens) / f, run_dir / f)
-    with _training_slot(slots):
+    with _training_slot(*training_lane(name, parallel)):
         t0 = time.monotonic()
         # CPU trainings of one pipeline share its cores (the last one running takes them all)
         share = run_dir.parent / ".thread-share" if threads else None

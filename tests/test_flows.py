@@ -195,3 +195,12 @@ def test_a_killed_training_step_is_retried_and_resumes_its_checkpoint(harness, t
     after = read_metrics(run)
     assert [m["step"] for m in after] == list(range(1, 9))
     assert after[:4] == before   # continued from the checkpoint, not started again
+
+
+def test_stage1_keeps_a_lane_of_its_own_so_the_transformer_never_waits_behind_a_level():
+    from flows.pipeline import training_lane
+
+    assert training_lane("vqgan", 2) == training_lane("transformer", 2) == ("stage1", 1)
+    assert training_lane("upsampler1", 2) == training_lane("upsampler3", 2) == ("stage2", 1)
+    assert training_lane("upsampler2", 4) == ("stage2", 3)
+    assert training_lane("vqgan", 1) == training_lane("upsampler1", 1) == ("all", 1)

@@ -188,8 +188,8 @@ PRESETS[("upsampler", "tiny")] = TrainConfig("upsampler", "tiny", batch_size=8, 
 CPU_UNETS = {1: UNetShape(base=32, mults=(1, 2, 4), res_blocks=1),
              2: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1),
              3: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1)}
-CPU_LEVELS = {1: dict(epochs=0.35, max_steps=6_000), 2: dict(epochs=0.4, max_steps=7_000),
-              3: dict(epochs=0.4, max_steps=7_000, patch=16)}
+CPU_LEVELS = {1: dict(epochs=0.25, max_steps=4_000), 2: dict(epochs=0.3, max_steps=5_000),
+              3: dict(epochs=0.3, max_steps=5_000, patch=16)}
 PRESETS[("upsampler", "cpu")] = TrainConfig("upsampler", "cpu", batch_size=8, max_steps=7_000, ckpt_every=500,
                                             log_every=50, ddpm=UpsamplerTrain(shape=CPU_UNETS[1], lr=5e-4,
                                                                               prediction="x0", sample_steps=5,
