@@ -5,8 +5,9 @@ from the first is the run-to-run noise the bf16 curve must stay within.
 
     python benchmarks/bench_precision.py [--data STORE] [--steps 10] [--curve-steps 300] [--threads 1]
 
-Prints one table and writes it as JSON (``--json``). The target of the models issue: >= 2x per
-step, curves within the noise.
+Also the bare networks' step rate with ``channels_last_3d`` against the default layout, both in
+bf16 (the layout stays default unless this says it pays). Prints one table and writes it as
+JSON (``--json``). The target of the models issue: >= 2x per step, curves within the noise.
 """
 
 from __future__ import annotations
@@ -69,6 +70,43 @@ def smooth_tail(losses: np.ndarray, frac: float = 1 / 3) -> float:
     return float(losses[-max(1, int(len(losses) * frac)):].mean())
 
 
+def channels_last_gain(model: str, steps: int = 6) -> float:
+    """Steps/s of the bare network with ``channels_last_3d`` over the default layout, both in
+    bf16 (forward + backward + Adam on random occupancy at the preset's batch and patch)."""
+    import torch.nn.functional as F
+
+    from archcomplete.models.precision import autocast
+    from archcomplete.models.unet3d import UNet3D
+    from archcomplete.models.vqgan import VQGAN
+
+    cfg = config(model, "bf16")
+    if model == "vqgan":
+        net, size = VQGAN(cfg.vqgan.shape), (24, 40, 40)       # a typical batch box
+        make = lambda: ((torch.rand(cfg.batch_size, 1, *size) > 0.9).float(),)  # noqa: E731
+        run = lambda x: net(x)[0]                                                 # noqa: E731
+    else:
+        net, p = UNet3D(cfg.ddpm.shape), 2 * cfg.ddpm.coarse_size
+        make = lambda: (torch.randn(cfg.batch_size, 1, p, p, p), torch.randn(cfg.batch_size, 1, p, p, p),  # noqa: E731
+                        torch.randint(0, 1000, (cfg.batch_size,)))
+        run = lambda *a: net(*a)                                                  # noqa: E731
+    rates = {}
+    for layout in (torch.contiguous_format, torch.channels_last_3d):
+        net.to(memory_format=layout)
+        opt = torch.optim.Adam(net.parameters(), 1e-4)
+        times = []
+        for i in range(steps + 2):
+            args = [a.contiguous(memory_format=layout) if a.dim() == 5 else a for a in make()]
+            t0 = time.perf_counter()
+            with autocast("bf16", "cpu"):
+                out = run(*args)
+            F.mse_loss(out.float(), torch.zeros_like(out, dtype=torch.float32)).backward()
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+            times.append(time.perf_counter() - t0)
+        rates[layout] = 1 / float(np.median(times[2:]))
+    return rates[torch.channels_last_3d] / rates[torch.contiguous_format]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", help="A store to train on (default: 24 procedural houses built here).")
@@ -93,6 +131,8 @@ def main() -> None:
             rate = {p: timed(model, p, store, vqgan_run, tmp, args.steps) for p in ("fp32", "bf16")}
             row = {"model": model, "fp32_steps_per_s": rate["fp32"], "bf16_steps_per_s": rate["bf16"],
                    "speedup": rate["bf16"] / rate["fp32"]}
+            if model != "transformer":
+                row["channels_last_3d_gain_bf16"] = channels_last_gain(model)
             if args.curve_steps:
                 a = curve(model, "fp32", 0, store, vqgan_run, tmp, args.curve_steps)
                 b = curve(model, "bf16", 0, store, vqgan_run, tmp, args.curve_steps)
@@ -107,6 +147,8 @@ def main() -> None:
               + ("  loss fp32 / bf16 / fp32 seed 1 (last third)   within noise" if args.curve_steps else ""))
         for r in rows:
             line = f"{r['model']:12s} {r['fp32_steps_per_s']:10.2f} {r['bf16_steps_per_s']:10.2f} {r['speedup']:8.2f}x"
+            if "channels_last_3d_gain_bf16" in r:
+                line += f"  channels_last_3d on bf16 {r['channels_last_3d_gain_bf16']:.2f}x"
             if args.curve_steps:
                 line += (f"  {r['fp32_final']:.4f} / {r['bf16_final']:.4f} / {r['fp32_seed1_final']:.4f}"
                          f"   gap {r['bf16_gap']:.4f} vs noise {r['noise']:.4f}: {'yes' if r['within_noise'] else 'no'}")

@@ -28,8 +28,8 @@ DESCRIPTIONS = {
     "vqgan": "3D Voxel VQGAN (paper §4.2.1): 64^3 occupancy to 8^3 tokens of a 512-code codebook and back.",
     "transformer": "Mini-GPT over the VQGAN's 512 tokens (paper §4.2.2); names its VQGAN pretrained:vqgan.",
     "upsampler1": "Stage-2 level 1 (paper §4.3): 3D conditional DDPM, 8^3 -> 16^3 patches (64^3 -> 128^3 designs).",
-    "upsampler2": "Stage-2 level 2: 16^3 -> 32^3 patches (128^3 -> 256^3 designs).",
-    "upsampler3": "Stage-2 level 3: 16^3 -> 32^3 patches (256^3 -> 512^3 designs; the cpu preset's 3 m patches).",
+    "upsampler2": "Stage-2 level 2: 8^3 -> 16^3 patches (128^3 -> 256^3 designs; the cpu preset's 3 m patches).",
+    "upsampler3": "Stage-2 level 3: 8^3 -> 16^3 patches (256^3 -> 512^3 designs; the cpu preset's 1.5 m patches).",
 }
 
 

@@ -65,7 +65,25 @@ def test_a_run_trains_on_the_box_of_its_houses_and_records_it(tmp_path):
 
     cfg = MICRO.replace(max_steps=2, vqgan=dataclasses.replace(MICRO.vqgan, box_margin=8))
     recipe = vqgan_recipe(str(store))(cfg, torch.device("cpu"), 1)
-    assert recipe.batch([0, 1], torch.device("cpu")).shape[2:] == tuple(np.subtract(expected.hi, expected.lo))
+    x, box = recipe.batch([0, 1], torch.device("cpu"))
+    assert box == expected and x.shape[2:] == tuple(np.subtract(expected.hi, expected.lo))
     train(vqgan_recipe(str(store)), cfg, tmp_path / "run", progress=False)
     recorded = load_checkpoint(tmp_path / "run" / "checkpoint.pt")["metadata"]["training_box"]
     assert (tuple(recorded["lo"]), tuple(recorded["hi"])) == (expected.lo, expected.hi)
+
+
+def test_a_step_may_take_its_own_batch_box_inside_the_set_box(tmp_path):
+    store = tmp_path / "ds.zarr"
+    run_build([], store, 3, BuildConfig(houses_per_shard=3), workers=1)
+    houses = StoreHouses(store)
+    grids = np.asarray(houses.many([0, 1, 2]))[:, 0].astype(bool)
+    cfg = MICRO.replace(vqgan=dataclasses.replace(MICRO.vqgan, box_margin=8, box_per_batch=True))
+    recipe = vqgan_recipe(str(store))(cfg, torch.device("cpu"), 1)
+    assert recipe.box == occupied_box(grids.any(0), margin=8)
+    for batch in ([0], [1, 2], [2, 0]):
+        own = recipe.plan(batch)
+        assert own == occupied_box(grids[batch].any(0), margin=8)
+        assert all(a >= b for a, b in zip(own.lo, recipe.box.lo)) and all(a <= b for a, b in zip(own.hi, recipe.box.hi))
+        x, box = recipe.batch(batch, torch.device("cpu"), own)
+        assert box == own and x.shape[2:] == tuple(np.subtract(own.hi, own.lo))
+        assert int(x.sum()) == int(grids[batch].sum())       # the whole of each house is inside

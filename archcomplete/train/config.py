@@ -183,13 +183,15 @@ PRESETS[("upsampler", "tiny")] = TrainConfig("upsampler", "tiny", batch_size=8, 
                                                                                sample_eta=1.0))
 
 
-# cpu: full-resolution U-Nets; level 3 trains and samples on 16^3 -> 32^3 patches (3 m, random
-# crops of the 6 m chunks): a 64^3 patch costs 8x as much per sample on 2 cores
+# cpu: full-resolution U-Nets; levels 2 and 3 train and sample on 8^3 -> 16^3 patches (random
+# crops of the 6 m chunks: 3 m and 1.5 m), as level 1's are: a 32^3 patch cost 3-4.5 s a step
+# at batch 8 on a shared core, a 64^3 one 8x that
 CPU_UNETS = {1: UNetShape(base=32, mults=(1, 2, 4), res_blocks=1),
              2: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1),
              3: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1)}
-CPU_LEVELS = {1: dict(epochs=0.25, max_steps=4_000), 2: dict(epochs=0.3, max_steps=5_000),
-              3: dict(epochs=0.3, max_steps=5_000, patch=16)}
+CPU_LEVELS = {1: dict(epochs=0.25, max_steps=4_000),
+              2: dict(epochs=0.7, max_steps=6_000, batch_size=16, patch=8),
+              3: dict(epochs=0.7, max_steps=6_000, batch_size=16, patch=8)}
 PRESETS[("upsampler", "cpu")] = TrainConfig("upsampler", "cpu", batch_size=8, max_steps=7_000, ckpt_every=500,
                                             log_every=50, ddpm=UpsamplerTrain(shape=CPU_UNETS[1], lr=5e-4,
                                                                               prediction="x0", sample_steps=5,

@@ -15,6 +15,7 @@ import json
 import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import asdict
 from pathlib import Path
@@ -44,7 +45,7 @@ class Recipe(Protocol):
     def batch(self, indices: list[int], device) -> object: ...
     def step(self, micro_batches: list, step: int, sync: Callable) -> dict[str, float]: ...
     def metadata(self) -> dict: ...
-    # optional: plan(indices) is called with each step's whole (global) batch before batch()
+    # optional: plan(indices) -> p, called with each step's whole (global) batch; then batch(indices, device, p)
 
 
 def distributed() -> tuple[int, int, torch.device]:
@@ -134,18 +135,17 @@ class Engine:
         bar = _Progress(last, self.step, enabled=progress and self.rank == 0)
         metrics: dict = {}
         share = ThreadShare(enabled=self.world == 1 and self.device.type == "cpu")
+        loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="batch-prefetch")
+        upcoming = None
         try:
             share.__enter__()
             while self.step < last:
                 if self.step % 20 == 0:
                     share.adjust()   # alone on the machine's cores now? then take them (train/threads.py)
                 t0 = time.perf_counter()
-                idx = batch_positions(self.step, self.cfg.batch_size, len(self.recipe), self.cfg.seed)
-                if hasattr(self.recipe, "plan"):   # a recipe may shape its step by the whole batch
-                    self.recipe.plan(idx)
-                mine = idx[self.rank * self.micro * self.cfg.grad_accum:(self.rank + 1) * self.micro * self.cfg.grad_accum]
-                micro = [self.recipe.batch(mine[i:i + self.micro], self.device)
-                         for i in range(0, len(mine), self.micro)]
+                micro = upcoming.result() if upcoming is not None else self._load(self.step)
+                # the next step's batch is read while this one computes (a batch is a function of its step)
+                upcoming = loader.submit(self._load, self.step + 1) if self.step + 1 < last else None
                 with numerics.autocast(self.precision, self.device):
                     metrics = self.recipe.step(micro, self.step, self._no_sync)
                 metrics = self._mean_over_ranks(metrics)
@@ -157,10 +157,20 @@ class Engine:
                     self.checkpoint()
                 bar.update(self.step, metrics)
         finally:
+            loader.shutdown(wait=True, cancel_futures=True)
             share.__exit__()
             bar.close()
             log.close()
         return metrics
+
+    def _load(self, step: int) -> list:
+        """This rank's micro-batches of global step ``step``. A recipe with ``plan`` sees the
+        whole global batch first and its plan goes to every micro-batch (the VQGAN's box)."""
+        idx = batch_positions(step, self.cfg.batch_size, len(self.recipe), self.cfg.seed)
+        extra = (self.recipe.plan(idx),) if hasattr(self.recipe, "plan") else ()
+        per_rank = self.micro * self.cfg.grad_accum
+        mine = idx[self.rank * per_rank:(self.rank + 1) * per_rank]
+        return [self.recipe.batch(mine[i:i + self.micro], self.device, *extra) for i in range(0, len(mine), self.micro)]
 
     def _no_sync(self, module: torch.nn.Module, last_micro: bool):
         """DDP's no_sync for every micro-batch but the last of a step."""

@@ -31,7 +31,6 @@ class VQGANRecipe:
         self.bounds = data.bounds() if v.box_margin is not None else None
         self.box = (bounds_box(self.bounds, v.box_margin) if v.box_margin is not None
                     else Box((0, 0, 0), (64, 64, 64)))
-        self.step_box = self.box
         self.modules = {"vqgan": self.model, "disc": self.disc}
         self.optimizers = {"vqgan": torch.optim.Adam(self.model.parameters(), lr=v.lr, betas=(0.5, 0.9)),
                            "disc": torch.optim.Adam(self.disc.parameters(), lr=v.disc_lr, betas=(0.5, 0.9))}
@@ -64,15 +63,18 @@ class VQGANRecipe:
         self.model = self.modules["vqgan"] = DDP(self.model, device_ids=ids, broadcast_buffers=False)
         self.disc = self.modules["disc"] = DDP(self.disc, device_ids=ids, broadcast_buffers=False)
 
-    def plan(self, indices: list[int]) -> None:
-        """The engine's call with a step's whole (global) batch: its box, when boxes are per batch."""
+    def plan(self, indices: list[int]) -> Box:
+        """The box of a step, from its whole (global) batch: the batch's own with box_per_batch."""
         if self.v.box_per_batch and self.bounds is not None:
-            self.step_box = bounds_box(self.bounds[np.asarray(indices)], self.v.box_margin)
+            return bounds_box(self.bounds[np.asarray(indices)], self.v.box_margin)
+        return self.box
 
-    def batch(self, indices: list[int], device: torch.device) -> torch.Tensor:
-        return self.step_box.cut(self.data.many(indices)).contiguous().to(device)
+    def batch(self, indices: list[int], device: torch.device, box: Box | None = None) -> tuple[torch.Tensor, Box]:
+        """A micro-batch cut to its step's box, and the box."""
+        box = box or self.box
+        return box.cut(self.data.many(indices)).contiguous().to(device), box
 
-    def step(self, micro: list[torch.Tensor], step: int, sync) -> dict:
+    def step(self, micro: list[tuple[torch.Tensor, Box]], step: int, sync) -> dict:
         v = self.v
         gan = step >= v.disc_start
         opt_g, opt_d = self.optimizers["vqgan"], self.optimizers["disc"]
@@ -80,14 +82,14 @@ class VQGANRecipe:
         sums = {"loss": 0.0, "rec": 0.0, "perceptual": 0.0, "vq": 0.0, "gen": 0.0, "disc": 0.0,
                 "iou": 0.0, "perplexity": 0.0, "codes_used": 0.0}
         fakes = []
-        for k, x in enumerate(micro):
+        for k, (x, box) in enumerate(micro):
             with sync(self.model, k == len(micro) - 1):
                 logits, vq_loss, stats = self.model(x)
                 logits = logits.float()   # the losses in fp32 under any autocast
                 p = torch.sigmoid(logits)
                 rec = F.binary_cross_entropy_with_logits(logits, x, pos_weight=torch.tensor(v.pos_weight, device=x.device),
                                                          reduction="sum") / (x.shape[0] * self._box_voxels)
-                perc = self.perceptual(p, x, self.step_box) if v.beta else logits.new_zeros(())
+                perc = self.perceptual(p, x, box) if v.beta else logits.new_zeros(())
                 loss = v.alpha * rec + v.beta * perc + v.gamma * vq_loss
                 if gan:
                     gen = -self.disc(p).float().mean()
@@ -106,7 +108,7 @@ class VQGANRecipe:
             self.schedulers["vqgan"].step()
         if gan:
             opt_d.zero_grad(set_to_none=True)
-            for k, (x, fake) in enumerate(zip(micro, fakes)):
+            for k, ((x, _), fake) in enumerate(zip(micro, fakes)):
                 with sync(self.disc, k == len(micro) - 1):
                     d_loss = F.relu(1 - self.disc(x).float()).mean() + F.relu(1 + self.disc(fake).float()).mean()
                     (d_loss / len(micro)).backward()
