@@ -171,7 +171,7 @@ def voxelize_cmd(
     """Voxelise house files solid (rooms void) and write npz grids with occ, origin_m, pitch_m."""
     from archcomplete.config import RESOLUTIONS
     from archcomplete.geometry.ingest import load_house
-    from archcomplete.geometry.voxelize import voxelize_parts
+    from archcomplete.geometry.voxelize import voxelize_house
     from archcomplete.voxels.npz import save_grid
     from archcomplete.voxels.preview import write_preview
 
@@ -189,7 +189,7 @@ def voxelize_cmd(
             target = out if single_file else out / f"{path.stem}.npz"
             try:
                 house = load_house(path, ing)
-                grid = voxelize_parts(house.parts, resolution, drop=dropped)
+                grid = voxelize_house(house, resolution, drop=dropped)
             except InputError as exc:
                 _fail(str(exc))
                 failures += 1

@@ -2,6 +2,10 @@
 
 ifcopenshell converts lengths to metres itself (the file's IfcUnitAssignment is honoured),
 and subtracts openings from walls, so a dropped door leaves a real hole.
+
+A file that archcomplete wrote (``formats/ifc_export.py``) records the grid of the design it
+came from in the ``ArchComplete_Design`` property set of its building: ``design_frame``
+reads it, so the voxeliser can place the file on that grid instead of re-centring it.
 """
 
 from __future__ import annotations
@@ -15,6 +19,23 @@ import numpy as np
 from archcomplete.geometry.labels import Labeller, ifc_class_label
 
 
+DESIGN_PSET = "ArchComplete_Design"
+
+
+@dataclass(frozen=True)
+class DesignFrame:
+    """The grid a design was written from: its min corner (x, y, z metres), voxel size and
+    resolution (the cube's edge is their product)."""
+
+    origin_m: tuple[float, float, float]
+    pitch_m: float
+    resolution: int
+
+    @property
+    def size_m(self) -> float:
+        return self.pitch_m * self.resolution
+
+
 @dataclass
 class IfcShape:
     vertices: np.ndarray  # (n, 3) metres, world coordinates, Z up
@@ -25,8 +46,9 @@ class IfcShape:
     label: str
 
 
-def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str]:
-    """All products with geometry, labelled; returns (shapes, schema). Raises on bad files."""
+def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, DesignFrame | None]:
+    """All products with geometry, labelled; returns (shapes, schema, the design frame the
+    file records or None). Raises on bad files."""
     import ifcopenshell
     import ifcopenshell.geom
 
@@ -46,7 +68,24 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str]:
                                        element.GlobalId, ifc_label(element, labeller)))
             if not iterator.next():
                 break
-    return shapes, model.schema
+    return shapes, model.schema, design_frame(model)
+
+
+def design_frame(model) -> DesignFrame | None:
+    """The grid recorded in a building's ``ArchComplete_Design`` property set, when it is
+    complete and sane (a positive voxel size, a finite origin); else None."""
+    import ifcopenshell.util.element
+
+    for building in model.by_type("IfcBuilding"):
+        props = ifcopenshell.util.element.get_psets(building).get(DESIGN_PSET) or {}
+        try:
+            origin = tuple(float(props[k]) for k in ("OriginX_m", "OriginY_m", "OriginZ_m"))
+            pitch, res = float(props["VoxelSize_m"]), int(props["Resolution"])
+        except (KeyError, TypeError, ValueError):
+            continue
+        if np.isfinite(origin).all() and np.isfinite(pitch) and pitch > 0 and 0 < res <= 4096:
+            return DesignFrame(origin, pitch, res)
+    return None
 
 
 def ifc_label(element, labeller: Labeller) -> str:

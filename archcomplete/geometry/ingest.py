@@ -15,7 +15,7 @@ import trimesh
 from archcomplete.config import IngestConfig
 from archcomplete.errors import InputError
 from archcomplete.formats.common import sha256_of
-from archcomplete.geometry.ifc import read_ifc_file
+from archcomplete.geometry.ifc import DesignFrame, read_ifc_file
 from archcomplete.geometry.labels import Labeller
 from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file
 from archcomplete.geometry.part import Part
@@ -41,6 +41,7 @@ class House:
     unit: str
     up: str
     notes: list[str] = field(default_factory=list)
+    design_frame: DesignFrame | None = None   # the grid an IFC written by archcomplete records
 
 
 def load_parts(path: str | Path, config: IngestConfig | None = None) -> list[Part]:
@@ -55,9 +56,10 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
     labeller = Labeller(cfg.label_rules)
     suffix = path.suffix.lower()
     notes: list[str] = []
+    frame = None
     try:
         if suffix == ".ifc":
-            raw, unit, up = _read_ifc(path, labeller, cfg)
+            raw, unit, up, frame = _read_ifc(path, labeller, cfg)
         else:
             raw, unit, up, why = _read_mesh(path, labeller, cfg)
             notes.append(f"up axis {up}: {why}")
@@ -84,7 +86,10 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
     except Exception as exc:
         raise InputError(path, f"broken mesh ({exc.__class__.__name__}: {exc})") from None
     _check_extent(parts, path, cfg.force)
-    return House(path, parts, sha256_of(path), unit, up, notes)
+    if frame is not None:
+        notes.append(f"records the grid of the design it was written from ({frame.resolution}^3 at "
+                     f"{frame.pitch_m:g} m, origin {', '.join(f'{v:g}' for v in frame.origin_m)}): voxelised on it")
+    return House(path, parts, sha256_of(path), unit, up, notes, frame)
 
 
 def _check_file(path: Path, cfg: IngestConfig) -> None:
@@ -132,12 +137,12 @@ def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig):
 
 
 def _read_ifc(path: Path, labeller: Labeller, cfg: IngestConfig):
-    shapes, schema = read_ifc_file(path, labeller)
+    shapes, schema, frame = read_ifc_file(path, labeller)
     raw = [(s.vertices, s.faces, s.label, f"{s.ifc_class}:{s.name or s.global_id}", s.ifc_class)
            for s in shapes]
     if not raw:
         raise InputError(path, f"IFC ({schema}) has no element with geometry")
-    return raw, "m (from the IFC's units)", "z"
+    return raw, "m (from the IFC's units)", "z", frame
 
 
 def _make_part(verts, faces, label, name, cls, cfg: IngestConfig) -> Part:

@@ -90,9 +90,13 @@ def voxelize_parts(
     touch: bool = True,
     origin_m: Sequence[float] | None = None,
     design_space_m: float = DESIGN_SPACE_M,
+    snap: float = 0.0,
 ) -> VoxelGrid:
     """Voxelise the kept parts solid at ``resolution`` (64, 128, 256 or 512) over the
-    design cube. ``touch=False`` keeps only the centre rule (for comparisons)."""
+    design cube. ``touch=False`` keeps only the centre rule (for comparisons). ``snap`` > 0:
+    coordinates within that many voxels of a grid plane are put on it (for geometry written
+    on this grid, whose whole-voxel faces float rounding would otherwise push into the
+    neighbouring voxel, which the surface rule then marks)."""
     if resolution not in RESOLUTIONS:
         raise ValueError(f"resolution must be one of {RESOLUTIONS}, not {resolution}")
     kept, dropped = select_parts(parts, drop)
@@ -110,6 +114,9 @@ def voxelize_parts(
     fine_pitch = design_space_m / FINEST
     scale = float(FINEST // resolution)  # a power of two: the scaling is exact
     tris = raster.to_voxel_units(tris, origin, fine_pitch, scale)
+    if snap > 0:
+        planes = np.rint(tris)
+        tris = np.where(np.abs(tris - planes) <= snap, planes, tris)
     lo, hi = raster.to_voxel_units(world_all, origin, fine_pitch, scale)
     report.cropped = bool((lo < -1e-9).any() or (hi > resolution + 1e-9).any())
 
@@ -127,3 +134,15 @@ def voxelize_parts(
     if touch:
         raster.mark_touched(tris, signs != 0, occ)
     return VoxelGrid(occ, origin, design_space_m / resolution, report)
+
+
+def voxelize_house(house, resolution: int = 64, drop: Iterable[str] = DEFAULT_DROP) -> VoxelGrid:
+    """``voxelize_parts`` of an ingested house (``geometry.ingest.House``), on the grid its
+    file records when it records one (an IFC that archcomplete wrote from a design: same
+    origin and cube, faces snapped to the grid planes, so the design comes back voxel for
+    voxel at its resolution); otherwise placed as every house is."""
+    frame = house.design_frame
+    if frame is None:
+        return voxelize_parts(house.parts, resolution, drop=drop)
+    return voxelize_parts(house.parts, resolution, drop=drop, origin_m=frame.origin_m,
+                          design_space_m=frame.size_m, snap=1e-6)

@@ -46,11 +46,11 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None)
     resolution = resolution or 64
     if suffix in HOUSE_SUFFIXES:
         from archcomplete.geometry.ingest import load_house
-        from archcomplete.geometry.voxelize import voxelize_parts
+        from archcomplete.geometry.voxelize import voxelize_house
 
         house = load_house(path, ingest)
         try:
-            return voxelize_parts(house.parts, resolution)
+            return voxelize_house(house, resolution)
         except ValueError as exc:   # e.g. every part dropped
             raise InputError(path, str(exc)) from None
     raise InputError(path, f"unsupported input {suffix or '(no suffix)'}: an npz grid, a .vox or .gox model, "
