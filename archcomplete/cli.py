@@ -211,6 +211,8 @@ def voxelize_cmd(
                 msg += " ..." if len(rep.surface_only) > 5 else ""
             if rep.cropped:
                 msg += "; geometry outside the 48 m cube was cropped"
+            if house.design_frame is not None:
+                msg += "; on the design grid the file records"
             out_console.print(msg, markup=False, highlight=False)
             prog.advance(task)
     if failures:
@@ -504,6 +506,8 @@ SeedOpt = Annotated[int, typer.Option("--seed")]
 UpsamplersOpt = Annotated[Optional[str], typer.Option("--upsamplers", help="Upsampler runs for --detail, comma-separated "
                                                                              "(default: pretrained, the shipped levels).")]
 DetailOpt = Annotated[Optional[int], typer.Option("--detail", help="Also detail every result to 128, 256 or 512.")]
+IfcOpt = Annotated[bool, typer.Option("--ifc", help="Also write every result (and detailed result) as IFC4: slabs, "
+                                                    "walls and proxies on storeys, provenance in a property set.")]
 
 
 def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
@@ -530,10 +534,10 @@ def _design_input(spec: str):
     return grid.occ
 
 
-def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sidecar=None) -> None:
+def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sidecar=None, ifc: bool = False) -> None:
     from archcomplete.apps.designs import write_results
 
-    write_results(grids, ids, out, app_name, params, ups, detail, sidecar_name=sidecar)
+    write_results(grids, ids, out, app_name, params, ups, detail, sidecar_name=sidecar, ifc=ifc)
     empty = sum(1 for g in grids if not g.any())
     out_console.print(f"wrote {len(grids)} {app_name} results to {out}" + (f" ({empty} empty)" if empty else ""),
                       markup=False, highlight=False)
@@ -544,7 +548,7 @@ def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sid
 def sample_cmd(
     run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("samples"), top_k: TopKOpt = None, seed: SeedOpt = 0,
     cleanup_iterations: Annotated[int, typer.Option("--cleanup", min=0, help="Clean-up passes.")] = 32,
-    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
     """Unconditional synthesis: sample tokens, decode, clean up; npz grids, .vox, .glb and previews."""
     from archcomplete.apps.designs import Models
@@ -555,7 +559,7 @@ def sample_cmd(
     grids = models.decode(ids, cleanup_iterations)
     _finish("sample", grids, ids, out, {"run": str(run), "n": n, "top_k": top_k, "seed": seed,
                                         "cleanup": cleanup_iterations, "vqgan_run": models.vqgan_run}, ups, detail,
-            sidecar="samples.json")
+            sidecar="samples.json", ifc=ifc)
 
 
 @app.command("complete")
@@ -565,7 +569,7 @@ def complete_cmd(
     run: RunOpt = "pretrained", keep: Annotated[str, typer.Option("--keep", help="half-x, half-y, half-z or a token box "
                                                                   "Z0:Z1,Y0:Y1,X0:X1 (cells 0-8).")] = "half-x",
     n: NOpt = 4, out: OutDirOpt = Path("completions"), top_k: TopKOpt = 100, seed: SeedOpt = 0,
-    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
     """Shape completion: the observed part's tokens kept, the rest sampled."""
     from archcomplete.apps import designs
@@ -576,7 +580,7 @@ def complete_cmd(
     models = designs.Models(run)
     grids, ids = designs.complete(models, occ, keep, n, top_k, seed)
     _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
-                                          "keep": keep, "n": n, "top_k": top_k, "seed": seed}, ups, detail)
+                                          "keep": keep, "n": n, "top_k": top_k, "seed": seed}, ups, detail, ifc=ifc)
 
 
 @app.command("plan")
@@ -587,7 +591,7 @@ def plan_cmd(
     run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = 100, seed: SeedOpt = 0,
     scale: Annotated[float, typer.Option("--scale", min=0.01, max=10.0, help="PNG: metres per pixel.")] = 0.75,
     height: Annotated[int, typer.Option("--height", min=1, max=8, help="PNG: voxel layers of the plan.")] = 1,
-    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
     """Plan-drawing completion: a plan on the floor of the design space, completed to houses."""
     from archcomplete.apps import designs
@@ -601,7 +605,7 @@ def plan_cmd(
     grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
     _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
                                       "kept_cells": int(cells.sum()), "n": n, "top_k": top_k, "seed": seed,
-                                      "scale_m": scale, "height": height}, ups, detail)
+                                      "scale_m": scale, "height": height}, ups, detail, ifc=ifc)
 
 
 @app.command("interpolate")
@@ -610,7 +614,7 @@ def interpolate_cmd(
     a: Annotated[str, typer.Argument(metavar="A", help="First parent design.")],
     b: Annotated[str, typer.Argument(metavar="B", help="Second parent design.")],
     run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("interpolations"), seed: SeedOpt = 0,
-    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
     """Genetic interpolation: uniform crossover (p = 0.5) of two designs' tokens."""
     from archcomplete.apps import designs
@@ -620,7 +624,7 @@ def interpolate_cmd(
     models = designs.Models(run)
     grids, ids = designs.interpolate(models, occ_a, occ_b, n, seed)
     _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs._sha(a),
-                                             "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5}, ups, detail)
+                                             "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5}, ups, detail, ifc=ifc)
 
 
 @app.command("vary")
@@ -629,7 +633,7 @@ def vary_cmd(
     a: Annotated[str, typer.Argument(metavar="A", help="The design to vary.")],
     run: RunOpt = "pretrained", swaps: Annotated[int, typer.Option("--swaps", min=1, max=100_000)] = 128,
     n: NOpt = 4, out: OutDirOpt = Path("variations"), seed: SeedOpt = 0,
-    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
     """Genetic variation: swap mutation of token pairs."""
     from archcomplete.apps import designs
@@ -639,7 +643,7 @@ def vary_cmd(
     models = designs.Models(run)
     grids, ids = designs.vary(models, occ, swaps, n, seed)
     _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs._sha(a), "swaps": swaps, "n": n,
-                                      "seed": seed}, ups, detail)
+                                      "seed": seed}, ups, detail, ifc=ifc)
 
 
 @app.command("detail")
@@ -659,6 +663,7 @@ def detail_cmd(
     dense: Annotated[bool, typer.Option("--dense", help="Also run patches whose input is empty.")] = False,
     preview: Annotated[Optional[Path], typer.Option("--preview", help="Also write a PNG preview.")] = None,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
+    ifc: Annotated[bool, typer.Option("--ifc", help="Also write the result as IFC4 beside OUT (OUT.ifc).")] = False,
 ) -> None:
     """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
     from archcomplete.models.diffusion import Sampler
@@ -686,6 +691,12 @@ def detail_cmd(
     meta = {"upsamplers": [str(r.path) for r in runs], "fusion": fusion, "seed": seed,
             "sampler": sampler_kind, "steps": steps, "eta": eta, "levels": stats_table(stats)}
     write_detail(result, out, str(input_spec), meta)
+    if ifc:
+        from archcomplete.formats.ifc_export import write_ifc
+        from archcomplete.formats.provenance import detail_properties, provenance_of
+
+        summary = write_ifc(result, out.with_suffix(".ifc"), detail_properties(meta, provenance_of(input_spec)))
+        out_console.print(f"{out.with_suffix('.ifc')}: {summary.line()}", markup=False, highlight=False, soft_wrap=True)
     if preview is not None:
         from archcomplete.voxels.preview import write_preview
 
@@ -764,7 +775,7 @@ def evaluate_cmd(
 @_guard
 def convert_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="npz, .vox, .gox, OUT.zarr, STORE.zarr#N or a house file.")],
-    out: Annotated[Path, typer.Option("--out", help="OUT.npz, .zarr, .vox, .glb, .obj, .ply or .png.")],
+    out: Annotated[Path, typer.Option("--out", help="OUT.npz, .zarr, .vox, .glb, .obj, .ply, .ifc or .png.")],
     smooth: Annotated[bool, typer.Option("--smooth", help="Meshes: marching cubes instead of voxel faces.")] = False,
     resolution: Annotated[Optional[int], typer.Option("--resolution", help="Grid for house files (64) and .vox/.gox "
                                                                            "models (default: the smallest that fits).")] = None,
@@ -776,9 +787,16 @@ def convert_cmd(
     if resolution is not None and resolution not in (64, 128, 256, 512):
         raise ValueError("--resolution must be 64, 128, 256 or 512")
     grid = load_voxel_input(input_spec, resolution)
-    export_grid(grid, out, source=str(input_spec), smooth=smooth, title=f"{input_spec}")
     out_console.print(f"{input_spec} -> {out}: {grid.resolution}^3 at {grid.pitch_m:g} m, "
                       f"{int(grid.occ.sum())} mass voxels", markup=False, highlight=False)
+    if out.suffix.lower() == ".ifc":
+        from archcomplete.formats.ifc_export import write_ifc
+        from archcomplete.formats.provenance import provenance_of
+
+        out_console.print(write_ifc(grid, out, provenance_of(input_spec)).line(), markup=False, highlight=False,
+                          soft_wrap=True)
+        return
+    export_grid(grid, out, source=str(input_spec), smooth=smooth, title=f"{input_spec}")
 
 
 def _vqgan_input(path: Path):

@@ -63,11 +63,14 @@ def _sha(path: str | Path) -> str:
 
 def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path, app: str, params: dict,
                   upsamplers: list | None = None, detail: int | None = None, exports=EXPORTS,
-                  sidecar_name: str | None = None, detail_only: list[int] | None = None) -> list[Path]:
+                  sidecar_name: str | None = None, detail_only: list[int] | None = None, ifc: bool = False) -> list[Path]:
     """``{app}_{i:03d}.npz`` (+ exports, + ``_{detail}.zarr`` when detailing) per result and
     ``{app}.json`` (or ``sidecar_name``) with the parameters; returns the npz paths. With
-    ``detail_only`` only the results at those positions are detailed (detailing dominates)."""
+    ``detail_only`` only the results at those positions are detailed (detailing dominates).
+    ``ifc``: each result (and each detailed result) also as IFC4, its provenance (app, run,
+    seed, result) in the file's property set."""
     from archcomplete.formats.export import export_grid
+    from archcomplete.formats.provenance import application_properties, detail_properties
     from archcomplete.voxels.npz import save_grid
 
     out = Path(out)
@@ -81,16 +84,21 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
         for suffix in exports:
             if occ.any() or suffix == ".png":
                 export_grid(grid, stem.with_suffix(suffix), title=f"{app} {i}")
+        provenance = application_properties(app, params, i)
+        if ifc and occ.any():
+            export_grid(grid, stem.with_suffix(".ifc"), provenance=provenance)
         if detail and occ.any() and (detail_only is None or i in detail_only):
             from archcomplete.upsample.hierarchy import detail as run_detail
             from archcomplete.upsample.hierarchy import stats_table, write_detail
 
             fine, stats = run_detail(grid, upsamplers, detail, seed=params.get("seed", 0) + i)
             target = Path(f"{stem}_{detail}.zarr")
-            write_detail(fine, target, str(stem.with_suffix(".npz")),
-                         {"upsamplers": [str(r.path) for r in upsamplers], "fusion": "average",
-                          "seed": params.get("seed", 0) + i, "levels": stats_table(stats)})
+            meta = {"upsamplers": [str(r.path) for r in upsamplers], "fusion": "average",
+                    "seed": params.get("seed", 0) + i, "levels": stats_table(stats)}
+            write_detail(fine, target, str(stem.with_suffix(".npz")), meta)
             export_grid(fine, Path(f"{stem}_{detail}.png"), title=f"{app} {i} at {detail}^3")
+            if ifc and fine.occ.any():
+                export_grid(fine, Path(f"{stem}_{detail}.ifc"), provenance=detail_properties(meta, provenance))
             details.append(str(target))
     sidecar = {"app": app, **params, "results": [p.name for p in paths], "detailed": details,
                "empty_results": [i for i, g in enumerate(grids) if not g.any()]}

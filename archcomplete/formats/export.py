@@ -1,7 +1,7 @@
 """Writing a voxel grid in the formats designers and analysts open: npz (the project's grid
 file), Zarr (large results), MagicaVoxel .vox, meshes (GLB, OBJ, PLY: cubic voxel faces, or
-smooth marching cubes), and PNG previews. Every writer leaves either the whole file or
-nothing."""
+smooth marching cubes), IFC4 for BIM tools (``ifc_export``), and PNG previews. Every writer
+leaves either the whole file or nothing."""
 
 from __future__ import annotations
 
@@ -12,10 +12,13 @@ import numpy as np
 from archcomplete.formats.common import write_bytes_atomic
 from archcomplete.geometry.voxelize import VoxelGrid
 
-SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".png")
+SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".ifc", ".png")
 
 
-def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool = False, title: str = "") -> Path:
+def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool = False, title: str = "",
+                provenance: dict | None = None) -> Path:
+    """Write ``grid`` in the format ``out``'s suffix names; ``provenance`` (IFC only) are
+    the properties that say where the design came from (``formats.provenance``)."""
     out = Path(out)
     suffix = out.suffix.lower()
     if suffix == ".npz":
@@ -47,6 +50,10 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
         mesh = (smooth_mesh if smooth else voxel_mesh)(grid.occ, grid.pitch_m, grid.origin_m)
         data = mesh.export(file_type=suffix[1:])
         return write_bytes_atomic(out, data if isinstance(data, bytes) else data.encode())
+    if suffix == ".ifc":
+        from archcomplete.formats.ifc_export import write_ifc
+
+        return write_ifc(grid, out, provenance if provenance is not None else {"Source": source}).path
     if suffix == ".png":
         from archcomplete.voxels.preview import write_preview
 

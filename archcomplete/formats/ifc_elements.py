@@ -208,7 +208,9 @@ def split_elements(occ: np.ndarray, pitch_m: float, cfg: SplitConfig = SplitConf
     labels = classify(occ[crop], pitch_m, cfg)
     ids, kinds = _piece_ids(labels)
     min_voxels = max(2, int(np.ceil(cfg.min_piece_m3 / pitch_m ** 3)))
-    slices = _absorb_small(ids, min_voxels)
+    _absorb_small(ids, min_voxels)
+    kinds = _group_proxies(ids, kinds)
+    slices = ndimage.find_objects(ids)
     elements = []
     for i, sl in enumerate(slices, start=1):
         if sl is None:
@@ -226,22 +228,22 @@ def split_elements(occ: np.ndarray, pitch_m: float, cfg: SplitConfig = SplitConf
 
 
 def _piece_ids(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(int32 piece id per voxel, 0 = void; the kind of each id, kinds[0] unused)."""
+    """(int32 piece id per voxel, 0 = void: the face-connected pieces of each kind; the kind
+    of each id, kinds[0] unused)."""
     ids = np.zeros(labels.shape, np.int32)
     kinds = [0]
     for kind in (SLAB, WALL_X, WALL_Y, PROXY):
-        comps = _pieces(labels == kind, kind == PROXY)
-        n = int(comps.max())
+        comps, n = ndimage.label(labels == kind, _FACES)
         inside = comps > 0
         ids[inside] = comps[inside] + (len(kinds) - 1)
         kinds += [kind] * n
     return ids, np.asarray(kinds)
 
 
-def _absorb_small(ids: np.ndarray, min_voxels: int) -> list:
+def _absorb_small(ids: np.ndarray, min_voxels: int) -> None:
     """Join every piece of fewer than ``min_voxels`` voxels (the specks and bumps a detailed
     design carries) to the neighbouring piece it shares most faces with, smallest first;
-    a piece with no neighbour stays. Returns each id's bounding slices (None: gone)."""
+    a piece with no neighbour stays."""
     slices = list(ndimage.find_objects(ids))
     sizes = np.bincount(ids.ravel(), minlength=len(slices) + 1)
     for i in np.argsort(sizes, kind="stable"):
@@ -263,16 +265,17 @@ def _absorb_small(ids: np.ndarray, min_voxels: int) -> list:
         a, b = slices[target - 1], slices[i - 1]
         slices[target - 1] = tuple(slice(min(p.start, q.start), max(p.stop, q.stop)) for p, q in zip(a, b))
         slices[i - 1] = None
-    return slices
 
 
-def _pieces(mask: np.ndarray, loose: bool) -> np.ndarray:
-    """Connected pieces of ``mask`` (labels, 0 outside): face-connected, or with ``loose``
-    (proxies) joined across a gap of up to one voxel, so a stair's treads are one element."""
-    if not loose:
-        return ndimage.label(mask, _FACES)[0]
-    grouped, _ = ndimage.label(ndimage.binary_dilation(mask, _ALL), _ALL)
-    return np.where(mask, grouped, 0)
+def _group_proxies(ids: np.ndarray, kinds: np.ndarray) -> np.ndarray:
+    """Proxy pieces at most two voxels apart become one (a stair's treads, a roof's steps):
+    their voxels get new ids after the others; returns the extended kinds."""
+    proxy = np.isin(ids, np.flatnonzero(kinds == PROXY))
+    if not proxy.any():
+        return kinds
+    grouped, n = ndimage.label(ndimage.binary_dilation(proxy, _ALL), _ALL)
+    ids[proxy] = grouped[proxy] + (len(kinds) - 1)
+    return np.concatenate([kinds, np.full(n, PROXY)])
 
 
 def storeys(elements: list[Element], pitch_m: float, cfg: SplitConfig = SplitConfig()) -> list[Storey]:

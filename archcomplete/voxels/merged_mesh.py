@@ -5,8 +5,8 @@ face (``surface.voxel_mesh``) runs to millions of triangles.
 Merging faces into rectangles leaves T-junctions: a neighbour's corner in the middle of a
 rectangle's side, where the two surfaces would not share an edge. Every rectangle's sides are
 therefore split at every rectangle corner lying on them (looked up along the grid line the side
-lies on), and a rectangle whose sides were split is fanned from its centre (a point strictly
-inside, so no triangle is degenerate); one that was not is two triangles. Each unit edge of the
+lies on), and the rectangle is fanned from a corner whose two sides were not split (no
+triangle is then degenerate), or, where every corner has a split side, from its centre. Each unit edge of the
 surface then belongs to the same faces as in the per-voxel mesh, so the directed edges balance
 exactly (closed, outward normals), and every vertex is on the grid (corners whole voxels,
 centres half voxels).
@@ -148,8 +148,10 @@ def _triangulate(rects, M):
     for i in range(n):
         c = corners[i]
         count = 0
+        at = np.empty(5, np.int64)            # where each corner sits in the loop (and the end)
         for e in range(4):
             p, q = c[e], c[(e + 1) % 4]
+            at[e] = count
             loop[count] = p
             count += 1
             axis = 0
@@ -167,17 +169,25 @@ def _triangulate(rects, M):
                 pt[axis] = arr[j] - base
                 loop[count] = pt
                 count += 1
+        at[4] = count
         ids = np.empty(count, np.int64)
         for j in range(count):
             ids[j] = np.searchsorted(ukeys, _point_key(loop[j], M))
         flip = rects[i, 1] < 0
-        if count == 4:
-            if flip:
-                tris.append((ids[0], ids[2], ids[1]))
-                tris.append((ids[0], ids[3], ids[2]))
-            else:
-                tris.append((ids[0], ids[1], ids[2]))
-                tris.append((ids[0], ids[2], ids[3]))
+        apex = -1                             # a corner whose two sides were not split
+        for e in range(4):
+            before = at[e] - at[e - 1] if e else at[4] - at[3]          # the side ending at corner e
+            if at[e + 1] - at[e] == 1 and before == 1:
+                apex = e
+                break
+        if apex >= 0:                         # fan from it: no triangle degenerate, count - 2 of them
+            p0 = at[apex]
+            for j in range(1, count - 1):
+                u, v = ids[(p0 + j) % count], ids[(p0 + j + 1) % count]
+                if flip:
+                    tris.append((ids[p0], v, u))
+                else:
+                    tris.append((ids[p0], u, v))
             continue
         centre = n_grid + len(centres)
         centres.append(i)

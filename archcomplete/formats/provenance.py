@@ -1,0 +1,99 @@
+"""Where a design came from, read from what travels with it: the JSON sidecar the
+applications write beside their results, a detail result's attributes (and, through its
+``source``, the design it detailed), a dataset store's house columns. Exports that carry
+provenance (the IFC property set) take these properties; what cannot be found is left out,
+never guessed."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def provenance_of(spec: str | Path) -> dict:
+    """Properties (Application, Run, Seed, Source, ...) of the design ``spec`` names, as
+    ``voxels.inputs.load_voxel_input`` reads it: an npz, a detail result, ``STORE.zarr#N``,
+    a voxel-editor model or a house file."""
+    text = str(spec)
+    if "#" in text and text.split("#", 1)[0].rstrip("/").endswith(".zarr"):
+        return _store_row(*text.split("#", 1))
+    path = Path(text)
+    if path.suffix.lower() == ".zarr" and path.is_dir():
+        return _detail_result(path)
+    if path.suffix.lower() == ".npz":
+        return _design_file(path)
+    return {"Application": "convert", "Source": text}
+
+
+def application_properties(app: str, params: dict, index: int) -> dict:
+    """The properties of result ``index`` of an application run with ``params`` (its sidecar)."""
+    props = {"Application": app, "Result": int(index)}
+    for key, name in (("run", "Run"), ("vqgan_run", "VqganRun"), ("seed", "Seed"), ("top_k", "TopK"),
+                      ("input", "Input"), ("a", "ParentA"), ("b", "ParentB"), ("keep", "Keep"), ("swaps", "Swaps")):
+        if params.get(key) is not None:
+            props[name] = params[key]
+    return props
+
+
+def detail_properties(meta: dict, base: dict | None = None) -> dict:
+    """``base`` (the detailed design's own provenance) with the detailing on top."""
+    props = dict(base or {})
+    if props.get("Application"):
+        props["Application"] = f"{props['Application']} + detail"
+    else:
+        props["Application"] = "detail"
+    if meta.get("seed") is not None:
+        props["DetailSeed"] = meta["seed"]
+    if meta.get("upsamplers"):
+        props["Upsamplers"] = ", ".join(str(u) for u in meta["upsamplers"])
+    if meta.get("fusion"):
+        props["Fusion"] = meta["fusion"]
+    return props
+
+
+def _design_file(path: Path) -> dict:
+    """An npz result: its sidecar's parameters when a JSON beside it lists it, else the
+    grid file's own ``source``."""
+    for sidecar in sorted(path.parent.glob("*.json")):
+        try:
+            data = json.loads(sidecar.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and isinstance(data.get("results"), list) and path.name in data["results"]:
+            return application_properties(str(data.get("app", "")), data, data["results"].index(path.name)) | \
+                {"Source": str(path)}
+    props = {"Source": str(path)}
+    try:
+        import numpy as np
+
+        with np.load(path, allow_pickle=False) as z:
+            if "source" in z.files and str(z["source"]):
+                props["Origin"] = str(z["source"])
+    except (OSError, ValueError):
+        pass
+    return props
+
+
+def _detail_result(path: Path) -> dict:
+    try:
+        attrs = json.loads((path / "zarr.json").read_text()).get("attributes", {})
+    except (OSError, ValueError, AttributeError):
+        return {"Source": str(path)}
+    source = attrs.get("source") or ""
+    base = _design_file(Path(source)) if source.endswith(".npz") and Path(source).is_file() else {}
+    return detail_properties(attrs, base) | {"Source": str(path)}
+
+
+def _store_row(store: str, row: str) -> dict:
+    from archcomplete.store.zarr_store import open_root
+
+    props = {"Application": "dataset", "Store": store, "Row": row}
+    try:
+        i = int(row)
+        root = open_root(store)
+        props["Source"] = str(root["house_source"][i])
+        props["SourceSha256"] = str(root["house_sha256"][i])
+        props["AugmentationId"] = int(root["house_aug_id"][i])
+    except (ValueError, KeyError, IndexError):
+        pass
+    return props
