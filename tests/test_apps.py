@@ -154,3 +154,44 @@ def test_results_chain_into_detail(setup, tmp_path):
     res = runner.invoke(app, ["sample", "--run", str(gpt), "--out", str(tmp_path), "--upsamplers", str(up1),
                               "--detail", "512"])
     assert res.exit_code != 0 and "needs upsampler level(s) 2, 3" in res.output
+
+
+def test_ifc_results_carry_their_provenance_and_voxelise_back(setup, tmp_path):
+    _, gpt, up1 = setup
+    import ifcopenshell
+    import ifcopenshell.util.element
+
+    from archcomplete.apps.designs import write_results
+    from archcomplete.geometry.ingest import load_house
+    from archcomplete.geometry.voxelize import voxelize_house
+    from archcomplete.train.runs import load_upsampler
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0, 20:30, 20:30] = occ[1:4, 20:30, 20] = occ[4, 20:30, 20:30] = True      # a floor, a wall, a roof
+    params = {"run": str(gpt), "seed": 3, "top_k": 7}
+    write_results([occ], torch.zeros((1, 512), dtype=torch.long), tmp_path, "sample", params,
+                  [load_upsampler(up1)], 128, sidecar_name="samples.json", ifc=True)
+
+    def design_pset(path):
+        model = ifcopenshell.open(str(path))
+        return ifcopenshell.util.element.get_psets(model.by_type("IfcBuilding")[0])["ArchComplete_Design"]
+
+    coarse = design_pset(tmp_path / "sample_000.ifc")
+    assert (coarse["Application"], coarse["Run"], coarse["Seed"], coarse["TopK"], coarse["Result"]) == \
+        ("sample", str(gpt), 3, 7, 0)
+    assert coarse["VoxelSize_m"] == 0.75 and coarse["Resolution"] == 64
+    assert np.array_equal(voxelize_house(load_house(tmp_path / "sample_000.ifc"), 64).occ, occ)
+    fine = design_pset(tmp_path / "sample_000_128.ifc")
+    assert (fine["Application"], fine["Seed"], fine["DetailSeed"], fine["Resolution"]) == ("sample + detail", 3, 3, 128)
+    assert fine["Upsamplers"] == str(up1)
+    import zarr
+
+    detailed = zarr.open_group(str(tmp_path / "sample_000_128.zarr"), mode="r")["occupancy"][:]
+    assert detailed.any()
+    assert np.array_equal(voxelize_house(load_house(tmp_path / "sample_000_128.ifc"), 128).occ, detailed)
+    # convert finds the same provenance from the sidecar beside the npz, and from the detail result
+    for src, app_name in (("sample_000.npz", "sample"), ("sample_000_128.zarr", "sample + detail")):
+        res = runner.invoke(app, ["convert", str(tmp_path / src), "--out", str(tmp_path / "c.ifc")])
+        assert res.exit_code == 0 and "elements (" in res.stdout, res.output
+        props = design_pset(tmp_path / "c.ifc")
+        assert props["Application"] == app_name and props["Run"] == str(gpt) and props["Seed"] == 3

@@ -113,6 +113,26 @@ def test_convert_writes_ifc4_that_validates_with_storeys_units_and_provenance(wr
     assert items == {"IfcExtrudedAreaSolid": 11, "IfcTriangulatedFaceSet": 1}
 
 
+def test_the_default_geometry_iterator_reads_every_element_without_a_warning(written):
+    import ifcopenshell.geom
+
+    folder, _, _ = written
+    model = ifcopenshell.open(str(folder / "design.ifc"))
+    settings = ifcopenshell.geom.settings()
+    settings.set(settings.USE_WORLD_COORDS, True)
+    ifcopenshell.get_log()                                     # drop what earlier calls logged
+    iterator = ifcopenshell.geom.iterator(settings, model, 1)  # OpenCASCADE, as BIM tools built on it read it
+    names = []
+    assert iterator.initialize()
+    while True:
+        names.append(model.by_id(iterator.get().id).Name)
+        if not iterator.next():
+            break
+    assert len(names) == 12
+    log = ifcopenshell.get_log()
+    assert "[error]" not in log and "[warning]" not in log, log
+
+
 def test_the_file_reopens_labels_back_and_voxelises_to_the_design(written):
     folder, grid, _ = written
     house = load_house(folder / "design.ifc")                 # ifcopenshell's geometry iterator

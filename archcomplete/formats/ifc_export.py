@@ -34,6 +34,7 @@ from archcomplete.geometry.voxelize import VoxelGrid
 
 IFC_CLASS = {"slab": "IfcSlab", "wall": "IfcWall", "proxy": "IfcBuildingElementProxy"}
 PREDEFINED = {"slab": "FLOOR", "wall": "SOLIDWALL", "proxy": "ELEMENT"}
+COLOURS = {"slab": (0.62, 0.64, 0.68), "wall": (0.92, 0.91, 0.88), "proxy": (0.80, 0.66, 0.50)}   # shading, RGB 0-1
 
 
 @dataclass
@@ -62,6 +63,7 @@ def write_ifc(grid: VoxelGrid, out: str | Path, provenance: dict | None = None,
     import ifcopenshell.api.pset
     import ifcopenshell.api.root
     import ifcopenshell.api.spatial
+    import ifcopenshell.api.style
     import ifcopenshell.api.unit
 
     t0 = time.monotonic()
@@ -95,6 +97,12 @@ def write_ifc(grid: VoxelGrid, out: str | Path, provenance: dict | None = None,
         storey_entities.append(e)
     api.aggregate.assign_object(f, products=storey_entities, relating_object=building)
 
+    styles = {}
+    for kind, (r, g, b) in COLOURS.items():
+        styles[kind] = api.style.add_style(f, name=kind.capitalize())
+        api.style.add_surface_style(f, style=styles[kind], ifc_class="IfcSurfaceStyleShading", attributes={
+            "SurfaceColour": {"Name": None, "Red": r, "Green": g, "Blue": b}})
+
     counts: Counter = Counter()
     contained: dict[int, list] = {s.index: [] for s in levels}
     extruded = triangles = 0
@@ -114,6 +122,7 @@ def write_ifc(grid: VoxelGrid, out: str | Path, provenance: dict | None = None,
         rep = f.create_entity("IfcShapeRepresentation", ContextOfItems=body, RepresentationIdentifier="Body",
                               RepresentationType=kind, Items=items)
         api.geometry.assign_representation(f, product=product, representation=rep)
+        api.style.assign_representation_styles(f, shape_representation=rep, styles=[styles[el.kind]])
         contained[storey.index].append(product)
         products.append(product)
     for s in levels:

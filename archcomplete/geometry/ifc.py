@@ -53,9 +53,14 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
     import ifcopenshell.geom
 
     model = ifcopenshell.open(str(path))
+    frame = design_frame(model)
     settings = ifcopenshell.geom.settings()
     settings.set(settings.USE_WORLD_COORDS, True)
-    iterator = ifcopenshell.geom.iterator(settings, model, _threads())
+    # a file archcomplete wrote holds only boxes and triangulated face sets, which CGAL's simple
+    # kernel tessellates exactly and 10-20x faster than OpenCASCADE (which every other file keeps)
+    library = "cgal-simple" if frame is not None and ifcopenshell.geom.has_geometry_library("cgal-simple") \
+        else "opencascade"
+    iterator = ifcopenshell.geom.iterator(settings, model, _threads(), geometry_library=library)
     shapes: list[IfcShape] = []
     if iterator.initialize():
         while True:
@@ -68,7 +73,7 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
                                        element.GlobalId, ifc_label(element, labeller)))
             if not iterator.next():
                 break
-    return shapes, model.schema, design_frame(model)
+    return shapes, model.schema, frame
 
 
 def design_frame(model) -> DesignFrame | None:
