@@ -8,7 +8,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out/demo
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test bench pretrained clean
+.PHONY: setup demo test bench pretrained clean browser
 
 setup: $(STAMP)
 
@@ -25,8 +25,21 @@ demo: $(STAMP)
 pretrained: $(STAMP)
 	$(BIN)/python -m flows.pretrained --out out/pretrained
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(BIN)/python -m pytest -q tests
+
+# tests/test_viewer.py drives Debian's Chromium headless: install it when it is missing and apt
+# is usable (root, or sudo without a password); otherwise that test skips and says why
+browser:
+	@command -v chromium >/dev/null 2>&1 || [ -x /usr/bin/chromium ] || { \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; elif sudo -n true 2>/dev/null; then SUDO="sudo -n"; else SUDO=none; fi; \
+	  if [ "$$SUDO" = none ] || ! command -v apt-get >/dev/null 2>&1; then \
+	    echo "chromium is missing and apt is not usable here: the browser test will skip"; exit 0; fi; \
+	  echo "installing Debian's chromium for the browser test"; \
+	  export DEBIAN_FRONTEND=noninteractive; \
+	  $$SUDO apt-get install -y -qq chromium >/dev/null 2>&1 || \
+	  { $$SUDO apt-get update -qq >/dev/null 2>&1 && $$SUDO apt-get install -y -qq chromium >/dev/null 2>&1; } || \
+	  echo "could not install chromium: the browser test will skip"; }
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_voxelize.py

@@ -198,10 +198,15 @@ def sample_designs(key: str, transformer: str, out: str, n: int, seed: int, top_
 
 @task(name="publish")
 def publish(out: str, evaluation: dict, steps: list[dict]) -> str:
-    """The report and metrics as artifacts, and ``pipeline.json`` beside the outputs."""
+    """The report (its page now with the designs in 3D beside the evaluation's) and metrics as
+    artifacts, and ``pipeline.json`` beside the outputs."""
+    from archcomplete.evaluate.report import write_report
     from flows.evaluate import publish_report
 
-    publish_report(json.loads(Path(evaluation["tables"]).read_text()))
+    tables = json.loads(Path(evaluation["tables"]).read_text())
+    designs = Path(out) / "designs"
+    write_report(tables, Path(evaluation["tables"]).parent, designs if designs.is_dir() else None)
+    publish_report(tables)
     create_table_artifact(key="pipeline-steps", table=steps, description=f"the pipeline's steps into {out}")
     summary = Path(out) / "pipeline.json"
     summary.write_text(json.dumps({"out": out, "evaluation": evaluation, "steps": steps}, indent=1))

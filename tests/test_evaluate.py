@@ -51,7 +51,9 @@ def test_evaluate_writes_the_report_with_the_papers_tables(runs, tmp_path):
     import re
 
     embedded = re.findall(r'<img alt="([^"]+)" src="data:image/png;base64,([^"]+)"', html)
-    assert [alt for alt, _ in embedded] == ["samples", "novelty", "pairs"]
+    views = sorted(p.stem for p in (tmp_path / "views").glob("*.npz"))   # the samples and completions in 3D
+    assert [alt for alt, _ in embedded] == ["samples", "novelty", "pairs"] + [f"{v} preview" for v in views]
+    assert html.count("<model-viewer ") == len(views) > 0
     assert base64.b64decode(embedded[1][1]) == (tmp_path / "novelty.png").read_bytes()
 
 

@@ -103,6 +103,10 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
     sidecar = {"app": app, **params, "results": [p.name for p in paths], "detailed": details,
                "empty_results": [i for i, g in enumerate(grids) if not g.any()]}
     (out / (sidecar_name or f"{app}.json")).write_text(json.dumps(sidecar, indent=1, default=str))
+    from archcomplete.viewer import design_cards, write_gallery
+
+    write_gallery(design_cards(out), out / "index.html", f"Designs in {out.name}",
+                  "Every design in this folder, drawn from its voxels: drag to orbit, scroll to zoom.")
     return paths
 
 

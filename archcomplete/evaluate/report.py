@@ -1,7 +1,9 @@
 """The evaluation report: the tables of ``suite.evaluate_models`` (and the memory table, when
 measured) as Markdown and as a self-contained HTML page beside the figures, plus
 ``tables.json``. COV and 1-NNA are shown in percent as in the paper; CDs are in
-design-space units squared (metres / 48)."""
+design-space units squared (metres / 48). The HTML page also shows the evaluation's samples
+and completions (saved in ``views/``) and, given a designs folder, its designs and detailed
+designs, each as an interactive 3D model beside its PNG (``archcomplete.viewer``)."""
 
 from __future__ import annotations
 
@@ -113,12 +115,40 @@ def to_html(md: str, title: str = "ArchComplete evaluation", images: Path | None
             f"<style>{style}</style></head><body>" + "\n".join(out) + "</body></html>\n")
 
 
-def write_report(tables: dict, out: str | Path) -> dict[str, Path]:
+VIEWS_DIR = "views"
+
+
+def save_views(out: str | Path, name: str, grids: list) -> None:
+    """Save the designs the report shows in 3D: ``views/{name}_{i:03d}.npz`` and its PNG."""
+    import numpy as np
+
+    from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.voxels.npz import save_grid
+    from archcomplete.voxels.preview import write_preview
+
+    folder = Path(out) / VIEWS_DIR
+    for i, occ in enumerate(grids):
+        grid = VoxelGrid(np.asarray(occ, bool), np.zeros(3), 48.0 / np.shape(occ)[0])
+        stem = folder / f"{name}_{i:03d}"
+        save_grid(grid, stem.with_suffix(".npz"))
+        write_preview(grid, stem.with_suffix(".png"), title=f"{name} {i}")
+
+
+def write_report(tables: dict, out: str | Path, designs: str | Path | None = None) -> dict[str, Path]:
+    """report.md, report.html (with the 3D views of ``views/`` and of ``designs``) and tables.json."""
+    from archcomplete.viewer import design_cards, embed_gallery
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     md = markdown(tables)
     paths = {"markdown": out / "report.md", "html": out / "report.html", "tables": out / "tables.json"}
-    paths["markdown"].write_text(md)
-    paths["html"].write_text(to_html(md, images=out))
+    cards = design_cards(out / VIEWS_DIR) + (design_cards(designs) if designs and Path(designs).is_dir() else [])
+    intro = ("Every design of this report, drawn from its voxels: drag to orbit, scroll to zoom. The samples are "
+             "those of the sample sheet, the completions those of the first completion input"
+             + (f"; the designs and detailed designs are those in {designs}" if designs else "") + ".")
+    page = embed_gallery(to_html(md, images=out), cards, "Designs in 3D", intro)
+    paths["markdown"].write_text(md + (f"\n{len(cards)} designs are shown as interactive 3D models in report.html.\n"
+                                       if cards else ""))
+    paths["html"].write_text(page)
     paths["tables"].write_text(json.dumps(tables, indent=1, default=str))
     return paths

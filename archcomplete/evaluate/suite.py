@@ -52,6 +52,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer, tmd, uhd, voxel_iou
     from archcomplete.evaluate.novelty import nearest_in
     from archcomplete.evaluate.points import sample_points
+    from archcomplete.evaluate.report import save_views
     from archcomplete.train.runs import load_gpt, load_vqgan
     from archcomplete.voxels.regularise import cleanup
 
@@ -96,6 +97,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
         plot_distribution(cds, out / "novelty.png", title=f"{len(kept)} generated shapes vs {len(refs)} training houses")
         render_pairs(kept, refs, idx, cds, out / "novelty_pairs.png")
         _sample_sheet(kept[:8], out / "samples.png")
+        save_views(out, "sample", kept[:8])                # the report shows them in 3D
 
     say(f"completion ({cfg.keep}, k = {cfg.completions})")
     cells = keep_cells(cfg.keep)
@@ -104,6 +106,8 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
         grids, _, _ = complete_grid(gpt, vq, house, cfg.keep, cfg.completions, cfg.top_k, cfg.seed + j, cfg.cleanup)
         partial = observed_voxels(house, cells)
         grids = [g for g in grids if g.any()]
+        if j == 0:
+            save_views(out, "completion", grids)
         if not partial.any() or len(grids) < 2:
             continue
         pts = [sample_points(g, cfg.points, seed=cfg.seed + 7 * k) for k, g in enumerate(grids)]
