@@ -175,8 +175,9 @@ def evaluate_models(key: str, transformer: str, data: str, out: str, config: dic
 @task(name="sample-designs", retries=1, persist_result=True, cache_key_fn=_given_key)
 def sample_designs(key: str, transformer: str, out: str, n: int, seed: int, top_k: int | None,
                    upsamplers: list[str], detail_to: int | None, detail_designs: int | None = None) -> dict:
-    """Unconditional designs as npz, .vox, GLB and PNG; the ``detail_designs`` with the most
-    mass (all when None) also detailed through stage 2 to ``detail_to``."""
+    """Unconditional designs as npz, .vox, GLB, IFC and PNG (and ``index.html``, all of them in
+    3D); the ``detail_designs`` with the most mass (all when None) also detailed through stage 2
+    to ``detail_to``, and those as IFC too."""
     import torch
 
     from archcomplete.apps.designs import Models, write_results
@@ -191,7 +192,7 @@ def sample_designs(key: str, transformer: str, out: str, n: int, seed: int, top_
     ups = [load_upsampler(r) for r in upsamplers] if detail_to else None
     paths = write_results(grids, ids, out, "sample", {"run": transformer, "n": n, "top_k": top_k, "seed": seed,
                                                       "vqgan_run": models.vqgan_run},
-                          ups, detail_to, sidecar_name="samples.json", detail_only=chosen)
+                          ups, detail_to, sidecar_name="samples.json", detail_only=chosen, ifc=True)
     return {"designs": out, "files": sorted(p.name for p in Path(out).iterdir() if not p.name.startswith(".")),
             "results": [str(p) for p in paths], "seconds": round(time.monotonic() - t0, 1)}
 
@@ -314,7 +315,7 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] = [1, 2
     if designs:
         detail_ups = up_paths[:LEVELS_TO.get(detail_to or 0, 0)]
         ds_key = step_key("designs", transformer=gpt_run["sha256"], upsamplers=up_hashes[:len(detail_ups)],
-                          n=designs, seed=seed, detail_to=detail_to, detail_designs=detail_designs)
+                          n=designs, seed=seed, detail_to=detail_to, detail_designs=detail_designs, ifc=True)
         ds_state = sample_designs.with_options(result_storage=design_dir / CACHE_DIR)(
             ds_key, gpt_run["run"], str(design_dir), designs, seed, eval_cfg["top_k"], detail_ups, detail_to,
             detail_designs, return_state=True)

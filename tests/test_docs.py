@@ -52,7 +52,7 @@ def out(tmp_path_factory) -> Path:
     houses = zarr.open_group(store, mode="r")["houses"][:]
     tokens = torch.from_numpy(np.load(runs / "transformer" / "tokens.npy"))
     write_results(list(houses), tokens, OUT / "designs", "sample", {"run": str(runs / "transformer"), "seed": 0},
-                  exports=(".png",), sidecar_name="samples.json")
+                  exports=(".png",), sidecar_name="samples.json", ifc=True)
     # a detail store of sample_000 by plain subdivision (64^3 -> 256^3), as write_results writes it
     fine = houses[0].repeat(4, 0).repeat(4, 1).repeat(4, 2)
     write_detail(VoxelGrid(fine, np.zeros(3), 48 / 256), OUT / "designs" / "sample_000_256.zarr",
@@ -111,6 +111,11 @@ def test_every_python_block_runs_and_computes_the_right_numbers(out, tmp_path, m
 
     # evaluation tables
     assert ns["tables"]["reconstruction"]["houses"] == 2
+
+    # the design as IFC: its storeys, elements and provenance; voxelised back, the design
+    assert ns["storey_m"]["Level 0"] == 0.0 and ns["design"]["Application"] == "sample"
+    assert ns["design"]["MassVoxels"] == mass[0] and ns["elements"].sum() >= 3
+    assert ns["ifc_back"].occ.sum() == mass[0]
 
     # worked example 3: the 256^3 subdivision of house 0 has house 0's band volumes and height
     assert ns["R"] == 256 and ns["slab"] == 64
