@@ -34,3 +34,24 @@ def box_part(x0, y0, z0, x1, y1, z1, label="wall", name=None) -> Part:
 def count_covering(lo: float, hi: float) -> int:
     """Voxels (unit cells) whose open interior meets [lo, hi]."""
     return int(np.ceil(hi) - np.floor(lo))
+
+
+def store_arrays(store) -> dict[str, np.ndarray]:
+    """Every array of a dataset store (a path or a URL), read whole."""
+    from archcomplete.store.layout import array_specs
+    from archcomplete.store.location import Location
+
+    root = Location(store).open_group("r")
+    return {s.name: root[s.name][:] for s in array_specs()}
+
+
+def store_markers(store) -> dict[int, dict]:
+    """The store's shard completion markers, without their timings."""
+    import json
+
+    from archcomplete.store.location import Location
+    from archcomplete.store.zarr_store import done_shards
+
+    loc = Location(store)
+    return {s: {k: v for k, v in json.loads(loc.read_text(f"_build/shard_{s:05d}.json")).items() if k != "seconds"}
+            for s in sorted(done_shards(store))}

@@ -27,9 +27,9 @@ pytest.importorskip("moto.server", reason="the S3 server is moto's (pip install 
 
 from archcomplete.cli import app  # noqa: E402
 from archcomplete.dataset.build import BuildConfig, run_build  # noqa: E402
-from archcomplete.store.layout import array_specs  # noqa: E402
 from archcomplete.store.location import Location  # noqa: E402
 from archcomplete.store.zarr_store import done_shards, open_root  # noqa: E402
+from tests.conftest import store_arrays, store_markers  # noqa: E402
 
 N = 3
 CFG = BuildConfig(houses_per_shard=1)          # 3 shards
@@ -108,17 +108,6 @@ def built(s3, tmp_path_factory):
     return local, before
 
 
-def _arrays(store) -> dict[str, np.ndarray]:
-    root = Location(store).open_group("r")
-    return {s.name: root[s.name][:] for s in array_specs()}
-
-
-def _markers(store) -> dict[int, dict]:
-    loc = Location(store)
-    return {s: {k: v for k, v in json.loads(loc.read_text(f"_build/shard_{s:05d}.json")).items() if k != "seconds"}
-            for s in sorted(done_shards(store))}
-
-
 @pytest.mark.slow
 def test_a_killed_build_in_a_bucket_resumes_validates_and_equals_the_local_build(built):
     local, before = built
@@ -127,12 +116,12 @@ def test_a_killed_build_in_a_bucket_resumes_validates_and_equals_the_local_build
         assert Location(URL).read_text(f"_build/shard_{s:05d}.json") == text
     res = runner.invoke(app, ["validate", URL])
     assert res.exit_code == 0 and f"{URL}: valid" in res.stdout, res.output
-    a, b = _arrays(local), _arrays(URL)
+    a, b = store_arrays(local), store_arrays(URL)
     for name in a:
         assert a[name].dtype == b[name].dtype and np.array_equal(a[name], b[name]), name
     assert a["houses"].any() and a["l64"].any()
     assert dict(open_root(local).attrs) == dict(open_root(URL).attrs)
-    assert _markers(local) == _markers(URL)
+    assert store_markers(local) == store_markers(URL)
     # nothing went to a local folder named after the URL
     assert not Path("s3:").exists() and not Path(BUCKET).exists()
 

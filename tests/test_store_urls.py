@@ -4,7 +4,7 @@ line), and the build's "replace only a changed plan" mode."""
 from __future__ import annotations
 
 import importlib.util
-import json
+import sys
 import pickle
 import shutil
 
@@ -16,10 +16,10 @@ import zarr
 from typer.testing import CliRunner
 
 from archcomplete.cli import app
+from tests.conftest import store_arrays, store_markers
 from archcomplete.dataset.build import BuildConfig, plan_build, prepare_store, run_build
 from archcomplete.errors import InputError
 from archcomplete.store import open_dataset
-from archcomplete.store.layout import array_specs
 from archcomplete.store.location import Location, is_url
 from archcomplete.store.validate import validate_store
 from archcomplete.store.zarr_store import PLAN_FILE, create_store, creation_stamp, done_shards, open_root
@@ -42,15 +42,6 @@ def built(tmp_path_factory):
     return path, url
 
 
-def _arrays(store) -> dict[str, np.ndarray]:
-    root = Location(store).open_group("r")
-    return {s.name: root[s.name][:] for s in array_specs()}
-
-
-def _markers(store) -> dict[int, dict]:
-    loc = Location(store)
-    return {s: {k: v for k, v in json.loads(loc.read_text(f"_build/shard_{s:05d}.json")).items() if k != "seconds"}
-            for s in sorted(done_shards(store))}
 
 
 def _mtimes(folder) -> dict[str, int]:
@@ -61,12 +52,12 @@ def test_a_build_at_a_file_url_validates_and_equals_the_local_build(built):
     path, url = built
     assert is_url(url) and not (path.parent / "s3:").exists()
     assert validate_store(url, sample=1000) == []
-    a, b = _arrays(path), _arrays(url)
+    a, b = store_arrays(path), store_arrays(url)
     for name in a:
         assert a[name].dtype == b[name].dtype and np.array_equal(a[name], b[name]), name
     assert a["houses"].any() and a["l64"].any()
     assert dict(open_root(path).attrs) == dict(open_root(url).attrs)
-    assert _markers(path) == _markers(url) and set(_markers(url)) == {0, 1}
+    assert store_markers(path) == store_markers(url) and set(store_markers(url)) == {0, 1}
     assert Location(url).has(PLAN_FILE) and not list(path.parent.glob("*.creating"))
     res = runner.invoke(app, ["validate", url])
     assert res.exit_code == 0 and f"{url}: valid" in res.stdout, res.output
@@ -109,8 +100,17 @@ def test_readers_on_a_memory_store_and_no_build_there(built):
         fs.rm("/copied.zarr", recursive=True)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("s3fs") is not None, reason="s3fs is installed")
-def test_s3_without_s3fs_is_one_clear_line(tmp_path):
+@pytest.fixture
+def without_s3fs(monkeypatch):
+    """s3fs as if not installed (the dev extras install it): its import fails, and fsspec
+    forgets the class it may have loaded already."""
+    monkeypatch.setitem(sys.modules, "s3fs", None)
+    for proto in ("s3", "s3a"):
+        monkeypatch.delitem(sys.modules["fsspec.registry"]._registry, proto, raising=False)
+
+
+def test_s3_without_s3fs_is_one_clear_line(without_s3fs, tmp_path):
+    assert importlib.util.find_spec("s3fs") is None or sys.modules["s3fs"] is None
     url = "s3://bucket/ds.zarr"
     for call in (lambda: validate_store(url), lambda: StoreHouses(url), lambda: open_dataset(url)):
         with pytest.raises(InputError) as err:
@@ -139,17 +139,17 @@ def copy(request, built, tmp_path):
 def test_replace_changed_resumes_the_same_plan_and_replaces_another(copy):
     store, folder = copy
     before, stamp = _mtimes(folder), creation_stamp(store)
-    houses = _arrays(store)["houses"]
+    houses = store_arrays(store)["houses"]
     summary = run_build([], store, N, CFG, workers=1, overwrite="changed")
     assert summary["complete"] and _mtimes(folder) == before   # nothing rebuilt, not even the plan
     assert creation_stamp(store) == stamp != ""
-    assert np.array_equal(_arrays(store)["houses"], houses)
+    assert np.array_equal(store_arrays(store)["houses"], houses)
     with pytest.raises(InputError, match="other inputs"):   # the default still refuses another plan
         run_build([], store, 1, CFG, workers=1)
     summary = run_build([], store, 1, CFG, workers=1, overwrite="changed")
     assert summary["complete"] and open_root(store).attrs["n_houses"] == 1 and creation_stamp(store) != stamp
     assert done_shards(store) == {0} and validate_store(store) == []
-    assert np.array_equal(_arrays(store)["houses"], houses[:1])   # procedural house 0 again
+    assert np.array_equal(store_arrays(store)["houses"], houses[:1])   # procedural house 0 again
     with pytest.raises(ValueError, match="overwrite must be"):
         run_build([], store, 1, CFG, workers=1, overwrite="sometimes")
 

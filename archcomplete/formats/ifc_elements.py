@@ -26,6 +26,8 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
+from archcomplete.voxels.merged_mesh import rows_as_array
+
 SLAB, WALL_X, WALL_Y, PROXY = 1, 2, 3, 4
 KINDS = {SLAB: "slab", WALL_X: "wall", WALL_Y: "wall", PROXY: "proxy"}
 
@@ -178,11 +180,7 @@ def greedy_boxes(mask):
                     z1 += 1
                 used[z:z1, y:y1, x:x1] = True
                 out.append((z, y, x, z1, y1, x1))
-    res = np.empty((len(out), 6), np.int64)
-    for i in range(len(out)):
-        for c in range(6):
-            res[i, c] = out[i][c]
-    return res
+    return rows_as_array(out, 6)
 
 
 @njit(cache=True, inline="always")

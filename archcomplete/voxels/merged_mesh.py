@@ -88,10 +88,17 @@ def _plane_rectangles(m, d):
                         for j in range(ib, ib1):
                             used[i, j] = True
                     out.append((d, s, plane, ia, ib, ia1, ib1))
-    res = np.empty((len(out), 7), np.int64)
-    for i in range(len(out)):
-        for c in range(7):
-            res[i, c] = out[i][c]
+    return rows_as_array(out, 7)
+
+
+@njit(cache=True)
+def rows_as_array(rows, width):
+    """A numba list of ``width``-tuples of ints as an (n, width) int64 array (numba builds no
+    array from a list of tuples itself)."""
+    res = np.empty((len(rows), width), np.int64)
+    for i in range(len(rows)):
+        for c in range(width):
+            res[i, c] = rows[i][c]
     return res
 
 
