@@ -73,6 +73,18 @@ def test_noise_joins_its_neighbours_instead_of_becoming_elements():
     assert kinds == {"slab": 3, "wall": 8, "proxy": 1}
 
 
+def test_specks_join_what_they_touch_and_a_speck_cloud_is_one_proxy():
+    occ = np.zeros((128,) * 3, bool)
+    occ[0, 40:60, 40:60] = True                                # a slab
+    occ[1, 41:59:3, 60] = True                                 # specks touching its edge along an edge only
+    kinds = {e.kind: e.voxels for e in split_elements(occ, 0.375)}
+    assert kinds == {"slab": 400 + 6}
+    cloud = np.zeros((128,) * 3, bool)
+    cloud[20:60:2, 20:60:2, 20:60:2] = True                    # 8000 specks, none touching another
+    elements = split_elements(cloud, 0.375)
+    assert [(e.kind, e.voxels) for e in elements] == [("proxy", 8000)]
+
+
 @pytest.fixture(scope="module")
 def written(tmp_path_factory):
     folder = tmp_path_factory.mktemp("ifc")

@@ -14,6 +14,12 @@ T-junctions: wide both ways) join the wall they touch most. Everything else is a
 Thresholds are metres (a plate at least two voxels, as coarse grids draw thin parts one or
 two voxels thick), so one rule serves 64^3 (0.75 m) to 512^3.
 
+Elements are the face-connected pieces of each kind, cleaned so that a detailed design's
+noise does not become thousands of elements: pieces under ``min_piece_m3`` join the
+neighbour they share most faces (else edges or corners) with, specks touching nothing are
+proxies, a "wall" lower than ``span`` (a roof's stepped layer, a run of specks) is a proxy,
+and proxies at most two voxels apart are one element (a stair's treads, a speck cloud).
+
 The boxes come from a greedy merge (x runs, then rows, then layers), so a clean wall is
 one box and a wall with windows a handful, never one element per voxel.
 """
@@ -84,11 +90,16 @@ def _voxels(length_m: float, pitch_m: float) -> int:
     return max(1, int(np.floor(length_m / pitch_m + 1e-9)))
 
 
+def _span(pitch_m: float, cfg: SplitConfig) -> int:
+    """``span_m`` in voxels, odd (a centred window opens exactly)."""
+    return _voxels(cfg.span_m, pitch_m) | 1
+
+
 def classify(occ: np.ndarray, pitch_m: float, cfg: SplitConfig = SplitConfig()) -> np.ndarray:
     """uint8 [z, y, x]: 0 void, SLAB, WALL_X, WALL_Y or PROXY per voxel."""
     occ = np.asarray(occ, bool)
     plate = max(2, _voxels(cfg.plate_m, pitch_m))              # coarse grids draw thin parts 1-2 voxels thick
-    span = _voxels(cfg.span_m, pitch_m) | 1                    # odd: a centred window opens exactly
+    span = _span(pitch_m, cfg)
     m = occ.view(np.uint8)
     opened = ndimage.minimum_filter1d(m, span, axis=2, mode="constant", cval=0)
     opened = ndimage.minimum_filter1d(opened, span, axis=1, mode="constant", cval=0)
@@ -111,20 +122,36 @@ def classify(occ: np.ndarray, pitch_m: float, cfg: SplitConfig = SplitConfig()) 
 def _join_wall_junctions(labels: np.ndarray, plate: int) -> None:
     """Proxy pieces no wider than a plate both ways that touch walls (where walls meet, and
     square posts between windows) become part of the wall kind they share most faces with."""
-    proxy = labels == PROXY
-    comps, n = ndimage.label(proxy)
+    comps, n = ndimage.label(labels == PROXY)
     if not n:
         return
-    for i, sl in enumerate(ndimage.find_objects(comps), start=1):
-        if sl[1].stop - sl[1].start > plate or sl[2].stop - sl[2].start > plate:
-            continue
-        grown = tuple(slice(max(0, s.start - 1), s.stop + 1) for s in sl)
-        piece = comps[grown] == i
-        ring = ndimage.binary_dilation(piece, _FACES) & ~piece
-        around = labels[grown][ring]
-        nx, ny = int(np.sum(around == WALL_X)), int(np.sum(around == WALL_Y))
-        if nx or ny:
-            labels[grown][piece] = WALL_X if nx >= ny else WALL_Y
+    thin = np.array([False] + [s[1].stop - s[1].start <= plate and s[2].stop - s[2].start <= plate
+                               for s in ndimage.find_objects(comps)])
+    piece, other = _face_pairs(comps, labels)
+    nx = np.bincount(piece[other == WALL_X], minlength=n + 1)
+    ny = np.bincount(piece[other == WALL_Y], minlength=n + 1)
+    becomes = np.zeros(n + 1, np.uint8)
+    becomes[thin & (nx > 0) & (nx >= ny)] = WALL_X
+    becomes[thin & (ny > nx)] = WALL_Y
+    joined = becomes[comps]
+    labels[joined > 0] = joined[joined > 0]
+
+
+def _face_pairs(ids: np.ndarray, other: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(id, what lies across a face) for every face between a voxel of a piece (``ids`` > 0)
+    and a different neighbour (in ``other``, default ``ids``; 0 there is skipped), both ways."""
+    other = ids if other is None else other
+    out_a, out_b = [], []
+    for axis in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        for here, there in ((tuple(lo), tuple(hi)), (tuple(hi), tuple(lo))):
+            a, b = ids[here], other[there]
+            m = (a > 0) & (b > 0) & ((a != b) if other is ids else True)
+            out_a.append(a[m])
+            out_b.append(b[m])
+    return np.concatenate(out_a).astype(np.int64), np.concatenate(out_b).astype(np.int64)
 
 
 _FACES = ndimage.generate_binary_structure(3, 1)
@@ -195,8 +222,9 @@ def _free(mask, used, z0, z1, y0, y1, x0, x1):
 
 def split_elements(occ: np.ndarray, pitch_m: float, cfg: SplitConfig = SplitConfig()) -> list[Element]:
     """The design's elements: connected pieces of each kind (pieces smaller than
-    ``min_piece_m3`` joined to the neighbour they share most faces with), slabs first, then
-    walls, then proxies, each ordered bottom to top."""
+    ``min_piece_m3`` joined to the neighbour they share most faces with, or, with none, taken
+    as proxies; proxies at most two voxels apart one element), slabs first, then walls, then
+    proxies, each ordered bottom to top."""
     occ = np.asarray(occ, bool)
     if not occ.any():
         return []
@@ -207,6 +235,9 @@ def split_elements(occ: np.ndarray, pitch_m: float, cfg: SplitConfig = SplitConf
     ids, kinds = _piece_ids(labels)
     min_voxels = max(2, int(np.ceil(cfg.min_piece_m3 / pitch_m ** 3)))
     _absorb_small(ids, min_voxels)
+    sizes = np.bincount(ids.ravel(), minlength=len(kinds))
+    kinds[(sizes < min_voxels) & (np.arange(len(kinds)) > 0)] = PROXY   # specks with no neighbour: loose mass
+    _demote_short_walls(ids, kinds, _span(pitch_m, cfg))
     kinds = _group_proxies(ids, kinds)
     slices = ndimage.find_objects(ids)
     elements = []
@@ -225,6 +256,14 @@ def split_elements(occ: np.ndarray, pitch_m: float, cfg: SplitConfig = SplitConf
     return elements
 
 
+def _demote_short_walls(ids: np.ndarray, kinds: np.ndarray, span: int) -> None:
+    """A wall piece less than ``span`` high is not a wall (a run of specks, a sill left on its
+    own): a proxy. (A short wall of full height, a partition stub, stays a wall.)"""
+    for i, sl in enumerate(ndimage.find_objects(ids), start=1):
+        if sl is not None and kinds[i] in (WALL_X, WALL_Y) and sl[0].stop - sl[0].start < span:
+            kinds[i] = PROXY
+
+
 def _piece_ids(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(int32 piece id per voxel, 0 = void: the face-connected pieces of each kind; the kind
     of each id, kinds[0] unused)."""
@@ -240,29 +279,56 @@ def _piece_ids(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _absorb_small(ids: np.ndarray, min_voxels: int) -> None:
     """Join every piece of fewer than ``min_voxels`` voxels (the specks and bumps a detailed
-    design carries) to the neighbouring piece it shares most faces with, smallest first;
-    a piece with no neighbour stays."""
-    slices = list(ndimage.find_objects(ids))
-    sizes = np.bincount(ids.ravel(), minlength=len(slices) + 1)
-    for i in np.argsort(sizes, kind="stable"):
-        i = int(i)
-        if i == 0 or sizes[i] == 0 or sizes[i] >= min_voxels or slices[i - 1] is None:
-            continue
-        grown = tuple(slice(max(0, s.start - 1), s.stop + 1) for s in slices[i - 1])
-        sub = ids[grown]
-        piece = sub == i
-        ring = ndimage.binary_dilation(piece, _FACES) & ~piece
-        around = sub[ring]
-        around = around[around > 0]
-        if not len(around):
-            continue
-        target = int(np.bincount(around).argmax())
-        sub[piece] = target
-        sizes[target] += sizes[i]
-        sizes[i] = 0
-        a, b = slices[target - 1], slices[i - 1]
-        slices[target - 1] = tuple(slice(min(p.start, q.start), max(p.stop, q.stop)) for p, q in zip(a, b))
-        slices[i - 1] = None
+    design carries) to the neighbouring piece it shares most faces with (then, for specks
+    that touch others only along an edge or at a corner, most such contacts); chains of
+    small pieces end in the one large piece they reach (each small piece names one
+    neighbour, so a chain reaches at most one); small pieces that reach none stay small."""
+    for touching in (False, True):
+        sizes = np.bincount(ids.ravel())
+        small = sizes < min_voxels
+        small[0] = False
+        if not small.any():
+            return
+        piece, other = _touch_pairs(ids, small) if touching else _face_pairs(ids)
+        _join_to_neighbours(ids, sizes, small, piece, other)
+
+
+def _touch_pairs(ids: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(id, the id across) for every voxel of the pieces ``which`` selects and each of its 26
+    neighbours that belongs to another piece."""
+    at = np.argwhere(which[ids])
+    offsets = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)])
+    near = (at[:, None, :] + offsets[None]).reshape(-1, 3)
+    inside = ((near >= 0) & (near < np.array(ids.shape))).all(axis=1)
+    here = np.repeat(ids[tuple(at.T)], len(offsets))[inside]
+    there = ids[tuple(near[inside].T)]
+    m = (there > 0) & (there != here)
+    return here[m].astype(np.int64), there[m].astype(np.int64)
+
+
+def _join_to_neighbours(ids: np.ndarray, sizes: np.ndarray, small: np.ndarray, piece: np.ndarray,
+                        other: np.ndarray) -> None:
+    """Relabel each small piece (and its chain) to the neighbour it has most contacts with."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(sizes)
+    keep = small[piece]
+    pairs, contacts = np.unique(piece[keep] * n + other[keep], return_counts=True)
+    if not len(pairs):
+        return
+    src, dst = pairs // n, pairs % n
+    order = np.lexsort((-contacts, src))                     # per piece, the most contacts first
+    first = order[np.r_[True, src[order][1:] != src[order][:-1]]]
+    graph = coo_matrix((np.ones(len(first)), (src[first], dst[first])), shape=(n, n))
+    _, group = connected_components(graph, directed=False)
+    by_size = np.lexsort((sizes, group))                     # per group, the largest last
+    last = by_size[np.r_[group[by_size][1:] != group[by_size][:-1], True]]
+    rep = np.zeros(group.max() + 1, np.int64)
+    rep[group[last]] = last
+    mapping = rep[group].astype(ids.dtype)
+    mapping[0] = 0
+    ids[...] = mapping[ids]
 
 
 def _group_proxies(ids: np.ndarray, kinds: np.ndarray) -> np.ndarray:
