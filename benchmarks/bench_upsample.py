@@ -117,6 +117,8 @@ def main() -> None:
     ap.add_argument("--child", action="store_true")
     ap.add_argument("--grid", type=Path)
     ap.add_argument("--fusion", default="average")
+    ap.add_argument("--samplers", help="DDIM STEPS:ETA pairs for the held-out sweep, e.g. 1:0,5:0,10:0,10:1 "
+                                       "(default: each run's own, 10:0 and 25:1)")
     ap.add_argument("--dense", action="store_true")
     ap.add_argument("--result", type=Path)
     args = ap.parse_args()
@@ -147,7 +149,10 @@ def main() -> None:
         print("\nheld-out IoU per level (model vs nearest-neighbour subdivision)")
         for run_path in runs:
             run = load_upsampler(run_path)
-            for sampler in (run.default_sampler(), Sampler("ddim", 10, 0.0), Sampler("ddim", 25, 1.0)):
+            samplers = [Sampler("ddim", int(st), float(eta)) for st, eta in
+                        (spec.split(":") for spec in args.samplers.split(","))] if args.samplers else \
+                [run.default_sampler(), Sampler("ddim", 10, 0.0), Sampler("ddim", 25, 1.0)]
+            for sampler in samplers:
                 r = heldout_iou(run, store, held, sampler, limit=args.eval_patches)
                 report["levels"].append(r)
                 print(f"  level {r['level']} {r['sampler']:>13}: model {r['model_iou']:.3f}  subdivision "
@@ -180,7 +185,7 @@ def main() -> None:
     mask512 = subdivide(torch.from_numpy(grid.occ), 8).numpy()
     for fusion in ("average", "gaussian"):
         occ = load_grid(out / f"fzk512_{fusion}.npz").occ
-        r = seam_ratio(occ, mask512, 32)
+        r = seam_ratio(occ, mask512, 2 * load_upsampler(runs[-1]).patch)   # level 3's fine patch edge
         report[f"seam_{fusion}"] = r
         print(f"  {fusion:>8}: {r:.3f}")
     (out / "bench_upsample.json").write_text(json.dumps(report, indent=1))
