@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
 from archcomplete.config import IngestConfig, load_config, parse_labels
 from archcomplete.errors import InputError
 
@@ -301,7 +302,7 @@ def data_build_cmd(
     houses_per_shard: Annotated[int, typer.Option("--houses-per-shard", min=1, help="Houses per shard (one writer each).")] = 16,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace whatever store is at --out.")] = False,
     replace_changed: Annotated[bool, typer.Option("--replace-changed", help="Replace the store only if it was built "
-                                                  "from other inputs or settings; resume it otherwise.")] = False,
+                                                  "from other inputs, settings or code; resume it otherwise.")] = False,
     unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
     drop: DropOpt = None, keep: KeepOpt = None, config: ConfigOpt = None,
 ) -> None:
@@ -343,6 +344,28 @@ def _overrides(cfg, max_steps: int | None, seed: int | None, ckpt_every: int | N
     return cfg.replace(**{k: v for k, v in given.items() if v is not None})
 
 
+def _train_config(model: str, preset_name: str, config_file: Path | None, level: int | None = None):
+    """The run's config: the resolved config file when given (what the pipeline launches
+    with: the config its cache key was made of), else the named preset."""
+    if config_file is not None:
+        from archcomplete.train.config_file import read_train_config
+
+        cfg = read_train_config(config_file, model)
+        if level is not None and cfg.ddpm.level != level:
+            raise InputError(config_file, f"a level-{cfg.ddpm.level} config, but --level {level}")
+        return cfg
+    from archcomplete.train.config import preset, upsampler_preset
+
+    return upsampler_preset(preset_name, level) if model == "upsampler" else preset(model, preset_name)
+
+
+TrainConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="A resolved training config (JSON, as "
+                                                        "RUN/train-config.json holds it) instead of --preset.")]
+HoldoutOpt = Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses (and the other "
+                                         "variants of their sources) out of training; the split is recorded in the "
+                                         "checkpoint and evaluation measures held-out figures on them.")]
+
+
 @train_app.command("vqgan")
 @_guard
 def train_vqgan_cmd(
@@ -353,20 +376,18 @@ def train_vqgan_cmd(
     init_from: InitFromOpt = None,
     perceptual_weights: Annotated[Optional[str], typer.Option("--perceptual-weights", help="VGG-16 state dict, or 'random'.")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
-    holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
+    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
 ) -> None:
     """Train the 3D Voxel VQGAN on the store's houses."""
-    from archcomplete.train.config import preset
     from archcomplete.train.engine import train
+    from archcomplete.train.split import make_split
     from archcomplete.train.vqgan import vqgan_recipe
 
-    cfg = _overrides(preset("vqgan", preset_name), max_steps, seed, ckpt_every, log_every, precision)
+    cfg = _overrides(_train_config("vqgan", preset_name, config_file), max_steps, seed, ckpt_every, log_every,
+                     precision)
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
-    from archcomplete.train.data import training_positions
-
-    metrics = train(vqgan_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume,
-                    init_from=init_from)
+    metrics = train(vqgan_recipe(str(data), make_split(data, holdout)), cfg, out, resume=resume, init_from=init_from)
     _report_run(out, metrics)
 
 
@@ -380,18 +401,17 @@ def train_transformer_cmd(
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     init_from: InitFromOpt = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
-    holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
+    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
 ) -> None:
     """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
-    from archcomplete.train.config import preset
-    from archcomplete.train.data import training_positions
     from archcomplete.train.engine import train
+    from archcomplete.train.split import make_split
     from archcomplete.train.transformer import transformer_recipe
 
-    cfg = _overrides(preset("transformer", preset_name), max_steps, seed, ckpt_every, log_every, precision)
-    metrics = train(transformer_recipe(str(data), str(vqgan), str(out), training_positions(data, holdout)), cfg, out,
-                    resume=resume,
-                    init_from=init_from)
+    cfg = _overrides(_train_config("transformer", preset_name, config_file), max_steps, seed, ckpt_every, log_every,
+                     precision)
+    metrics = train(transformer_recipe(str(data), str(vqgan), str(out), make_split(data, holdout)), cfg, out,
+                    resume=resume, init_from=init_from)
     _report_run(out, metrics)
 
 
@@ -405,19 +425,18 @@ def train_upsampler_cmd(
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     init_from: InitFromOpt = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
-    holdout: Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses out of training (held out for evaluation).")] = 0,
+    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
 ) -> None:
     """Train one stage-2 level (a 3D conditional DDPM) on the store's chunk pyramids."""
-    from archcomplete.train.config import upsampler_preset
     from archcomplete.train.engine import train
+    from archcomplete.train.split import make_split
     from archcomplete.train.upsampler import upsampler_recipe
 
     if level not in (1, 2, 3):
         raise ValueError(f"--level must be 1, 2 or 3, got {level}")
-    cfg = _overrides(upsampler_preset(preset_name, level), max_steps, seed, ckpt_every, log_every, precision)
-    from archcomplete.train.data import training_positions
-
-    metrics = train(upsampler_recipe(str(data), training_positions(data, holdout)), cfg, out, resume=resume,
+    cfg = _overrides(_train_config("upsampler", preset_name, config_file, level), max_steps, seed, ckpt_every,
+                     log_every, precision)
+    metrics = train(upsampler_recipe(str(data), make_split(data, holdout)), cfg, out, resume=resume,
                     init_from=init_from)
     _report_run(out, metrics)
 
@@ -501,7 +520,8 @@ def reconstruct_cmd(
 RunOpt = Annotated[str, typer.Option("--run", help="A transformer run (it knows its VQGAN); pretrained: the shipped one.")]
 NOpt = Annotated[int, typer.Option("--n", min=1, max=10_000, help="Results to generate.")]
 OutDirOpt = Annotated[Path, typer.Option("--out", help="Output folder.")]
-TopKOpt = Annotated[Optional[int], typer.Option("--top-k", min=1, help="Sample among the k likeliest codes.")]
+TopKOpt = Annotated[Optional[int], typer.Option("--top-k", min=1, help="Sample among the k likeliest codes "
+                                                                         "(the evaluation's default too).")]
 SeedOpt = Annotated[int, typer.Option("--seed")]
 UpsamplersOpt = Annotated[Optional[str], typer.Option("--upsamplers", help="Upsampler runs for --detail, comma-separated "
                                                                              "(default: pretrained, the shipped levels).")]
@@ -546,7 +566,8 @@ def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sid
 @app.command("sample")
 @_guard
 def sample_cmd(
-    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("samples"), top_k: TopKOpt = None, seed: SeedOpt = 0,
+    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("samples"), top_k: TopKOpt = DEFAULT_TOP_K,
+    seed: SeedOpt = 0,
     cleanup_iterations: Annotated[int, typer.Option("--cleanup", min=0, help="Clean-up passes.")] = 32,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
@@ -566,9 +587,11 @@ def sample_cmd(
 @_guard
 def complete_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A partial design: mesh, IFC, .vox, .gox or npz.")],
-    run: RunOpt = "pretrained", keep: Annotated[str, typer.Option("--keep", help="half-x, half-y, half-z or a token box "
-                                                                  "Z0:Z1,Y0:Y1,X0:X1 (cells 0-8).")] = "half-x",
-    n: NOpt = 4, out: OutDirOpt = Path("completions"), top_k: TopKOpt = 100, seed: SeedOpt = 0,
+    run: RunOpt = "pretrained",
+    keep: Annotated[str, typer.Option("--keep", help="half-z (the lower half: a prefix of the token order, as the "
+                                                     "paper), half-x, half-y or a token box Z0:Z1,Y0:Y1,X0:X1 "
+                                                     "(cells 0-8).")] = DEFAULT_KEEP,
+    n: NOpt = 4, out: OutDirOpt = Path("completions"), top_k: TopKOpt = DEFAULT_TOP_K, seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
     """Shape completion: the observed part's tokens kept, the rest sampled."""
@@ -588,7 +611,8 @@ def complete_cmd(
 def plan_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A plan: .vox/.gox (as Goxel saves it), npz, or a "
                                                                     "black-and-white PNG.")],
-    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = 100, seed: SeedOpt = 0,
+    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = DEFAULT_TOP_K,
+    seed: SeedOpt = 0,
     scale: Annotated[float, typer.Option("--scale", min=0.01, max=10.0, help="PNG: metres per pixel.")] = 0.75,
     height: Annotated[int, typer.Option("--height", min=1, max=8, help="PNG: voxel layers of the plan.")] = 1,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
@@ -722,8 +746,9 @@ def evaluate_cmd(
     points: Annotated[int, typer.Option("--points", min=16, max=100_000)] = 2048,
     completion_inputs: Annotated[int, typer.Option("--completion-inputs", min=0)] = 8,
     completions: Annotated[int, typer.Option("--completions", min=2, help="k completions per input.")] = 10,
-    keep: Annotated[str, typer.Option("--keep", help="Observed part: half-x, half-y, half-z or Z0:Z1,Y0:Y1,X0:X1.")] = "half-x",
-    top_k: Annotated[Optional[int], typer.Option("--top-k", min=1)] = 100,
+    keep: Annotated[str, typer.Option("--keep", help="Observed part: half-z (a prefix of the token order, as the "
+                                                     "paper), half-x, half-y or Z0:Z1,Y0:Y1,X0:X1.")] = DEFAULT_KEEP,
+    top_k: TopKOpt = DEFAULT_TOP_K,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     memory: Annotated[bool, typer.Option("--memory", help="Add the training-memory table (paper Table 3).")] = False,
 ) -> None:
@@ -766,8 +791,10 @@ def evaluate_cmd(
     paths = write_report(tables, out)
     u = tables.get("unconditional") or {}
     c = tables["completion"]
-    out_console.print(f"COV {100 * u.get('cov', float('nan')):.1f} %, MMD {u.get('mmd', float('nan')):.4g}, "
-                      f"1-NNA {100 * u.get('nna', float('nan')):.1f} %; UHD {c['uhd']}, TMD {c['tmd']}", markup=False)
+    mmd = u.get("mmd")
+    out_console.print(f"COV {100 * u.get('cov', float('nan')):.1f} %, MMD {'–' if mmd is None else f'{mmd:.4g}'}, "
+                      f"1-NNA {100 * u.get('nna', float('nan')):.1f} % ({u.get('empty', 0)} of {u.get('samples', 0)} "
+                      f"samples empty); UHD {c['uhd']}, TMD {c['tmd']} on {c['inputs']} unseen houses", markup=False)
     out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False)
 
 

@@ -2,8 +2,9 @@
 finalise -> validate.
 
 Tasks work at shard granularity and return paths and small dicts, never arrays. A shard
-task is cached on its inputs' content hashes, the config hash, the code version and the
-store it writes (the store's creation time included, so a store made anew is rebuilt), and
+task is cached on its inputs' content hashes, the config hash, the digest of the code the
+build runs (``archcomplete.code_digest``: edit a function the build calls and the shards are
+built again) and the store it writes (the store's creation time included, so a store made anew is rebuilt), and
 retried on transient failure. With no ``PREFECT_API_URL`` Prefect runs a temporary local
 server; with one, the flow reports to that server.
 
@@ -21,7 +22,6 @@ from pathlib import Path
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 
-from archcomplete import __version__
 from archcomplete.dataset import build as lib
 
 
@@ -32,7 +32,7 @@ def _shard_key(context, parameters) -> str:
     store = raw if "://" in raw else str(Path(raw).resolve())
     created = creation_stamp(parameters["store"])   # a store made anew is rebuilt
     jobs = [[j.source, j.sha256, asdict(j.aug)] for j in parameters["jobs"]]
-    blob = json.dumps([store, created, parameters["shard"], jobs, parameters["cfg"].hash(), __version__])
+    blob = json.dumps([store, created, parameters["shard"], jobs, parameters["cfg"].hash(), lib.build_code_digest()])
     return "archcomplete-shard-" + hashlib.sha256(blob.encode()).hexdigest()
 
 

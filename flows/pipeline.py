@@ -5,8 +5,9 @@
 
 ``pipeline`` runs all of it; ``retrain`` everything after the data build, from an existing
 store (the deployment the GPU pool runs). Every step is cached on a key made of its inputs'
-content hashes (the store's plan and summary, the upstream checkpoints' sha256) and its fully
-resolved config, so changing one level's config retrains that level (and what reads it)
+content hashes (the store's plan and summary, the upstream checkpoints' sha256), the digest
+of the code it runs (``archcomplete.code_digest``) and its fully resolved config — the very
+config the training subprocess is launched with (``RUN/train-config.json``) — so changing one level's config retrains that level (and what reads it)
 only. Each step's cache record is kept inside the step's own output folder: delete a run and
 the step runs again. A failed training step is retried, continuing from its last checkpoint
 when the key is unchanged; the steps that succeeded are not redone on the next run.
@@ -44,18 +45,19 @@ CACHE_DIR = ".prefect-cache"       # in every step's output: its Prefect cache r
 
 # -- keys -------------------------------------------------------------------------------
 def store_fingerprint(store: str) -> str:
-    """The store's content hash. The build is deterministic in its plan (inputs' sha256,
-    augmentations, settings, code version), so the plan hash plus the recorded summary
-    identify the content without reading every chunk."""
-    from archcomplete.store.zarr_store import open_root
+    """The store's content hash (``archcomplete.store.zarr_store.store_fingerprint``)."""
+    from archcomplete.store.zarr_store import store_fingerprint as fingerprint
 
-    attrs = open_root(store).attrs
-    blob = [attrs.get("plan_hash"), attrs.get("code_version"), attrs.get("summary"), attrs.get("complete")]
-    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
+    return fingerprint(store)
 
 
 def step_key(step: str, **inputs) -> str:
-    blob = json.dumps({"step": step, "code_version": __version__, **inputs}, sort_keys=True, default=str)
+    """The cache key of a step: its inputs and the digest of the code it runs
+    (``archcomplete.code_digest``), so editing a function a step calls runs it again."""
+    from archcomplete.code_digest import step_code_digest
+
+    code = step_code_digest(step)
+    blob = json.dumps({"step": step, "code": code, "code_version": __version__, **inputs}, sort_keys=True, default=str)
     return f"archcomplete-{step}-" + hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
@@ -72,14 +74,16 @@ def _given_key(context, parameters) -> str:
 
 
 def resolved_config(model: str, preset: str, max_steps: int | None) -> dict:
-    """The training config a step will run with (a preset, its steps overridden), as a dict."""
+    """The training config a step will run with (a preset, its steps overridden), as the
+    JSON data its key is made of and the run's ``train-config.json`` holds."""
     from archcomplete.train.config import preset as named_preset
     from archcomplete.train.config import upsampler_preset
+    from archcomplete.train.config_file import config_dict
 
     cfg = upsampler_preset(preset, int(model[-1])) if model.startswith("upsampler") else named_preset(model, preset)
     if max_steps:
         cfg = cfg.replace(max_steps=int(max_steps))
-    return json.loads(json.dumps(asdict(cfg), default=str))
+    return config_dict(cfg)
 
 
 # -- steps ------------------------------------------------------------------------------
@@ -124,16 +128,38 @@ def _claim_run(run: Path, key: str) -> bool:
     return False
 
 
+def write_run_config(run: Path, config: dict) -> Path:
+    """Write the config a step's key was made of into its run folder, as the file the
+    training subprocess is launched with; refuses a config that does not read back as itself."""
+    from archcomplete.train.config_file import (
+        FILE_NAME,
+        config_dict,
+        config_from_dict,
+        read_train_config,
+        write_train_config,
+    )
+
+    path = write_train_config(config_from_dict(config), run / FILE_NAME)
+    if config_dict(read_train_config(path)) != config:
+        raise ValueError(f"{path}: the written config does not read back as the step's key config")
+    return path
+
+
 @task(retries=1, retry_delay_seconds=5, persist_result=True, cache_key_fn=_given_key, task_run_name="train-{name}")
 def train_model(key: str, name: str, args: list[str], run: str, nproc_per_node: int = 1, devices: str | None = None,
-                threads: int | None = None, parallel: int = 1, tokens: str | None = None) -> dict:
+                threads: int | None = None, parallel: int = 1, tokens: str | None = None,
+                config: dict | None = None) -> dict:
     """One training run (``archcomplete.train ARGS --out RUN``) as a subprocess; returns the
-    run, its checkpoint's sha256 and its last metrics (also published as artifacts)."""
+    run, its checkpoint's sha256 and its last metrics (also published as artifacts). With
+    ``config`` (the resolved config the key was made of) the run is launched with that config,
+    written to ``RUN/train-config.json``."""
     from archcomplete.train.runs import checkpoint_digest
     from flows.launch import launch, publish_metrics
 
     run_dir = Path(run)
     resume = _claim_run(run_dir, key)
+    if config is not None:
+        args = [*args, "--config", str(write_run_config(run_dir, config))]
     if tokens:   # the transformer trains on the tokens the encode step cached
         for f in ("tokens.npy", "tokens.source"):
             shutil.copy2(Path(tokens) / f, run_dir / f)
@@ -268,12 +294,12 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] = [1, 2
         key = step_key(name, config=cfg, nproc_per_node=nproc_per_node, **inputs)
         run = str(runs / name)
         fut = train_model.with_options(result_storage=Path(run) / CACHE_DIR).submit(
-            key, name, [*args, "--preset", preset, *(["--max-steps", str(steps[name])] if name in steps else [])],
-            run, nproc_per_node, devices.get(name), threads, parallel, tokens)
+            key, name, args, run, nproc_per_node, devices.get(name), threads, parallel, tokens, cfg)
         return key, fut
 
-    # the store's last valid houses stay out of every model's training: the report's held-out
-    # figures are measured on them
+    # the store's last valid houses (and every other variant of their sources) stay out of
+    # every model's training; each run records its split, and the report's held-out figures
+    # (reconstruction, completion of unseen shapes, upsampler IoU) are measured on them
     eval_cfg = asdict(EvalConfig()) | dict(evaluation or {})
     holdout = ["--holdout", str(eval_cfg["heldout_houses"])]
     # stage 1's first step and every stage-2 level start together

@@ -204,3 +204,52 @@ def test_stage1_keeps_a_lane_of_its_own_so_the_transformer_never_waits_behind_a_
     assert training_lane("upsampler1", 2) == training_lane("upsampler3", 2) == ("stage2", 1)
     assert training_lane("upsampler2", 4) == ("stage2", 3)
     assert training_lane("vqgan", 1) == training_lane("upsampler1", 1) == ("all", 1)
+
+
+@pytest.mark.slow
+def test_editing_a_library_function_reruns_that_step_and_what_depends_on_it(harness, tmp_path):
+    """The retrain DAG run twice from a copy of the code, a function of the upsampler recipe
+    edited in between (its checkpoint metadata gains a key, so what it produces changes): the
+    second run trains that level again and re-evaluates (the evaluation reads its checkpoint),
+    and takes every other step from the cache."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from prefect.settings import PREFECT_API_URL
+
+    from archcomplete.dataset.build import BuildConfig, run_build
+
+    repo = Path(__file__).resolve().parents[1]
+    src = tmp_path / "src"
+    for pkg in ("archcomplete", "flows"):
+        shutil.copytree(repo / pkg, src / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    store = tmp_path / "ds.zarr"
+    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    out = tmp_path / "out"
+    script = (
+        "import json; from flows.pipeline import retrain; "
+        f"r = retrain({str(store)!r}, {str(out)!r}, levels=[1], designs=0, detail_to=0, parallel=2, "
+        "steps={m: 1 for m in ('vqgan', 'transformer', 'upsampler1')}, "
+        "evaluation={'samples': 2, 'refs': 2, 'points': 64, 'completion_inputs': 1, 'completions': 2, "
+        "'upsampler_patches': 2, 'heldout_houses': 1}); "
+        "print('STEPS', json.dumps({s['step']: s['state'] for s in r['steps']}))")
+    env = dict(os.environ, PYTHONPATH=str(src), PREFECT_API_URL=PREFECT_API_URL.value(), OMP_NUM_THREADS="1")
+
+    def run() -> dict:
+        res = subprocess.run([sys.executable, "-c", script], cwd=src, env=env, capture_output=True, text=True,
+                             timeout=600)
+        assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+        line = next(ln for ln in res.stdout.splitlines() if ln.startswith("STEPS "))
+        return json.loads(line[len("STEPS "):])
+
+    steps = ["train-vqgan", "encode-dataset", "train-transformer", "train-upsampler1", "evaluate-models"]
+    assert run() == {s: "Completed" for s in steps}
+    recipe = src / "archcomplete" / "train" / "upsampler.py"
+    text = recipe.read_text()
+    old = '"patch_pairs": len(self.data),'
+    assert old in text
+    recipe.write_text(text.replace(old, old + ' "ema_decay": self.d.ema_decay,', 1))
+    assert run() == {s: "Cached" for s in steps} | {"train-upsampler1": "Completed", "evaluate-models": "Completed"}

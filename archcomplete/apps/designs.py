@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, observed_voxels
+from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.geometry.voxelize import VoxelGrid
 
 EXPORTS = (".vox", ".glb", ".png")
@@ -110,12 +111,13 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
     return paths
 
 
-def sample(models: Models, n: int, top_k: int | None = 100, seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
+def sample(models: Models, n: int, top_k: int | None = DEFAULT_TOP_K,
+           seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
     ids = models.gpt.generate(n, top_k=top_k, generator=torch.Generator().manual_seed(seed))
     return models.decode(ids), ids
 
 
-def complete(models: Models, occ: np.ndarray, keep: str, n: int, top_k: int | None = 100,
+def complete(models: Models, occ: np.ndarray, keep: str, n: int, top_k: int | None = DEFAULT_TOP_K,
              seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
     cells = keep_cells(keep)
     tokens = models.encode(observed_voxels(occ, cells))
@@ -131,7 +133,7 @@ def plan_cells(plan: np.ndarray) -> np.ndarray:
     return cells
 
 
-def plan(models: Models, plan_grid: np.ndarray, n: int, top_k: int | None = 100,
+def plan(models: Models, plan_grid: np.ndarray, n: int, top_k: int | None = DEFAULT_TOP_K,
          seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor, np.ndarray]:
     """Completions of a plan lying on the floor of a 64^3 grid; the plan's cells are kept."""
     cells = plan_cells(plan_grid)

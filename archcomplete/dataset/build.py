@@ -109,8 +109,17 @@ def plan_build(sources: Sequence[str | Path], procedural: int, cfg: BuildConfig)
     return jobs
 
 
-def plan_hash(jobs: Sequence[HouseJob], cfg: BuildConfig) -> str:
-    blob = json.dumps([[j.source, j.sha256, asdict(j.aug)] for j in jobs] + [cfg.hash(), __version__]).encode()
+def build_code_digest() -> str:
+    """The digest of the code a build runs (``code_digest``): part of the plan, so a store
+    built by other code is another store, and of every shard's cache key."""
+    from archcomplete.code_digest import step_code_digest
+
+    return step_code_digest("data")
+
+
+def plan_hash(jobs: Sequence[HouseJob], cfg: BuildConfig, code: str | None = None) -> str:
+    code = code or build_code_digest()
+    blob = json.dumps([[j.source, j.sha256, asdict(j.aug)] for j in jobs] + [cfg.hash(), __version__, code]).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
@@ -241,6 +250,7 @@ def shards_of(jobs: Sequence[HouseJob], houses_per_shard: int) -> list[list[Hous
 
 
 def root_attributes(jobs: Sequence[HouseJob], cfg: BuildConfig) -> dict:
+    code = build_code_digest()
     return {
         "schema_name": SCHEMA_NAME,
         "schema_version": SCHEMA_VERSION,
@@ -255,8 +265,9 @@ def root_attributes(jobs: Sequence[HouseJob], cfg: BuildConfig) -> dict:
         "n_houses": len(jobs),
         "n_chunks": len(jobs) * CHUNKS_PER_HOUSE,
         "code_version": __version__,
+        "code_digest": code,
         "config_hash": cfg.hash(),
-        "plan_hash": plan_hash(jobs, cfg),
+        "plan_hash": plan_hash(jobs, cfg, code),
         "config": json.loads(json.dumps(asdict(cfg), default=str)),
         "complete": False,
     }
@@ -299,7 +310,7 @@ def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
         elif _held_plan(loc, mode) == attrs["plan_hash"]:
             return loc.text
         elif mode == "never":
-            raise InputError(loc.path or loc.text, "holds a store of other inputs or settings; pass --overwrite "
+            raise InputError(loc.path or loc.text, "holds a store of other inputs, settings or code; pass --overwrite "
                                                    "(or --replace-changed) to replace it")
         else:
             loc.remove(first=PLAN_FILE)

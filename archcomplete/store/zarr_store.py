@@ -149,6 +149,18 @@ def open_root(path: str | Path, mode: str = "r") -> zarr.Group:
     return root
 
 
+def store_fingerprint(path: str | Path) -> str:
+    """The store's content hash. The build is deterministic in its plan (inputs' sha256,
+    augmentations, settings, the build code's digest), so the plan hash plus the recorded
+    summary identify the content without reading every chunk."""
+    import hashlib
+
+    attrs = open_root(path).attrs
+    blob = [attrs.get("plan_hash"), attrs.get("code_version"), attrs.get("code_digest"), attrs.get("summary"),
+            attrs.get("complete")]
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
+
+
 def open_dataset(path: str | Path):
     """An xarray view of the store: lazy arrays with their dimension names and attributes."""
     import xarray as xr

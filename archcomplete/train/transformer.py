@@ -13,6 +13,7 @@ import torch
 from archcomplete.errors import InputError
 from archcomplete.models.transformer import MiniGPT
 from archcomplete.train.config import TrainConfig
+from archcomplete.train.split import METADATA_KEY, Split, as_split
 
 
 class TransformerRecipe:
@@ -66,15 +67,16 @@ class TransformerRecipe:
         return {"loss": total, "lr": self.schedulers["gpt"].get_last_lr()[0]}
 
 
-def transformer_recipe(store: str, vqgan_run: str, run: str, positions: list[int] | None = None):
+def transformer_recipe(store: str, vqgan_run: str, run: str, split: Split | list[int] | None = None):
     """Encodes the store with the VQGAN run (once, cached in the run folder: every valid house),
-    then trains on the houses at ``positions`` among the valid ones (all when None: a split)."""
+    then trains on the tokens of ``split``'s houses (a Split, or positions among the valid
+    houses, None: all); the checkpoint records the split."""
     def make(cfg: TrainConfig, device: torch.device, world: int) -> TransformerRecipe:
         from archcomplete.pretrained import run_folder
         from archcomplete.train.runs import checkpoint_digest, encode_store, tokens_source
 
         vqgan = run_folder(vqgan_run, "vqgan")   # ``pretrained``: the shipped VQGAN
-
+        chosen = as_split(store, split)
         tokens_path = Path(run) / "tokens.npy"
         digest = checkpoint_digest(vqgan)
         stamp = Path(run) / "tokens.source"
@@ -89,9 +91,9 @@ def transformer_recipe(store: str, vqgan_run: str, run: str, positions: list[int
             tokens = np.load(tokens_path)
         except Exception as exc:
             raise InputError(tokens_path, f"unreadable tokens ({exc})") from None
+        if tokens.ndim != 2 or (chosen.positions and max(chosen.positions) >= len(tokens)):
+            raise InputError(tokens_path, f"{len(tokens)} token rows do not cover the store's valid houses")
         meta = {"vqgan_run": str(vqgan.resolve()), "vqgan_sha256": digest, "store": str(store),
-                "houses": len(tokens) if positions is None else len(positions)}
-        if positions is not None:
-            tokens = tokens[np.asarray(positions, dtype=np.int64)]
-        return TransformerRecipe(cfg, device, world, tokens, meta)
+                "houses": len(chosen.positions), METADATA_KEY: chosen.to_dict()}
+        return TransformerRecipe(cfg, device, world, tokens[list(chosen.positions)], meta)
     return make

@@ -19,13 +19,15 @@ from archcomplete.models.diffusion import (make_schedule, masked_eps_loss, maske
 from archcomplete.models.unet3d import UNet3D
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.data import StorePatchPairs, crop_pairs
+from archcomplete.train.split import METADATA_KEY, Split, as_split
 
 
 class UpsamplerRecipe:
     kind = "upsampler"
 
-    def __init__(self, cfg: TrainConfig, device: torch.device, world: int, data: StorePatchPairs):
+    def __init__(self, cfg: TrainConfig, device: torch.device, world: int, data: StorePatchPairs, split: Split):
         d = cfg.ddpm
+        self.split = split
         d.shape.check(2 * d.coarse_size)
         self.cfg, self.d, self.device, self.data = cfg, d, device, data
         self.schedule = make_schedule(d.schedule, d.timesteps)
@@ -41,7 +43,7 @@ class UpsamplerRecipe:
 
     def metadata(self) -> dict:
         return {"level": self.d.level, "coarse": self.data.coarse_name, "fine": self.data.fine_name,
-                "store": self.data.path, "patch_pairs": len(self.data)}
+                "store": self.data.path, "patch_pairs": len(self.data), METADATA_KEY: self.split.to_dict()}
 
     def wrap_ddp(self, device: torch.device) -> None:
         from torch.nn.parallel import DistributedDataParallel as DDP
@@ -96,8 +98,11 @@ class UpsamplerRecipe:
             e.copy_(b)
 
 
-def upsampler_recipe(store: str, houses: list[int] | None = None):
-    """A factory the engine calls once the process group exists; the level is the config's."""
+def upsampler_recipe(store: str, split: Split | list[int] | None = None):
+    """A factory the engine calls once the process group exists; the level is the config's,
+    ``split`` (a Split, or positions among the valid houses, None: all) the houses whose chunks train."""
     def make(cfg: TrainConfig, device: torch.device, world: int) -> UpsamplerRecipe:
-        return UpsamplerRecipe(cfg, device, world, StorePatchPairs(store, cfg.ddpm.level, houses))
+        chosen = as_split(store, split)
+        return UpsamplerRecipe(cfg, device, world, StorePatchPairs(store, cfg.ddpm.level, list(chosen.positions)),
+                               chosen)
     return make

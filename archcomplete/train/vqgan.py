@@ -14,14 +14,15 @@ from archcomplete.models.vqgan import VQGAN
 from archcomplete.train.box import Box, bounds_box
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.data import StoreHouses
+from archcomplete.train.split import METADATA_KEY, Split, as_split
 
 
 class VQGANRecipe:
     kind = "vqgan"
 
-    def __init__(self, cfg: TrainConfig, device: torch.device, world: int, data: StoreHouses):
+    def __init__(self, cfg: TrainConfig, device: torch.device, world: int, data: StoreHouses, split: Split):
         v = cfg.vqgan
-        self.cfg, self.v, self.device, self.data = cfg, v, device, data
+        self.cfg, self.v, self.device, self.data, self.split = cfg, v, device, data, split
         self.model = VQGAN(v.shape).to(device)
         self.disc = PatchGAN3D(v.disc_channels).to(device)
         vgg, self.perceptual_provenance = load_vgg16(v.perceptual_weights)
@@ -53,7 +54,7 @@ class VQGANRecipe:
 
     def metadata(self) -> dict:
         return {"perceptual_weights": self.perceptual_provenance, "store": self.data.path,
-                "houses": len(self.data), "training_box": {"lo": list(self.box.lo), "hi": list(self.box.hi),
+                "houses": len(self.data), METADATA_KEY: self.split.to_dict(), "training_box": {"lo": list(self.box.lo), "hi": list(self.box.hi),
                                                            "fraction": round(self.box.fraction, 4)}}
 
     def wrap_ddp(self, device: torch.device) -> None:
@@ -117,8 +118,10 @@ class VQGANRecipe:
         return sums | {"disc_weight": v.delta if gan else 0.0}
 
 
-def vqgan_recipe(store: str, indices: list[int] | None = None):
-    """A factory the engine calls once the process group exists."""
+def vqgan_recipe(store: str, split: Split | list[int] | None = None):
+    """A factory the engine calls once the process group exists; ``split`` (a Split, or
+    positions among the valid houses, None: all) is what trains and what the checkpoint records."""
     def make(cfg: TrainConfig, device: torch.device, world: int) -> VQGANRecipe:
-        return VQGANRecipe(cfg, device, world, StoreHouses(store, indices))
+        chosen = as_split(store, split)
+        return VQGANRecipe(cfg, device, world, StoreHouses(store, list(chosen.positions)), chosen)
     return make

@@ -1,0 +1,109 @@
+"""A resolved training config as a JSON file, and back: what the pipeline keys a training
+step on is written into the run folder and the training subprocess is launched with that
+very file (``archcomplete train ... --config RUN/train-config.json``), so the key and the run
+cannot drift apart.
+
+Reading is strict: an unknown setting, a missing model or a value of the wrong kind is one
+line naming the file and the setting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from pathlib import Path
+
+from archcomplete.errors import InputError
+from archcomplete.train.config import TrainConfig
+
+FILE_NAME = "train-config.json"
+
+
+def config_dict(cfg: TrainConfig) -> dict:
+    """The config as JSON-ready data (tuples as lists), the form keys are made of."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
+def write_train_config(cfg: TrainConfig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(config_dict(cfg), indent=1, sort_keys=True) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def read_train_config(path: str | Path, model: str | None = None) -> TrainConfig:
+    """The TrainConfig in ``path``; with ``model``, refuses a config of another model."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise InputError(path, f"cannot read the config ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise InputError(path, f"not a JSON config ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(path, "a training config must be a JSON object")
+    try:
+        cfg = config_from_dict(data)
+    except ValueError as exc:
+        raise InputError(path, str(exc)) from None
+    if model is not None and cfg.model != model:
+        raise InputError(path, f"a {cfg.model} config, expected {model}")
+    return cfg
+
+
+def config_from_dict(data: dict) -> TrainConfig:
+    """The TrainConfig of ``config_dict``'s data; ValueError naming a bad or unknown setting."""
+    return _build(TrainConfig, data, "")
+
+
+def _build(cls, data: dict, where: str):
+    if not isinstance(data, dict):
+        raise ValueError(f"{where or 'config'} must be an object")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"unknown setting {where}{unknown[0]}" + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""))
+    values = {k: _value(hints[k], v, f"{where}{k}") for k, v in data.items()}
+    try:
+        return cls(**values)
+    except TypeError as exc:   # a required field missing
+        raise ValueError(f"{where.rstrip('.') or 'config'}: {exc}") from None
+
+
+def _value(hint, value, where: str):
+    if dataclasses.is_dataclass(hint):
+        return _build(hint, value, where + ".")
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _value(inner[0], value, where) if len(inner) == 1 else value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{where} must be a list, got {value!r}")
+        item = args[0] if args else None
+        return tuple(_value(item, v, where) if item not in (None, Ellipsis) else v for v in value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where} must be text, got {value!r}")
+        return value
+    return value

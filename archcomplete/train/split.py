@@ -1,0 +1,119 @@
+"""The split of a training run: which houses of which store it trained on, recorded in its
+checkpoint so that evaluation can tell the houses the run saw from the ones it never did.
+
+A house counts as seen when its row is one the run trained on (in the same store, by
+fingerprint) or when its source — the source file's sha256, so every augmented variant and
+every copy of the file — is one the run trained on. Every "held-out" figure of the
+evaluation is computed on houses unseen by the runs it uses, never on "the store's last K".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+METADATA_KEY = "split"
+
+
+@dataclass(frozen=True)
+class Split:
+    """The houses one run trained on."""
+
+    store: str                       # the store as given (a path or a URL)
+    fingerprint: str                 # its content hash (store.zarr_store.store_fingerprint)
+    holdout: int                     # the K of --holdout K (0: trained on every valid house)
+    positions: tuple[int, ...]       # positions among the store's valid houses (what the datasets take)
+    rows: tuple[int, ...]            # the same houses as store rows
+    sources: tuple[str, ...]         # their source ids (sha256 of the source), sorted, unique
+
+    @property
+    def houses(self) -> int:
+        return len(self.rows)
+
+    def to_dict(self) -> dict:
+        return {"store": self.store, "fingerprint": self.fingerprint, "holdout": self.holdout,
+                "positions": list(self.positions), "rows": list(self.rows), "sources": list(self.sources)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Split":
+        return cls(str(d["store"]), str(d["fingerprint"]), int(d["holdout"]), tuple(int(p) for p in d["positions"]),
+                   tuple(int(r) for r in d["rows"]), tuple(str(s) for s in d["sources"]))
+
+
+def source_ids(store: str | Path, rows: Sequence[int] | None = None) -> list[str]:
+    """Each house row's source id: the sha256 of its source (its name when none was read)."""
+    from archcomplete.store.zarr_store import open_root
+
+    root = open_root(store)
+    sha, names = root["house_sha256"][:], root["house_source"][:]
+    rows = range(len(sha)) if rows is None else rows
+    return [str(sha[r]) or f"source:{names[r]}" for r in rows]
+
+
+def make_split(store: str | Path, holdout: int = 0) -> Split:
+    """The split of a run trained with ``--holdout holdout``: the store's valid houses but the
+    last ``holdout`` and every other variant of their sources (``data.training_positions``)."""
+    from archcomplete.train.data import training_positions
+
+    return split_of_positions(store, training_positions(store, holdout), holdout)
+
+
+def split_of_positions(store: str | Path, positions: Sequence[int] | None, holdout: int = 0) -> Split:
+    """The split of a run trained on these positions among the store's valid houses (None: all)."""
+    from archcomplete.store.location import store_text
+    from archcomplete.store.zarr_store import store_fingerprint
+    from archcomplete.train.data import valid_houses
+
+    _, valid = valid_houses(store, validate=False)
+    positions = list(range(len(valid))) if positions is None else [int(p) for p in positions]
+    rows = [int(valid[p]) for p in positions]
+    return Split(store_text(store), store_fingerprint(store), int(holdout), tuple(positions), tuple(rows),
+                 tuple(sorted(set(source_ids(store, rows)))))
+
+
+def as_split(store: str | Path, split: "Split | Sequence[int] | None") -> Split:
+    """A recipe's split argument as a Split: a Split as it is, positions (or None: every
+    valid house) as the split of those positions."""
+    return split if isinstance(split, Split) else split_of_positions(store, split)
+
+
+def run_split(run: str | Path) -> Split | None:
+    """The split a run's checkpoint records; None for a run trained before splits were recorded."""
+    from archcomplete.train.checkpoint import load_checkpoint
+    from archcomplete.train.engine import CHECKPOINT
+
+    meta = load_checkpoint(Path(run) / CHECKPOINT).get("metadata") or {}
+    return Split.from_dict(meta[METADATA_KEY]) if METADATA_KEY in meta else None
+
+
+def unseen_rows(store: str | Path, splits: Sequence[Split]) -> list[int]:
+    """The valid house rows of ``store`` that none of ``splits`` trained on: neither the row
+    (when the split is of this very store) nor any house of the same source."""
+    from archcomplete.store.zarr_store import store_fingerprint
+    from archcomplete.train.data import valid_houses
+
+    _, valid = valid_houses(store, validate=False)
+    fingerprint = store_fingerprint(store)
+    seen_rows = {r for s in splits if s.fingerprint == fingerprint for r in s.rows}
+    seen_sources = {src for s in splits for src in s.sources}
+    ids = source_ids(store)
+    return [int(r) for r in valid if int(r) not in seen_rows and ids[int(r)] not in seen_sources]
+
+
+def positions_of(store: str | Path, rows: Sequence[int]) -> list[int]:
+    """Store rows of valid houses as positions among the valid houses (what datasets take)."""
+    from archcomplete.train.data import valid_houses
+
+    _, valid = valid_houses(store, validate=False)
+    where = {int(r): i for i, r in enumerate(valid)}
+    return [where[int(r)] for r in rows]
+
+
+def describe(split: Split | None, store_fingerprint: str) -> str:
+    """One phrase for the report: what the run trained on."""
+    if split is None:
+        return "no split recorded (a run from before splits were recorded): nothing counts as held out"
+    where = "this store" if split.fingerprint == store_fingerprint else f"another store ({split.store})"
+    held = f"--holdout {split.holdout}" if split.holdout else "no held-out houses"
+    return f"{split.houses} houses of {where}, {len(split.sources)} sources, {held}"
