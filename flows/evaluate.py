@@ -34,8 +34,10 @@ def publish_report(tables: dict) -> None:
             {"metric": "MMD", "value": u.get("mmd")} if u else None,
             {"metric": "1-NNA (%)", "value": 100 * u["nna"]} if u else None,
             {"metric": "UHD", "value": c.get("uhd")}, {"metric": "TMD", "value": c.get("tmd")}]
+    rows += [{"metric": "empty samples (%)", "value": 100 * (tables.get("samples") or {}).get("empty_rate", 0.0)}]
     rows += [{"metric": f"upsampler level {x['level']} IoU (subdivision)",
-              "value": f"{x['model_iou']:.3f} ({x['subdivision_iou']:.3f})"} for x in tables.get("upsamplers", [])]
+              "value": f"{x['model_iou']:.3f} ({x['subdivision_iou']:.3f})"}
+             for x in tables.get("upsamplers", []) if x.get("patches")]
     create_table_artifact(key="evaluation-metrics", table=[r for r in rows if r], description="the paper's metrics")
 
 

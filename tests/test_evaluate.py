@@ -38,7 +38,7 @@ def test_evaluate_writes_the_report_with_the_papers_tables(runs, tmp_path):
     assert res.exit_code == 0, res.output
     tables = json.loads((tmp_path / "tables.json").read_text())
     u = tables["unconditional"]
-    assert u["refs"] == 3 and u["samples"] == 4 - tables["samples"]["empty"]
+    assert u["refs"] == 3 and u["samples"] == 4 and u["empty"] == tables["samples"]["empty"]   # empties counted
     assert 0 <= u["cov"] <= 1 and 0 <= u["nna"] <= 1 and u["mmd"] >= 0
     assert tables["completion"]["k"] == 2 and tables["reconstruction"]["houses"] == 3
     md = (tmp_path / "report.md").read_text()
@@ -90,3 +90,135 @@ def test_keep_cells_and_observed_voxels():
     occ = np.ones((64, 64, 64), bool)
     part = observed_voxels(occ, keep_cells("1:2,0:8,0:8"))
     assert part.sum() == 8 * 64 * 64 and part[8:16].all()
+
+
+# -- held out means held out -------------------------------------------------------------
+@pytest.fixture(scope="module")
+def heldout_runs(tmp_path_factory):
+    """Four houses (procedural 0..3); every run trained with --holdout 1: house 3 is unseen."""
+    root = tmp_path_factory.mktemp("heldout")
+    store = root / "ds.zarr"
+    run_build([], store, 4, BuildConfig(houses_per_shard=4), workers=1)
+    vq, gpt, up = root / "vq", root / "gpt", root / "up1"
+    for args in (["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2", "--holdout", "1"],
+                 ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt), "--max-steps",
+                  "2", "--holdout", "1"],
+                 ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(up), "--max-steps", "1",
+                  "--holdout", "1"]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 0, res.output
+    return root, store, vq, gpt, up
+
+
+def test_every_run_records_its_split_in_the_checkpoint(heldout_runs):
+    from archcomplete.store.zarr_store import open_root, store_fingerprint
+    from archcomplete.train.split import run_split
+
+    _, store, vq, gpt, up = heldout_runs
+    sha = open_root(store)["house_sha256"][:]
+    for run in (vq, gpt, up):
+        split = run_split(run)
+        assert split.store == str(store) and split.fingerprint == store_fingerprint(store)
+        assert split.holdout == 1 and split.rows == (0, 1, 2) and split.positions == (0, 1, 2)
+        assert split.sources == tuple(sorted(str(sha[r]) for r in (0, 1, 2)))
+
+
+def test_heldout_figures_are_computed_on_the_houses_the_runs_never_saw(heldout_runs, tmp_path):
+    _, store, vq, gpt, up = heldout_runs
+    res = runner.invoke(app, ["evaluate", "--runs", f"{gpt},{up}", "--data", str(store), "--out", str(tmp_path),
+                              "--samples", "3", "--refs", "2", "--points", "64", "--completion-inputs", "4",
+                              "--completions", "2"])
+    assert res.exit_code == 0, res.output
+    tables = json.loads((tmp_path / "tables.json").read_text())
+    assert tables["reconstruction"]["heldout_houses"] == 1                        # house 3 only
+    assert tables["completion"]["input_rows"] == [3] and tables["completion"]["unseen_houses"] == 1
+    (level1,) = tables["upsamplers"]
+    assert level1["heldout_houses"] == 1 and level1["patches"] > 0
+    # novelty searched all 3 training houses, though only 2 are references
+    assert tables["samples"]["empty"] < 3                                       # seeded: some sample has mass
+    assert tables["novelty"]["training_houses"] == 3
+    assert set(tables["novelty"]["nearest_row"]) <= {0, 1, 2}
+    md = (tmp_path / "report.md").read_text()
+    assert "held-out houses (never seen by the VQGAN run)" in md and "--holdout 1" in md
+
+
+def test_a_run_without_heldout_houses_says_so_instead_of_a_heldout_row(runs, tmp_path):
+    """Trained without --holdout: no house of the store is unseen, so there is no held-out
+    reconstruction, no completion of unseen shapes, and the report says why."""
+    _, store, vq, gpt = runs
+    res = runner.invoke(app, ["evaluate", "--runs", str(gpt), "--data", str(store), "--out", str(tmp_path),
+                              "--samples", "2", "--refs", "2", "--points", "64", "--completion-inputs", "2",
+                              "--completions", "2"])
+    assert res.exit_code == 0, res.output
+    tables = json.loads((tmp_path / "tables.json").read_text())
+    assert "heldout_houses" not in tables["reconstruction"] and "heldout_note" in tables["reconstruction"]
+    assert tables["completion"]["inputs"] == 0 and "not measured" in tables["completion"]["note"]
+    md = (tmp_path / "report.md").read_text()
+    assert "No held-out row" in md and "unseen houses" in md
+    assert "never seen" not in md
+
+
+def test_empty_samples_are_counted_not_dropped(runs, tmp_path, monkeypatch):
+    """Every other sample made empty at the clean-up: the report gives the empty rate, and
+    the set metrics count all samples (the drop-empties variant beside them)."""
+    import archcomplete.voxels.regularise as regularise
+
+    real = regularise.cleanup
+    calls = []
+
+    def every_other_empty(occ, iterations=32):
+        calls.append(1)
+        out = real(occ, iterations=iterations)
+        return np.zeros_like(out) if len(calls) % 2 else out
+
+    monkeypatch.setattr(regularise, "cleanup", every_other_empty)
+    _, store, _, gpt = runs
+    from archcomplete.evaluate.suite import EvalConfig, evaluate_models
+
+    tables = evaluate_models(gpt, store, tmp_path, EvalConfig(samples=4, refs=3, points=64, completion_inputs=0,
+                                                              completions=2))
+    assert tables["samples"]["empty"] >= 2 and tables["samples"]["empty_rate"] == tables["samples"]["empty"] / 4
+    u = tables["unconditional"]
+    assert u["samples"] == 4 and u["empty"] == tables["samples"]["empty"]
+    if "unconditional_nonempty" in tables:
+        n = tables["unconditional_nonempty"]
+        assert n["samples"] == 4 - u["empty"] and n["cov"] == u["cov"]
+
+
+def test_sample_and_the_evaluation_share_the_top_k_and_the_completion_mask(runs, tmp_path):
+    from archcomplete.apps.completion import is_prefix
+    from archcomplete.evaluate.suite import EvalConfig
+
+    _, store, _, gpt = runs
+    res = runner.invoke(app, ["sample", "--run", str(gpt), "--n", "1", "--out", str(tmp_path / "s")])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "s" / "samples.json").read_text())["top_k"] == EvalConfig().top_k == 100
+    # the default observed part is the paper's: a prefix of the (z, y, x) token order
+    assert EvalConfig().keep == "half-z" and is_prefix(keep_cells(EvalConfig().keep))
+    house = tmp_path / "h.npz"
+    res = runner.invoke(app, ["convert", f"{store}#0", "--out", str(house)])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["complete", str(house), "--run", str(gpt), "--n", "1", "--out", str(tmp_path / "c")])
+    assert res.exit_code == 0, res.output
+    side = json.loads((tmp_path / "c" / "complete.json").read_text())
+    assert side["keep"] == "half-z" and side["top_k"] == 100
+
+
+@pytest.mark.parametrize("keep, prefix", [("half-z", True), ("0:3,0:8,0:8", True), ("0:1,0:1,0:8", True), ("0:1,0:8,0:4", False),
+                                          ("half-x", False), ("half-y", False), ("1:3,0:8,0:8", False),
+                                          ("0:2,0:8,0:4", False)])
+def test_which_masks_are_a_prefix_of_the_token_order(keep, prefix):
+    from archcomplete.apps.completion import is_prefix
+
+    assert is_prefix(keep_cells(keep)) is prefix
+
+
+def test_the_report_says_when_the_mask_is_not_a_prefix():
+    from archcomplete.evaluate.report import markdown
+
+    base = {"transformer_run": "g", "vqgan_run": "v", "store": "s"}
+    for keep, prefix in (("half-x", False), ("half-z", True)):
+        md = markdown(base | {"completion": {"inputs": 1, "k": 2, "keep": keep, "prefix": prefix, "uhd": 0.1,
+                                             "tmd": 0.2}})
+        assert ("not a prefix of the token order" in md) is (not prefix)
+        assert ("a prefix of the token order, as the paper" in md) is prefix

@@ -144,3 +144,33 @@ def test_memory_benchmark_pieces():
     assert big > 2.5 * (small - 4 * params * 4 / 2 ** 30)   # activations grow with the batch
     # a whole 16^3 -> 32^3 grid through the baseline needs more than a 32^3 patch batch through a level net
     assert _estimate(_decor_step(16, 8)) > _estimate(_level_step(2, shape, 8))
+
+
+def test_empty_samples_match_nothing_and_1nna_tells_them_from_every_reference():
+    a, b = np.zeros((4, 3)), np.ones((4, 3))
+    refs, sample = [a, b], a - 0.01          # the sample is next to a, on the side away from b
+    sr = pairwise_chamfer([sample], refs)
+    ss, rr = pairwise_chamfer([sample]), pairwise_chamfer(refs)
+    got = mmd_cov_1nna_from(sr, ss, rr, empty_samples=1)
+    # the one non-empty sample covers a; the empty one covers nothing
+    assert got["samples"] == 2 and got["empty"] == 1 and got["cov"] == 0.5
+    assert got["mmd"] == pytest.approx((sr[0, 0] + sr[0, 1]) / 2)
+    # 1-NNA over 4 clouds: sample a <-> ref a misclassify each other, ref b's nearest is ref a
+    # (another reference: right), the empty sample is told apart (right): 2 of 4
+    assert got["nna"] == pytest.approx(2 / 4)
+    assert mmd_cov_1nna_from(sr, ss, rr)["nna"] == pytest.approx(1 / 3)      # the drop-empties variant
+    none = mmd_cov_1nna([], refs, empty_samples=3)
+    assert none["mmd"] is None and none["cov"] == 0.0 and none["nna"] == 1.0 and none["samples"] == 3
+
+
+def test_nearest_in_blocks_searches_every_block():
+    from archcomplete.evaluate.novelty import nearest_in, nearest_in_blocks
+
+    rng = np.random.default_rng(5)
+    gen = [rng.random((32, 3)) for _ in range(4)]
+    train = [rng.random((32, 3)) * (1 + i) for i in range(9)]
+    full_idx, full_cd = nearest_in(pairwise_chamfer(gen, train), k=3)
+    ids = list(range(100, 109))
+    blocks = [(ids[s:s + 2], train[s:s + 2]) for s in range(0, 9, 2)]
+    idx, cd = nearest_in_blocks(gen, blocks, k=3)
+    assert np.array_equal(idx, np.asarray(ids)[full_idx]) and np.allclose(cd, full_cd)

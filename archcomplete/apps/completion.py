@@ -4,8 +4,12 @@ in (z, y, x) raster order — observed or not (the paper's "prefix and restrict 
 the missing entries").
 
 A token covers an 8^3 block (6 m) of the 64^3 grid, so what is observed is given in token
-cells: ``half-x`` keeps the low-x half, ``half-y`` the low-y half, ``half-z`` the lower
-half (a prefix in raster order), and ``Z0:Z1,Y0:Y1,X0:X1`` any box of cells.
+cells: ``half-z`` (the default) keeps the lower half, ``half-x`` the low-x half, ``half-y`` the
+low-y half, and ``Z0:Z1,Y0:Y1,X0:X1`` any box of cells. Only an observed part that is a prefix
+in raster order (``half-z``, or a box of whole lower layers) is the paper's "prepend the
+partial input's tokens": then every sampled token follows all observed ones. With any other
+mask some sampled tokens precede observed ones and cannot see them; ``is_prefix`` says which,
+and the report says so.
 """
 
 from __future__ import annotations
@@ -37,6 +41,13 @@ def keep_cells(keep: str) -> np.ndarray:
             raise ValueError(f"the box {keep!r} must lie within 0:{LATENT} on every axis and not be empty")
         cells[z0:z1, y0:y1, x0:x1] = True
     return cells
+
+
+def is_prefix(cells: np.ndarray) -> bool:
+    """Whether the observed cells are the first tokens of the (z, y, x) raster order."""
+    flat = np.asarray(cells, bool).reshape(-1)
+    n = int(flat.sum())
+    return bool(flat[:n].all())
 
 
 def observed_voxels(occ: np.ndarray, cells: np.ndarray) -> np.ndarray:

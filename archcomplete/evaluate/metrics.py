@@ -7,6 +7,8 @@ DESIGN.md §5), on point clouds (n, 3) in design-space units (metres / 48):
 * 1-NNA: leave-one-out 1-nearest-neighbour accuracy on samples ∪ references (0.5 is ideal).
 * UHD: the directed Hausdorff distance partial -> completion (not squared), mean over completions.
 * TMD: over the k completions of one input, the sum of each one's mean CD to the other k - 1.
+* Empty samples are counted, not dropped: they match nothing (COV, MMD) and 1-NNA tells them
+  from every reference.
 
 Pairwise CD matrices are computed once and reused by all three set metrics. Each cloud's
 KD-tree (scipy) is built once, and all query clouds go through it in one call, in a
@@ -91,29 +93,42 @@ def pairwise_chamfer(xs: Sequence, ys: Sequence | None = None, progress=None) ->
     return y_to_x + x_to_y.T
 
 
-def mmd_cov_1nna(samples: Sequence, refs: Sequence, progress=None) -> dict:
+def mmd_cov_1nna(samples: Sequence, refs: Sequence, progress=None, empty_samples: int = 0) -> dict:
     """MMD, COV and 1-NNA (fractions) of generated ``samples`` against reference clouds,
-    from the three CD matrices (samples x refs, samples x samples, refs x refs)."""
-    if len(samples) < 1 or len(refs) < 1:
+    from the three CD matrices (samples x refs, samples x samples, refs x refs);
+    ``empty_samples`` more samples were empty (see ``mmd_cov_1nna_from``)."""
+    if len(refs) < 1 or len(samples) + empty_samples < 1:
         raise ValueError("need at least one sample and one reference")
+    if not len(samples):
+        rr = pairwise_chamfer(refs)
+        return mmd_cov_1nna_from(np.zeros((0, len(refs))), np.zeros((0, 0)), rr, empty_samples)
     sr = pairwise_chamfer(samples, refs, progress)
     ss = pairwise_chamfer(samples)
     rr = pairwise_chamfer(refs)
-    return mmd_cov_1nna_from(sr, ss, rr)
+    return mmd_cov_1nna_from(sr, ss, rr, empty_samples)
 
 
-def mmd_cov_1nna_from(sr: np.ndarray, ss: np.ndarray, rr: np.ndarray) -> dict:
-    """The same three metrics from precomputed CD matrices."""
+def mmd_cov_1nna_from(sr: np.ndarray, ss: np.ndarray, rr: np.ndarray, empty_samples: int = 0) -> dict:
+    """The same three metrics from precomputed CD matrices of the non-empty samples, over all
+    samples: ``empty_samples`` more were generated empty. An empty shape has no surface, so it
+    matches nothing: it is no reference's nearest sample (COV, MMD) and no shape's nearest
+    neighbour, and 1-NNA tells it from every reference (it counts as classified "generated",
+    against the model: the metric is accuracy, 50 % ideal, and an empty shape is trivially
+    told apart from a house)."""
     n_s, n_r = sr.shape
-    mmd = float(sr.min(axis=0).mean())
-    cov = len(set(sr.argmin(axis=1).tolist())) / n_r
+    if n_r < 1 or n_s + empty_samples < 1:
+        raise ValueError("need at least one sample and one reference")
+    mmd = float(sr.min(axis=0).mean()) if n_s else None
+    cov = len(set(sr.argmin(axis=1).tolist())) / n_r if n_s else 0.0
     # 1-NNA: classify every cloud of the union by its nearest other cloud (itself excluded)
-    full = np.block([[ss, sr], [sr.T, rr]]).astype(float)
+    full = np.block([[ss, sr], [sr.T, rr]]).astype(float) if n_s else rr.astype(float)
     np.fill_diagonal(full, np.inf)
     labels = np.r_[np.zeros(n_s, bool), np.ones(n_r, bool)]
     nearest = full.argmin(axis=1)
-    nna = float((labels[nearest] == labels).mean())
-    return {"mmd": mmd, "cov": cov, "nna": nna, "samples": n_s, "refs": n_r}
+    right = (labels[nearest] == labels) & np.isfinite(full.min(axis=1))
+    nna = float((right.sum() + empty_samples) / (n_s + empty_samples + n_r))
+    return {"mmd": mmd, "cov": cov, "nna": nna, "samples": n_s + empty_samples, "empty": int(empty_samples),
+            "refs": n_r}
 
 
 def uhd(partial, completions: Sequence) -> float:

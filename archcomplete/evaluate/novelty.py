@@ -24,6 +24,26 @@ def nearest_in(cd: np.ndarray, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
     return idx, np.take_along_axis(cd, idx, axis=1)
 
 
+def nearest_in_blocks(generated: list[np.ndarray], blocks, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """(ids (G, k), CDs (G, k)) of each generated cloud's k nearest training clouds, the
+    training set given as blocks ``(ids, clouds)`` (so a whole training set is searched with
+    one block's clouds in memory at a time); ids are the blocks' own (store rows)."""
+    best_cd = np.full((len(generated), 0), np.inf)
+    best_id = np.zeros((len(generated), 0), np.int64)
+    for ids, clouds in blocks:
+        if not len(clouds):
+            continue
+        cd = pairwise_chamfer(generated, clouds)
+        best_cd = np.concatenate([best_cd, cd], axis=1)
+        best_id = np.concatenate([best_id, np.broadcast_to(np.asarray(ids, np.int64), cd.shape)], axis=1)
+        keep = np.argsort(best_cd, axis=1, kind="stable")[:, :k]
+        best_cd = np.take_along_axis(best_cd, keep, axis=1)
+        best_id = np.take_along_axis(best_id, keep, axis=1)
+    if not best_cd.shape[1]:
+        raise ValueError("the training set has no house to compare with")
+    return best_id, best_cd
+
+
 def plot_distribution(cds: np.ndarray, path: str | Path, title: str = "") -> Path:
     """Histogram of the nearest (and 2nd-5th nearest) training CDs of the generated shapes."""
     import matplotlib
@@ -50,7 +70,8 @@ def plot_distribution(cds: np.ndarray, path: str | Path, title: str = "") -> Pat
 def render_pairs(generated_grids: list, training_grids: list, idx: np.ndarray, cds: np.ndarray, path: str | Path,
                  rows: int = 4) -> Path:
     """The generated shapes with the smallest nearest CD beside their nearest training
-    shape (top and front projections of each), one row per pair."""
+    shape (top and front projections of each), one row per pair; ``training_grids`` is
+    indexed by the ids in ``idx`` (a list, or a dict of store rows)."""
     from PIL import Image, ImageDraw
 
     from archcomplete.geometry.voxelize import VoxelGrid

@@ -29,41 +29,68 @@ def _table(header: list[str], rows: list[list]) -> list[str]:
 def markdown(tables: dict) -> str:
     lines = ["# ArchComplete evaluation", "",
              f"Transformer `{tables['transformer_run']}`, VQGAN `{tables['vqgan_run']}`, store `{tables['store']}`.", ""]
+    sp = tables.get("splits")
+    if sp:
+        lines += [f"Trained on: transformer — {sp['transformer']}; VQGAN — {sp['vqgan']}. Held-out figures below are "
+                  "computed only on houses these runs never saw (by row and by source).", ""]
     s = tables.get("samples", {})
     u = tables.get("unconditional")
     lines += ["## Unconditional synthesis (paper Table 1)", ""]
     if u:
-        lines += _table(["samples", "references", "COV (%) ↑", "MMD ↓", "1-NNA (%) → 50"],
-                        [[u["samples"], u["refs"], 100 * u["cov"], u["mmd"], 100 * u["nna"]]])
-        lines += ["", f"{s.get('empty', 0)} of {s.get('generated', 0)} generated shapes were empty after clean-up "
-                      "and are left out.", "", "![samples](samples.png)", ""]
-    else:
-        lines += ["Every generated shape was empty: no metrics.", ""]
+        rows = [["all (empty ones match nothing)", u["samples"], u["refs"], _pct(u["cov"]), u["mmd"], _pct(u["nna"])]]
+        n = tables.get("unconditional_nonempty")
+        if n and s.get("empty"):
+            rows.append(["non-empty only", n["samples"], n["refs"], _pct(n["cov"]), n["mmd"], _pct(n["nna"])])
+        lines += _table(["samples", "n", "references", "COV (%) ↑", "MMD ↓", "1-NNA (%) → 50"], rows)
+        lines += ["", f"Empty after clean-up: {s.get('empty', 0)} of {s.get('generated', 0)} generated shapes "
+                      f"({_pct(s.get('empty_rate', 0.0))} %); they are counted above, not dropped.", ""]
+        if s.get("empty", 0) < s.get("generated", 0):
+            lines += ["![samples](samples.png)", ""]
     c = tables.get("completion", {})
-    lines += ["## Shape completion (paper Table 2)", ""]
-    lines += _table(["inputs", "k", "observed", "UHD ↓", "TMD ↑"], [[c.get("inputs"), c.get("k"), c.get("keep"),
+    lines += ["## Shape completion of unseen houses (paper Table 2)", ""]
+    observed = c.get("keep")
+    if "prefix" in c:
+        observed = f"{observed} ({'a prefix of the token order, as the paper' if c['prefix'] else 'not a prefix of the token order'})"
+    lines += _table(["inputs", "k", "observed", "UHD ↓", "TMD ↑"], [[c.get("inputs"), c.get("k"), observed,
                                                                      c.get("uhd"), c.get("tmd")]])
+    if c.get("note"):
+        lines += ["", c["note"] + "."]
+    elif "prefix" in c and not c["prefix"]:
+        lines += ["", f"With {c.get('keep')} observed, some sampled tokens come before observed ones in the raster "
+                      "order and do not see them: this is not the paper's protocol (half-z is)."]
     n = tables.get("novelty")
     if n:
         lines += ["", "## Novelty (paper Figure 9)", "",
+                  f"Searched: {n.get('training_set', 'the training houses')}, {_fmt(n.get('training_houses'))} houses.",
+                  "",
                   f"Median CD of a generated shape to its nearest training house: {_fmt(n['median_nearest_cd'])}; "
-                  f"median CD of a training house to its nearest other training house: "
+                  f"median CD of a reference house to its nearest other reference: "
                   f"{_fmt(n['training_self_cd_median'])}.", "",
                   "![novelty](novelty.png)", "", "The generated shapes closest to a training house, beside it:", "",
                   "![pairs](novelty_pairs.png)"]
     r = tables.get("reconstruction")
     if r:
         lines += ["", "## VQGAN reconstruction", ""]
-        rows = [["the reference houses (the store's first valid ones)", r["houses"], r["iou_mean"], r["iou_min"]]]
+        seen = r.get("references_seen_in_training")
+        label = "the reference houses (the store's first valid ones" + (f"; {seen} seen in training)" if seen is not None else ")")
+        rows = [[label, r["houses"], r["iou_mean"], r["iou_min"]]]
         if "heldout_houses" in r:
-            rows.append(["the last valid houses (unseen when trained with --holdout)", r["heldout_houses"], r["heldout_iou_mean"],
+            rows.append(["held-out houses (never seen by the VQGAN run)", r["heldout_houses"], r["heldout_iou_mean"],
                          r["heldout_iou_min"]])
         lines += _table(["houses", "n", "mean IoU", "min IoU"], rows)
+        if r.get("heldout_note"):
+            lines += ["", f"No held-out row: {r['heldout_note']}."]
     ups = tables.get("upsamplers")
     if ups:
         lines += ["", "## Upsamplers on held-out patches", ""]
-        lines += _table(["level", "sampler", "patches", "model IoU", "subdivision IoU"],
-                        [[x["level"], x["sampler"], x["patches"], x["model_iou"], x["subdivision_iou"]] for x in ups])
+        measured = [x for x in ups if x.get("patches")]
+        if measured:
+            lines += _table(["level", "sampler", "held-out houses", "patches", "model IoU", "subdivision IoU"],
+                            [[x["level"], x["sampler"], x.get("heldout_houses"), x["patches"], x["model_iou"],
+                              x["subdivision_iou"]] for x in measured])
+        for x in ups:
+            if x.get("note"):
+                lines += ["", f"Level {x['level']}: {x['note']}."]
     mem = tables.get("memory")
     if mem:
         lines += ["", "## Training memory, batch 32 (paper Table 3)", "", f"Measured as: {mem['measure']}.", ""]
@@ -72,6 +99,10 @@ def markdown(tables: dict) -> str:
                           f"OOM ({m['estimate_gb']:g} GB)" if m["peak"] == "OOM" and m.get("estimate_gb") else m["peak"]]
                          for m in mem["rows"]])
     return "\n".join(lines) + "\n"
+
+
+def _pct(v):
+    return None if v is None else 100 * v
 
 
 def to_html(md: str, title: str = "ArchComplete evaluation", images: Path | None = None) -> str:

@@ -1,7 +1,7 @@
 """The evaluation of trained models (paper §5.2), end to end: unconditional samples against
-the store's houses (COV, MMD, 1-NNA on Chamfer distance), shape completion (UHD, TMD),
-novelty (top-5 training neighbours), VQGAN reconstruction IoU, and, given upsampler runs,
-their held-out IoU against subdivision. Returns the tables; ``report.write_report`` turns
+the store's houses (COV, MMD, 1-NNA on Chamfer distance, empty samples counted), shape
+completion of unseen houses (UHD, TMD), novelty (top-5 neighbours in the whole training set),
+VQGAN reconstruction IoU, and, given upsampler runs, their held-out IoU against subdivision. Returns the tables; ``report.write_report`` turns
 them into Markdown and HTML with figures."""
 
 from __future__ import annotations
@@ -13,47 +13,65 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
+
 
 @dataclass(frozen=True)
 class EvalConfig:
     samples: int = 256            # generated shapes (the paper: 256)
     refs: int = 256               # reference houses from the store (its first valid ones)
     points: int = 2048            # per shape
-    top_k: int | None = 100
-    completion_inputs: int = 8    # houses to complete
+    top_k: int | None = DEFAULT_TOP_K   # as `archcomplete sample`
+    completion_inputs: int = 8    # unseen houses to complete
     completions: int = 10         # k per input (the paper: 10)
-    keep: str = "half-x"
+    keep: str = DEFAULT_KEEP      # half-z: a prefix of the token order, as the paper
     upsampler_patches: int = 64   # held-out patches per level
-    heldout_houses: int = 4       # the store's last valid houses count as held out for the upsamplers
+    heldout_houses: int = 4       # the pipeline trains every model with --holdout this many
     seed: int = 0
     cleanup: int = 32
 
 
-def _valid_grids(store: str | Path, first: int | None = None, last: int | None = None
-                 ) -> tuple[list[np.ndarray], list[int]]:
-    """(occupancy, row) of the store's first ``first`` or last ``last`` valid houses; the last
-    ``n`` are the held-out houses of ``train --holdout n``, none when that would leave none to train on."""
+def _grids(store: str | Path, rows: list[int]) -> list[np.ndarray]:
     from archcomplete.store.zarr_store import open_root
-    from archcomplete.train.data import valid_houses
 
-    path, rows = valid_houses(store, validate=False)
-    if last is not None:
-        rows = rows[len(rows) - last:] if 0 < last < len(rows) else rows[:0]
-    else:
-        rows = rows[:first]
-    houses = open_root(path)["houses"]
-    return [np.asarray(houses[int(r)], bool) for r in rows], [int(r) for r in rows]
+    houses = open_root(store)["houses"]
+    return [np.asarray(houses[int(r)], bool) for r in rows]
+
+
+def _ref_seed(cfg: EvalConfig, row: int) -> int:
+    """The points of a store house are seeded by its row: a house that is both a reference
+    and a training house gets the same cloud in both roles."""
+    return cfg.seed + 100_000 + int(row)
+
+
+def _training_clouds(store: str | Path, rows: list[int], cfg: EvalConfig, slab: int = 64):
+    """(rows, clouds) of the given store houses, ``slab`` houses at a time (bounded memory)."""
+    from archcomplete.evaluate.points import sample_points
+    from archcomplete.store.zarr_store import open_root
+
+    houses = open_root(store)["houses"]
+    for s in range(0, len(rows), slab):
+        block = [int(r) for r in rows[s:s + slab]]
+        grids = np.asarray(houses.get_orthogonal_selection((block,)), bool)
+        kept = [(r, g) for r, g in zip(block, grids) if g.any()]
+        yield [r for r, _ in kept], [sample_points(g, cfg.points, seed=_ref_seed(cfg, r)) for r, g in kept]
 
 
 def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | Path, cfg: EvalConfig = EvalConfig(),
                     upsamplers: list[str | Path] | None = None,
                     progress: Callable[[str], None] | None = None) -> dict:
-    from archcomplete.apps.completion import complete_grid, keep_cells, observed_voxels
+    """Every table of the report. Held-out figures are computed only on houses the runs in
+    question never saw, by the splits their checkpoints record (``train/split.py``); a run
+    without held-out houses gets a note instead of a held-out row."""
+    from archcomplete.apps.completion import complete_grid, is_prefix, keep_cells, observed_voxels
     from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer, tmd, uhd, voxel_iou
-    from archcomplete.evaluate.novelty import nearest_in
+    from archcomplete.evaluate.novelty import nearest_in_blocks
     from archcomplete.evaluate.points import sample_points
     from archcomplete.evaluate.report import save_views
+    from archcomplete.store.zarr_store import store_fingerprint
+    from archcomplete.train.data import valid_houses
     from archcomplete.train.runs import load_gpt, load_vqgan
+    from archcomplete.train.split import describe, run_split, unseen_rows
     from archcomplete.voxels.regularise import cleanup
 
     say = progress or (lambda msg: None)
@@ -61,11 +79,16 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     out.mkdir(parents=True, exist_ok=True)
     gpt, meta = load_gpt(transformer_run)
     vq = load_vqgan(meta["vqgan_run"])
-    refs, ref_rows = _valid_grids(store, first=cfg.refs)
+    gpt_split, vq_split = run_split(transformer_run), run_split(meta["vqgan_run"])
+    fingerprint = store_fingerprint(store)
+    _, valid = valid_houses(store, validate=False)
+    ref_rows = [int(r) for r in valid[:cfg.refs]]
+    refs = _grids(store, ref_rows)
     if len(refs) < 2:
         raise ValueError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
     tables: dict = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
-                    "store": str(store)}
+                    "store": str(store), "splits": {"transformer": describe(gpt_split, fingerprint),
+                                                    "vqgan": describe(vq_split, fingerprint)}}
 
     say(f"sampling {cfg.samples} shapes")
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -75,34 +98,49 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
         probs = vq.decode(ids)
         samples += [cleanup(p[0].numpy() > 0.5, iterations=cfg.cleanup) for p in probs]
     kept = [g for g in samples if g.any()]
-    tables["samples"] = {"generated": len(samples), "empty": len(samples) - len(kept)}
+    empty = len(samples) - len(kept)
+    tables["samples"] = {"generated": len(samples), "empty": empty, "empty_rate": empty / max(1, len(samples))}
 
     say("surface points")
-    ref_pts = [sample_points(g, cfg.points, seed=cfg.seed + 100_000 + i) for i, g in enumerate(refs)]
+    ref_pts = [sample_points(g, cfg.points, seed=_ref_seed(cfg, r)) for r, g in zip(ref_rows, refs)]
     gen_pts = [sample_points(g, cfg.points, seed=cfg.seed + i) for i, g in enumerate(kept)]
 
     say("COV, MMD, 1-NNA")
+    # the three CD matrices once, over the non-empty samples; the empty ones count as matching nothing
+    rr = pairwise_chamfer(ref_pts)
+    sr = pairwise_chamfer(gen_pts, ref_pts) if gen_pts else np.zeros((0, len(ref_pts)))
+    ss = pairwise_chamfer(gen_pts) if gen_pts else np.zeros((0, 0))
+    tables["unconditional"] = mmd_cov_1nna_from(sr, ss, rr, empty_samples=empty)
     if gen_pts:
-        # the three CD matrices once: the set metrics, novelty and the training scale all read them
-        sr, ss, rr = pairwise_chamfer(gen_pts, ref_pts), pairwise_chamfer(gen_pts), pairwise_chamfer(ref_pts)
-        tables["unconditional"] = mmd_cov_1nna_from(sr, ss, rr)
-        idx, cds = nearest_in(sr, k=5)
+        tables["unconditional_nonempty"] = mmd_cov_1nna_from(sr, ss, rr)   # the drop-empties variant
+        train_rows = list(gpt_split.rows) if gpt_split is not None else [int(r) for r in valid]
+        say(f"novelty against the {len(train_rows)} training houses")
+        rows_k, cds = nearest_in_blocks(gen_pts, _training_clouds(store, train_rows, cfg), k=5)
         tables["novelty"] = {"nearest_cd": cds[:, 0].tolist(), "top5_cd": cds.tolist(),
-                             "nearest_row": [ref_rows[i] for i in idx[:, 0]],
+                             "nearest_row": rows_k[:, 0].tolist(), "training_houses": len(train_rows),
+                             "training_set": "the transformer's training houses" if gpt_split is not None else
+                             "every valid house of the store (the run records no split)",
                              "median_nearest_cd": float(np.median(cds[:, 0])),
                              "training_self_cd_median": _median_nn_within(rr)}
         np.save(out / "novelty_top5_cd.npy", cds)
         from archcomplete.evaluate.novelty import plot_distribution, render_pairs
 
-        plot_distribution(cds, out / "novelty.png", title=f"{len(kept)} generated shapes vs {len(refs)} training houses")
-        render_pairs(kept, refs, idx, cds, out / "novelty_pairs.png")
+        order = np.argsort(cds[:, 0])[:4]
+        shown = sorted({int(rows_k[g, 0]) for g in order})
+        by_row = dict(zip(shown, _grids(store, shown)))
+        plot_distribution(cds, out / "novelty.png",
+                          title=f"{len(kept)} generated shapes vs {len(train_rows)} training houses")
+        render_pairs(kept, by_row, rows_k, cds, out / "novelty_pairs.png")
         _sample_sheet(kept[:8], out / "samples.png")
         save_views(out, "sample", kept[:8])                # the report shows them in 3D
 
     say(f"completion ({cfg.keep}, k = {cfg.completions})")
     cells = keep_cells(cfg.keep)
+    unseen = unseen_rows(store, [s for s in (gpt_split, vq_split) if s is not None]) \
+        if gpt_split is not None and vq_split is not None else []
+    inputs = unseen[:cfg.completion_inputs]
     uhds, tmds = [], []
-    for j, house in enumerate(refs[:cfg.completion_inputs]):
+    for j, (row, house) in enumerate(zip(inputs, _grids(store, inputs))):
         grids, _, _ = complete_grid(gpt, vq, house, cfg.keep, cfg.completions, cfg.top_k, cfg.seed + j, cfg.cleanup)
         partial = observed_voxels(house, cells)
         grids = [g for g in grids if g.any()]
@@ -113,8 +151,12 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
         pts = [sample_points(g, cfg.points, seed=cfg.seed + 7 * k) for k, g in enumerate(grids)]
         uhds.append(uhd(sample_points(partial, cfg.points, seed=cfg.seed), pts))
         tmds.append(tmd(pts))
-    tables["completion"] = {"inputs": len(uhds), "k": cfg.completions, "keep": cfg.keep,
+    tables["completion"] = {"inputs": len(uhds), "k": cfg.completions, "keep": cfg.keep, "prefix": is_prefix(cells),
+                            "input_rows": inputs, "unseen_houses": len(unseen),
                             "uhd": float(np.mean(uhds)) if uhds else None, "tmd": float(np.mean(tmds)) if tmds else None}
+    if not unseen:
+        tables["completion"]["note"] = ("no house of this store is unseen by both the transformer and its VQGAN "
+                                        "(train them with --holdout K): completion of unseen shapes is not measured")
 
     say("VQGAN reconstruction IoU")
 
@@ -126,26 +168,36 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
             ious += [voxel_iou(r, g) for r, g in zip(rec, grids[s:s + 8])]
         return ious
     ious = reconstruction_ious(refs)
-    tables["reconstruction"] = {"houses": len(ious), "iou_mean": float(np.mean(ious)), "iou_min": float(np.min(ious))}
-    held_grids, _ = _valid_grids(store, last=cfg.heldout_houses)
-    if held_grids:   # the houses a run trained with --holdout never saw
-        held = reconstruction_ious(held_grids)
+    vq_seen = set(vq_split.rows) if vq_split is not None and vq_split.fingerprint == fingerprint else set()
+    tables["reconstruction"] = {"houses": len(ious), "iou_mean": float(np.mean(ious)), "iou_min": float(np.min(ious)),
+                                "references_seen_in_training": sum(r in vq_seen for r in ref_rows)}
+    vq_unseen = unseen_rows(store, [vq_split]) if vq_split is not None else []
+    if vq_unseen:   # the houses the VQGAN run never saw
+        held = reconstruction_ious(_grids(store, vq_unseen))
         tables["reconstruction"] |= {"heldout_houses": len(held), "heldout_iou_mean": float(np.mean(held)),
                                      "heldout_iou_min": float(np.min(held))}
+    else:
+        tables["reconstruction"]["heldout_note"] = ("the VQGAN run has no held-out houses in this store "
+                                                    "(trained without --holdout, or no split recorded)")
 
     if upsamplers:
         from archcomplete.train.runs import load_upsampler
+        from archcomplete.train.split import positions_of
         from archcomplete.upsample.evaluate import heldout_iou
-        from archcomplete.store.zarr_store import open_root
 
-        n_valid = int(np.sum(open_root(store)["house_valid"][:]))
-        held = list(range(max(0, n_valid - cfg.heldout_houses), n_valid))
         rows = []
         for run_path in upsamplers:
             run = load_upsampler(run_path)
+            split = run_split(run_path)
+            held = unseen_rows(store, [split]) if split is not None else []
+            if not held:
+                rows.append({"level": run.level, "run": str(run_path), "patches": 0,
+                             "note": "no held-out houses (trained without --holdout, or no split recorded)"})
+                continue
             say(f"upsampler level {run.level}")
-            rows.append(heldout_iou(run, store, held, run.default_sampler(), limit=cfg.upsampler_patches,
-                                    seed=cfg.seed) | {"run": str(run_path)})
+            rows.append(heldout_iou(run, store, positions_of(store, held), run.default_sampler(),
+                                    limit=cfg.upsampler_patches, seed=cfg.seed)
+                        | {"run": str(run_path), "heldout_houses": len(held)})
         tables["upsamplers"] = rows
     return tables
 
