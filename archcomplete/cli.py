@@ -609,7 +609,8 @@ def complete_cmd(
 @app.command("plan")
 @_guard
 def plan_cmd(
-    input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A plan: .vox/.gox (as Goxel saves it), npz, or a "
+    input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A plan: .vox/.gox (as Goxel saves it), an npz "
+                                                                    "of any flat [z, y, x] box with its pitch_m, or a "
                                                                     "black-and-white PNG.")],
     run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = DEFAULT_TOP_K,
     seed: SeedOpt = 0,
@@ -621,10 +622,7 @@ def plan_cmd(
     from archcomplete.apps import designs
 
     ups = _detail_runs(upsamplers, detail)
-    if input_spec.lower().endswith(".png"):
-        plan_grid = designs.plan_from_png(input_spec, scale, height)
-    else:
-        plan_grid = _design_input(input_spec)
+    plan_grid = designs.load_plan(input_spec, scale, height)
     models = designs.Models(run)
     grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
     _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),

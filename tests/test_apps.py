@@ -124,6 +124,58 @@ def test_plan_keeps_the_plan_tokens(setup, tmp_path):
     assert (_tokens(tmp_path / "out", "plan")[:, cells] == kept).all()
 
 
+def _flat_plan(shape=(1, 24, 20)) -> np.ndarray:
+    plan = np.zeros(shape, bool)
+    plan[:, 0, :] = plan[:, -1, :] = plan[:, :, 0] = plan[:, :, -1] = True     # the outline
+    plan[:, :, shape[2] // 2] = True                                            # one partition
+    return plan
+
+
+def _save_plan(path, occ, pitch):
+    np.savez(path, occ=occ, origin_m=np.zeros(3), pitch_m=np.float64(pitch))
+
+
+def test_a_plan_drawn_as_a_flat_npz_is_completed(setup, tmp_path):
+    """`plan plan.npz` with occ of shape (1, 24, 20): placed on the floor, centred, as a .vox
+    plan is, and its tokens kept."""
+    from archcomplete.voxels.inputs import load_voxel_input
+
+    _, gpt, _ = setup
+    plan = _flat_plan()
+    _save_plan(tmp_path / "plan.npz", plan, 0.75)
+    res = runner.invoke(app, ["plan", str(tmp_path / "plan.npz"), "--run", str(gpt), "--n", "1",
+                              "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    side = _check_outputs(tmp_path / "out", "plan", 1)
+    write_vox(plan, tmp_path / "plan.vox")
+    as_vox = load_voxel_input(tmp_path / "plan.vox").occ
+    from archcomplete.apps.designs import plan_from_npz
+
+    assert np.array_equal(plan_from_npz(tmp_path / "plan.npz"), as_vox)
+    assert side["kept_cells"] == plan_cells(as_vox).sum()
+
+
+def test_a_flat_npz_plan_is_resampled_to_the_design_grid_and_bounded(tmp_path):
+    from archcomplete.apps.designs import plan_from_npz
+    from archcomplete.errors import InputError
+
+    coarse = _flat_plan()
+    _save_plan(tmp_path / "a.npz", coarse, 0.75)
+    fine = _flat_plan((2, 48, 40))                              # the same plan drawn at 0.375 m
+    _save_plan(tmp_path / "b.npz", fine, 0.375)
+    a, b = plan_from_npz(tmp_path / "a.npz"), plan_from_npz(tmp_path / "b.npz")
+    assert a.shape == b.shape == (64, 64, 64) and a[1:].sum() == 0 and b[1:].sum() == 0
+    z, y, x = np.nonzero(a)
+    assert (y.min(), y.max(), x.min(), x.max()) == (20, 43, 22, 41)          # centred: (64 - 24) // 2, (64 - 20) // 2
+    assert np.array_equal(a, b)                                           # one-voxel lines survive coarsening
+    _save_plan(tmp_path / "big.npz", _flat_plan((1, 80, 20)), 0.75)        # 60 m long
+    with pytest.raises(InputError, match="design space is 48 m"):
+        plan_from_npz(tmp_path / "big.npz")
+    np.savez(tmp_path / "bad.npz", occ=np.zeros((2, 3), bool), origin_m=np.zeros(3), pitch_m=np.float64(0.75))
+    with pytest.raises(InputError, match=r"a box \[z, y, x\]"):
+        plan_from_npz(tmp_path / "bad.npz")
+
+
 def test_plan_from_a_png_drawing(tmp_path):
     from PIL import Image
 

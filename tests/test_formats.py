@@ -131,6 +131,47 @@ def test_hostile_gox_files_are_refused(tmp_path):
         gox_occupancy(bad)
 
 
+def gox_bytes(blocks: list[np.ndarray], placements: list[tuple[int, int, int, int]], name: bytes = b"Layer") -> bytes:
+    """A .gox v2 file: ``blocks`` (16, 16, 16) bool [z, y, x] as BL16 PNGs, one layer placing
+    them at ``placements`` (block index, x, y, z)."""
+    import io
+
+    from PIL import Image
+
+    def chunk(cid: bytes, body: bytes) -> bytes:
+        return cid + struct.pack("<i", len(body)) + body + bytes(4)
+
+    out = b"GOX " + struct.pack("<i", 2)
+    for b in blocks:
+        rgba = np.zeros((4096, 4), np.uint8)
+        rgba[b.reshape(-1)] = (200, 100, 50, 255)                 # pixel z*256 + y*16 + x
+        png = io.BytesIO()
+        Image.fromarray(rgba.reshape(64, 64, 4), "RGBA").save(png, format="PNG")
+        out += chunk(b"BL16", png.getvalue())
+    layer = struct.pack("<i", len(placements)) + b"".join(struct.pack("<iiiii", *p, 0) for p in placements)
+    layer += struct.pack("<i", 4) + b"name" + struct.pack("<i", len(name)) + name + struct.pack("<i", 0)
+    return out + chunk(b"LAYR", layer)
+
+
+def test_gox_blocks_at_negative_unaligned_positions(tmp_path):
+    """Goxel saves BL16 blocks at any integer position, e.g. (0, -15, 0): each covers the 16^3
+    voxels from its corner, wherever that is."""
+    a = np.zeros((16, 16, 16), bool)
+    a[0, 0, 0] = a[15, 15, 15] = True
+    b = np.zeros((16, 16, 16), bool)
+    b[2, 3, 4] = True
+    path = tmp_path / "unaligned.gox"
+    path.write_bytes(gox_bytes([a, b], [(0, 0, -15, 0), (1, -7, 5, -3)]))
+    occ, lo = gox_occupancy(path)
+    # voxels (x, y, z): a at (0,-15,0) and (15,0,15); b at (-7+4, 5+3, -3+2) = (-3, 8, -1)
+    want = {(0, -15, 0), (15, 0, 15), (-3, 8, -1)}
+    got = {tuple(int(v) for v in p[::-1] + lo) for p in np.argwhere(occ)}
+    assert got == want and tuple(lo) == (-3, -15, -1)
+    path.write_bytes(gox_bytes([a], [(0, 1 << 21, 0, 0)]))
+    with pytest.raises(InputError, match="beyond"):
+        gox_occupancy(path)
+
+
 @needs_real
 def test_a_vox_model_becomes_a_design_on_the_floor():
     from archcomplete.voxels.inputs import load_voxel_input

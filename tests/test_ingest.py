@@ -34,6 +34,39 @@ def test_default_name_rules(name, label):
     assert Labeller().from_names([name]) == label
 
 
+@pytest.mark.parametrize("name,label", [
+    # an element word beats a room word, whichever comes first
+    ("Living_Room_Floor", "slab"), ("Bedroom Wall", "wall"), ("Storage Room Slab", "slab"), ("Room_Door", "door"),
+    ("Wohnzimmer_Boden", "slab"), ("Schlafzimmer-Wand", "wall"), ("Raum_Decke", "slab"),
+    ("Kinderzimmer_Fenster", "window"), ("Salon_Sol", "slab"), ("Chambre_Mur", "wall"),
+    ("Salle de bain plancher", "slab"), ("Séjour porte", "door"), ("Habitación_Suelo", "slab"),
+    ("Dormitorio_Pared", "wall"), ("Sala_Losa", "slab"), ("Salón ventana", "window"),
+    # a room word alone is a space
+    ("Living Room", "space"), ("Bedroom", "space"), ("Wohnzimmer", "space"), ("Pièce", "space"),
+    ("Chambre", "space"), ("Dormitorio", "space"), ("Cuarto", "space"), ("Zone 3", "space"),
+    # and not a word that merely contains one
+    ("Solar_Panel", "other"), ("Mushroom", "other"),
+])
+def test_an_element_word_beats_a_room_word(name, label):
+    assert Labeller().from_names([name]) == label
+
+
+def test_a_room_named_floor_of_a_gltf_is_kept(tmp_path):
+    """A glTF apartment whose floor slab is named for its room keeps the slab."""
+    from archcomplete.geometry.voxelize import select_parts
+
+    scene = trimesh.Scene()
+    scene.add_geometry(box(0, 0, 0, 8, 0.3, 6), node_name="Living_Room_Floor")
+    scene.add_geometry(box(0, 0.3, 0, 0.3, 3, 6), node_name="Living_Room_Wall")
+    scene.add_geometry(box(0.3, 0.3, 0.3, 7.7, 3, 5.7), node_name="Living Room")     # the room's volume
+    path = tmp_path / "flat.glb"
+    path.write_bytes(scene.export(file_type="glb"))
+    parts = load_parts(path)
+    kept, dropped = select_parts(parts)
+    assert sorted(p.name for p in kept) == ["Living_Room_Floor", "Living_Room_Wall"]
+    assert [p.label for p in dropped] == ["space"]
+
+
 def test_user_rules_extend_and_override():
     lab = Labeller([LabelRule("mauer", "wall"), LabelRule("grass", "furniture")])
     assert lab.from_names(["Mauer_01"]) == "wall"
@@ -95,8 +128,12 @@ def test_mm_ifc_gives_metres(realdata):
 
 
 def test_ifc_labels_from_classes_and_aggregates(realdata):
-    fzk = Counter(p.label for p in load_parts(realdata / "ifc" / "AC20-FZK-Haus.ifc"))
-    assert fzk["door"] == 5 and fzk["window"] == 11 and fzk["space"] == 7 and fzk["opening"] == 17
+    house = load_house(realdata / "ifc" / "AC20-FZK-Haus.ifc")
+    fzk = Counter(p.label for p in house.parts)
+    assert fzk["door"] == 5 and fzk["window"] == 11
+    # its 7 spaces, 17 opening solids and 14 annotations are not building mass: never tessellated, counted
+    assert fzk["space"] == 0 and fzk["opening"] == 0
+    assert "skipped 38 elements that are not building mass: IfcAnnotation 14, IfcOpeningElement 17, IfcSpace 7" in house.notes
     assert fzk["ground"] == 1 and fzk["wall"] == 13 and fzk["stair"] == 1 and fzk["railing"] == 2
     assert fzk["roof"] == 2 and fzk["slab"] == 2  # Dach-1/Dach-2 are IfcSlab ROOF
     assert fzk["beam"] == 4 + 42  # 4 IfcBeam and 42 IfcMember rafters named Sparren
@@ -164,3 +201,72 @@ def test_each_mesh_format_reads(tmp_path):
         parts = load_parts(path, IngestConfig(up="z") if ext != "glb" else None)
         assert sum(p.faces for p in parts) == 12, ext
         assert all(p.closed for p in parts), ext
+
+
+def _ifc_house(path, extra: bool) -> None:
+    """A 8 x 6 m one-room house (4 walls, a slab) written with ifcopenshell; with ``extra`` also
+    what a modeller's file holds that is not mass: a 30 m section box (IfcAnnotation), a proxy
+    drawn only as a bounding Box, a virtual element and a space."""
+    import ifcopenshell
+    import ifcopenshell.api as api
+
+    f = api.run("project.create_file", version="IFC4")
+    project = api.run("root.create_entity", f, ifc_class="IfcProject", name="House")
+    api.run("unit.assign_unit", f)
+    model = api.run("context.add_context", f, context_type="Model")
+    body = api.run("context.add_context", f, context_type="Model", context_identifier="Body", target_view="MODEL_VIEW",
+                                   parent=model)
+    bbox = api.run("context.add_context", f, context_type="Model", context_identifier="Box", target_view="MODEL_VIEW",
+                                   parent=model)
+    site = api.run("root.create_entity", f, ifc_class="IfcSite", name="Site")
+    building = api.run("root.create_entity", f, ifc_class="IfcBuilding", name="Building")
+    storey = api.run("root.create_entity", f, ifc_class="IfcBuildingStorey", name="Ground floor")
+    api.run("aggregate.assign_object", f, relating_object=project, products=[site])
+    api.run("aggregate.assign_object", f, relating_object=site, products=[building])
+    api.run("aggregate.assign_object", f, relating_object=building, products=[storey])
+
+    def element(cls, name, x, y, z, dx, dy, dz, context=body):
+        e = api.run("root.create_entity", f, ifc_class=cls, name=name)
+        rep = api.run("geometry.add_wall_representation", f, context=context, length=dx, height=dz, thickness=dy)
+        api.run("geometry.assign_representation", f, product=e, representation=rep)
+        m = np.eye(4)
+        m[:3, 3] = (x, y, z)
+        api.run("geometry.edit_object_placement", f, product=e, matrix=m)
+        if cls == "IfcSpace":   # a spatial element: part of the storey, not contained in it
+            api.run("aggregate.assign_object", f, relating_object=storey, products=[e])
+        else:
+            api.run("spatial.assign_container", f, relating_structure=storey, products=[e])
+
+    element("IfcWall", "South", 0, 0, 0, 8, 0.3, 3)
+    element("IfcWall", "North", 0, 5.7, 0, 8, 0.3, 3)
+    element("IfcWall", "West", 0, 0.3, 0, 0.3, 5.4, 3)
+    element("IfcWall", "East", 7.7, 0.3, 0, 0.3, 5.4, 3)
+    element("IfcSlab", "Floor", 0, 0, -0.2, 8, 6, 0.2)
+    if extra:
+        element("IfcAnnotation", "Floor", -11, -12, -1, 30, 30, 30)     # a section box, named like mass
+        element("IfcBuildingElementProxy", "Wall box", 0, 0, 0, 8, 6, 3, context=bbox)
+        element("IfcVirtualElement", "Boundary", 0, 0, 0, 8, 6, 3)
+        element("IfcSpace", "Living Room Floor", 0.3, 0.3, 0, 7.4, 5.4, 3)
+    f.write(str(path))
+    assert ifcopenshell.open(str(path)).by_type("IfcWall")
+
+
+def test_ifc_elements_that_are_not_building_mass_are_dropped(tmp_path):
+    """By class (an annotation named 'Floor', a virtual element, a space) and by
+    representation (a proxy drawn only as a Box), not by name: the house voxelises exactly as
+    the same house without them."""
+    from archcomplete.geometry.voxelize import voxelize_parts
+
+    plain, cluttered = tmp_path / "plain.ifc", tmp_path / "cluttered.ifc"
+    _ifc_house(plain, extra=False)
+    _ifc_house(cluttered, extra=True)
+    house = load_house(cluttered)
+    assert sorted(p.source_class for p in house.parts) == ["IfcSlab"] + ["IfcWall"] * 4
+    assert any("IfcAnnotation 1" in n and "IfcBuildingElementProxy drawn as Box 1" in n and "IfcSpace 1" in n
+               and "IfcVirtualElement 1" in n for n in house.notes), house.notes
+    a, b = voxelize_parts(load_parts(plain), 128), voxelize_parts(house.parts, 128)
+    assert np.array_equal(a.occ, b.occ) and np.allclose(a.origin_m, b.origin_m)
+    # rooms stay void: the mass is a small fraction of the house's box (the 30 m box made it all)
+    zyx = np.argwhere(b.occ)
+    box_cells = np.prod(zyx.max(axis=0) - zyx.min(axis=0) + 1)
+    assert b.occ.sum() / box_cells < 0.5

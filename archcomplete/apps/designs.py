@@ -169,6 +169,49 @@ def vary(models: Models, a: np.ndarray, swaps: int, n: int, seed: int = 0) -> tu
     return models.decode(ids), ids
 
 
+def load_plan(spec: str | Path, scale_m: float = 0.75, height: int = 1) -> np.ndarray:
+    """A plan as a 64^3 design grid: a PNG drawing (``plan_from_png``), an npz of any flat
+    [z, y, x] box (``plan_from_npz``), or anything else a design can be read from (.vox/.gox
+    are placed on the floor, centred)."""
+    from archcomplete.voxels.inputs import load_voxel_input
+
+    suffix = Path(str(spec)).suffix.lower()
+    if suffix == ".png":
+        return plan_from_png(spec, scale_m, height)
+    if suffix == ".npz" and "#" not in str(spec):
+        return plan_from_npz(spec)
+    grid = load_voxel_input(spec, 64)
+    if grid.resolution != 64:
+        from archcomplete.errors import InputError
+
+        raise InputError(spec, f"a {grid.resolution}^3 grid; a plan takes a 64^3 design or a drawing")
+    return grid.occ
+
+
+def plan_from_npz(path: str | Path) -> np.ndarray:
+    """A plan drawn as an npz grid (``occ`` [z, y, x] of any box, ``pitch_m``) as a 64^3
+    design: resampled to the design grid's 0.75 m voxels (a cell is mass when it overlaps
+    drawn mass) and placed as the .vox plans are. A 64^3 grid at 0.75 m is taken as placed."""
+    from archcomplete.errors import InputError
+    from archcomplete.store.layout import DESIGN_SPACE_M
+    from archcomplete.voxels.inputs import place_on_floor, resample_any
+    from archcomplete.voxels.npz import load_grid
+
+    grid = load_grid(path, cube=False)
+    pitch = DESIGN_SPACE_M / 64
+    if grid.occ.shape == (64, 64, 64) and abs(grid.pitch_m - pitch) < 1e-9:
+        return grid.occ
+    extent = np.asarray(grid.occ.shape) * grid.pitch_m
+    if (extent > DESIGN_SPACE_M + 1e-9).any():
+        z, y, x = extent
+        raise InputError(path, f"the plan spans {x:.1f} x {y:.1f} x {z:.1f} m; the design space is "
+                               f"{DESIGN_SPACE_M:g} m")
+    shape = tuple(int(v) for v in np.clip(np.round(extent / pitch), 1, 64))
+    if not grid.occ.any():
+        raise InputError(path, "the plan is empty")
+    return place_on_floor(resample_any(grid.occ, shape), 64, path)
+
+
 def plan_from_png(path: str | Path, scale_m: float = 0.75, height: int = 1, threshold: int = 128) -> np.ndarray:
     """A black-and-white plan drawing (dark = wall) at ``scale_m`` metres per pixel as a
     64^3 grid: ``height`` voxel layers on the floor, centred in x and y."""

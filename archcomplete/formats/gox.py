@@ -5,8 +5,9 @@ every layer's BL16 blocks placed at their LAYR positions, unioned. Procedural la
 reproduces Goxel's own .vox export of the same file exactly); other shapes are reported
 as unsupported rather than read as empty.
 
-Hostile input is refused with one line: truncated chunks, a block that is not a 64 x 64
-PNG, a layer referring to a block that does not exist, absurd counts or coordinates.
+A block may sit at any integer position (not only at multiples of 16: real Goxel files place
+them elsewhere). Hostile input is refused with one line: truncated chunks, a block that is not
+a 64 x 64 PNG, a layer referring to a block that does not exist, absurd counts or coordinates.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from archcomplete.formats.common import occupancy_box, read_bytes_bounded
 MAX_FILE_BYTES = 256 << 20
 MAX_BLOCKS = 1 << 16
 MAX_EXTENT = 2048
+MAX_POSITION = 1 << 20     # |coordinate| of a block's corner
 
 
 @dataclass
@@ -106,8 +108,11 @@ def read_gox(path: str | Path) -> tuple[list[np.ndarray], list[GoxLayer]]:
         for b, x, y, z in layer.blocks:
             if not 0 <= b < len(blocks):
                 raise InputError(path, f"layer {layer.name!r} refers to block {b}; the file has {len(blocks)}")
-            if max(abs(x), abs(y), abs(z)) > 1 << 20 or x % 16 or y % 16 or z % 16:
-                raise InputError(path, f"layer {layer.name!r} places a block at ({x}, {y}, {z})")
+            # any integer position (Goxel itself saves blocks at unaligned places such as
+            # (0, -15, 0)); the union's extent is bounded by gox_occupancy
+            if max(abs(x), abs(y), abs(z)) > MAX_POSITION:
+                raise InputError(path, f"layer {layer.name!r} places a block at ({x}, {y}, {z}), beyond "
+                                       f"±{MAX_POSITION} voxels")
     return blocks, layers
 
 

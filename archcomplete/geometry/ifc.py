@@ -6,11 +6,18 @@ and subtracts openings from walls, so a dropped door leaves a real hole.
 A file that archcomplete wrote (``formats/ifc_export.py``) records the grid of the design it
 came from in the ``ArchComplete_Design`` property set of its building: ``design_frame``
 reads it, so the voxeliser can place the file on that grid instead of re-centring it.
+
+Elements that are not building mass are never tessellated: the classes that only mark or
+measure space (annotations such as a modeller's 30 m section box, grids, virtual elements,
+spaces and zones, openings and voids) and any product drawn only as a non-body representation
+(a bounding ``Box``, an ``Axis``, a ``FootPrint``, an ``Annotation``, ...). They are told by
+class and by representation identifier, never by name, and counted in the house's notes.
 """
 
 from __future__ import annotations
 
 import os
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,9 +53,52 @@ class IfcShape:
     label: str
 
 
-def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, DesignFrame | None]:
-    """All products with geometry, labelled; returns (shapes, schema, the design frame the
-    file records or None). Raises on bad files."""
+# classes (with their subtypes) whose instances are not building mass
+NON_PHYSICAL_CLASSES = ("IfcAnnotation", "IfcGrid", "IfcVirtualElement", "IfcSpatialZone", "IfcSpace",
+                        "IfcExternalSpatialElement", "IfcOpeningElement", "IfcVoidingFeature")
+# representation identifiers (IFC4 §8.x "shape representation identifiers") that draw no mass
+NON_MASS_REPRESENTATIONS = frozenset({"Box", "Axis", "FootPrint", "Annotation", "Plan", "Profile", "Reference",
+                                      "Clearance", "CoG", "Lighting", "Survey"})
+
+
+def non_physical_elements(model) -> dict:
+    """{element: why} for every product with a representation that is not building mass: by
+    class, or because all its representations are of non-mass kinds (identifier, else its
+    context's identifier)."""
+    out = {}
+    for cls in NON_PHYSICAL_CLASSES:
+        try:
+            found = model.by_type(cls)
+        except RuntimeError:   # a class the file's schema does not have (IfcSpatialZone in IFC2X3)
+            continue
+        for element in found:
+            if getattr(element, "Representation", None) is not None:
+                out[element] = element.is_a()
+    for element in model.by_type("IfcProduct"):
+        if element in out:
+            continue
+        shape = getattr(element, "Representation", None)
+        reps = list(getattr(shape, "Representations", None) or ())
+        kinds = {_representation_kind(r) for r in reps}
+        if reps and kinds <= NON_MASS_REPRESENTATIONS:
+            out[element] = f"{element.is_a()} drawn as {'/'.join(sorted(kinds))}"
+    return out
+
+
+def _representation_kind(rep) -> str | None:
+    if getattr(rep, "RepresentationType", None) == "BoundingBox":
+        return "Box"
+    ident = getattr(rep, "RepresentationIdentifier", None)
+    if not ident:
+        ctx = getattr(rep, "ContextOfItems", None)
+        ident = getattr(ctx, "ContextIdentifier", None)
+    return ident
+
+
+def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, DesignFrame | None, Counter]:
+    """All products with geometry that are building mass, labelled; returns (shapes, schema,
+    the design frame the file records or None, the non-physical elements skipped, counted by
+    reason). Raises on bad files."""
     import ifcopenshell
     import ifcopenshell.geom
 
@@ -60,7 +110,9 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
     # kernel tessellates exactly and 10-20x faster than OpenCASCADE (which every other file keeps)
     library = "cgal-simple" if frame is not None and ifcopenshell.geom.has_geometry_library("cgal-simple") \
         else "opencascade"
-    iterator = ifcopenshell.geom.iterator(settings, model, _threads(), geometry_library=library)
+    skip = non_physical_elements(model)
+    iterator = ifcopenshell.geom.iterator(settings, model, _threads(), geometry_library=library,
+                                          exclude=list(skip) or None)
     shapes: list[IfcShape] = []
     if iterator.initialize():
         while True:
@@ -73,7 +125,7 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
                                        element.GlobalId, ifc_label(element, labeller)))
             if not iterator.next():
                 break
-    return shapes, model.schema, frame
+    return shapes, model.schema, frame, Counter(skip.values())
 
 
 def design_frame(model) -> DesignFrame | None:

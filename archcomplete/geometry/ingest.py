@@ -59,7 +59,10 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
     frame = None
     try:
         if suffix == ".ifc":
-            raw, unit, up, frame = _read_ifc(path, labeller, cfg)
+            raw, unit, up, frame, skipped = _read_ifc(path, labeller, cfg)
+            if skipped:
+                notes.append(f"skipped {sum(skipped.values())} elements that are not building mass: "
+                             + ", ".join(f"{why} {n}" for why, n in sorted(skipped.items())))
         else:
             raw, unit, up, why = _read_mesh(path, labeller, cfg)
             notes.append(f"up axis {up}: {why}")
@@ -137,12 +140,13 @@ def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig):
 
 
 def _read_ifc(path: Path, labeller: Labeller, cfg: IngestConfig):
-    shapes, schema, frame = read_ifc_file(path, labeller)
+    shapes, schema, frame, skipped = read_ifc_file(path, labeller)
     raw = [(s.vertices, s.faces, s.label, f"{s.ifc_class}:{s.name or s.global_id}", s.ifc_class)
            for s in shapes]
     if not raw:
-        raise InputError(path, f"IFC ({schema}) has no element with geometry")
-    return raw, "m (from the IFC's units)", "z", frame
+        extra = f" ({sum(skipped.values())} non-physical elements skipped)" if skipped else ""
+        raise InputError(path, f"IFC ({schema}) has no building element with geometry{extra}")
+    return raw, "m (from the IFC's units)", "z", frame, skipped
 
 
 def _make_part(verts, faces, label, name, cls, cfg: IngestConfig) -> Part:

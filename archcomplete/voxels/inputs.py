@@ -79,15 +79,37 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
             lo, hi = nz.min(axis=0), nz.max(axis=0) + 1
             return occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], lo[::-1]
     occ, _ = read(path)
-    dz, dy, dx = occ.shape
     if resolution is None:
         resolution = next((r for r in (64, 128, 256, 512) if r >= max(occ.shape)), 512)
+    return VoxelGrid(place_on_floor(occ, resolution, path), np.zeros(3), DESIGN_SPACE_M / resolution)
+
+
+def place_on_floor(occ: np.ndarray, resolution: int, path: str | Path) -> np.ndarray:
+    """A model's voxels [z, y, x] in a ``resolution``^3 design grid as every design is placed:
+    centred in x and y, resting on the floor."""
+    dz, dy, dx = occ.shape
     if max(occ.shape) > resolution:
         raise InputError(path, f"a {dx} x {dy} x {dz} model does not fit the {resolution}^3 design space")
     grid = np.zeros((resolution,) * 3, bool)
     y0, x0 = (resolution - dy) // 2, (resolution - dx) // 2
     grid[:dz, y0:y0 + dy, x0:x0 + dx] = occ
-    return VoxelGrid(grid, np.zeros(3), DESIGN_SPACE_M / resolution)
+    return grid
+
+
+def resample_any(occ: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
+    """``occ`` [z, y, x] resampled to ``shape`` over the same extent: a cell is mass when any
+    source cell it overlaps is (thin lines survive coarsening, and refining repeats cells)."""
+    out = np.asarray(occ, bool)
+    for axis, n in enumerate(shape):
+        m = out.shape[axis]
+        if m == n:
+            continue
+        lo = np.floor(np.arange(n) * m / n).astype(int)
+        hi = np.maximum(lo + 1, np.ceil((np.arange(n) + 1) * m / n).astype(int))
+        csum = np.concatenate([np.zeros_like(out.take([0], axis=axis), dtype=np.int64),
+                               np.cumsum(out, axis=axis, dtype=np.int64)], axis=axis)
+        out = (csum.take(hi, axis=axis) - csum.take(lo, axis=axis)) > 0
+    return out
 
 
 def store_house(store: str | Path, row: str | int) -> VoxelGrid:

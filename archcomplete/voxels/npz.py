@@ -37,8 +37,9 @@ def save_grid(grid: VoxelGrid, path: str | Path, source: str = "", source_sha256
     return path
 
 
-def load_grid(path: str | Path) -> VoxelGrid:
-    """Read a voxel-grid npz, refusing anything that is not one with a one-line reason."""
+def load_grid(path: str | Path, cube: bool = True) -> VoxelGrid:
+    """Read a voxel-grid npz, refusing anything that is not one with a one-line reason. With
+    ``cube`` off any [z, y, x] box is read (a plan drawn flat, for ``plan``)."""
     path = Path(path)
     if path.is_dir():
         raise InputError(path, "is a directory, expected a voxel-grid .npz")
@@ -59,8 +60,8 @@ def load_grid(path: str | Path) -> VoxelGrid:
         raise InputError(path, f"not a readable npz ({exc.__class__.__name__}: {exc})") from None
     if occ.dtype != np.bool_:
         raise InputError(path, f"occ must be bool, not {occ.dtype}")
-    if occ.ndim != 3 or len(set(occ.shape)) != 1:
-        raise InputError(path, f"occ must be a cube [z, y, x], not shape {occ.shape}")
+    if occ.ndim != 3 or min(occ.shape) < 1 or (cube and len(set(occ.shape)) != 1):
+        raise InputError(path, f"occ must be {'a cube' if cube else 'a box'} [z, y, x], not shape {occ.shape}")
     if origin.shape != (3,) or not np.isfinite(origin).all():
         raise InputError(path, "origin_m must be 3 finite numbers")
     if pitch.shape != () or not np.isfinite(pitch) or float(pitch) <= 0:
