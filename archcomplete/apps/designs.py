@@ -220,12 +220,17 @@ def plan_from_png(path: str | Path, scale_m: float = 0.75, height: int = 1, thre
     from archcomplete.errors import InputError
 
     try:
-        img = Image.open(path)
-        img.load()
+        img = Image.open(path)       # the header only: the size is checked before any pixel is decoded
+    except Image.DecompressionBombError as exc:
+        raise InputError(path, f"over the 16 Mpx limit ({exc.__class__.__name__}: {str(exc).split('.')[0]})") from None
     except Exception as exc:
         raise InputError(path, f"not a readable image ({exc.__class__.__name__})") from None
     if img.width * img.height > 16_000_000:
         raise InputError(path, f"{img.width} x {img.height} pixels is over the 16 Mpx limit")
+    try:
+        img.load()
+    except Exception as exc:
+        raise InputError(path, f"not a readable image ({exc.__class__.__name__}: {str(exc).splitlines()[0][:120]})") from None
     w_m, h_m = img.width * scale_m, img.height * scale_m
     if max(w_m, h_m) > 48:
         raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m} m per pixel; the design space is 48 m")

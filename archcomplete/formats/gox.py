@@ -85,7 +85,8 @@ def read_gox(path: str | Path) -> tuple[list[np.ndarray], list[GoxLayer]]:
                     raise ValueError(f"a {img.size} image")
                 rgba = np.asarray(img.convert("RGBA"))
             except Exception as exc:
-                raise InputError(path, f"block {len(blocks)} is not a 64 x 64 PNG ({exc})") from None
+                why = str(exc) if isinstance(exc, ValueError) else exc.__class__.__name__
+                raise InputError(path, f"block {len(blocks)} is not a 64 x 64 PNG ({why})") from None
             blocks.append(rgba[..., 3].reshape(16, 16, 16) > 0)      # pixel z*256 + y*16 + x
         elif cid == b"LAYR":
             if n < 4:

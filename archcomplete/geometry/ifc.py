@@ -102,6 +102,7 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
     import ifcopenshell
     import ifcopenshell.geom
 
+    _check_complete(path)
     model = ifcopenshell.open(str(path))
     frame = design_frame(model)
     settings = ifcopenshell.geom.settings()
@@ -143,6 +144,19 @@ def design_frame(model) -> DesignFrame | None:
         if np.isfinite(origin).all() and np.isfinite(pitch) and pitch > 0 and 0 < res <= 4096:
             return DesignFrame(origin, pitch, res)
     return None
+
+
+def _check_complete(path: Path) -> None:
+    """A STEP file ends with END-ISO-10303-21; one cut short parses into a partial model that
+    would silently lose elements, so it is refused."""
+    from archcomplete.errors import InputError
+
+    with open(path, "rb") as fh:
+        head = fh.read(64)
+        fh.seek(max(0, path.stat().st_size - 4096))
+        tail = fh.read()
+    if head.lstrip().upper().startswith(b"ISO-10303-21") and b"END-ISO-10303-21" not in tail.upper():
+        raise InputError(path, "truncated: the IFC (STEP) file does not end with END-ISO-10303-21;")
 
 
 def ifc_label(element, labeller: Labeller) -> str:

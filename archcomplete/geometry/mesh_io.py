@@ -24,9 +24,28 @@ class RawMesh:
     material: str
 
 
+def check_stl_size(path: Path) -> None:
+    """A binary STL's header counts its triangles (50 bytes each after an 84-byte header);
+    one whose count does not match its size, and that is not ASCII, is cut short or hostile."""
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(84)
+    if len(head) < 84:
+        if not head.lstrip().lower().startswith(b"solid"):
+            raise ValueError(f"{size} bytes is shorter than a binary STL header")
+        return
+    (count,) = np.frombuffer(head[80:84], "<u4")
+    if 84 + 50 * int(count) == size or head.lstrip().lower().startswith(b"solid"):
+        return
+    raise ValueError(f"the binary header claims {int(count)} triangles ({84 + 50 * int(count)} bytes), "
+                     f"the file has {size} bytes (truncated?)")
+
+
 def read_mesh_file(path: Path) -> list[RawMesh]:
     """Read every triangle mesh in the file, node transforms applied. Raises on bad files."""
     suffix = path.suffix.lower()
+    if suffix == ".stl":
+        check_stl_size(path)
     kwargs = {"process": False}
     if suffix == ".obj":
         kwargs.update(split_object=True, group_material=False)

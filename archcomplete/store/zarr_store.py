@@ -144,8 +144,12 @@ def open_root(path: str | Path, mode: str = "r") -> zarr.Group:
         raise InputError(path, f"not a Zarr store ({exc.__class__.__name__}: {exc})") from None
     if root.attrs.get("schema_name") != SCHEMA_NAME:
         raise InputError(path, f"not an {SCHEMA_NAME} store (schema_name is {root.attrs.get('schema_name')!r})")
-    if root.attrs.get("schema_version") != SCHEMA_VERSION:
-        raise InputError(path, f"schema version {root.attrs.get('schema_version')!r}, this code reads {SCHEMA_VERSION}")
+    version = root.attrs.get("schema_version")
+    if version != SCHEMA_VERSION:
+        newer = isinstance(version, int) and version > SCHEMA_VERSION
+        raise InputError(path, f"schema version {version!r}, " + (f"newer than this code, which reads {SCHEMA_VERSION} "
+                                                                 "(update archcomplete)" if newer else
+                                                                 f"this code reads {SCHEMA_VERSION}"))
     return root
 
 

@@ -4,6 +4,9 @@
 from __future__ import annotations
 
 import os
+import pickle
+import re
+import zipfile
 from pathlib import Path
 
 import torch
@@ -27,12 +30,34 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "no such checkpoint")
+    if not zipfile.is_zipfile(path):      # torch.save writes a zip: one without its directory is cut short
+        raise InputError(path, "not a readable checkpoint (not a torch zip archive, or truncated)")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise InputError(path, _unpickling_reason(exc)) from None
     except Exception as exc:
-        raise InputError(path, f"not a readable checkpoint ({exc.__class__.__name__}: {str(exc).splitlines()[0]})") from None
+        raise InputError(path, f"not a readable checkpoint ({exc.__class__.__name__}: {_first_line(exc)})") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise InputError(path, "not an archcomplete checkpoint")
     if kind is not None and state.get("kind") != kind:
         raise InputError(path, f"a {state.get('kind')} checkpoint, expected {kind}")
     return state
+
+
+def _first_line(exc: Exception, limit: int = 160) -> str:
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()
+    line = text.splitlines()[0] if text else exc.__class__.__name__
+    return line if len(line) <= limit else line[:limit - 3] + "..."
+
+
+def _unpickling_reason(exc: Exception) -> str:
+    """torch's weights-only refusal in one line: a pickled object it would not rebuild, or bytes
+    that are not a pickle at all (its own message is a page of advice to load unsafely)."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    global_ = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
+    if global_:
+        return (f"holds a pickled object ({global_.group(1)}), not only weights; refused: checkpoints are read "
+                f"with weights_only=True")
+    detail = re.search(r"WeightsUnpickler error:\s*(.+)", text)
+    return f"not a readable checkpoint ({detail.group(1).strip()[:120] if detail else 'not a torch checkpoint'})"

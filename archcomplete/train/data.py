@@ -40,8 +40,10 @@ def valid_houses(store: str | Path, positions: list[int] | None = None, validate
     houses, or of the given positions among them: a split)."""
     from archcomplete.store.location import store_text
 
+    from archcomplete.store.zarr_store import open_root
+
     path = store_text(checked_store(store) if validate else store)
-    valid = np.nonzero(_open_group(path)["house_valid"][:])[0]
+    valid = np.nonzero(open_root(path)["house_valid"][:])[0]     # what is not a dataset store is one line
     return path, (valid if positions is None else valid[np.asarray(positions, dtype=np.int64)])
 
 

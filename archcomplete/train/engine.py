@@ -204,11 +204,11 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
         path, state = init.load_source(init_from, cfg)
         cfg = init.adopt_architecture(cfg, state)
         source = (path, state)
+    torch.manual_seed(cfg.seed)  # identical initial weights on every rank
+    recipe = recipe_factory(cfg, device, world)    # bad data is refused before the run folder exists
+    engine = Engine(recipe, cfg, run, rank, world, device)
     if rank == 0:
         run.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(cfg.seed)  # identical initial weights on every rank
-    recipe = recipe_factory(cfg, device, world)
-    engine = Engine(recipe, cfg, run, rank, world, device)
     if resume and ckpt.exists():
         engine.restore(load_checkpoint(ckpt, kind=recipe.kind))
     elif source is not None:

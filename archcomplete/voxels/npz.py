@@ -7,6 +7,7 @@ Written atomically (a temporary file renamed into place), so a failed write leav
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 import zipfile
@@ -45,14 +46,20 @@ def load_grid(path: str | Path, cube: bool = True) -> VoxelGrid:
         raise InputError(path, "is a directory, expected a voxel-grid .npz")
     if not path.exists():
         raise InputError(path, "no such file")
+    if not zipfile.is_zipfile(path):
+        raise InputError(path, "not a readable npz (not a zip archive)")
     try:
         with np.load(path, allow_pickle=False) as z:
             missing = {"occ", "origin_m", "pitch_m"} - set(z.files)
             if missing:
                 raise InputError(path, f"not a voxel grid: missing {', '.join(sorted(missing))}")
-            shape = _stored_shape(path, "occ.npy")
-            if int(np.prod(shape)) > MAX_RESOLUTION ** 3:
+            shapes = describe_npz(path)     # the headers, read before any array: bounded memory
+            shape = tuple(shapes["occ"]["shape"])
+            if math.prod(shape) > MAX_RESOLUTION ** 3:
                 raise InputError(path, f"occ of shape {shape} is larger than {MAX_RESOLUTION}^3")
+            for name, want in (("origin_m", [3]), ("pitch_m", [])):
+                if shapes[name]["shape"] != want:
+                    raise InputError(path, f"{name} must have shape {tuple(want)}, not {tuple(shapes[name]['shape'])}")
             occ, origin, pitch = z["occ"], z["origin_m"], z["pitch_m"]
     except InputError:
         raise
@@ -67,11 +74,6 @@ def load_grid(path: str | Path, cube: bool = True) -> VoxelGrid:
     if pitch.shape != () or not np.isfinite(pitch) or float(pitch) <= 0:
         raise InputError(path, "pitch_m must be a positive number")
     return VoxelGrid(occ, origin.astype(np.float64), float(pitch))
-
-
-def _stored_shape(path: Path, member: str) -> tuple[int, ...]:
-    """The shape in an npy member's header, read before the array (bounded memory)."""
-    return tuple(describe_npz(path)[member.removesuffix(".npy")]["shape"])
 
 
 SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "voxel_grid_npz.v1.json"   # storage_schemas/ links here
