@@ -89,6 +89,9 @@ def _guard(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        from archcomplete.faults import Fault, cause_of, report
+
+        command = fn.__name__.removesuffix("_cmd").replace("_", "-")
         try:
             return fn(*args, **kwargs)
         except InputError as exc:
@@ -97,6 +100,17 @@ def _guard(fn):
         except ValueError as exc:
             _fail(str(exc))
             raise typer.Exit(2)
+        except Fault as exc:            # an actionable fault: one line, the traceback in a log file
+            _fail(report(exc, command))
+            raise typer.Exit(1)
+        except Exception as exc:
+            cause = cause_of(exc)
+            if cause is None:           # a bug: its traceback is the report
+                raise
+            fault = Fault(f"archcomplete {command}", "running", cause, "fix that and run the same command again")
+            fault.__cause__ = exc
+            _fail(report(fault, command))
+            raise typer.Exit(1)
     return wrapper
 
 
@@ -359,6 +373,16 @@ def _train_config(model: str, preset_name: str, config_file: Path | None, level:
     return upsampler_preset(preset_name, level) if model == "upsampler" else preset(model, preset_name)
 
 
+def _split(data: str, holdout: int):
+    """The run's split of the store (train/split.py); an unreachable store is one line."""
+    from archcomplete.faults import fault_context
+    from archcomplete.train.split import make_split
+
+    with fault_context(f"store {data}", "reading", "fix that (the connection, permissions) and run the same "
+                                                   "command again"):
+        return make_split(data, holdout)
+
+
 TrainConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="A resolved training config (JSON, as "
                                                         "RUN/train-config.json holds it) instead of --preset.")]
 HoldoutOpt = Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses (and the other "
@@ -380,14 +404,13 @@ def train_vqgan_cmd(
 ) -> None:
     """Train the 3D Voxel VQGAN on the store's houses."""
     from archcomplete.train.engine import train
-    from archcomplete.train.split import make_split
     from archcomplete.train.vqgan import vqgan_recipe
 
     cfg = _overrides(_train_config("vqgan", preset_name, config_file), max_steps, seed, ckpt_every, log_every,
                      precision)
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
-    metrics = train(vqgan_recipe(str(data), make_split(data, holdout)), cfg, out, resume=resume, init_from=init_from)
+    metrics = train(vqgan_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume, init_from=init_from)
     _report_run(out, metrics)
 
 
@@ -405,12 +428,11 @@ def train_transformer_cmd(
 ) -> None:
     """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
     from archcomplete.train.engine import train
-    from archcomplete.train.split import make_split
     from archcomplete.train.transformer import transformer_recipe
 
     cfg = _overrides(_train_config("transformer", preset_name, config_file), max_steps, seed, ckpt_every, log_every,
                      precision)
-    metrics = train(transformer_recipe(str(data), str(vqgan), str(out), make_split(data, holdout)), cfg, out,
+    metrics = train(transformer_recipe(str(data), str(vqgan), str(out), _split(data, holdout)), cfg, out,
                     resume=resume, init_from=init_from)
     _report_run(out, metrics)
 
@@ -429,14 +451,13 @@ def train_upsampler_cmd(
 ) -> None:
     """Train one stage-2 level (a 3D conditional DDPM) on the store's chunk pyramids."""
     from archcomplete.train.engine import train
-    from archcomplete.train.split import make_split
     from archcomplete.train.upsampler import upsampler_recipe
 
     if level not in (1, 2, 3):
         raise ValueError(f"--level must be 1, 2 or 3, got {level}")
     cfg = _overrides(_train_config("upsampler", preset_name, config_file, level), max_steps, seed, ckpt_every,
                      log_every, precision)
-    metrics = train(upsampler_recipe(str(data), make_split(data, holdout)), cfg, out, resume=resume,
+    metrics = train(upsampler_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume,
                     init_from=init_from)
     _report_run(out, metrics)
 
@@ -712,7 +733,12 @@ def detail_cmd(
         result, stats = detail(grid, runs, to, sampler, fusion, batch, seed, not dense, device, report)
     meta = {"upsamplers": [str(r.path) for r in runs], "fusion": fusion, "seed": seed,
             "sampler": sampler_kind, "steps": steps, "eta": eta, "levels": stats_table(stats)}
-    write_detail(result, out, str(input_spec), meta)
+    from archcomplete.faults import fault_context
+
+    with fault_context(f"detail {out}", f"writing the {result.resolution}^3 result",
+                       "nothing was left half-written; free space or choose another --out and run the same "
+                       "command again"):
+        write_detail(result, out, str(input_spec), meta)
     if ifc:
         from archcomplete.formats.ifc_export import write_ifc
         from archcomplete.formats.provenance import detail_properties, provenance_of
@@ -845,9 +871,11 @@ def validate_cmd(
     sample: Annotated[int, typer.Option("--sample", min=1, help="Chunks checked for containment.")] = 256,
 ) -> None:
     """Check a store's metadata, shapes, dtypes, chunking and containment; name what is wrong."""
+    from archcomplete.faults import fault_context
     from archcomplete.store.validate import validate_store
 
-    problems = validate_store(store, sample=sample)
+    with fault_context(f"store {store}", "reading", "fix that (the connection, permissions) and run it again"):
+        problems = validate_store(store, sample=sample)
     for p in problems:
         err_console.print(f"invalid: {p}", markup=False)
     if problems:

@@ -47,13 +47,17 @@ def plan_store(sources: list[str], out: str, procedural: int, cfg: lib.BuildConf
 
 @task(name="build-shard", retries=2, retry_delay_seconds=2, cache_key_fn=_shard_key, persist_result=True)
 def build_shard(store: str, shard: int, jobs: list, cfg: lib.BuildConfig, dask_address: str | None) -> dict:
-    """Ingest, augment, voxelise and crop one shard's houses (on Dask when given)."""
-    if dask_address:
-        from dask.distributed import Client
+    """Ingest, augment, voxelise and crop one shard's houses (on Dask when given); a fault the
+    user can act on (a full disk, a lost worker) is one line naming the store and the shard."""
+    from archcomplete.faults import fault_context
 
-        with Client(dask_address) as client:
-            return client.submit(lib.build_shard, store, shard, jobs, cfg, pure=False).result()
-    return lib.build_shard(store, shard, jobs, cfg)
+    with fault_context(f"store {store}", f"shard {shard}", lib.RESUME_ADVICE):
+        if dask_address:
+            from dask.distributed import Client
+
+            with Client(dask_address) as client:
+                return client.submit(lib.build_shard, store, shard, jobs, cfg, pure=False).result()
+        return lib.build_shard(store, shard, jobs, cfg)
 
 
 @task(name="finalise-store")
@@ -100,8 +104,10 @@ def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", proc
     if dask_address is None and workers > 1:
         from dask.distributed import LocalCluster
 
+        import logging
+
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, host="127.0.0.1")
+                               dashboard_address=None, host="127.0.0.1", silence_logs=logging.CRITICAL)
         dask_address = cluster.scheduler_address
     try:
         futures = [build_shard.submit(store, i, jobs, cfg, dask_address) for i, jobs in enumerate(shards)]
@@ -135,4 +141,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from archcomplete.faults import exit_on_fault
+
+    exit_on_fault("flows.data", main)

@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import subprocess
 import sys
+from collections import deque
 from pathlib import Path
 
 from prefect import get_run_logger
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
+from archcomplete.faults import Fault
 from flows.executables import console_script
 
 
@@ -47,17 +50,51 @@ def training_env(devices: str | None = None, threads: int | None = None, nproc_p
 
 def launch(args: list[str], nproc_per_node: int = 1, devices: str | None = None, threads: int | None = None,
            thread_share: str | Path | None = None) -> None:
-    """Run one training command to the end, every output line into the Prefect log."""
+    """Run one training command to the end, every output line into the Prefect log. A
+    trainer killed by a signal (the OOM killer, a user) raises a one-line ``Fault`` naming the
+    run and its last checkpoint, which the same command (the task's retry) resumes from."""
     cmd = torchrun_command(args, nproc_per_node)
     log = get_run_logger()
     log.info("launching %s%s", " ".join(cmd), f" on CUDA_VISIBLE_DEVICES={devices}" if devices is not None else "")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=training_env(devices, threads, nproc_per_node, thread_share))
+    tail: deque[str] = deque(maxlen=200)
     for line in proc.stdout:
         if line.strip():
             log.info(line.rstrip())
+            tail.append(line)
     if proc.wait():
+        killed = killed_by(proc.returncode, tail)
+        if killed:
+            run = _option(args, "--out")
+            raise Fault(f"run {run}", "training", f"the training process was killed by {killed}",
+                        _resume_advice(run))
         raise RuntimeError(f"training exited with status {proc.returncode}: {' '.join(cmd)}")
+
+
+def killed_by(returncode: int, output) -> str | None:
+    """The signal that ended a trainer: its own negative status, or the one torchrun reports
+    for a killed worker ("Signal 9 (SIGKILL) received by PID ...")."""
+    if returncode < 0:
+        try:
+            return signal.Signals(-returncode).name
+        except ValueError:
+            return f"signal {-returncode}"
+    for line in reversed(list(output)):
+        m = re.search(r"Signal (\d+) \((SIG\w+)\)", line)
+        if m:
+            return m.group(2)
+    return None
+
+
+def _option(args: list[str], name: str) -> str:
+    return args[args.index(name) + 1] if name in args[:-1] else "?"
+
+
+def _resume_advice(run: str) -> str:
+    from archcomplete.train.engine import resume_advice
+
+    return resume_advice(Path(run) / "checkpoint.pt")
 
 
 def read_metrics(run: str | Path) -> list[dict]:

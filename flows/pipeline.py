@@ -414,4 +414,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from archcomplete.faults import exit_on_fault
+
+    exit_on_fault("flows.pipeline", main)

@@ -109,4 +109,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from archcomplete.faults import exit_on_fault
+
+    exit_on_fault("flows.train", main)

@@ -394,35 +394,51 @@ def run_build(sources: Sequence[str | Path], out: str | Path, procedural: int = 
     if is_url(out) and protocol(str(out)) == "memory":
         raise InputError(out, "a memory:// store lives in one process; the build's Dask workers cannot write it "
                               "(build to a path or an object-store URL, then copy)")
+    from archcomplete.faults import fault_context
+
     jobs = plan_build(sources, procedural, cfg)
     if not jobs:
         raise ValueError("nothing to build: give SOURCE files or folders, or --procedural N")
-    store = prepare_store(out, jobs, cfg, overwrite)
+    where = f"store {out}"
+    with fault_context(where, "creating the store", RESUME_ADVICE):
+        store = prepare_store(out, jobs, cfg, overwrite)
     shards = shards_of(jobs, cfg.houses_per_shard)
     stats = run_shards(store, shards, cfg, workers, dask_address, progress)
-    return finalize_store(store, stats)
+    with fault_context(where, "finalising the store", RESUME_ADVICE):
+        return finalize_store(store, stats)
+
+
+RESUME_ADVICE = ("fix that (free space, permissions, the connection) and run the same command again: the build "
+                 "resumes at the first shard not written")
 
 
 def run_shards(store: str, shards: Sequence[Sequence[HouseJob]], cfg: BuildConfig, workers: int,
                dask_address: str | None, progress: Callable[[int, int], None] | None = None) -> list[dict]:
     """One Dask task per shard (so one writer per shard), results gathered as they finish."""
+    import logging
+
     from dask.distributed import Client, LocalCluster, as_completed
+
+    from archcomplete.faults import fault_context
 
     step = progress or (lambda done, total: None)
     cluster = None
     if dask_address:
         client = Client(dask_address)
     else:
+        # the workers' own error logs would repeat a failed shard's traceback on the console;
+        # the failure reaches the caller as the shard's exception (and, if actionable, one line)
         cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                               dashboard_address=None, host="127.0.0.1")
+                               dashboard_address=None, host="127.0.0.1", silence_logs=logging.CRITICAL)
         client = Client(cluster)
     try:
-        futures = [client.submit(build_shard, store, s_i, list(jobs), cfg, key=f"shard-{s_i}-{store}", pure=False)
-                   for s_i, jobs in enumerate(shards)]
+        futures = {client.submit(build_shard, store, s_i, list(jobs), cfg, key=f"shard-{s_i}-{store}", pure=False): s_i
+                   for s_i, jobs in enumerate(shards)}
         results = []
         step(0, len(futures))
         for k, fut in enumerate(as_completed(futures), 1):
-            results.append(fut.result())
+            with fault_context(f"store {store}", f"shard {futures[fut]}", RESUME_ADVICE):
+                results.append(fut.result())
             step(k, len(futures))
         return results
     finally:

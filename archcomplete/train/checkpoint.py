@@ -20,8 +20,15 @@ def save_checkpoint(path: str | Path, state: dict) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": FORMAT, **state}, tmp)
-    os.replace(tmp, path)
+    try:
+        # through a Python file, so a full disk surfaces as OSError(ENOSPC) (torch's own writer
+        # reports it as an opaque RuntimeError)
+        with open(tmp, "wb") as fh:
+            torch.save({"format": FORMAT, **state}, fh)
+        os.replace(tmp, path)         # only a whole new checkpoint replaces the last good one
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

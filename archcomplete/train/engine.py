@@ -91,6 +91,7 @@ class Engine:
         self.step = 0
         self.precision = numerics.resolve(cfg.precision, device)   # what this run computes in
         self.init_from: dict | None = None                           # the run it started from, if any
+        self.doing = "starting"       # what a fault interrupted, for its one-line report
 
     # -- state -------------------------------------------------------------------------
     def state(self) -> dict:
@@ -140,6 +141,7 @@ class Engine:
         try:
             share.__enter__()
             while self.step < last:
+                self.doing = f"step {self.step + 1}"
                 if self.step % 20 == 0:
                     share.adjust()   # alone on the machine's cores now? then take them (train/threads.py)
                 t0 = time.perf_counter()
@@ -154,6 +156,7 @@ class Engine:
                 if self.step % self.cfg.log_every == 0 or self.step == last:
                     log.write(metrics)
                 if self.step % self.cfg.ckpt_every == 0 or self.step == last:
+                    self.doing = f"writing the step-{self.step} checkpoint"
                     self.checkpoint()
                 bar.update(self.step, metrics)
         finally:
@@ -207,20 +210,36 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     recipe = recipe_factory(cfg, device, world)    # bad data is refused before the run folder exists
     engine = Engine(recipe, cfg, run, rank, world, device)
-    if rank == 0:
-        run.mkdir(parents=True, exist_ok=True)
-    if resume and ckpt.exists():
-        engine.restore(load_checkpoint(ckpt, kind=recipe.kind))
-    elif source is not None:
-        from archcomplete.formats.common import sha256_of
+    from archcomplete.faults import fault_context
 
-        init.load_weights(recipe.modules, source[1], source[0])
-        engine.init_from = {"spec": str(init_from), "path": str(source[0]), "sha256": sha256_of(source[0])}
-    if rank == 0:
-        (run / "config.json").write_text(json.dumps(asdict(cfg), indent=1, default=str))
-    if world > 1:
-        recipe.wrap_ddp(device)
-    return engine.fit(max_steps, progress)
+    # a full disk, a read-only folder: one line naming the run, the step and the checkpoint kept
+    with fault_context(f"run {run}", lambda: engine.doing, lambda: resume_advice(ckpt)):
+        if rank == 0:
+            run.mkdir(parents=True, exist_ok=True)
+        if resume and ckpt.exists():
+            engine.restore(load_checkpoint(ckpt, kind=recipe.kind))
+        elif source is not None:
+            from archcomplete.formats.common import sha256_of
+
+            init.load_weights(recipe.modules, source[1], source[0])
+            engine.init_from = {"spec": str(init_from), "path": str(source[0]), "sha256": sha256_of(source[0])}
+        if rank == 0:
+            (run / "config.json").write_text(json.dumps(asdict(cfg), indent=1, default=str))
+        if world > 1:
+            recipe.wrap_ddp(device)
+        return engine.fit(max_steps, progress)
+
+
+def resume_advice(ckpt: Path) -> str:
+    """What to do after a fault: the checkpoint that is kept, and how to continue from it."""
+    try:
+        step = int(load_checkpoint(ckpt)["step"]) if ckpt.exists() else None
+    except Exception:
+        step = None
+    if step is None:
+        return "no checkpoint was written yet; fix that and run the same command again"
+    return (f"the last good checkpoint (step {step}) is kept; fix that (free space, permissions) and run the same "
+            "command with --resume to continue from it")
 
 
 def _unwrap(m: torch.nn.Module) -> torch.nn.Module:
