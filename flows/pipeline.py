@@ -7,8 +7,9 @@
 store (the deployment the GPU pool runs). Every step is cached on a key made of its inputs'
 content hashes (the store's plan and summary, the upstream checkpoints' sha256), the digest
 of the code it runs (``archcomplete.code_digest``) and its fully resolved config — the very
-config the training subprocess is launched with (``RUN/train-config.json``) — so changing one level's config retrains that level (and what reads it)
-only. Each step's cache record is kept inside the step's own output folder: delete a run and
+config the training subprocess is launched with (``RUN/train-config.json``) — so changing
+one level's config, or a function it calls, retrains that level (and what reads it) only.
+Each step's cache record is kept inside the step's own output folder: delete a run and
 the step runs again. A failed training step is retried, continuing from its last checkpoint
 when the key is unchanged; the steps that succeeded are not redone on the next run.
 
@@ -316,8 +317,8 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] = [1, 2
     records.append(_record("encode-dataset", enc_key, enc_state))
 
     gpt_key, gpt = submit_training("transformer", ["transformer", "--data", data, "--vqgan", vq_run["run"], *holdout],
-                                   {"store": fp, "vqgan": vq_run["sha256"], "tokens": enc["sha256"], "holdout": holdout},
-                                   enc["tokens"])
+                                   {"store": fp, "vqgan": vq_run["sha256"], "tokens": enc["sha256"],
+                                    "holdout": holdout}, enc["tokens"])
     gpt_run = gpt.result()
     records.append(_record("train-transformer", gpt_key, gpt.state))
     up_runs = {}

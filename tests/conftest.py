@@ -55,3 +55,25 @@ def store_markers(store) -> dict[int, dict]:
     loc = Location(store)
     return {s: {k: v for k, v in json.loads(loc.read_text(f"_build/shard_{s:05d}.json")).items() if k != "seconds"}
             for s in sorted(done_shards(store))}
+
+
+def tiny_runs(root: Path, houses: int, holdout: int = 0) -> tuple[Path, Path, Path, Path]:
+    """(store, VQGAN run, transformer run, level-1 upsampler run) of ``houses`` procedural
+    houses, trained a step or two with the tiny presets (every run with ``--holdout``)."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+    from archcomplete.dataset.build import BuildConfig, run_build
+
+    store = root / "ds.zarr"
+    run_build([], store, houses, BuildConfig(houses_per_shard=houses), workers=1)
+    vq, gpt, up = root / "vq", root / "gpt", root / "up1"
+    held = ["--holdout", str(holdout)]
+    for args in (["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2", *held],
+                 ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt),
+                  "--max-steps", "2", *held],
+                 ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(up), "--max-steps", "1",
+                  *held]):
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 0, res.output
+    return store, vq, gpt, up

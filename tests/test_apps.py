@@ -13,7 +13,6 @@ from typer.testing import CliRunner
 
 from archcomplete.apps.designs import plan_cells, plan_from_png, swap_mutation
 from archcomplete.cli import app
-from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.formats.vox import vox_occupancy, write_vox
 from archcomplete.geometry.procedural import generate_house
 from archcomplete.geometry.voxelize import voxelize_parts
@@ -25,15 +24,10 @@ REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
+    from tests.conftest import tiny_runs
+
     root = tmp_path_factory.mktemp("apps")
-    store = root / "ds.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
-    vq, gpt, up1 = root / "vq", root / "gpt", root / "up1"
-    for args in (["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2"],
-                 ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt), "--max-steps", "2"],
-                 ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(up1), "--max-steps", "1"]):
-        res = runner.invoke(app, args)
-        assert res.exit_code == 0, res.output
+    store, vq, gpt, up1 = tiny_runs(root, 2)
     for i in range(2):
         save_grid(voxelize_parts(generate_house(0, i)[0], 64), root / f"h{i}.npz")
     return root, gpt, up1

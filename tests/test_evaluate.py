@@ -96,18 +96,10 @@ def test_keep_cells_and_observed_voxels():
 @pytest.fixture(scope="module")
 def heldout_runs(tmp_path_factory):
     """Four houses (procedural 0..3); every run trained with --holdout 1: house 3 is unseen."""
+    from tests.conftest import tiny_runs
+
     root = tmp_path_factory.mktemp("heldout")
-    store = root / "ds.zarr"
-    run_build([], store, 4, BuildConfig(houses_per_shard=4), workers=1)
-    vq, gpt, up = root / "vq", root / "gpt", root / "up1"
-    for args in (["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2", "--holdout", "1"],
-                 ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt), "--max-steps",
-                  "2", "--holdout", "1"],
-                 ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(up), "--max-steps", "1",
-                  "--holdout", "1"]):
-        res = runner.invoke(app, args)
-        assert res.exit_code == 0, res.output
-    return root, store, vq, gpt, up
+    return (root, *tiny_runs(root, 4, holdout=1))
 
 
 def test_every_run_records_its_split_in_the_checkpoint(heldout_runs):

@@ -230,7 +230,8 @@ def plan_from_png(path: str | Path, scale_m: float = 0.75, height: int = 1, thre
     try:
         img.load()
     except Exception as exc:
-        raise InputError(path, f"not a readable image ({exc.__class__.__name__}: {str(exc).splitlines()[0][:120]})") from None
+        why = (str(exc).splitlines() or [""])[0][:120]
+        raise InputError(path, f"not a readable image ({exc.__class__.__name__}: {why})") from None
     w_m, h_m = img.width * scale_m, img.height * scale_m
     if max(w_m, h_m) > 48:
         raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m} m per pixel; the design space is 48 m")

@@ -31,8 +31,8 @@ def markdown(tables: dict) -> str:
              f"Transformer `{tables['transformer_run']}`, VQGAN `{tables['vqgan_run']}`, store `{tables['store']}`.", ""]
     sp = tables.get("splits")
     if sp:
-        lines += [f"Trained on: transformer — {sp['transformer']}; VQGAN — {sp['vqgan']}. Held-out figures below are "
-                  "computed only on houses these runs never saw (by row and by source).", ""]
+        lines += [f"Trained on: transformer — {sp['transformer']}; VQGAN — {sp['vqgan']}. Held-out figures "
+                  "below are computed only on houses these runs never saw (by row and by source).", ""]
     s = tables.get("samples", {})
     u = tables.get("unconditional")
     lines += ["## Unconditional synthesis (paper Table 1)", ""]
@@ -50,7 +50,8 @@ def markdown(tables: dict) -> str:
     lines += ["## Shape completion of unseen houses (paper Table 2)", ""]
     observed = c.get("keep")
     if "prefix" in c:
-        observed = f"{observed} ({'a prefix of the token order, as the paper' if c['prefix'] else 'not a prefix of the token order'})"
+        kind = "a prefix of the token order, as the paper" if c["prefix"] else "not a prefix of the token order"
+        observed = f"{observed} ({kind})"
     lines += _table(["inputs", "k", "observed", "UHD ↓", "TMD ↑"], [[c.get("inputs"), c.get("k"), observed,
                                                                      c.get("uhd"), c.get("tmd")]])
     if c.get("note"):
@@ -72,7 +73,8 @@ def markdown(tables: dict) -> str:
     if r:
         lines += ["", "## VQGAN reconstruction", ""]
         seen = r.get("references_seen_in_training")
-        label = "the reference houses (the store's first valid ones" + (f"; {seen} seen in training)" if seen is not None else ")")
+        label = "the reference houses (the store's first valid ones" + (f"; {seen} seen in training)"
+                                                                         if seen is not None else ")")
         rows = [[label, r["houses"], r["iou_mean"], r["iou_min"]]]
         if "heldout_houses" in r:
             rows.append(["held-out houses (never seen by the VQGAN run)", r["heldout_houses"], r["heldout_iou_mean"],

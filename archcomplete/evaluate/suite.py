@@ -1,8 +1,8 @@
 """The evaluation of trained models (paper §5.2), end to end: unconditional samples against
 the store's houses (COV, MMD, 1-NNA on Chamfer distance, empty samples counted), shape
 completion of unseen houses (UHD, TMD), novelty (top-5 neighbours in the whole training set),
-VQGAN reconstruction IoU, and, given upsampler runs, their held-out IoU against subdivision. Returns the tables; ``report.write_report`` turns
-them into Markdown and HTML with figures."""
+VQGAN reconstruction IoU, and, given upsampler runs, their held-out IoU against subdivision.
+Returns the tables; ``report.write_report`` turns them into Markdown and HTML with figures."""
 
 from __future__ import annotations
 

@@ -67,7 +67,8 @@ def _build(cls, data: dict, where: str):
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ValueError(f"unknown setting {where}{unknown[0]}" + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""))
+        more = f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""
+        raise ValueError(f"unknown setting {where}{unknown[0]}{more}")
     values = {k: _value(hints[k], v, f"{where}{k}") for k, v in data.items()}
     try:
         return cls(**values)

@@ -53,9 +53,9 @@ class VQGANRecipe:
         return int(np.prod(np.subtract(self.box.hi, self.box.lo)))
 
     def metadata(self) -> dict:
+        box = {"lo": list(self.box.lo), "hi": list(self.box.hi), "fraction": round(self.box.fraction, 4)}
         return {"perceptual_weights": self.perceptual_provenance, "store": self.data.path,
-                "houses": len(self.data), METADATA_KEY: self.split.to_dict(), "training_box": {"lo": list(self.box.lo), "hi": list(self.box.hi),
-                                                           "fraction": round(self.box.fraction, 4)}}
+                "houses": len(self.data), METADATA_KEY: self.split.to_dict(), "training_box": box}
 
     def wrap_ddp(self, device: torch.device) -> None:
         from torch.nn.parallel import DistributedDataParallel as DDP
