@@ -79,7 +79,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     out.mkdir(parents=True, exist_ok=True)
     gpt, meta = load_gpt(transformer_run)
     vq = load_vqgan(meta["vqgan_run"])
-    gpt_split, vq_split = run_split(transformer_run), run_split(meta["vqgan_run"])
+    gpt_split, vq_split = run_split(transformer_run, "transformer"), run_split(meta["vqgan_run"], "vqgan")
     fingerprint = store_fingerprint(store)
     _, valid = valid_houses(store, validate=False)
     ref_rows = [int(r) for r in valid[:cfg.refs]]
@@ -188,7 +188,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
         rows = []
         for run_path in upsamplers:
             run = load_upsampler(run_path)
-            split = run_split(run_path)
+            split = run_split(run_path, "upsampler1")
             held = unseen_rows(store, [split]) if split is not None else []
             if not held:
                 rows.append({"level": run.level, "run": str(run_path), "patches": 0,

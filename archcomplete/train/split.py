@@ -78,12 +78,14 @@ def as_split(store: str | Path, split: "Split | Sequence[int] | None") -> Split:
     return split if isinstance(split, Split) else split_of_positions(store, split)
 
 
-def run_split(run: str | Path) -> Split | None:
-    """The split a run's checkpoint records; None for a run trained before splits were recorded."""
+def run_split(run: str | Path, model: str = "transformer") -> Split | None:
+    """The split a run's checkpoint records (``run`` a folder, or ``pretrained[:NAME]`` for a
+    shipped ``model``); None for a run trained before splits were recorded."""
+    from archcomplete.pretrained import run_folder
     from archcomplete.train.checkpoint import load_checkpoint
     from archcomplete.train.engine import CHECKPOINT
 
-    meta = load_checkpoint(Path(run) / CHECKPOINT).get("metadata") or {}
+    meta = load_checkpoint(run_folder(run, model) / CHECKPOINT).get("metadata") or {}
     return Split.from_dict(meta[METADATA_KEY]) if METADATA_KEY in meta else None
 
 
