@@ -132,6 +132,25 @@ def test_heldout_figures_are_computed_on_the_houses_the_runs_never_saw(heldout_r
     assert set(tables["novelty"]["nearest_row"]) <= {0, 1, 2}
     md = (tmp_path / "report.md").read_text()
     assert "held-out houses (never seen by the VQGAN run)" in md and "--holdout 1" in md
+    # one unseen house is too few to compare sets with: the references are the store's first
+    assert tables["references"]["rows"] == [0, 1] and "only 1 unseen" in tables["references"]["kind"]
+
+
+def test_the_set_metrics_compare_with_unseen_houses_as_the_papers_test_set(heldout_runs, tmp_path):
+    """On a store of other houses (procedural seed 9: sources the runs never saw) every house is
+    unseen, and the references of COV / MMD / 1-NNA are those houses."""
+    _, _, vq, gpt, _ = heldout_runs
+    other = tmp_path / "other.zarr"
+    run_build([], other, 3, BuildConfig(houses_per_shard=3, seed=9), workers=1)
+    from archcomplete.evaluate.suite import EvalConfig, evaluate_models
+
+    tables = evaluate_models(gpt, other, tmp_path / "eval", EvalConfig(samples=3, refs=3, points=64,
+                                                                         completion_inputs=0, completions=2))
+    assert tables["references"]["rows"] == [0, 1, 2] and tables["references"]["kind"].startswith("unseen houses")
+    assert tables["unconditional"]["refs"] == 3
+    from archcomplete.evaluate.report import write_report
+
+    assert "References: unseen houses" in write_report(tables, tmp_path / "eval")["markdown"].read_text()
 
 
 def test_a_run_without_heldout_houses_says_so_instead_of_a_heldout_row(runs, tmp_path):

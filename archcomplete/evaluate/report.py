@@ -42,6 +42,8 @@ def markdown(tables: dict) -> str:
         if n and s.get("empty"):
             rows.append(["non-empty only", n["samples"], n["refs"], _pct(n["cov"]), n["mmd"], _pct(n["nna"])])
         lines += _table(["samples", "n", "references", "COV (%) ↑", "MMD ↓", "1-NNA (%) → 50"], rows)
+        if tables.get("references"):
+            lines += ["", f"References: {tables['references']['kind']}."]
         lines += ["", f"Empty after clean-up: {s.get('empty', 0)} of {s.get('generated', 0)} generated shapes "
                       f"({_pct(s.get('empty_rate', 0.0))} %); they are counted above, not dropped.", ""]
         if s.get("empty", 0) < s.get("generated", 0):

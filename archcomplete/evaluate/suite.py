@@ -19,7 +19,9 @@ from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
 @dataclass(frozen=True)
 class EvalConfig:
     samples: int = 256            # generated shapes (the paper: 256)
-    refs: int = 256               # reference houses from the store (its first valid ones)
+    refs: int = 256               # reference houses: unseen ones (see ``references``), else the store's first
+    references: str = "unseen"    # unseen: houses no run trained on, as the paper's test set, when 2 or
+                                  # more exist; store: the store's first valid houses
     points: int = 2048            # per shape
     top_k: int | None = DEFAULT_TOP_K   # as `archcomplete sample`
     completion_inputs: int = 8    # unseen houses to complete
@@ -82,13 +84,21 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     gpt_split, vq_split = run_split(transformer_run, "transformer"), run_split(meta["vqgan_run"], "vqgan")
     fingerprint = store_fingerprint(store)
     _, valid = valid_houses(store, validate=False)
-    ref_rows = [int(r) for r in valid[:cfg.refs]]
+    unseen = unseen_rows(store, [s for s in (gpt_split, vq_split) if s is not None]) \
+        if gpt_split is not None and vq_split is not None else []
+    if cfg.references == "unseen" and len(unseen) >= 2:
+        ref_rows, ref_kind = unseen[:cfg.refs], "unseen houses (neither the transformer nor its VQGAN trained on them)"
+    else:
+        ref_rows, ref_kind = [int(r) for r in valid[:cfg.refs]], "the store's first valid houses"
+        if cfg.references == "unseen":
+            ref_kind += f" (only {len(unseen)} unseen houses: too few to compare sets with)"
     refs = _grids(store, ref_rows)
     if len(refs) < 2:
         raise ValueError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
     tables: dict = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
                     "store": str(store), "splits": {"transformer": describe(gpt_split, fingerprint),
-                                                    "vqgan": describe(vq_split, fingerprint)}}
+                                                    "vqgan": describe(vq_split, fingerprint)},
+                    "references": {"kind": ref_kind, "rows": ref_rows}}
 
     say(f"sampling {cfg.samples} shapes")
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -136,8 +146,6 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
 
     say(f"completion ({cfg.keep}, k = {cfg.completions})")
     cells = keep_cells(cfg.keep)
-    unseen = unseen_rows(store, [s for s in (gpt_split, vq_split) if s is not None]) \
-        if gpt_split is not None and vq_split is not None else []
     inputs = unseen[:cfg.completion_inputs]
     uhds, tmds = [], []
     for j, (row, house) in enumerate(zip(inputs, _grids(store, inputs))):
