@@ -2,11 +2,13 @@
 
 The whole pipeline DAG with the ``cpu`` preset on a paper-scale procedural store (1500
 houses, the last 100 held out of every model's training, whole sources), two trainings side
-by side on a 2-core machine; then the evaluation on those held-out houses and on the real
-house files beside the checkout (which no model saw), and every run exported to
+by side on a 2-core machine; then, on those held-out houses and on the real house files
+beside the checkout (which no model saw): the evaluation, each level's DDIM steps and eta
+chosen by a held-out sweep, the whole-house detail test; and every run exported to
 ``archcomplete/pretrained/NAME/`` as weights only with its model card.
 
     python -m flows.pretrained --out out/pretrained [--procedural 1500] [--package archcomplete/pretrained]
+    python -m flows.pretrained --out out/pretrained --from-runs    # evaluate and export the runs there again
 
 A run that is stopped resumes where it stopped: run the same command again (the pipeline's
 steps are cached and each training continues from its last checkpoint).
@@ -15,6 +17,7 @@ steps are cached and each training continues from its last checkpoint).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -22,8 +25,11 @@ from pathlib import Path
 
 PRESET = "cpu"
 HELDOUT = 100
-EVALUATION = {"samples": 256, "refs": HELDOUT, "points": 2048, "completion_inputs": 8, "completions": 10,
+MODELS = ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")
+# as many samples as references: 1-NNA's 50 % holds only for sets of equal size
+EVALUATION = {"samples": HELDOUT, "refs": HELDOUT, "points": 2048, "completion_inputs": 8, "completions": 10,
               "upsampler_patches": 256, "heldout_houses": HELDOUT}
+SWEEP = ((1, 0.0), (5, 0.0), (10, 0.0), (10, 1.0), (25, 0.0))     # DDIM (steps, eta) tried per level
 DESCRIPTIONS = {
     "vqgan": "3D Voxel VQGAN (paper §4.2.1): 64^3 occupancy to 8^3 tokens of a 512-code codebook and back.",
     "transformer": "Mini-GPT over the VQGAN's 512 tokens (paper §4.2.2); names its VQGAN pretrained:vqgan.",
@@ -33,54 +39,133 @@ DESCRIPTIONS = {
 }
 
 
-def model_figures(name: str, tables: dict, real: dict) -> dict:
-    """The held-out figures of one model, from the evaluation tables and the real-house rows."""
+def model_figures(name: str, tables: dict, sweep: dict, real: dict) -> dict:
+    """The held-out figures of one model: the evaluation tables, its level's sampler sweep, the
+    real-house summary."""
     if name == "vqgan":
         rec = tables.get("reconstruction") or {}
-        out = {k: rec.get(k) for k in ("heldout_houses", "heldout_iou_mean", "heldout_iou_min", "codes_used",
-                                       "train_iou_mean") if k in rec}
+        out = {k: rec[k] for k in ("heldout_houses", "heldout_iou_mean", "heldout_iou_min", "heldout_codes_used",
+                                   "codebook_size") if k in rec}
         if "vqgan_iou" in real:
             out["real_houses_iou_mean"] = round(real["vqgan_iou"], 4)
         return out
     if name == "transformer":
-        u = tables.get("unconditional") or {}
-        return {k: u[k] for k in ("samples", "references", "cov", "mmd", "nna", "empty_rate", "nonempty_rate")
-                if k in u}
+        u, s = tables.get("unconditional") or {}, tables.get("samples") or {}
+        out = {f"{k}": u[k] for k in ("samples", "refs", "cov", "mmd", "nna") if k in u}
+        out |= {"empty_rate": s.get("empty_rate"), "references": (tables.get("references") or {}).get("kind")}
+        c = tables.get("completion") or {}
+        out |= {f"completion_{k}": c.get(k) for k in ("inputs", "k", "keep", "uhd", "tmd")}
+        return out
     level = int(name[-1])
-    rows = [r for r in tables.get("upsamplers") or [] if r.get("level") == level]
-    out = {f"heldout_patches_{k}": v for k, v in (rows[0] if rows else {}).items() if k not in ("run", "level")}
+    rows = sweep.get(level, [])
+    chosen = next((r for r in rows if r.get("chosen")), {})
+    out = {"heldout_patches": chosen.get("patches"), "sampler": chosen.get("sampler"),
+           "model_iou": chosen.get("model_iou"), "model_iou_threshold_only": chosen.get("model_iou_plain"),
+           "subdivision_iou": chosen.get("subdivision_iou"),
+           "sweep": {r["sampler"]: round(r["model_iou"], 4) for r in rows}}
     # the whole-house test runs the three levels together: the same figures on every level's card
-    out |= {f"real_houses_512_{k}": round(v, 4) for k, v in real.items()}
+    out |= {f"real_houses_512_{k}": round(v, 4) for k, v in real.items() if k != "vqgan_iou" and k != "houses"}
     return out
 
 
-def export_all(out: Path, package: Path, result: dict, real_rows: list[dict], wall: dict,
-               heldout: int = HELDOUT) -> list[Path]:
-    """Every run of the pipeline's result into ``package`` with its card."""
+def ensure_splits(runs: dict, store: str, heldout: int) -> None:
+    """Record the split of runs trained before splits were recorded (their --holdout is known)."""
+    from archcomplete.train.split import make_split, record_split, run_split
+
+    split = None
+    for name, run in runs.items():
+        if run_split(run, name) is None:
+            split = split or make_split(store, heldout)
+            record_split(run, split)
+            print(f"{run}: recorded its split (--holdout {heldout}: {split.houses} training houses)", flush=True)
+
+
+def sweep_levels(runs: dict, store: str, limit: int) -> tuple[dict, dict]:
+    """Per level: the sampler its held-out sweep chose, and the sweep's rows."""
+    from archcomplete.models.diffusion import Sampler
+    from archcomplete.train.runs import load_upsampler
+    from archcomplete.train.split import positions_of, run_split, unseen_rows
+    from archcomplete.upsample.evaluate import sampler_sweep
+
+    chosen, rows = {}, {}
+    for level in (1, 2, 3):
+        name = f"upsampler{level}"
+        run = load_upsampler(runs[name])
+        held = positions_of(store, unseen_rows(store, [run_split(runs[name], name)]))
+        best, table = sampler_sweep(run, store, held, [Sampler("ddim", s, e) for s, e in SWEEP], limit=limit)
+        for sampler, row in zip(SWEEP, table):
+            row["chosen"] = sampler == (best.steps, best.eta)
+            print(f"level {level} {row['sampler']:>12}: model {row['model_iou']:.4f} (threshold only "
+                  f"{row['model_iou_plain']:.4f}), subdivision {row['subdivision_iou']:.4f}", flush=True)
+        chosen[level], rows[level] = (best.steps, best.eta), table
+    return chosen, rows
+
+
+def real_houses(runs: dict, chosen: dict, realdata: Path | None) -> list[dict]:
+    from archcomplete.evaluate.realdata import evaluate_real_houses, real_house_grids
+    from archcomplete.train.runs import load_upsampler, load_vqgan
+
+    if realdata is None:
+        return []
+    ups = []
+    for level in (1, 2, 3):
+        run = load_upsampler(runs[f"upsampler{level}"])
+        steps, eta = chosen[level]
+        ups.append(dataclasses.replace(run, train=dataclasses.replace(run.train, sample_steps=steps, sample_eta=eta)))
+    return evaluate_real_houses(real_house_grids(realdata), load_vqgan(runs["vqgan"]), ups,
+                                say=lambda m: print(m, flush=True))
+
+
+def export_all(runs: dict, package: Path, tables: dict, sweep: dict, chosen: dict, real_rows: list[dict],
+               build: dict, wall: dict, commit: str, heldout: int = HELDOUT) -> list[Path]:
+    """Every run into ``package`` with its card."""
     from archcomplete.evaluate.realdata import summary
     from archcomplete.pretrained.export import export_run
 
-    tables = json.loads(Path(result["evaluation"]["tables"]).read_text())
     real = summary(real_rows) if real_rows else {}
-    real_vq = {"vqgan_iou": real["vqgan_iou"]} if "vqgan_iou" in real else {}
-    real_up = {k: v for k, v in real.items() if k.startswith(("model_", "subdivision_"))}
-    build = result.get("build") or {}
     written = []
-    for name, run in result["runs"].items():
+    for name in MODELS:
         card = {"model": name, "description": DESCRIPTIONS[name], "preset": PRESET, "seed": 0,
                 "reproduce": "make pretrained (python -m flows.pretrained); see flows/pretrained.py",
-                "data": {"store": "procedural houses, `archcomplete data build --procedural "
-                                  f"{build.get('houses_in', '?')}` (seed 0, one variant each)",
-                         "houses": build.get("houses_valid")},
+                "trained_at_commit": commit,
+                "data": {"store": f"procedural houses: `archcomplete data build --procedural {build.get('houses_in')}` "
+                                  "(seed 0, one variant each)", "houses": build.get("houses_valid")},
                 "training_houses": (build.get("houses_valid") or 0) - heldout,
                 "heldout": f"the store's last {heldout} valid houses (whole sources), never trained on; "
                            "real-house figures: the files in ../shared/realdata, never trained on",
                 "wall_s": wall.get(name),
-                "figures": model_figures(name, tables, real_vq if name == "vqgan" else real_up)}
-        ref = "pretrained:vqgan" if name == "transformer" else None
-        written.append(export_run(run, package / name, card, vqgan_ref=ref))
+                "figures": model_figures(name, tables, sweep, real)}
+        level = int(name[-1]) if name.startswith("upsampler") else None
+        written.append(export_run(runs[name], package / name, card,
+                                  vqgan_ref="pretrained:vqgan" if name == "transformer" else None,
+                                  sampler=chosen.get(level) if level else None))
     (package / "real_houses.json").write_text(json.dumps({"rows": real_rows, "summary": real}, indent=1) + "\n")
     return written
+
+
+def _pipeline(out: Path, procedural: int, steps: dict | None, evaluation: dict, smoke: bool) -> dict:
+    from flows.server import drain_prefect_clients, local_server, server_env
+
+    home = out / ".prefect"
+    with local_server(home) as api:
+        os.environ.update(server_env(home, api))
+        from flows.pipeline import pipeline
+
+        result = pipeline(out=str(out), procedural=procedural, augment=1, houses_per_shard=16, workers=2,
+                          preset=PRESET, parallel=2, evaluation=evaluation, designs=2 if smoke else 8,
+                          detail_to=512, detail_designs=1, steps=steps)
+        drain_prefect_clients()
+    return result
+
+
+def _commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).resolve().parents[1], check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def main() -> None:
@@ -92,45 +177,51 @@ def main() -> None:
     ap.add_argument("--package", type=Path, default=Path(__file__).resolve().parents[1] / "archcomplete" / "pretrained",
                     help="where the shipped weights are written")
     ap.add_argument("--realdata", help="real house files for the never-seen figures (default: ../shared/realdata)")
+    ap.add_argument("--from-runs", action="store_true",
+                    help="skip the pipeline: evaluate and export the runs already in OUT/runs (trained on OUT/dataset.zarr)")
     ap.add_argument("--smoke", action="store_true",
                     help="a check of the whole flow in minutes: 2 steps per model, 2 held-out houses, a small evaluation")
     a = ap.parse_args()
-    steps, evaluation, heldout = None, EVALUATION, HELDOUT
-    if a.smoke:
-        steps = {m: 2 for m in ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")}
-        heldout = 2
-        evaluation = EVALUATION | {"samples": 4, "refs": 2, "completion_inputs": 1, "completions": 2,
-                                   "upsampler_patches": 4, "heldout_houses": heldout}
     out = Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-
-    from flows.server import drain_prefect_clients, local_server, server_env
-
+    steps, evaluation, heldout, limit = None, EVALUATION, HELDOUT, EVALUATION["upsampler_patches"]
+    if a.smoke:
+        steps = {m: 2 for m in MODELS}
+        heldout, limit = 2, 4
+        evaluation = EVALUATION | {"samples": 2, "refs": 2, "completion_inputs": 1, "completions": 2,
+                                   "upsampler_patches": 4, "heldout_houses": heldout}
+    commit = _commit()
     t0 = time.monotonic()
-    home = out / ".prefect"
-    with local_server(home) as api:
-        os.environ.update(server_env(home, api))
-        from flows.pipeline import pipeline
+    store = str(out / "dataset.zarr")
+    runs = {m: str(out / "runs" / m) for m in MODELS}
+    from archcomplete.evaluate.report import write_report
+    from archcomplete.evaluate.suite import EvalConfig, evaluate_models
+    from archcomplete.store.zarr_store import open_root
 
-        result = pipeline(out=str(out), procedural=a.procedural, augment=1, houses_per_shard=16, workers=2,
-                          preset=PRESET, parallel=2, evaluation=evaluation, designs=2 if a.smoke else 8,
-                          detail_to=512, detail_designs=1, steps=steps)
-        drain_prefect_clients()
-    wall = {s["step"].removeprefix("train-"): s["seconds"] for s in result["steps"]}
-    print(f"pipeline finished in {(time.monotonic() - t0) / 60:.1f} min", flush=True)
-
-    from archcomplete.evaluate.realdata import evaluate_real_houses, real_house_grids
-    from archcomplete.train.runs import load_upsampler, load_vqgan
-
+    eval_dir = out / "evaluation"
+    if a.from_runs:   # runs trained earlier (perhaps before splits were recorded): evaluate them here
+        ensure_splits(runs, store, heldout)
+        tables = evaluate_models(runs["transformer"], store, eval_dir, EvalConfig(**evaluation),
+                                 [runs[f"upsampler{lv}"] for lv in (1, 2, 3)], progress=lambda m: print(m, flush=True))
+    else:             # the pipeline evaluated them (its evaluate-models step)
+        result = _pipeline(out, a.procedural, steps, evaluation, a.smoke)
+        print(f"pipeline finished in {(time.monotonic() - t0) / 60:.1f} min", flush=True)
+        runs = {m: result["runs"][m] for m in MODELS}
+        tables = json.loads(Path(result["evaluation"]["tables"]).read_text())
+    chosen, sweep = sweep_levels(runs, store, limit)
+    tables["sampler_sweep"] = sweep
     realdata = a.realdata or default_realdata()
-    rows = []
-    if realdata:
-        runs = result["runs"]
-        rows = evaluate_real_houses(real_house_grids(Path(realdata)), load_vqgan(runs["vqgan"]),
-                                    [load_upsampler(runs[f"upsampler{lv}"]) for lv in (1, 2, 3)],
-                                    say=lambda m: print(m, flush=True))
-    for path in export_all(out, a.package, result, rows, wall, heldout):
+    rows = real_houses(runs, chosen, Path(realdata) if realdata else None)
+    tables["real_houses"] = rows
+    write_report(tables, eval_dir)
+    summary_file = out / "pipeline.json"
+    wall = {}
+    if summary_file.exists():
+        wall = {s["step"].removeprefix("train-"): s["seconds"] for s in json.loads(summary_file.read_text())["steps"]}
+    build = dict((open_root(store).attrs.get("summary") or {}))
+    for path in export_all(runs, a.package, tables, sweep, chosen, rows, build, wall, commit, heldout):
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    print(f"report: {eval_dir / 'report.md'}")
 
 
 if __name__ == "__main__":

@@ -75,13 +75,15 @@ def markdown(tables: dict) -> str:
     if r:
         lines += ["", "## VQGAN reconstruction", ""]
         seen = r.get("references_seen_in_training")
-        label = "the reference houses (the store's first valid ones" + (f"; {seen} seen in training)"
-                                                                         if seen is not None else ")")
+        label = "the reference houses" + (f" ({seen} seen in training)" if seen is not None else "")
         rows = [[label, r["houses"], r["iou_mean"], r["iou_min"]]]
         if "heldout_houses" in r:
             rows.append(["held-out houses (never seen by the VQGAN run)", r["heldout_houses"], r["heldout_iou_mean"],
                          r["heldout_iou_min"]])
         lines += _table(["houses", "n", "mean IoU", "min IoU"], rows)
+        if "heldout_codes_used" in r:
+            lines += ["", f"The held-out houses' tokens use {r['heldout_codes_used']} of the "
+                          f"{r['codebook_size']} codebook entries."]
         if r.get("heldout_note"):
             lines += ["", f"No held-out row: {r['heldout_note']}."]
     ups = tables.get("upsamplers")
@@ -89,9 +91,12 @@ def markdown(tables: dict) -> str:
         lines += ["", "## Upsamplers on held-out patches", ""]
         measured = [x for x in ups if x.get("patches")]
         if measured:
-            lines += _table(["level", "sampler", "held-out houses", "patches", "model IoU", "subdivision IoU"],
+            lines += _table(["level", "sampler", "held-out houses", "patches", "model IoU",
+                             "model IoU, threshold only", "subdivision IoU"],
                             [[x["level"], x["sampler"], x.get("heldout_houses"), x["patches"], x["model_iou"],
-                              x["subdivision_iou"]] for x in measured])
+                              x.get("model_iou_plain"), x["subdivision_iou"]] for x in measured])
+            lines += ["", "Model IoU keeps at least one fine voxel of every coarse mass voxel (the pyramid is "
+                          "exact); the threshold-only column is the same samples without that rule."]
         for x in ups:
             if x.get("note"):
                 lines += ["", f"Level {x['level']}: {x['note']}."]

@@ -168,11 +168,16 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
 
     say("VQGAN reconstruction IoU")
 
-    def reconstruction_ious(grids: list[np.ndarray]) -> list[float]:
+    codes: set[int] = set()   # the codebook entries the held-out houses' tokens use
+
+    def reconstruction_ious(grids: list[np.ndarray], count_codes: bool = False) -> list[float]:
         ious = []
         for s in range(0, len(grids), 8):
             x = torch.from_numpy(np.stack(grids[s:s + 8]).astype(np.float32))[:, None]
-            rec = vq.decode(vq.encode(x)).numpy()[:, 0] > 0.5
+            ids = vq.encode(x)
+            if count_codes:
+                codes.update(ids.flatten().tolist())
+            rec = vq.decode(ids).numpy()[:, 0] > 0.5
             ious += [voxel_iou(r, g) for r, g in zip(rec, grids[s:s + 8])]
         return ious
     ious = reconstruction_ious(refs)
@@ -181,9 +186,10 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
                                 "references_seen_in_training": sum(r in vq_seen for r in ref_rows)}
     vq_unseen = unseen_rows(store, [vq_split]) if vq_split is not None else []
     if vq_unseen:   # the houses the VQGAN run never saw
-        held = reconstruction_ious(_grids(store, vq_unseen))
+        held = reconstruction_ious(_grids(store, vq_unseen), count_codes=True)
         tables["reconstruction"] |= {"heldout_houses": len(held), "heldout_iou_mean": float(np.mean(held)),
-                                     "heldout_iou_min": float(np.min(held))}
+                                     "heldout_iou_min": float(np.min(held)), "heldout_codes_used": len(codes),
+                                     "codebook_size": int(vq.quantizer.k)}
     else:
         tables["reconstruction"]["heldout_note"] = ("the VQGAN run has no held-out houses in this store "
                                                     "(trained without --holdout, or no split recorded)")

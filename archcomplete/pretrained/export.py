@@ -34,8 +34,9 @@ def _bf16_keys(module_state: dict) -> set[str]:
             if k.endswith("weight") and v.dim() >= 2 and v.is_floating_point() and not any(s in k for s in keep_fp32)}
 
 
-def shipped_state(state: dict, vqgan_ref: str | None = None) -> dict:
-    """The weights-only state of a full run checkpoint."""
+def shipped_state(state: dict, vqgan_ref: str | None = None, sampler: tuple[int, float] | None = None) -> dict:
+    """The weights-only state of a full run checkpoint; a level's default ``sampler`` (DDIM
+    steps, eta) set to the one its held-out sweep chose."""
     kind = state["kind"]
     modules = {}
     for name in SHIPPED_MODULES[kind]:
@@ -45,16 +46,20 @@ def shipped_state(state: dict, vqgan_ref: str | None = None) -> dict:
     metadata = dict(state.get("metadata") or {})
     if vqgan_ref is not None:
         metadata["vqgan_run"] = vqgan_ref   # a shipped transformer names the shipped VQGAN
-    return {"kind": kind, "step": state["step"], "config": state["config"], "metadata": metadata,
+    config = state["config"]
+    if sampler is not None:
+        config = {**config, "ddpm": {**config["ddpm"], "sample_steps": int(sampler[0]), "sample_eta": float(sampler[1])}}
+    return {"kind": kind, "step": state["step"], "config": config, "metadata": metadata,
             "precision": state.get("precision"), "init_from": state.get("init_from"), "modules": modules,
             "weights_only": True}
 
 
-def export_run(run: str | Path, folder: str | Path, card: dict, vqgan_ref: str | None = None) -> Path:
+def export_run(run: str | Path, folder: str | Path, card: dict, vqgan_ref: str | None = None,
+               sampler: tuple[int, float] | None = None) -> Path:
     """Write ``folder/checkpoint.pt`` (weights only) and ``card.json`` / ``card.md`` from a run."""
     folder = Path(folder)
     state = load_checkpoint(Path(run) / CHECKPOINT)
-    path = save_checkpoint(folder / CHECKPOINT, {k: v for k, v in shipped_state(state, vqgan_ref).items()
+    path = save_checkpoint(folder / CHECKPOINT, {k: v for k, v in shipped_state(state, vqgan_ref, sampler).items()
                                                  if k != "format"})
     full = {"model": card.get("model"), "kind": state["kind"], "steps": state["step"],
             "precision": state.get("precision"), "parameters": parameter_count(state),

@@ -119,3 +119,15 @@ def describe(split: Split | None, store_fingerprint: str) -> str:
     where = "this store" if split.fingerprint == store_fingerprint else f"another store ({split.store})"
     held = f"--holdout {split.holdout}" if split.holdout else "no held-out houses"
     return f"{split.houses} houses of {where}, {len(split.sources)} sources, {held}"
+
+
+def record_split(run: str | Path, split: Split) -> None:
+    """Write ``split`` into the metadata of a run's checkpoint (atomically): for a run trained
+    before splits were recorded whose training houses are known, e.g. from its ``--holdout``."""
+    from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
+    from archcomplete.train.engine import CHECKPOINT
+
+    path = Path(run) / CHECKPOINT
+    state = load_checkpoint(path)
+    state["metadata"] = {**(state.get("metadata") or {}), METADATA_KEY: split.to_dict()}
+    save_checkpoint(path, {k: v for k, v in state.items() if k != "format"})

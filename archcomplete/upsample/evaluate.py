@@ -62,3 +62,12 @@ def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, lim
             "model_iou_plain": voxel_iou(((state > 0) & base).numpy(), fine.numpy()),
             "subdivision_iou": voxel_iou(base.numpy(), fine.numpy()),
             "sampler": f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")}
+
+
+def sampler_sweep(run, store: str | Path, houses: list[int], samplers: list[Sampler], limit: int = 256,
+                  seed: int = 0) -> tuple[Sampler, list[dict]]:
+    """Held-out IoU of each sampler on the same patches; the best (ties: the fewest steps) and
+    every row. What a level ships with is measured this way, never assumed (DESIGN.md §5)."""
+    rows = [heldout_iou(run, store, houses, s, limit=limit, seed=seed) for s in samplers]
+    best = max(range(len(samplers)), key=lambda i: (round(rows[i]["model_iou"], 3), -samplers[i].steps))
+    return samplers[best], rows
