@@ -16,7 +16,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
-from archcomplete.config import IngestConfig, load_config, parse_labels
+from archcomplete.config import load_config, parse_labels
+from archcomplete.geometry.ingest import IngestConfig
 from archcomplete.errors import InputError
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
@@ -184,7 +185,7 @@ def voxelize_cmd(
     drop: DropOpt = None, keep: KeepOpt = None, config: ConfigOpt = None,
 ) -> None:
     """Voxelise house files solid (rooms void) and write npz grids with occ, origin_m, pitch_m."""
-    from archcomplete.config import RESOLUTIONS
+    from archcomplete.design_space import RESOLUTIONS
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_house
     from archcomplete.voxels.npz import save_grid
@@ -482,12 +483,13 @@ def encode_cmd(
     """Encode a 64^3 grid to its 512 tokens (z, y, x raster order)."""
     import numpy as np
 
-    from archcomplete.train.runs import load_vqgan
+    from archcomplete.apps.decoding import encode_design, vqgan_grid
+    from archcomplete.formats.tokens import write_tokens
+    from archcomplete.train.inference import load_vqgan
 
-    _, x = _vqgan_input(grid_path)
-    ids = load_vqgan(run).encode(x)[0]
-    np.save(out, ids.numpy().astype(np.int16))
-    out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids.numpy()))} distinct codes of 512 tokens")
+    ids = encode_design(load_vqgan(run), vqgan_grid(grid_path))
+    out = write_tokens(out, ids)
+    out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens")
 
 
 @app.command("decode")
@@ -498,24 +500,13 @@ def decode_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("decoded.npz"),
 ) -> None:
     """Decode 512 tokens to a 64^3 grid (threshold 0.5)."""
-    import numpy as np
-    import torch
-
-    from archcomplete.errors import InputError
-    from archcomplete.geometry.voxelize import VoxelGrid
-    from archcomplete.train.runs import load_vqgan
+    from archcomplete.apps.decoding import decode_token_file
+    from archcomplete.train.inference import load_vqgan
     from archcomplete.voxels.npz import save_grid
 
-    try:
-        ids = np.load(tokens, allow_pickle=False)
-    except Exception as exc:
-        raise InputError(tokens, f"not a readable .npy ({exc})") from None
-    model = load_vqgan(run)
-    if ids.shape != (512,) or ids.min() < 0 or ids.max() >= model.shape.codebook_size:
-        raise InputError(tokens, f"expected 512 ids below {model.shape.codebook_size}, got shape {ids.shape}")
-    occ = model.decode(torch.from_numpy(ids.astype(np.int64))[None])[0, 0].numpy() > 0.5
-    save_grid(VoxelGrid(occ, np.zeros(3), 0.75), out, source=str(tokens))
-    out_console.print(f"{tokens} -> {out}: {int(occ.sum())} mass voxels")
+    grid = decode_token_file(load_vqgan(run), tokens)
+    save_grid(grid, out, source=str(tokens))
+    out_console.print(f"{tokens} -> {out}: {int(grid.occ.sum())} mass voxels")
 
 
 @app.command("reconstruct")
@@ -526,15 +517,12 @@ def reconstruct_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("reconstruction.npz"),
 ) -> None:
     """Encode, decode and threshold a grid; print the IoU with the input."""
-    from archcomplete.geometry.voxelize import VoxelGrid
-    from archcomplete.train.runs import load_vqgan
+    from archcomplete.apps.decoding import reconstruct, vqgan_grid
+    from archcomplete.train.inference import load_vqgan
     from archcomplete.voxels.npz import save_grid
 
-    grid, x = _vqgan_input(grid_path)
-    model = load_vqgan(run)
-    occ = model.decode(model.encode(x))[0, 0].numpy() > 0.5
-    save_grid(VoxelGrid(occ, grid.origin_m, grid.pitch_m), out, source=str(grid_path))
-    iou = (occ & grid.occ).sum() / max(1, (occ | grid.occ).sum())
+    rec, iou = reconstruct(load_vqgan(run), vqgan_grid(grid_path))
+    save_grid(rec, out, source=str(grid_path))
     out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")
 
 
@@ -554,9 +542,11 @@ IfcOpt = Annotated[bool, typer.Option("--ifc", help="Also write every result (an
 def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
     if detail is None:
         return None
-    if detail not in (128, 256, 512):
+    from archcomplete.design_space import DETAIL_RESOLUTIONS
+
+    if detail not in DETAIL_RESOLUTIONS:
         raise ValueError("--detail must be 128, 256 or 512")
-    from archcomplete.train.runs import load_upsamplers
+    from archcomplete.train.inference import load_upsamplers
     from archcomplete.upsample.hierarchy import level_chain
 
     runs = load_upsamplers(upsamplers or "pretrained")
@@ -565,7 +555,7 @@ def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
 
 
 def _design_input(spec: str):
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.apps.inputs import load_voxel_input
 
     grid = load_voxel_input(spec, 64)
     if grid.resolution != 64:
@@ -593,12 +583,11 @@ def sample_cmd(
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
     """Unconditional synthesis: sample tokens, decode, clean up; npz grids, .vox, .glb and previews."""
-    from archcomplete.apps.designs import Models
+    from archcomplete.apps import designs
 
     ups = _detail_runs(upsamplers, detail)
-    models = Models(run)
-    ids = models.gpt.generate(n, top_k=top_k, generator=__import__("torch").Generator().manual_seed(seed))
-    grids = models.decode(ids, cleanup_iterations)
+    models = designs.Models(run)
+    grids, ids = designs.sample(models, n, top_k, seed, cleanup_iterations)
     _finish("sample", grids, ids, out, {"run": str(run), "n": n, "top_k": top_k, "seed": seed,
                                         "cleanup": cleanup_iterations, "vqgan_run": models.vqgan_run}, ups, detail,
             sidecar="samples.json", ifc=ifc)
@@ -710,9 +699,10 @@ def detail_cmd(
 ) -> None:
     """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
     from archcomplete.models.diffusion import Sampler
-    from archcomplete.train.runs import load_upsamplers
-    from archcomplete.upsample.hierarchy import detail, stats_table, write_detail
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.train.inference import load_upsamplers
+    from archcomplete.store.detail import write_detail
+    from archcomplete.upsample.hierarchy import detail, stats_table
+    from archcomplete.apps.inputs import load_voxel_input
 
     if out.suffix.lower() not in (".npz", ".zarr"):
         raise ValueError(f"--out must end in .npz or .zarr, got {out.name}")
@@ -741,7 +731,7 @@ def detail_cmd(
         write_detail(result, out, str(input_spec), meta)
     if ifc:
         from archcomplete.formats.ifc_export import write_ifc
-        from archcomplete.formats.provenance import detail_properties, provenance_of
+        from archcomplete.apps.provenance import detail_properties, provenance_of
 
         summary = write_ifc(result, out.with_suffix(".ifc"), detail_properties(meta, provenance_of(input_spec)))
         out_console.print(f"{out.with_suffix('.ifc')}: {summary.line()}", markup=False, highlight=False, soft_wrap=True)
@@ -832,36 +822,24 @@ def convert_cmd(
                                                                            "models (default: the smallest that fits).")] = None,
 ) -> None:
     """Convert between voxel grids, voxel-editor files, meshes and previews."""
-    from archcomplete.formats.export import export_grid
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.apps.export import export_grid
+    from archcomplete.apps.inputs import load_voxel_input
 
-    if resolution is not None and resolution not in (64, 128, 256, 512):
+    from archcomplete.design_space import RESOLUTIONS
+
+    if resolution is not None and resolution not in RESOLUTIONS:
         raise ValueError("--resolution must be 64, 128, 256 or 512")
     grid = load_voxel_input(input_spec, resolution)
     out_console.print(f"{input_spec} -> {out}: {grid.resolution}^3 at {grid.pitch_m:g} m, "
                       f"{int(grid.occ.sum())} mass voxels", markup=False, highlight=False)
     if out.suffix.lower() == ".ifc":
         from archcomplete.formats.ifc_export import write_ifc
-        from archcomplete.formats.provenance import provenance_of
+        from archcomplete.apps.provenance import provenance_of
 
         out_console.print(write_ifc(grid, out, provenance_of(input_spec)).line(), markup=False, highlight=False,
                           soft_wrap=True)
         return
     export_grid(grid, out, source=str(input_spec), smooth=smooth, title=f"{input_spec}")
-
-
-def _vqgan_input(path: Path):
-    """(grid, tensor (1, 1, 64, 64, 64)) of a 64^3 grid file, refusing other sizes."""
-    import numpy as np
-    import torch
-
-    from archcomplete.errors import InputError
-    from archcomplete.voxels.npz import load_grid
-
-    grid = load_grid(path)
-    if grid.resolution != 64:
-        raise InputError(path, f"a {grid.resolution}^3 grid; the VQGAN takes 64^3")
-    return grid, torch.from_numpy(grid.occ.astype(np.float32))[None, None]
 
 
 @app.command("validate")

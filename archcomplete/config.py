@@ -1,4 +1,6 @@
-"""Typed configuration: frozen dataclasses, overridable from a TOML or YAML file.
+"""The config file: the settings of ingest (``geometry.ingest.IngestConfig``) and of
+voxelisation (``geometry.voxelize.VoxelizeConfig``), each beside the code it configures,
+read from a TOML or YAML file over their defaults.
 
 A config file has one table per section, e.g.::
 
@@ -24,48 +26,10 @@ from pathlib import Path
 from typing import Any
 
 from archcomplete.errors import InputError
+from archcomplete.geometry.ingest import IngestConfig
 from archcomplete.geometry.labels import LabelRule
-from archcomplete.geometry.part import DEFAULT_DROP, LABELS
-from archcomplete.geometry.units import UNIT_SCALE
-
-RESOLUTIONS = (64, 128, 256, 512)
-
-
-@dataclass(frozen=True)
-class IngestConfig:
-    """How house files become parts."""
-
-    unit: str | None = None          # None: the file's own (IFC, glTF) or metres
-    up: str = "auto"                 # "auto", "y" or "z" for unit-less mesh formats
-    force: bool = False              # accept a house outside the plausible 2-200 m
-    repair: bool = True              # light pymeshlab repair of parts that are not closed
-    label_rules: tuple[LabelRule, ...] = ()
-    max_file_mb: float = 2048.0      # refuse larger files
-    max_faces: int = 20_000_000      # refuse meshes with more triangles in total
-
-    def __post_init__(self) -> None:
-        if self.unit is not None and self.unit.lower() not in UNIT_SCALE:
-            raise ValueError(f"unknown unit {self.unit!r}; use one of {', '.join(UNIT_SCALE)}")
-        if self.up not in ("auto", "y", "z"):
-            raise ValueError(f"up must be auto, y or z, not {self.up!r}")
-
-
-@dataclass(frozen=True)
-class VoxelizeConfig:
-    """How parts become a solid voxel grid over the 48 m design space."""
-
-    resolution: int = 64
-    drop: frozenset[str] = DEFAULT_DROP
-    design_space_m: float = 48.0
-    touch: bool = True               # mass where a part's surface touches a voxel
-
-    def __post_init__(self) -> None:
-        if self.resolution not in RESOLUTIONS:
-            raise ValueError(f"resolution must be one of {RESOLUTIONS}, not {self.resolution}")
-        bad = set(self.drop) - set(LABELS)
-        if bad:
-            raise ValueError(f"unknown labels to drop: {', '.join(sorted(bad))}")
-
+from archcomplete.geometry.part import LABELS
+from archcomplete.geometry.voxelize import VoxelizeConfig
 
 @dataclass(frozen=True)
 class Config:

@@ -32,7 +32,7 @@ def houses(details: list[str]):
     from archcomplete.geometry.ingest import load_parts
     from archcomplete.geometry.procedural import generate_house
     from archcomplete.geometry.voxelize import VoxelGrid, voxelize_parts
-    from archcomplete.upsample.hierarchy import read_detail
+    from archcomplete.store.detail import read_detail
 
     if details:
         for d in details:

@@ -31,12 +31,12 @@ def main() -> None:
         raise SystemExit("no real data folder: pass --realdata DIR")
     vq = runs = sampler = None
     if args.vqgan:
-        from archcomplete.train.runs import load_vqgan
+        from archcomplete.train.inference import load_vqgan
 
         vq = load_vqgan(args.vqgan)
     if args.upsamplers:
         from archcomplete.models.diffusion import Sampler
-        from archcomplete.train.runs import load_upsamplers
+        from archcomplete.train.inference import load_upsamplers
 
         runs = load_upsamplers(args.upsamplers)
         if args.steps is not None or args.eta is not None:

@@ -78,7 +78,7 @@ def seam_ratio(occ: np.ndarray, mask: np.ndarray, patch: int) -> float:
 def child(args) -> None:
     """One detail run in this process: print seconds, skips and peak memory as JSON."""
     from archcomplete.models.diffusion import Sampler
-    from archcomplete.train.runs import load_upsampler
+    from archcomplete.train.inference import load_upsampler
     from archcomplete.upsample.hierarchy import detail
     from archcomplete.voxels.npz import load_grid, save_grid
 
@@ -128,7 +128,7 @@ def main() -> None:
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_parts
     from archcomplete.models.diffusion import Sampler, subdivide
-    from archcomplete.train.runs import load_upsampler
+    from archcomplete.train.inference import load_upsampler
     from archcomplete.upsample.evaluate import heldout_iou
     from archcomplete.voxels.npz import load_grid, save_grid
 

@@ -25,7 +25,7 @@ import zarr
 from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.train.config import preset
 from archcomplete.train.engine import train
-from archcomplete.train.runs import load_vqgan
+from archcomplete.train.inference import load_vqgan
 from archcomplete.train.transformer import transformer_recipe
 from archcomplete.train.vqgan import vqgan_recipe
 

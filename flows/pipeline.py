@@ -37,6 +37,7 @@ from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 
 from archcomplete import __version__
+from archcomplete.design_space import DETAIL_RESOLUTIONS
 
 MODELS = ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")
 LEVELS_TO = {128: 1, 256: 2, 512: 3}   # detailing to R needs the levels up to this one
@@ -177,7 +178,7 @@ def train_model(key: str, name: str, args: list[str], run: str, nproc_per_node: 
 @task(name="encode-dataset", retries=1, persist_result=True, cache_key_fn=_given_key)
 def encode_dataset(key: str, data: str, vqgan_run: str, out: str) -> dict:
     """The store's houses as VQGAN tokens, stamped the way the transformer recipe checks."""
-    from archcomplete.formats.common import sha256_of
+    from archcomplete.files import sha256_of
     from archcomplete.train.runs import encode_store, tokens_source
 
     t0 = time.monotonic()
@@ -205,15 +206,12 @@ def sample_designs(key: str, transformer: str, out: str, n: int, seed: int, top_
     """Unconditional designs as npz, .vox, GLB, IFC and PNG (and ``index.html``, all of them in
     3D); the ``detail_designs`` with the most mass (all when None) also detailed through stage 2
     to ``detail_to``, and those as IFC too."""
-    import torch
-
-    from archcomplete.apps.designs import Models, write_results
-    from archcomplete.train.runs import load_upsampler
+    from archcomplete.apps.designs import Models, sample, write_results
+    from archcomplete.train.inference import load_upsampler
 
     t0 = time.monotonic()
     models = Models(transformer)
-    ids = models.gpt.generate(n, top_k=top_k, generator=torch.Generator().manual_seed(seed))
-    grids = models.decode(ids)
+    grids, ids = sample(models, n, top_k, seed)
     by_mass = sorted(range(len(grids)), key=lambda i: -int(grids[i].sum()))
     chosen = by_mass[:detail_designs] if detail_designs is not None else None
     ups = [load_upsampler(r) for r in upsamplers] if detail_to else None
@@ -251,7 +249,7 @@ def check_parameters(preset: str, levels: list[int], steps: dict | None, detail_
         unknown = set(table) - set(MODELS)
         if unknown:
             raise ValueError(f"{name} has unknown keys {sorted(unknown)}; keys are {', '.join(MODELS)}")
-    if detail_to not in (None, 0, 128, 256, 512):
+    if detail_to not in (None, 0, *DETAIL_RESOLUTIONS):
         raise ValueError(f"detail_to must be 128, 256 or 512 (or 0: none), got {detail_to}")
     if detail_to and not set(range(1, LEVELS_TO[detail_to] + 1)) <= set(levels):
         raise ValueError(f"detail_to={detail_to} needs upsampler levels 1 to {LEVELS_TO[detail_to]}, got {levels}")

@@ -58,7 +58,7 @@ def export_all(out: Path, package: Path, result: dict, real_rows: list[dict], wa
                heldout: int = HELDOUT) -> list[Path]:
     """Every run of the pipeline's result into ``package`` with its card."""
     from archcomplete.evaluate.realdata import summary
-    from archcomplete.pretrained.export import export_run
+    from archcomplete.train.export import export_run
 
     tables = json.loads(Path(result["evaluation"]["tables"]).read_text())
     real = summary(real_rows) if real_rows else {}
@@ -120,7 +120,7 @@ def main() -> None:
     print(f"pipeline finished in {(time.monotonic() - t0) / 60:.1f} min", flush=True)
 
     from archcomplete.evaluate.realdata import evaluate_real_houses, real_house_grids
-    from archcomplete.train.runs import load_upsampler, load_vqgan
+    from archcomplete.train.inference import load_upsampler, load_vqgan
 
     realdata = a.realdata or default_realdata()
     rows = []

@@ -109,7 +109,7 @@ def test_plan_keeps_the_plan_tokens(setup, tmp_path):
     assert res.exit_code == 0, res.output
     side = _check_outputs(tmp_path / "out", "plan", 2)
     from archcomplete.apps.designs import Models
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.apps.inputs import load_voxel_input
 
     grid = load_voxel_input(tmp_path / "plan.vox").occ
     cells = plan_cells(grid).reshape(-1)
@@ -132,7 +132,7 @@ def _save_plan(path, occ, pitch):
 def test_a_plan_drawn_as_a_flat_npz_is_completed(setup, tmp_path):
     """`plan plan.npz` with occ of shape (1, 24, 20): placed on the floor, centred, as a .vox
     plan is, and its tokens kept."""
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.apps.inputs import load_voxel_input
 
     _, gpt, _ = setup
     plan = _flat_plan()
@@ -185,7 +185,7 @@ def test_plan_from_a_png_drawing(tmp_path):
 def test_results_chain_into_detail(setup, tmp_path):
     _, gpt, up1 = setup
     from archcomplete.apps.designs import write_results
-    from archcomplete.train.runs import load_upsampler
+    from archcomplete.train.inference import load_upsampler
 
     occ = np.zeros((64, 64, 64), bool)
     occ[0:3, 20:30, 20:22] = True                                 # a small wall: few patches to denoise
@@ -210,7 +210,7 @@ def test_ifc_results_carry_their_provenance_and_voxelise_back(setup, tmp_path):
     from archcomplete.apps.designs import write_results
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_house
-    from archcomplete.train.runs import load_upsampler
+    from archcomplete.train.inference import load_upsampler
 
     occ = np.zeros((64, 64, 64), bool)
     occ[0, 20:30, 20:30] = occ[1:4, 20:30, 20] = occ[4, 20:30, 20:30] = True      # a floor, a wall, a roof

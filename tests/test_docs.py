@@ -34,7 +34,7 @@ def out(tmp_path_factory) -> Path:
     from archcomplete.train.engine import train
     from archcomplete.train.transformer import transformer_recipe
     from archcomplete.train.vqgan import vqgan_recipe
-    from archcomplete.upsample.hierarchy import write_detail
+    from archcomplete.store.detail import write_detail
 
     OUT = tmp_path_factory.mktemp("demo")
     store = OUT / "dataset.zarr"

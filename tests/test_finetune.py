@@ -13,11 +13,11 @@ from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.errors import InputError
 from archcomplete.models.vqgan import VQGANShape
 from archcomplete.pretrained import run_folder, upsampler_folders
-from archcomplete.pretrained.export import export_run
+from archcomplete.train.export import export_run
 from archcomplete.train.checkpoint import load_checkpoint
 from archcomplete.train.config import TrainConfig, VQGANTrain, upsampler_preset
 from archcomplete.train.engine import train
-from archcomplete.train.runs import load_upsampler, load_vqgan
+from archcomplete.train.inference import load_upsampler, load_vqgan
 from archcomplete.train.upsampler import upsampler_recipe
 from archcomplete.train.vqgan import vqgan_recipe
 

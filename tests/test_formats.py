@@ -174,7 +174,7 @@ def test_gox_blocks_at_negative_unaligned_positions(tmp_path):
 
 @needs_real
 def test_a_vox_model_becomes_a_design_on_the_floor():
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.apps.inputs import load_voxel_input
 
     grid = load_voxel_input(REAL / "vox" / "warrenlei_house.vox")
     assert grid.occ.shape == (64, 64, 64) and grid.occ.sum() == 6289 and grid.pitch_m == 0.75
@@ -189,7 +189,7 @@ def test_a_vox_model_becomes_a_design_on_the_floor():
 def test_exported_meshes_reload_with_the_expected_faces(tmp_path):
     import trimesh
 
-    from archcomplete.formats.export import export_grid
+    from archcomplete.apps.export import export_grid
     from archcomplete.geometry.voxelize import VoxelGrid
 
     occ = np.zeros((64, 64, 64), bool)
@@ -262,6 +262,6 @@ def test_binvox_reads_with_its_axis_order(tmp_path):
     (tmp_path / "c.binvox").write_bytes(b"#binvox 1\ndim 0 4 4\ndata\n")
     with pytest.raises(InputError, match="dimensions"):
         read_binvox(tmp_path / "c.binvox")
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.apps.inputs import load_voxel_input
 
     assert load_voxel_input(tmp_path / "a.binvox").occ.sum() == 6

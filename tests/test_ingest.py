@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from archcomplete.config import IngestConfig
+from archcomplete.geometry.ingest import IngestConfig
 from archcomplete.errors import InputError
 from archcomplete.geometry.ingest import load_house, load_parts
 from archcomplete.geometry.labels import LabelRule, Labeller

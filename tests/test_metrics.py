@@ -12,9 +12,9 @@ from archcomplete.evaluate.metrics import (
     pairwise_chamfer,
     tmd,
     uhd,
-    voxel_iou,
 )
 from archcomplete.evaluate.points import sample_points, voxel_faces
+from archcomplete.voxels.iou import voxel_iou
 
 
 def test_chamfer_on_hand_computed_sets():

@@ -75,7 +75,7 @@ def test_detail_to_512_stays_inside_the_input_and_zarr_equals_npz(runs, tmp_path
     schema = json.loads((Path(__file__).parents[1] / "storage_schemas" / "detail.v1.json").read_text())
     jsonschema.validate(dict(group.attrs), schema)
     # the result reads back as an input (for exports and further commands)
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.apps.inputs import load_voxel_input
 
     back = load_voxel_input(tmp_path / "d.zarr")
     assert np.array_equal(back.occ, fine.occ) and back.pitch_m == pytest.approx(48 / 512)

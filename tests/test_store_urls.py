@@ -77,7 +77,7 @@ def test_readers_take_the_url(built):
     assert len(p_url) == len(p_path) == N * 100
     for t_url, t_path in zip(p_url[5], p_path[5]):
         assert torch.equal(t_url, t_path)
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.apps.inputs import load_voxel_input
 
     assert np.array_equal(load_voxel_input(f"{url}#1").occ, load_voxel_input(f"{path}#1").occ)
 

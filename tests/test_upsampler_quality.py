@@ -8,7 +8,7 @@ import pytest
 from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.train.config import upsampler_preset
 from archcomplete.train.engine import train
-from archcomplete.train.runs import load_upsampler
+from archcomplete.train.inference import load_upsampler
 from archcomplete.train.upsampler import upsampler_recipe
 from archcomplete.upsample.evaluate import heldout_iou
 

@@ -10,7 +10,7 @@ from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.train.config import preset
 from archcomplete.train.data import StoreHouses
 from archcomplete.train.engine import train
-from archcomplete.train.runs import load_vqgan
+from archcomplete.train.inference import load_vqgan
 from archcomplete.train.vqgan import vqgan_recipe
 
 

@@ -68,7 +68,7 @@ def complete_tokens(gpt, tokens: torch.Tensor, cells: np.ndarray, n: int, top_k:
 def complete_grid(gpt, vqgan, occ: np.ndarray, keep: str, n: int, top_k: int | None = None, seed: int = 0,
                   cleanup_iterations: int = 32) -> tuple[list[np.ndarray], torch.Tensor, np.ndarray]:
     """(completed 64^3 grids, their tokens, the observed cells) of a 64^3 design."""
-    from archcomplete.voxels.regularise import cleanup
+    from archcomplete.apps.decoding import decode_designs
 
     occ = np.asarray(occ, bool)
     if occ.shape != (64, 64, 64):
@@ -76,5 +76,5 @@ def complete_grid(gpt, vqgan, occ: np.ndarray, keep: str, n: int, top_k: int | N
     cells = keep_cells(keep)
     tokens = vqgan.encode(torch.from_numpy(observed_voxels(occ, cells).astype(np.float32))[None, None])[0]
     ids = complete_tokens(gpt, tokens, cells, n, top_k, seed)
-    grids = [cleanup(vqgan.decode(seq[None])[0, 0].numpy() > 0.5, iterations=cleanup_iterations) for seq in ids]
+    grids = decode_designs(vqgan, ids, cleanup_iterations)
     return grids, ids, cells

@@ -15,7 +15,6 @@ Every result can be detailed on (``upsamplers``, ``detail`` = 128, 256 or 512).
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
@@ -24,6 +23,10 @@ import torch
 
 from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, observed_voxels
 from archcomplete.apps.defaults import DEFAULT_TOP_K
+from archcomplete.apps.decoding import CLEANUP_PASSES, decode_designs
+from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
+from archcomplete.files import sha256_of
+from archcomplete.formats.tokens import write_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
 
 EXPORTS = (".vox", ".glb", ".png")
@@ -33,7 +36,7 @@ class Models:
     """A transformer run and its VQGAN, loaded once."""
 
     def __init__(self, run: str | Path):
-        from archcomplete.train.runs import load_gpt, load_vqgan
+        from archcomplete.train.inference import load_gpt, load_vqgan
 
         self.run = str(run)
         self.gpt, meta = load_gpt(run)
@@ -47,19 +50,14 @@ class Models:
             raise ValueError(f"the applications take 64^3 designs, got {occ.shape}")
         return self.vq.encode(torch.from_numpy(occ.astype(np.float32))[None, None])[0]
 
-    @torch.no_grad()
-    def decode(self, ids: torch.Tensor, cleanup_iterations: int = 32) -> list[np.ndarray]:
-        from archcomplete.voxels.regularise import cleanup
-
-        probs = self.vq.decode(ids.reshape(-1, 512).long())
-        return [cleanup(p[0].numpy() > 0.5, iterations=cleanup_iterations) for p in probs]
+    def decode(self, ids: torch.Tensor, cleanup_iterations: int = CLEANUP_PASSES) -> list[np.ndarray]:
+        return decode_designs(self.vq, ids, cleanup_iterations)
 
 
 def _sha(path: str | Path) -> str:
+    """The sha256 of the file an input names (a store row's store has none: "")."""
     p = Path(str(path).split("#")[0])
-    if p.is_file():
-        return hashlib.sha256(p.read_bytes()).hexdigest()
-    return ""
+    return sha256_of(p) if p.is_file() else ""
 
 
 def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path, app: str, params: dict,
@@ -70,18 +68,18 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
     ``detail_only`` only the results at those positions are detailed (detailing dominates).
     ``ifc``: each result (and each detailed result) also as IFC4, its provenance (app, run,
     seed, result) in the file's property set."""
-    from archcomplete.formats.export import export_grid
-    from archcomplete.formats.provenance import application_properties, detail_properties
+    from archcomplete.apps.export import export_grid
+    from archcomplete.apps.provenance import application_properties, detail_properties
     from archcomplete.voxels.npz import save_grid
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths, details = [], []
     for i, occ in enumerate(grids):
-        grid = VoxelGrid(occ, np.zeros(3), 0.75)
+        grid = VoxelGrid.design(occ)
         stem = out / f"{app}_{i:03d}"
         paths.append(save_grid(grid, stem.with_suffix(".npz"), source=params.get("run", "")))
-        np.save(stem.with_suffix(".tokens.npy"), tokens[i].numpy().astype(np.int16))
+        write_tokens(stem.with_suffix(".tokens.npy"), tokens[i].numpy())
         for suffix in exports:
             if occ.any() or suffix == ".png":
                 export_grid(grid, stem.with_suffix(suffix), title=f"{app} {i}")
@@ -90,7 +88,8 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
             export_grid(grid, stem.with_suffix(".ifc"), provenance=provenance)
         if detail and occ.any() and (detail_only is None or i in detail_only):
             from archcomplete.upsample.hierarchy import detail as run_detail
-            from archcomplete.upsample.hierarchy import stats_table, write_detail
+            from archcomplete.store.detail import write_detail
+            from archcomplete.upsample.hierarchy import stats_table
 
             fine, stats = run_detail(grid, upsamplers, detail, seed=params.get("seed", 0) + i)
             target = Path(f"{stem}_{detail}.zarr")
@@ -111,10 +110,11 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
     return paths
 
 
-def sample(models: Models, n: int, top_k: int | None = DEFAULT_TOP_K,
-           seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
+def sample(models: Models, n: int, top_k: int | None = DEFAULT_TOP_K, seed: int = 0,
+           cleanup_iterations: int = CLEANUP_PASSES) -> tuple[list[np.ndarray], torch.Tensor]:
+    """Unconditional synthesis: ``n`` token sequences sampled (seeded), decoded and cleaned up."""
     ids = models.gpt.generate(n, top_k=top_k, generator=torch.Generator().manual_seed(seed))
-    return models.decode(ids), ids
+    return models.decode(ids, cleanup_iterations), ids
 
 
 def complete(models: Models, occ: np.ndarray, keep: str, n: int, top_k: int | None = DEFAULT_TOP_K,
@@ -169,11 +169,11 @@ def vary(models: Models, a: np.ndarray, swaps: int, n: int, seed: int = 0) -> tu
     return models.decode(ids), ids
 
 
-def load_plan(spec: str | Path, scale_m: float = 0.75, height: int = 1) -> np.ndarray:
+def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1) -> np.ndarray:
     """A plan as a 64^3 design grid: a PNG drawing (``plan_from_png``), an npz of any flat
     [z, y, x] box (``plan_from_npz``), or anything else a design can be read from (.vox/.gox
     are placed on the floor, centred)."""
-    from archcomplete.voxels.inputs import load_voxel_input
+    from archcomplete.apps.inputs import load_voxel_input
 
     suffix = Path(str(spec)).suffix.lower()
     if suffix == ".png":
@@ -193,12 +193,11 @@ def plan_from_npz(path: str | Path) -> np.ndarray:
     design: resampled to the design grid's 0.75 m voxels (a cell is mass when it overlaps
     drawn mass) and placed as the .vox plans are. A 64^3 grid at 0.75 m is taken as placed."""
     from archcomplete.errors import InputError
-    from archcomplete.store.layout import DESIGN_SPACE_M
-    from archcomplete.voxels.inputs import place_on_floor, resample_any
+    from archcomplete.apps.inputs import place_on_floor, resample_any
     from archcomplete.voxels.npz import load_grid
 
     grid = load_grid(path, cube=False)
-    pitch = DESIGN_SPACE_M / 64
+    pitch = DESIGN_PITCH_M
     if grid.occ.shape == (64, 64, 64) and abs(grid.pitch_m - pitch) < 1e-9:
         return grid.occ
     extent = np.asarray(grid.occ.shape) * grid.pitch_m
@@ -212,7 +211,8 @@ def plan_from_npz(path: str | Path) -> np.ndarray:
     return place_on_floor(resample_any(grid.occ, shape), 64, path)
 
 
-def plan_from_png(path: str | Path, scale_m: float = 0.75, height: int = 1, threshold: int = 128) -> np.ndarray:
+def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1,
+                  threshold: int = 128) -> np.ndarray:
     """A black-and-white plan drawing (dark = wall) at ``scale_m`` metres per pixel as a
     64^3 grid: ``height`` voxel layers on the floor, centred in x and y."""
     from PIL import Image
@@ -233,9 +233,10 @@ def plan_from_png(path: str | Path, scale_m: float = 0.75, height: int = 1, thre
         why = (str(exc).splitlines() or [""])[0][:120]
         raise InputError(path, f"not a readable image ({exc.__class__.__name__}: {why})") from None
     w_m, h_m = img.width * scale_m, img.height * scale_m
-    if max(w_m, h_m) > 48:
-        raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m} m per pixel; the design space is 48 m")
-    nx, ny = max(1, round(w_m / 0.75)), max(1, round(h_m / 0.75))
+    if max(w_m, h_m) > DESIGN_SPACE_M:
+        raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m} m per pixel; the design space is "
+                               f"{DESIGN_SPACE_M:g} m")
+    nx, ny = max(1, round(w_m / DESIGN_PITCH_M)), max(1, round(h_m / DESIGN_PITCH_M))
     dark = np.asarray(img.convert("L").resize((nx, ny), Image.NEAREST)) < threshold
     grid = np.zeros((64, 64, 64), bool)
     y0, x0 = (64 - ny) // 2, (64 - nx) // 2

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from archcomplete.design_space import DESIGN_SPACE_M
+
 JITTER_MAX_FINE = 8  # at most 8 fine voxels (0.75 m, one stage-1 voxel) each way in x, y
 
 
@@ -28,7 +30,7 @@ class Augmentation:
     shift_fine: tuple[int, int] = (0, 0)
     angle_deg: float = 0.0
 
-    def matrix(self, pitch_fine_m: float, size_m: float = 48.0) -> np.ndarray:
+    def matrix(self, pitch_fine_m: float, size_m: float = DESIGN_SPACE_M) -> np.ndarray:
         """4x4 homogeneous transform in design-space metres (origin at the cube's corner)."""
         c = size_m / 2.0
         to_c = np.eye(4); to_c[:2, 3] = -c

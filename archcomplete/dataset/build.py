@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -23,16 +21,16 @@ import numpy as np
 import trimesh
 
 from archcomplete import __version__
-from archcomplete.config import IngestConfig
 from archcomplete.dataset.augment import Augmentation, apply_to_grid, apply_to_points, draw_augmentations
 from archcomplete.dataset.pyramid import chunk_origins, crop_pyramid, sample_surface_points
+from archcomplete.design_space import DESIGN_RESOLUTION, DESIGN_SPACE_M, FINE_PITCH_M, pitch_m
 from archcomplete.errors import InputError
+from archcomplete.files import replacing_folder, sha256_of
+from archcomplete.geometry.ingest import IngestConfig
 from archcomplete.geometry.part import DEFAULT_DROP
 from archcomplete.geometry.raster import or_pool
 from archcomplete.store.layout import (
     CHUNKS_PER_HOUSE,
-    DESIGN_SPACE_M,
-    FINE_PITCH_M,
     LEVEL_SIZES,
     SCHEMA_NAME,
     SCHEMA_VERSION,
@@ -90,8 +88,6 @@ def expand_sources(sources: Sequence[str | Path]) -> list[Path]:
 
 def plan_build(sources: Sequence[str | Path], procedural: int, cfg: BuildConfig) -> list[HouseJob]:
     """Every house sample of the build, in store order."""
-    from archcomplete.geometry.ingest import sha256_of
-
     entries: list[tuple[str, str]] = []
     for path in expand_sources(sources):
         try:
@@ -257,7 +253,7 @@ def root_attributes(jobs: Sequence[HouseJob], cfg: BuildConfig) -> dict:
         "units": "m",
         "axis_order": "zyx",
         "design_space_m": DESIGN_SPACE_M,
-        "voxel_size_m": {"houses": DESIGN_SPACE_M / 64, **{f"l{s}": level_pitch_m(s) for s in LEVEL_SIZES}},
+        "voxel_size_m": {"houses": pitch_m(DESIGN_RESOLUTION), **{f"l{s}": level_pitch_m(s) for s in LEVEL_SIZES}},
         "fine_pitch_m": FINE_PITCH_M,
         "chunk_size_m": 6.0,
         "chunks_per_house": CHUNKS_PER_HOUSE,
@@ -319,12 +315,9 @@ def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
         write_plan(loc.text, plan)
         return loc.text
     out = loc.path
-    tmp = out.with_name(out.name + ".creating")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    create_store(tmp, len(jobs), cfg.houses_per_shard, attrs)
-    write_plan(tmp, plan)
-    os.replace(tmp, out)
+    with replacing_folder(out, out.name + ".creating") as tmp:
+        create_store(tmp, len(jobs), cfg.houses_per_shard, attrs)
+        write_plan(tmp, plan)
     return str(out)
 
 

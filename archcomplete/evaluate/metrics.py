@@ -147,10 +147,3 @@ def tmd(completions: Sequence) -> float:
     cd = pairwise_chamfer(completions)
     return float((cd.sum(axis=1) / (k - 1)).sum())
 
-
-def voxel_iou(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = np.asarray(a, bool), np.asarray(b, bool)
-    if a.shape != b.shape:
-        raise ValueError(f"grids of different shapes {a.shape} and {b.shape}")
-    union = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / union) if union else 1.0

@@ -88,7 +88,7 @@ def render_pairs(generated_grids: list, training_grids: list, idx: np.ndarray, c
         pair = [(generated_grids[g], f"generated {g}"), (training_grids[idx[g, 0]], f"training {idx[g, 0]}")]
         for c, (grid, name) in enumerate(pair):
             if not isinstance(grid, VoxelGrid):
-                grid = VoxelGrid(np.asarray(grid, bool), np.zeros(3), 48.0 / np.shape(grid)[0])
+                grid = VoxelGrid.design(grid)
             panels = preview_panels(grid)
             for p in range(2):
                 x = pad + (2 * c + p) * (PANEL_PX + pad)

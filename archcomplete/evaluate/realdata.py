@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from archcomplete.errors import InputError
-from archcomplete.evaluate.metrics import voxel_iou
 from archcomplete.evaluate.whole_house import compare, subdivided
+from archcomplete.voxels.iou import voxel_iou
 
 
 def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, object]]:
@@ -37,8 +37,7 @@ def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tup
 @torch.no_grad()
 def reconstruction_iou(vqgan, occ64: np.ndarray) -> float:
     """IoU of a 64^3 grid with its VQGAN reconstruction (encode, decode, threshold 0.5)."""
-    x = torch.from_numpy(np.asarray(occ64, np.float32))[None, None]
-    return voxel_iou(vqgan.decode(vqgan.encode(x))[0, 0].numpy() > 0.5, occ64)
+    return voxel_iou(vqgan.reconstruct_grids(np.asarray(occ64, bool)[None])[0], occ64)
 
 
 def evaluate_real_houses(houses: list[tuple[str, object]], vqgan=None, upsamplers: list | None = None,

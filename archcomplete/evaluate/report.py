@@ -155,7 +155,6 @@ VIEWS_DIR = "views"
 
 def save_views(out: str | Path, name: str, grids: list) -> None:
     """Save the designs the report shows in 3D: ``views/{name}_{i:03d}.npz`` and its PNG."""
-    import numpy as np
 
     from archcomplete.geometry.voxelize import VoxelGrid
     from archcomplete.voxels.npz import save_grid
@@ -163,7 +162,7 @@ def save_views(out: str | Path, name: str, grids: list) -> None:
 
     folder = Path(out) / VIEWS_DIR
     for i, occ in enumerate(grids):
-        grid = VoxelGrid(np.asarray(occ, bool), np.zeros(3), 48.0 / np.shape(occ)[0])
+        grid = VoxelGrid.design(occ)
         stem = folder / f"{name}_{i:03d}"
         save_grid(grid, stem.with_suffix(".npz"))
         write_preview(grid, stem.with_suffix(".png"), title=f"{name} {i}")

@@ -62,19 +62,20 @@ def _training_clouds(store: str | Path, rows: list[int], cfg: EvalConfig, slab: 
 def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | Path, cfg: EvalConfig = EvalConfig(),
                     upsamplers: list[str | Path] | None = None,
                     progress: Callable[[str], None] | None = None) -> dict:
+    from archcomplete.apps.decoding import decode_designs
     """Every table of the report. Held-out figures are computed only on houses the runs in
     question never saw, by the splits their checkpoints record (``train/split.py``); a run
     without held-out houses gets a note instead of a held-out row."""
     from archcomplete.apps.completion import complete_grid, is_prefix, keep_cells, observed_voxels
-    from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer, tmd, uhd, voxel_iou
+    from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer, tmd, uhd
     from archcomplete.evaluate.novelty import nearest_in_blocks
     from archcomplete.evaluate.points import sample_points
     from archcomplete.evaluate.report import save_views
     from archcomplete.store.zarr_store import store_fingerprint
     from archcomplete.train.data import valid_houses
-    from archcomplete.train.runs import load_gpt, load_vqgan
+    from archcomplete.train.inference import load_gpt, load_vqgan
     from archcomplete.train.split import describe, run_split, unseen_rows
-    from archcomplete.voxels.regularise import cleanup
+    from archcomplete.voxels.iou import voxel_iou
 
     say = progress or (lambda msg: None)
     out = Path(out)
@@ -105,8 +106,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     samples: list[np.ndarray] = []
     for s in range(0, cfg.samples, 16):
         ids = gpt.generate(min(16, cfg.samples - s), top_k=cfg.top_k, generator=gen)
-        probs = vq.decode(ids)
-        samples += [cleanup(p[0].numpy() > 0.5, iterations=cfg.cleanup) for p in probs]
+        samples += decode_designs(vq, ids, cfg.cleanup)
     kept = [g for g in samples if g.any()]
     empty = len(samples) - len(kept)
     tables["samples"] = {"generated": len(samples), "empty": empty, "empty_rate": empty / max(1, len(samples))}
@@ -171,8 +171,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     def reconstruction_ious(grids: list[np.ndarray]) -> list[float]:
         ious = []
         for s in range(0, len(grids), 8):
-            x = torch.from_numpy(np.stack(grids[s:s + 8]).astype(np.float32))[:, None]
-            rec = vq.decode(vq.encode(x)).numpy()[:, 0] > 0.5
+            rec = vq.reconstruct_grids(np.stack(grids[s:s + 8]))
             ious += [voxel_iou(r, g) for r, g in zip(rec, grids[s:s + 8])]
         return ious
     ious = reconstruction_ious(refs)
@@ -189,7 +188,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
                                                     "(trained without --holdout, or no split recorded)")
 
     if upsamplers:
-        from archcomplete.train.runs import load_upsampler
+        from archcomplete.train.inference import load_upsampler
         from archcomplete.train.split import positions_of
         from archcomplete.upsample.evaluate import heldout_iou
 
@@ -231,7 +230,7 @@ def _sample_sheet(grids: list[np.ndarray], path: Path) -> None:
         return
     img = Image.new("RGB", (len(grids) * (PANEL_PX + 8) + 8, 2 * (PANEL_PX + 8) + 8), (255, 255, 255))
     for i, g in enumerate(grids):
-        panels = preview_panels(VoxelGrid(g, np.zeros(3), 0.75))
+        panels = preview_panels(VoxelGrid.design(g))
         img.paste(panel_image(panels[1][1]), (8 + i * (PANEL_PX + 8), 8))
         img.paste(panel_image(panels[3][1]), (8 + i * (PANEL_PX + 8), PANEL_PX + 16))
     img.save(path)

@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from archcomplete.voxels.iou import voxel_iou
+
 
 def _joint_crop(a: np.ndarray, b: np.ndarray, pad: int) -> tuple[np.ndarray, np.ndarray]:
     both = a | b
@@ -60,8 +62,6 @@ def isolated_fraction(occ: np.ndarray) -> float:
 
 def compare(pred: np.ndarray, truth: np.ndarray, tau: float = 2.0) -> dict:
     """IoU, surface F-score at ``tau`` and isolated fraction of ``pred`` against ``truth``."""
-    from archcomplete.evaluate.metrics import voxel_iou
-
     pred, truth = np.asarray(pred, bool), np.asarray(truth, bool)
     return {"iou": voxel_iou(pred, truth), **surface_fscore(pred, truth, tau), "isolated": isolated_fraction(pred),
             "mass": int(pred.sum()), "truth_mass": int(truth.sum())}

@@ -1,16 +1,15 @@
-"""What the voxel-file readers and writers share: the tight occupancy box of a set of
-placed voxels, and writing a file whole or not at all."""
+"""What the voxel-file readers share: the tight occupancy box of a set of placed voxels, and
+reading a file whose size is bounded first. (Writing a file whole or not at all, and a file's
+digest: ``archcomplete.files``.)"""
 
 from __future__ import annotations
 
-import hashlib
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from archcomplete.errors import InputError
+from archcomplete.files import sha256_of as sha256_of  # re-exported: tests/test_pretrained.py reads it here
 
 
 def occupancy_box(pts: np.ndarray, path: str | Path, what: str, max_extent: int) -> tuple[np.ndarray, np.ndarray]:
@@ -38,27 +37,3 @@ def read_bytes_bounded(path: str | Path, limit: int, kind: str) -> bytes:
     if size > limit:
         raise InputError(path, f"{size} bytes is over the {limit >> 20} MB limit for {kind} files")
     return path.read_bytes()
-
-
-def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
-    """Write via a temporary file renamed into place: the whole file or nothing."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def sha256_of(path: str | Path) -> str:
-    """The file's sha256, read in 1 MB blocks (house sources, checkpoints, token files)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()

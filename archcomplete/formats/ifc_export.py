@@ -19,8 +19,6 @@ the design back.
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -28,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from archcomplete.files import replacing
 from archcomplete.formats.ifc_elements import Element, SplitConfig, split_elements, storey_of, storeys
 from archcomplete.geometry.ifc import DESIGN_PSET
 from archcomplete.geometry.voxelize import VoxelGrid
@@ -198,12 +197,5 @@ def _body_items(f, el: Element, pitch: float) -> tuple[list, str, int]:
 
 
 def _write_atomic(f, out: Path) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp.ifc", dir=out.parent)
-    os.close(fd)
-    try:
-        f.write(tmp)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with replacing(out, suffix=".tmp.ifc") as tmp:   # ifcopenshell picks the format by the suffix
+        f.write(str(tmp))

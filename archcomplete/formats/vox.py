@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
-from archcomplete.formats.common import occupancy_box, read_bytes_bounded, write_bytes_atomic
+from archcomplete.files import write_bytes_atomic
+from archcomplete.formats.common import occupancy_box, read_bytes_bounded
 
 MAX_FILE_BYTES = 256 << 20
 MAX_MODELS = 4096

@@ -26,6 +26,7 @@ import shapely.geometry as sg
 import shapely.ops
 import trimesh
 
+from archcomplete.files import write_bytes_atomic
 from archcomplete.geometry.part import Part
 from archcomplete.geometry.units import Z_UP_TO_Y_UP
 
@@ -507,9 +508,7 @@ def generate_houses(n: int, seed: int, out: Path, progress=None) -> list[Path]:
     for i in range(n):
         parts, spec = generate_house(seed, i)
         path = out / f"house_{seed:04d}_{i:04d}.glb"
-        tmp = path.with_suffix(".glb.tmp")
-        tmp.write_bytes(parts_to_glb(parts))
-        tmp.replace(path)
+        write_bytes_atomic(path, parts_to_glb(parts))
         paths.append(path)
         specs.append(asdict(spec) | {"file": path.name})
         if progress is not None:

@@ -19,12 +19,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from archcomplete.config import RESOLUTIONS
-from archcomplete.geometry.part import DEFAULT_DROP, Part
+from archcomplete.design_space import DESIGN_SPACE_M, FINEST, RESOLUTIONS, pitch_m
 from archcomplete.geometry import raster
+from archcomplete.geometry.part import DEFAULT_DROP, LABELS, Part
 
-DESIGN_SPACE_M = 48.0
-FINEST = 512
+
+@dataclass(frozen=True)
+class VoxelizeConfig:
+    """How parts become a solid voxel grid over the 48 m design space."""
+
+    resolution: int = 64
+    drop: frozenset[str] = DEFAULT_DROP
+    design_space_m: float = DESIGN_SPACE_M
+    touch: bool = True               # mass where a part's surface touches a voxel
+
+    def __post_init__(self) -> None:
+        if self.resolution not in RESOLUTIONS:
+            raise ValueError(f"resolution must be one of {RESOLUTIONS}, not {self.resolution}")
+        bad = set(self.drop) - set(LABELS)
+        if bad:
+            raise ValueError(f"unknown labels to drop: {', '.join(sorted(bad))}")
 
 
 @dataclass
@@ -44,6 +58,14 @@ class VoxelGrid:
     origin_m: np.ndarray
     pitch_m: float
     report: VoxelizeReport = field(default_factory=VoxelizeReport)
+
+    @classmethod
+    def design(cls, occ: np.ndarray, origin_m: Sequence[float] | None = None) -> VoxelGrid:
+        """A cubic grid spanning the whole design cube (its pitch follows from its size), at
+        ``origin_m`` (default: the cube's own frame, as the models' designs are)."""
+        occ = np.asarray(occ, bool)
+        origin = np.zeros(3) if origin_m is None else np.asarray(origin_m, dtype=np.float64)
+        return cls(occ, origin, pitch_m(occ.shape[0]))
 
     @property
     def resolution(self) -> int:

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from archcomplete.design_space import OCCUPANCY_THRESHOLD
 from archcomplete.models.precision import autocast, full_precision
 
 
@@ -181,3 +183,14 @@ class VQGAN(nn.Module):
         with autocast(precision, ids.device):
             logits = self.decoder(self.quantizer.embed(ids.view(-1, side, side, side)))
         return torch.sigmoid(logits.float())
+
+    def decode_grids(self, ids: torch.Tensor) -> np.ndarray:
+        """Decoded designs (B, 64, 64, 64) bool: mass where the probability is above the
+        occupancy threshold."""
+        return self.decode(ids).cpu().numpy()[:, 0] > OCCUPANCY_THRESHOLD
+
+    def reconstruct_grids(self, occ: np.ndarray) -> np.ndarray:
+        """Bool grids (B, 64, 64, 64) encoded and decoded again (what the VQGAN keeps of them)."""
+        device = next(self.parameters()).device
+        x = torch.from_numpy(np.asarray(occ, np.float32))[:, None].to(device)
+        return self.decode_grids(self.encode(x))

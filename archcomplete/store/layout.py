@@ -10,8 +10,6 @@ SCHEMA_NAME = "archcomplete.dataset"
 SCHEMA_VERSION = 1
 CHUNKS_PER_HOUSE = 100
 LEVEL_SIZES = (8, 16, 32, 64)
-FINE_PITCH_M = 48.0 / 512
-DESIGN_SPACE_M = 48.0
 # samples of each level per inner (compressed) chunk, 50 KB-2.6 MB raw: zarr's cost per
 # inner chunk, not the bytes, dominates reads (10 l64 patches per chunk read 2.6x faster
 # than 1), and a loader reads whole blocks anyway

@@ -24,6 +24,7 @@ import shutil
 from pathlib import Path
 
 from archcomplete.errors import InputError
+from archcomplete.files import write_text_atomic
 
 OPTIONS_ENV = "ARCHCOMPLETE_STORAGE_OPTIONS"
 
@@ -154,10 +155,7 @@ class Location:
         temporary file renamed into place; on an object store one PUT (objects appear whole)."""
         if not self.is_url or self._is_local_fs():
             target = self.path / rel if not self.is_url else Path(self._key(rel))
-            target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = target.with_suffix(".tmp")
-            tmp.write_text(text)
-            os.replace(tmp, target)
+            write_text_atomic(target, text)
             return
         self.fs.pipe_file(self._key(rel), text.encode())
 

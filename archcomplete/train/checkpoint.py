@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import os
 import pickle
 import re
 import zipfile
@@ -12,23 +11,17 @@ from pathlib import Path
 import torch
 
 from archcomplete.errors import InputError
+from archcomplete.files import replacing
 
 FORMAT = "archcomplete.checkpoint/1"
 
 
 def save_checkpoint(path: str | Path, state: dict) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        # through a Python file, so a full disk surfaces as OSError(ENOSPC) (torch's own writer
-        # reports it as an opaque RuntimeError)
-        with open(tmp, "wb") as fh:
-            torch.save({"format": FORMAT, **state}, fh)
-        os.replace(tmp, path)         # only a whole new checkpoint replaces the last good one
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    # through a Python file, so a full disk surfaces as OSError(ENOSPC) (torch's own writer
+    # reports it as an opaque RuntimeError); only a whole new checkpoint replaces the last good one
+    with replacing(path) as tmp, open(tmp, "wb") as fh:
+        torch.save({"format": FORMAT, **state}, fh)
     return path
 
 

@@ -24,6 +24,7 @@ from typing import Protocol
 import torch
 import torch.distributed as dist
 
+from archcomplete.files import write_text_atomic
 from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 from archcomplete.train.config import TrainConfig
@@ -219,7 +220,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
         if resume and ckpt.exists():
             engine.restore(load_checkpoint(ckpt, kind=recipe.kind))
         elif source is not None:
-            from archcomplete.formats.common import sha256_of
+            from archcomplete.files import sha256_of
 
             init.load_weights(recipe.modules, source[1], source[0])
             engine.init_from = {"spec": str(init_from), "path": str(source[0]), "sha256": sha256_of(source[0])}
@@ -306,9 +307,7 @@ def _keep_records_upto(path: Path, step: int) -> None:
     lines = [line for line in path.read_text().splitlines() if line.strip()]
     kept = [r for r in _parse_records(lines) if isinstance(r, dict) and r.get("step", step + 1) <= step]
     if len(kept) < len(lines):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))   # as write() writes them
-        os.replace(tmp, path)
+        write_text_atomic(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))   # as write() writes them
 
 
 class _Progress:

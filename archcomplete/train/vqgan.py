@@ -8,6 +8,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from archcomplete.design_space import OCCUPANCY_THRESHOLD
 from archcomplete.models.discriminator import PatchGAN3D
 from archcomplete.models.perceptual import Perceptual25D, load_vgg16
 from archcomplete.models.vqgan import VQGAN
@@ -98,8 +99,8 @@ class VQGANRecipe:
                     sums["gen"] += float(gen.detach()) / len(micro)
                 (loss / len(micro)).backward()
             fakes.append(p.detach())
-            pred = p.detach() > 0.5
-            truth = x > 0.5
+            pred = p.detach() > OCCUPANCY_THRESHOLD
+            truth = x > OCCUPANCY_THRESHOLD
             sums["iou"] += float((pred & truth).sum() / (pred | truth).sum().clamp(min=1)) / len(micro)
             for name, val in (("loss", loss), ("rec", rec), ("perceptual", perc), ("vq", vq_loss),
                               ("perplexity", stats["perplexity"]), ("codes_used", stats["codes_used"])):

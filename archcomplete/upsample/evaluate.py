@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from archcomplete.evaluate.metrics import voxel_iou
 from archcomplete.models.diffusion import EMPTY, Sampler, keep_one_child, subdivide
 from archcomplete.upsample.level import denoise_batch
+from archcomplete.voxels.iou import voxel_iou
 
 
 def sample_states(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, batch: int = 8,

@@ -1,34 +1,28 @@
 """The hierarchical upsampler (paper §4.3, inference): a 64^3 design through the trained
-levels, 64^3 -> 128^3 -> 256^3 -> 512^3, and the result written as npz or Zarr.
+levels, 64^3 -> 128^3 -> 256^3 -> 512^3 (the result's file: ``store/detail.py``).
 
 Between levels only bool grids are held (512^3 bool is 128 MB; the float state of a level
-lives in its sparse tiles), and a Zarr result is written chunk by chunk.
+lives in its sparse tiles).
 """
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import asdict
-from pathlib import Path
 
 import numpy as np
 
+from archcomplete.design_space import DETAIL_RESOLUTIONS
 from archcomplete.geometry.voxelize import VoxelGrid
 from archcomplete.models.diffusion import Sampler
 from archcomplete.upsample.level import LevelStats, upsample_level
 
 LEVEL_INPUT = {1: 64, 2: 128, 3: 256}   # the grid size each level takes
-DETAIL_SCHEMA = "archcomplete.detail"
-DETAIL_VERSION = 1
-ZARR_CHUNK = 64
 
 
 def level_chain(runs: Sequence, start: int, to: int) -> list:
     """The runs that take a ``start``^3 grid to ``to``^3, checked: one per level, in order."""
-    if to not in (128, 256, 512) or to <= start:
+    if to not in DETAIL_RESOLUTIONS or to <= start:
         raise ValueError(f"--to must be 128, 256 or 512 and above the input's {start}")
     first = {v: k for k, v in LEVEL_INPUT.items()}.get(start)
     if first is None:
@@ -57,67 +51,6 @@ def detail(grid: VoxelGrid, runs: Sequence, to: int = 512, sampler: Sampler | No
         stats.append(st)
     factor = occ.shape[0] / grid.resolution
     return VoxelGrid(occ, np.asarray(grid.origin_m, float), grid.pitch_m / factor), stats
-
-
-def write_detail(grid: VoxelGrid, out: str | Path, source: str, meta: dict) -> Path:
-    """Write ``grid`` to OUT.npz (the voxel-grid npz) or OUT.zarr (a group with a chunked
-    bool array ``occupancy`` [z, y, x]); atomically: nothing is left half-written."""
-    out = Path(out)
-    suffix = out.suffix.lower()
-    if suffix == ".npz":
-        from archcomplete.voxels.npz import save_grid
-
-        return save_grid(grid, out, source=source)
-    if suffix != ".zarr":
-        raise ValueError(f"--out must end in .npz or .zarr, got {out.name}")
-    import zarr
-
-    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
-        root = zarr.open_group(str(tmp), mode="w")
-        R = grid.resolution
-        from archcomplete.store.zarr_store import COMPRESSOR
-
-        arr = root.create_array("occupancy", shape=(R, R, R), chunks=(min(R, ZARR_CHUNK),) * 3, dtype="bool",
-                                dimension_names=("z", "y", "x"), compressors=COMPRESSOR, fill_value=False)
-        for z in range(0, R, ZARR_CHUNK):   # slab by slab: the encoder never sees the whole grid at once
-            arr[z:z + ZARR_CHUNK] = grid.occ[z:z + ZARR_CHUNK]
-        root.attrs.update({"schema_name": DETAIL_SCHEMA, "schema_version": DETAIL_VERSION,
-                           "pitch_m": float(grid.pitch_m), "origin_m": [float(v) for v in grid.origin_m],
-                           "units": "m", "axes": "z, y, x; z up", "source": source,
-                           "mass_voxels": int(grid.occ.sum()), **json.loads(json.dumps(meta, default=str))})
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
-
-
-def read_detail(path: str | Path) -> VoxelGrid:
-    """A grid written by :func:`write_detail` as OUT.zarr, refusing anything else."""
-    import zarr
-
-    from archcomplete.errors import InputError
-
-    path = Path(path)
-    try:
-        root = zarr.open_group(str(path), mode="r")
-        attrs = dict(root.attrs)
-    except Exception as exc:
-        raise InputError(path, f"not a Zarr group ({exc.__class__.__name__})") from None
-    if attrs.get("schema_name") != DETAIL_SCHEMA:
-        raise InputError(path, f"not an {DETAIL_SCHEMA} result (schema_name is {attrs.get('schema_name')!r})")
-    if attrs.get("schema_version") != DETAIL_VERSION:
-        raise InputError(path, f"schema version {attrs.get('schema_version')!r}, this code reads {DETAIL_VERSION}")
-    if "occupancy" not in root:
-        raise InputError(path, "no occupancy array")
-    arr = root["occupancy"]
-    if arr.ndim != 3 or len(set(arr.shape)) != 1 or arr.dtype != bool or arr.shape[0] > 1024:
-        raise InputError(path, f"occupancy must be a cubic bool grid of at most 1024, got {arr.shape} {arr.dtype}")
-    return VoxelGrid(np.asarray(arr[:], bool), np.asarray(attrs["origin_m"], float), float(attrs["pitch_m"]))
 
 
 def stats_table(stats: list[LevelStats]) -> list[dict]:

@@ -16,13 +16,12 @@ from __future__ import annotations
 
 import base64
 import html
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from archcomplete.files import write_text_atomic
 from archcomplete.geometry.voxelize import VoxelGrid
 
 VENDOR = Path(__file__).resolve().parent / "vendor"
@@ -160,24 +159,14 @@ def gallery_page(cards: list[ModelCard], title: str, intro: str = "") -> str:
 
 def write_gallery(cards: list[ModelCard], path: str | Path, title: str, intro: str = "") -> Path:
     """Write the page whole or not at all."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(gallery_page(cards, title, intro))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text_atomic(path, gallery_page(cards, title, intro))
 
 
 def design_cards(folder: str | Path, max_triangles: int = MAX_TRIANGLES) -> list[ModelCard]:
     """Cards of the designs in a results folder: every grid file (``NAME.npz``) and detail
     result (``NAME.zarr``) with mass, each beside ``NAME.png`` when there is one, in name order."""
     from archcomplete.errors import InputError
-    from archcomplete.upsample.hierarchy import read_detail
+    from archcomplete.store.detail import read_detail
     from archcomplete.voxels.npz import load_grid
 
     folder = Path(folder)

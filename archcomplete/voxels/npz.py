@@ -8,14 +8,13 @@ Written atomically (a temporary file renamed into place), so a failed write leav
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from archcomplete.errors import InputError
+from archcomplete.files import replacing
 from archcomplete.geometry.voxelize import VoxelGrid
 
 MAX_RESOLUTION = 1024
@@ -23,18 +22,11 @@ MAX_RESOLUTION = 1024
 
 def save_grid(grid: VoxelGrid, path: str | Path, source: str = "", source_sha256: str = "") -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, occ=np.ascontiguousarray(grid.occ, dtype=np.bool_),
-                                origin_m=np.asarray(grid.origin_m, dtype=np.float64),
-                                pitch_m=np.float64(grid.pitch_m),
-                                source=np.str_(source), source_sha256=np.str_(source_sha256))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with replacing(path) as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, occ=np.ascontiguousarray(grid.occ, dtype=np.bool_),
+                            origin_m=np.asarray(grid.origin_m, dtype=np.float64),
+                            pitch_m=np.float64(grid.pitch_m),
+                            source=np.str_(source), source_sha256=np.str_(source_sha256))
     return path
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from archcomplete.files import replacing
 from archcomplete.geometry.voxelize import VoxelGrid
 
 PANEL_PX = 256
@@ -66,8 +67,6 @@ def write_preview(grid: VoxelGrid, path: str | Path, title: str = "") -> Path:
         img.paste(panel_image(arr), (x, head + pad))
         draw.rectangle([x - 1, head + pad - 1, x + PANEL_PX, head + pad + PANEL_PX], outline=(180, 180, 180))
         draw.text((x, head + pad + PANEL_PX + 4), caption, fill=(40, 40, 40))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    img.save(tmp, format="PNG")
-    tmp.replace(path)
+    with replacing(path) as tmp:
+        img.save(tmp, format="PNG")
     return path

@@ -12,7 +12,7 @@ from pathlib import Path
 
 def provenance_of(spec: str | Path) -> dict:
     """Properties (Application, Run, Seed, Source, ...) of the design ``spec`` names, as
-    ``voxels.inputs.load_voxel_input`` reads it: an npz, a detail result, ``STORE.zarr#N``,
+    ``apps.inputs.load_voxel_input`` reads it: an npz, a detail result, ``STORE.zarr#N``,
     a voxel-editor model or a house file."""
     text = str(spec)
     if "#" in text and text.split("#", 1)[0].rstrip("/").endswith(".zarr"):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.formats.common import write_bytes_atomic
+from archcomplete.files import write_bytes_atomic
 from archcomplete.geometry.voxelize import VoxelGrid
 
 SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".ifc", ".png")
@@ -18,7 +18,7 @@ SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".ifc", ".png")
 def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool = False, title: str = "",
                 provenance: dict | None = None) -> Path:
     """Write ``grid`` in the format ``out``'s suffix names; ``provenance`` (IFC only) are
-    the properties that say where the design came from (``formats.provenance``)."""
+    the properties that say where the design came from (``apps.provenance``)."""
     out = Path(out)
     suffix = out.suffix.lower()
     if suffix == ".npz":
@@ -26,7 +26,7 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
 
         return save_grid(grid, out, source=source)
     if suffix == ".zarr":
-        from archcomplete.upsample.hierarchy import write_detail
+        from archcomplete.store.detail import write_detail
 
         return write_detail(grid, out, source, {"upsamplers": [], "fusion": "none", "seed": 0, "levels": []})
     if suffix == ".vox":

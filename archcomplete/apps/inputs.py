@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from archcomplete.design_space import smallest_resolution_holding
 from archcomplete.errors import InputError
 from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -33,7 +34,7 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None)
         except (OSError, ValueError, AttributeError):
             name = None
         if name == "archcomplete.detail":
-            from archcomplete.upsample.hierarchy import read_detail
+            from archcomplete.store.detail import read_detail
 
             return read_detail(path)
         raise InputError(path, "a dataset store: name one house as STORE.zarr#N")
@@ -60,8 +61,6 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None)
 def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
     """A MagicaVoxel or Goxel model as a design: one file voxel = one grid voxel (at 64^3,
     0.75 m), placed as every design is (centred in x and y, resting on the floor)."""
-    from archcomplete.store.layout import DESIGN_SPACE_M
-
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".vox":
@@ -80,8 +79,8 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
             return occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], lo[::-1]
     occ, _ = read(path)
     if resolution is None:
-        resolution = next((r for r in (64, 128, 256, 512) if r >= max(occ.shape)), 512)
-    return VoxelGrid(place_on_floor(occ, resolution, path), np.zeros(3), DESIGN_SPACE_M / resolution)
+        resolution = smallest_resolution_holding(max(occ.shape))
+    return VoxelGrid.design(place_on_floor(occ, resolution, path))
 
 
 def place_on_floor(occ: np.ndarray, resolution: int, path: str | Path) -> np.ndarray:
@@ -114,7 +113,6 @@ def resample_any(occ: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
 
 def store_house(store: str | Path, row: str | int) -> VoxelGrid:
     """House ``row`` of a dataset store as a 64^3 grid at the design cube's frame."""
-    from archcomplete.store.layout import DESIGN_SPACE_M
     from archcomplete.store.zarr_store import open_root
 
     root = open_root(store)
@@ -131,4 +129,4 @@ def store_house(store: str | Path, row: str | int) -> VoxelGrid:
     occ = np.asarray(root["houses"][i], dtype=bool)
     # as modelled: the cube in the source's frame; augmented: the design cube's own frame
     origin = np.asarray(root["house_origin_m"][i], float) if int(root["house_aug_id"][i]) == 0 else np.zeros(3)
-    return VoxelGrid(occ, origin, DESIGN_SPACE_M / occ.shape[0])
+    return VoxelGrid.design(occ, origin)

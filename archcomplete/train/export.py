@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from archcomplete.formats.common import sha256_of
+from archcomplete.files import sha256_of
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 
 SHIPPED_MODULES = {"vqgan": ("vqgan",), "transformer": ("gpt",), "upsampler": ("ema",)}

@@ -1,0 +1,55 @@
+"""Token sequences to designs, the one way every application, the evaluation and the
+pipeline do it: decoded by the VQGAN, thresholded (``VQGAN.decode_grids``), cleaned up
+(paper §4.2, Algorithm 1)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from archcomplete.design_space import DESIGN_RESOLUTION
+from archcomplete.formats.tokens import read_tokens
+from archcomplete.geometry.voxelize import VoxelGrid
+from archcomplete.voxels.iou import voxel_iou
+from archcomplete.voxels.regularise import cleanup
+
+CLEANUP_PASSES = 32   # the paper's
+
+
+@torch.no_grad()
+def decode_designs(vqgan, ids: torch.Tensor, cleanup_iterations: int = CLEANUP_PASSES) -> list[np.ndarray]:
+    """64^3 bool designs of token sequences (B, 512), each cleaned up."""
+    grids = vqgan.decode_grids(ids.reshape(-1, ids.shape[-1]).long())
+    return [cleanup(g, iterations=cleanup_iterations) for g in grids]
+
+
+def decode_token_file(vqgan, path: str | Path) -> VoxelGrid:
+    """The design a token file (``encode``'s .npy of 512 ids) decodes to, thresholded (no
+    clean-up: what the VQGAN alone makes of them), at the design cube's frame."""
+    ids = read_tokens(path, vqgan.shape.codebook_size)
+    return VoxelGrid.design(vqgan.decode_grids(torch.from_numpy(ids.astype(np.int64))[None])[0])
+
+
+def reconstruct(vqgan, grid: VoxelGrid) -> tuple[VoxelGrid, float]:
+    """``grid`` (64^3) encoded and decoded again, in its own frame, and its IoU with ``grid``."""
+    occ = vqgan.reconstruct_grids(grid.occ[None])[0]
+    return VoxelGrid(occ, grid.origin_m, grid.pitch_m), voxel_iou(occ, grid.occ)
+
+
+def vqgan_grid(path: str | Path) -> VoxelGrid:
+    """The 64^3 grid of an npz file, refusing other sizes (the VQGAN's input)."""
+    from archcomplete.errors import InputError
+    from archcomplete.voxels.npz import load_grid
+
+    grid = load_grid(path)
+    if grid.resolution != DESIGN_RESOLUTION:
+        raise InputError(path, f"a {grid.resolution}^3 grid; the VQGAN takes {DESIGN_RESOLUTION}^3")
+    return grid
+
+
+def encode_design(vqgan, grid: VoxelGrid) -> np.ndarray:
+    """The 512 token ids of a 64^3 grid."""
+    device = next(vqgan.parameters()).device
+    return vqgan.encode(torch.from_numpy(grid.occ.astype(np.float32))[None, None].to(device))[0].cpu().numpy()

@@ -1,0 +1,71 @@
+"""The detail store: one design detailed through stage 2 (up to 512^3), as OUT.zarr, a Zarr v3
+group with a chunked bool array ``occupancy`` [z, y, x] and the detailing's provenance in its
+attributes (schema ``archcomplete.detail`` v1, ``storage_schemas/detail.v1.json``), beside the
+dataset store. A result can also be written as the voxel-grid npz. The grid is written slab by
+slab and atomically: nothing is left half-written.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from archcomplete.errors import InputError
+from archcomplete.files import replacing_folder
+from archcomplete.geometry.voxelize import VoxelGrid
+from archcomplete.store.zarr_store import COMPRESSOR
+from archcomplete.voxels.npz import save_grid
+
+DETAIL_SCHEMA = "archcomplete.detail"
+DETAIL_VERSION = 1
+ZARR_CHUNK = 64
+MAX_RESOLUTION = 1024
+
+
+def write_detail(grid: VoxelGrid, out: str | Path, source: str, meta: dict) -> Path:
+    """Write ``grid`` to OUT.npz (the voxel-grid npz) or OUT.zarr (a group with a chunked
+    bool array ``occupancy`` [z, y, x]); atomically: nothing is left half-written."""
+    out = Path(out)
+    suffix = out.suffix.lower()
+    if suffix == ".npz":
+        return save_grid(grid, out, source=source)
+    if suffix != ".zarr":
+        raise ValueError(f"--out must end in .npz or .zarr, got {out.name}")
+    import zarr
+
+    with replacing_folder(out) as tmp:
+        root = zarr.open_group(str(tmp), mode="w")
+        R = grid.resolution
+        arr = root.create_array("occupancy", shape=(R, R, R), chunks=(min(R, ZARR_CHUNK),) * 3, dtype="bool",
+                                dimension_names=("z", "y", "x"), compressors=COMPRESSOR, fill_value=False)
+        for z in range(0, R, ZARR_CHUNK):   # slab by slab: the encoder never sees the whole grid at once
+            arr[z:z + ZARR_CHUNK] = grid.occ[z:z + ZARR_CHUNK]
+        root.attrs.update({"schema_name": DETAIL_SCHEMA, "schema_version": DETAIL_VERSION,
+                           "pitch_m": float(grid.pitch_m), "origin_m": [float(v) for v in grid.origin_m],
+                           "units": "m", "axes": "z, y, x; z up", "source": source,
+                           "mass_voxels": int(grid.occ.sum()), **json.loads(json.dumps(meta, default=str))})
+    return out
+
+
+def read_detail(path: str | Path) -> VoxelGrid:
+    """A grid written by :func:`write_detail` as OUT.zarr, refusing anything else."""
+    import zarr
+
+    path = Path(path)
+    try:
+        root = zarr.open_group(str(path), mode="r")
+        attrs = dict(root.attrs)
+    except Exception as exc:
+        raise InputError(path, f"not a Zarr group ({exc.__class__.__name__})") from None
+    if attrs.get("schema_name") != DETAIL_SCHEMA:
+        raise InputError(path, f"not an {DETAIL_SCHEMA} result (schema_name is {attrs.get('schema_name')!r})")
+    if attrs.get("schema_version") != DETAIL_VERSION:
+        raise InputError(path, f"schema version {attrs.get('schema_version')!r}, this code reads {DETAIL_VERSION}")
+    if "occupancy" not in root:
+        raise InputError(path, "no occupancy array")
+    arr = root["occupancy"]
+    if arr.ndim != 3 or len(set(arr.shape)) != 1 or arr.dtype != bool or arr.shape[0] > MAX_RESOLUTION:
+        raise InputError(path, f"occupancy must be a cubic bool grid of at most {MAX_RESOLUTION}, got {arr.shape} {arr.dtype}")
+    return VoxelGrid(np.asarray(arr[:], bool), np.asarray(attrs["origin_m"], float), float(attrs["pitch_m"]))

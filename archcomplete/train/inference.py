@@ -1,0 +1,102 @@
+"""Trained models loaded back from their run folders for inference: a VQGAN, a transformer
+(with the VQGAN it names), stage-2 levels ready to sample; ``pretrained`` names the shipped
+ones (``archcomplete.pretrained``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from archcomplete.errors import InputError
+from archcomplete.models.diffusion import Sampler, Schedule, eps_from_x0, make_schedule
+from archcomplete.models.transformer import GPTShape, MiniGPT
+from archcomplete.models.unet3d import UNet3D, UNetShape
+from archcomplete.models.vqgan import VQGAN, VQGANShape
+from archcomplete.pretrained import PRETRAINED, run_folder, upsampler_folders
+from archcomplete.train.checkpoint import load_checkpoint
+from archcomplete.train.config import UpsamplerTrain
+from archcomplete.train.engine import CHECKPOINT
+
+
+def _shape(cls, d: dict):
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def load_vqgan(run: str | Path, device: str | torch.device = "cpu") -> VQGAN:
+    """A VQGAN run's model; ``pretrained`` names the shipped one (archcomplete.pretrained)."""
+    run = run_folder(run, "vqgan")
+    state = load_checkpoint(Path(run) / CHECKPOINT, kind="vqgan")
+    model = VQGAN(_shape(VQGANShape, state["config"]["vqgan"]["shape"]))
+    try:
+        model.load_state_dict(state["modules"]["vqgan"])
+    except RuntimeError as exc:
+        raise InputError(Path(run) / CHECKPOINT, f"weights do not fit the model ({str(exc).splitlines()[0]})") from None
+    return model.to(device).eval()
+
+
+def load_gpt(run: str | Path, device: str | torch.device = "cpu") -> tuple[MiniGPT, dict]:
+    """The transformer and its checkpoint metadata (which names its VQGAN run); ``pretrained``
+    names the shipped one."""
+    state = load_checkpoint(run_folder(run, "transformer") / CHECKPOINT, kind="transformer")
+    model = MiniGPT(_shape(GPTShape, state["config"]["gpt"]["shape"]))
+    model.load_state_dict(state["modules"]["gpt"])
+    return model.to(device).eval(), state["metadata"]
+
+
+@dataclass
+class UpsamplerRun:
+    """A trained stage-2 level, ready to sample: its EMA network and diffusion settings."""
+
+    path: Path
+    model: UNet3D
+    train: UpsamplerTrain
+    schedule: Schedule
+
+    @property
+    def level(self) -> int:
+        return self.train.level
+
+    @property
+    def patch(self) -> int:
+        """The level's input patch edge (8, 16 or 32 coarse voxels)."""
+        return self.train.coarse_size
+
+    def default_sampler(self) -> Sampler:
+        return Sampler("ddim", self.train.sample_steps, self.train.sample_eta)
+
+    def denoiser(self):
+        """(x_t, cond, t) -> epsilon, whatever the network predicts (the samplers take eps)."""
+        if self.train.prediction == "eps":
+            return lambda x_t, cond, t: self.model(x_t, cond, t)
+        alpha_bar = self.schedule.alpha_bar
+
+        def from_x0(x_t, cond, t):
+            x0 = torch.tanh(self.model(x_t, cond, t).float() / 2)     # 2 sigmoid(logit) - 1
+            return eps_from_x0(x_t.float(), x0, alpha_bar[t.cpu()].float())
+        return from_x0
+
+
+def load_upsampler(run: str | Path, device: str | torch.device = "cpu") -> UpsamplerRun:
+    """A stage-2 run; ``pretrained:upsamplerN`` names a shipped level (``pretrained`` alone
+    names all three: see ``load_upsamplers``)."""
+    if str(run) == PRETRAINED:
+        raise InputError(run, "names the three shipped levels: give pretrained:upsampler1 (2, 3) for one")
+    run = run_folder(run, "upsampler1")
+    path = Path(run) / CHECKPOINT
+    state = load_checkpoint(path, kind="upsampler")
+    d = dict(state["config"]["ddpm"])
+    d["shape"] = _shape(UNetShape, d["shape"])
+    try:
+        train = UpsamplerTrain(**d)
+        model = UNet3D(train.shape)
+        model.load_state_dict(state["modules"]["ema"])
+    except (TypeError, ValueError, RuntimeError, KeyError) as exc:
+        raise InputError(path, f"weights or settings do not fit the model ({str(exc).splitlines()[0]})") from None
+    return UpsamplerRun(Path(run), model.to(device).eval(), train, make_schedule(train.schedule, train.timesteps))
+
+
+def load_upsamplers(spec: str, device: str | torch.device = "cpu") -> list[UpsamplerRun]:
+    """The runs of an ``--upsamplers`` list (folders, ``pretrained`` for the three shipped levels)."""
+    return [load_upsampler(folder, device) for folder in upsampler_folders(spec)]

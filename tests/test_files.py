@@ -1,0 +1,48 @@
+"""Files written whole or not at all (archcomplete.files), the one helper every writer uses."""
+
+from __future__ import annotations
+
+import pytest
+
+from archcomplete.files import replacing, replacing_folder, sha256_of, write_bytes_atomic, write_text_atomic
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
+    target = write_text_atomic(tmp_path / "a.txt", "old")
+    with pytest.raises(RuntimeError), replacing(target) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("killed")
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+    write_bytes_atomic(target, b"new")
+    assert target.read_bytes() == b"new" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_the_temporary_keeps_the_suffix_a_writer_needs(tmp_path):
+    with replacing(tmp_path / "t.npy", suffix=".tmp.npy") as tmp:
+        assert tmp.name.endswith(".tmp.npy") and tmp.parent == tmp_path and not tmp.exists()
+        tmp.write_bytes(b"x")
+    assert (tmp_path / "t.npy").read_bytes() == b"x"
+
+
+def test_a_folder_replaces_the_old_one_or_leaves_it(tmp_path):
+    target = tmp_path / "out.zarr"
+    with replacing_folder(target) as tmp:
+        tmp.mkdir()
+        (tmp / "a").write_text("1")
+    with pytest.raises(ValueError), replacing_folder(target) as tmp:
+        tmp.mkdir()
+        (tmp / "b").write_text("2")
+        raise ValueError("bad")
+    assert [p.name for p in target.iterdir()] == ["a"] and [p.name for p in tmp_path.iterdir()] == ["out.zarr"]
+    with replacing_folder(target) as tmp:
+        tmp.mkdir()
+        (tmp / "b").write_text("2")
+    assert [p.name for p in target.iterdir()] == ["b"]
+
+
+def test_sha256_of_a_file():
+    import hashlib
+    from pathlib import Path
+
+    path = Path(__file__)
+    assert sha256_of(path) == hashlib.sha256(path.read_bytes()).hexdigest()
