@@ -1,6 +1,9 @@
 # The two commands of the README:
 #   make demo  — set up .venv and run the whole pipeline DAG on the embedded default data
-#   make test  — set up .venv and run the test suite (what .ci/run calls)
+#   make test  — set up .venv and run the test suite (what .ci/run calls, then make lint)
+# and beside them:
+#   make test-fast — the suite without the tests marked slow (the edit loop: a few minutes)
+#   make lint  — ruff and the type checker (mypy, held to .ci/mypy-baseline.txt)
 #   make pretrained — train the shipped weights from nothing (flows/pretrained.py)
 PYTHON ?= python3
 VENV   ?= .venv
@@ -8,7 +11,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out/demo
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test bench pretrained clean browser
+.PHONY: setup demo test test-fast lint bench pretrained clean browser
 
 setup: $(STAMP)
 
@@ -25,8 +28,16 @@ demo: $(STAMP)
 pretrained: $(STAMP)
 	$(BIN)/python -m flows.pretrained --out out/pretrained
 
+# the 15 slowest tests are printed, so the next slowdown is seen where it happens
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q --durations=15 tests
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q --durations=10 -m "not slow" tests
+
+lint: $(STAMP)
+	$(BIN)/ruff check archcomplete flows tests benchmarks
+	$(BIN)/python .ci/typecheck.py
 
 # tests/test_viewer.py drives Debian's Chromium headless: install it when it is missing and apt
 # is usable (root, or sudo without a password); otherwise that test skips and says why

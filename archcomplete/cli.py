@@ -17,8 +17,8 @@ from rich.table import Table
 
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
 from archcomplete.config import load_config, parse_labels
+from archcomplete.errors import InputError, OptionError
 from archcomplete.geometry.ingest import IngestConfig
-from archcomplete.errors import InputError
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
                   help="ArchComplete: house files to solid voxel designs, and back.")
@@ -85,7 +85,8 @@ def _drop_set(cfg, drop: str | None, keep: str | None) -> frozenset[str]:
 
 
 def _guard(fn):
-    """Turn bad options and bad files into one line and exit code 1, never a traceback."""
+    """Bad files (``InputError``: exit code 1) and bad options (``OptionError``: exit code 2)
+    become one line on stderr; anything else is a bug and keeps its traceback."""
     import functools
 
     @functools.wraps(fn)
@@ -97,13 +98,13 @@ def _guard(fn):
             return fn(*args, **kwargs)
         except InputError as exc:
             _fail(str(exc))
-            raise typer.Exit(1)
-        except ValueError as exc:
+            raise typer.Exit(1) from None
+        except OptionError as exc:
             _fail(str(exc))
-            raise typer.Exit(2)
+            raise typer.Exit(2) from None
         except Fault as exc:            # an actionable fault: one line, the traceback in a log file
             _fail(report(exc, command))
-            raise typer.Exit(1)
+            raise typer.Exit(1) from None
         except Exception as exc:
             cause = cause_of(exc)
             if cause is None:           # a bug: its traceback is the report
@@ -111,7 +112,7 @@ def _guard(fn):
             fault = Fault(f"archcomplete {command}", "running", cause, "fix that and run the same command again")
             fault.__cause__ = exc
             _fail(report(fault, command))
-            raise typer.Exit(1)
+            raise typer.Exit(1) from None
     return wrapper
 
 
@@ -192,12 +193,12 @@ def voxelize_cmd(
     from archcomplete.voxels.preview import write_preview
 
     if resolution not in RESOLUTIONS:
-        raise ValueError(f"--resolution must be one of {', '.join(map(str, RESOLUTIONS))}")
+        raise OptionError(f"--resolution must be one of {', '.join(map(str, RESOLUTIONS))}")
     ing, cfg = _ingest_config(config, unit, up, force)
     dropped = _drop_set(cfg, drop, keep)
     single_file = len(inputs) == 1 and out.suffix.lower() == ".npz"
     if len(inputs) > 1 and out.suffix.lower() == ".npz":
-        raise ValueError("--out must be a folder when voxelising several inputs")
+        raise OptionError("--out must be a folder when voxelising several inputs")
     failures = 0
     with _progress() as prog:
         task = prog.add_task(f"voxelising at {resolution}^3", total=len(inputs))
@@ -268,26 +269,27 @@ def cleanup_cmd(
                       f"{int(grid.occ.sum())} mass voxels", markup=False, highlight=False)
 
 
-@app.command("demo")
+@app.command("tour")
 @_guard
-def demo_cmd(
-    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/demo"),
+def tour_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/tour"),
     n: Annotated[int, typer.Option("--n", min=1, help="Procedural houses to generate.")] = 8,
     seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
     realdata: Annotated[Optional[Path], typer.Option("--realdata", help="Folder of real house files (default: ../shared/realdata if present).")] = None,
 ) -> None:
-    """The main job on the embedded default data: procedural houses and the real houses at
-    hand, voxelised at 64^3 and 256^3 with previews, and built into a validated dataset store."""
-    from archcomplete.demo import run_demo
+    """A quick tour of the data half (30 s; the main job is `make demo`): procedural houses and
+    the real houses at hand, voxelised at 64^3 and 256^3 with previews, and built into a
+    validated dataset store."""
+    from archcomplete.tour import run_tour
 
     with _progress() as prog:
-        task = prog.add_task("demo", total=None)
+        task = prog.add_task("tour", total=None)
 
         def step(done: int, total: int, what: str) -> None:
             prog.update(task, completed=done, total=total, description=what)
 
-        summary = run_demo(out, n=n, seed=seed, realdata=realdata, progress=step)
-    table = Table(title=f"demo output in {out}")
+        summary = run_tour(out, n=n, seed=seed, realdata=realdata, progress=step)
+    table = Table(title=f"tour output in {out}")
     for col in ("house", "source", "parts kept", "mass 64^3", "mass 256^3", "seconds"):
         table.add_column(col)
     for row in summary["houses"]:
@@ -325,7 +327,7 @@ def data_build_cmd(
     from archcomplete.dataset.build import BuildConfig, run_build
 
     if overwrite and replace_changed:
-        raise ValueError("--overwrite (always replace) and --replace-changed (replace only another build) exclude each other")
+        raise OptionError("--overwrite (always replace) and --replace-changed (replace only another build) exclude each other")
     ing, cfg = _ingest_config(config, unit, up, force)
     build_cfg = BuildConfig(augment=augment, free_angle=free_angle, houses_per_shard=houses_per_shard, seed=seed,
                             drop=tuple(sorted(_drop_set(cfg, drop, keep))), ingest=ing)
@@ -455,7 +457,7 @@ def train_upsampler_cmd(
     from archcomplete.train.upsampler import upsampler_recipe
 
     if level not in (1, 2, 3):
-        raise ValueError(f"--level must be 1, 2 or 3, got {level}")
+        raise OptionError(f"--level must be 1, 2 or 3, got {level}")
     cfg = _overrides(_train_config("upsampler", preset_name, config_file, level), max_steps, seed, ckpt_every,
                      log_every, precision)
     metrics = train(upsampler_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume,
@@ -545,7 +547,7 @@ def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
     from archcomplete.design_space import DETAIL_RESOLUTIONS
 
     if detail not in DETAIL_RESOLUTIONS:
-        raise ValueError("--detail must be 128, 256 or 512")
+        raise OptionError("--detail must be 128, 256 or 512")
     from archcomplete.train.inference import load_upsamplers
     from archcomplete.upsample.hierarchy import level_chain
 
@@ -698,14 +700,14 @@ def detail_cmd(
     ifc: Annotated[bool, typer.Option("--ifc", help="Also write the result as IFC4 beside OUT (OUT.ifc).")] = False,
 ) -> None:
     """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
-    from archcomplete.models.diffusion import Sampler
-    from archcomplete.train.inference import load_upsamplers
-    from archcomplete.store.detail import write_detail
-    from archcomplete.upsample.hierarchy import detail, stats_table
     from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.models.diffusion import Sampler
+    from archcomplete.store.detail import write_detail
+    from archcomplete.train.inference import load_upsamplers
+    from archcomplete.upsample.hierarchy import detail, stats_table
 
     if out.suffix.lower() not in (".npz", ".zarr"):
-        raise ValueError(f"--out must end in .npz or .zarr, got {out.name}")
+        raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
     grid = load_voxel_input(input_spec, 64)
     runs = load_upsamplers(upsamplers, device)
     sampler = None   # each level's own default, unless the options say otherwise
@@ -730,8 +732,8 @@ def detail_cmd(
                        "command again"):
         write_detail(result, out, str(input_spec), meta)
     if ifc:
-        from archcomplete.formats.ifc_export import write_ifc
         from archcomplete.apps.provenance import detail_properties, provenance_of
+        from archcomplete.formats.ifc_export import write_ifc
 
         summary = write_ifc(result, out.with_suffix(".ifc"), detail_properties(meta, provenance_of(input_spec)))
         out_console.print(f"{out.with_suffix('.ifc')}: {summary.line()}", markup=False, highlight=False, soft_wrap=True)
@@ -770,9 +772,8 @@ def evaluate_cmd(
     from archcomplete.apps.completion import keep_cells
     from archcomplete.evaluate.report import write_report
     from archcomplete.evaluate.suite import EvalConfig, evaluate_models
-    from archcomplete.train.checkpoint import load_checkpoint
-
     from archcomplete.pretrained import UPSAMPLERS, run_folder
+    from archcomplete.train.checkpoint import load_checkpoint
 
     keep_cells(keep)   # refuse a bad --keep before any work
     gpt_run, ups = None, []
@@ -784,14 +785,14 @@ def evaluate_cmd(
         kind = load_checkpoint(Path(r) / "checkpoint.pt").get("kind")
         if kind == "transformer":
             if gpt_run is not None:
-                raise ValueError(f"--runs names two transformer runs: {gpt_run} and {r}")
+                raise OptionError(f"--runs names two transformer runs: {gpt_run} and {r}")
             gpt_run = r
         elif kind == "upsampler":
             ups.append(r)
         elif kind != "vqgan":   # a VQGAN run is known through its transformer
-            raise ValueError(f"{r}: a {kind} run cannot be evaluated")
+            raise OptionError(f"{r}: a {kind} run cannot be evaluated")
     if gpt_run is None:
-        raise ValueError("--runs must include a transformer run")
+        raise OptionError("--runs must include a transformer run")
     cfg = EvalConfig(samples=samples, refs=refs, points=points, completion_inputs=completion_inputs,
                      completions=completions, keep=keep, top_k=top_k, seed=seed)
     tables = evaluate_models(gpt_run, data, out, cfg, ups,
@@ -824,17 +825,16 @@ def convert_cmd(
     """Convert between voxel grids, voxel-editor files, meshes and previews."""
     from archcomplete.apps.export import export_grid
     from archcomplete.apps.inputs import load_voxel_input
-
     from archcomplete.design_space import RESOLUTIONS
 
     if resolution is not None and resolution not in RESOLUTIONS:
-        raise ValueError("--resolution must be 64, 128, 256 or 512")
+        raise OptionError("--resolution must be 64, 128, 256 or 512")
     grid = load_voxel_input(input_spec, resolution)
     out_console.print(f"{input_spec} -> {out}: {grid.resolution}^3 at {grid.pitch_m:g} m, "
                       f"{int(grid.occ.sum())} mass voxels", markup=False, highlight=False)
     if out.suffix.lower() == ".ifc":
-        from archcomplete.formats.ifc_export import write_ifc
         from archcomplete.apps.provenance import provenance_of
+        from archcomplete.formats.ifc_export import write_ifc
 
         out_console.print(write_ifc(grid, out, provenance_of(input_spec)).line(), markup=False, highlight=False,
                           soft_wrap=True)

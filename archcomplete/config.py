@@ -25,11 +25,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.geometry.ingest import IngestConfig
 from archcomplete.geometry.labels import LabelRule
 from archcomplete.geometry.part import LABELS
 from archcomplete.geometry.voxelize import VoxelizeConfig
+
 
 @dataclass(frozen=True)
 class Config:
@@ -49,7 +50,7 @@ def parse_labels(text: str | None) -> frozenset[str]:
     labels = frozenset(s.strip().lower() for s in text.split(",") if s.strip())
     bad = labels - set(LABELS)
     if bad:
-        raise ValueError(f"unknown labels {', '.join(sorted(bad))}; known: {', '.join(LABELS)}")
+        raise OptionError(f"unknown labels {', '.join(sorted(bad))}; known: {', '.join(LABELS)}")
     return labels
 
 

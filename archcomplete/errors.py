@@ -17,3 +17,9 @@ class InputError(ValueError):
         self.path = str(path)
         self.reason = " ".join(str(reason).split()) or "unreadable"
         super().__init__(f"{self.path}: {self.reason}")
+
+
+class OptionError(ValueError):
+    """A value the user chose (a command-line option, a flow parameter, a setting in a config
+    file) that cannot be used, with the reason in one line. The command line reports it as
+    such; any other ``ValueError`` is a bug and keeps its traceback."""

@@ -94,7 +94,7 @@ def channels_last_gain(model: str, steps: int = 6) -> float:
         net.to(memory_format=layout)
         opt = torch.optim.Adam(net.parameters(), 1e-4)
         times = []
-        for i in range(steps + 2):
+        for _ in range(steps + 2):
             args = [a.contiguous(memory_format=layout) if a.dim() == 5 else a for a in make()]
             t0 = time.perf_counter()
             with autocast("bf16", "cpu"):

@@ -12,7 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-from archcomplete.demo import default_realdata
+from archcomplete.realdata import default_realdata
 from archcomplete.evaluate.realdata import evaluate_real_houses, real_house_grids, summary
 
 

@@ -47,8 +47,8 @@ def main() -> None:
                                                                                                box_margin=None)))):
             run = tmp / f"vq-{name}"
             train(vqgan_recipe(str(store)), cfg, run, max_steps=2, progress=False)  # warm-up + a checkpoint
-            rates[name] = steps_per_second(lambda n: train(vqgan_recipe(str(store)), cfg.replace(max_steps=2 + n),
-                                                           run, resume=True, progress=False), args.steps)
+            rates[name] = steps_per_second(lambda n, cfg=cfg, run=run: train(
+                vqgan_recipe(str(store)), cfg.replace(max_steps=2 + n), run, resume=True, progress=False), args.steps)
         vq = tmp / "vq-box"   # the preset's run: the transformer below models its tokens
         box = load_checkpoint(vq / "checkpoint.pt", "vqgan")["metadata"]["training_box"]
         print(f"VQGAN tiny     : {rates['box']:.2f} steps/s on its training box ({box['fraction']:.0%} of the grid), "

@@ -23,6 +23,7 @@ from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 
 from archcomplete.dataset import build as lib
+from archcomplete.errors import OptionError
 
 
 def _shard_key(context, parameters) -> str:
@@ -40,7 +41,7 @@ def _shard_key(context, parameters) -> str:
 def plan_store(sources: list[str], out: str, procedural: int, cfg: lib.BuildConfig, overwrite: bool | str):
     jobs = lib.plan_build(sources, procedural, cfg)
     if not jobs:
-        raise ValueError("nothing to build: give sources or procedural > 0")
+        raise OptionError("nothing to build: give sources or procedural > 0")
     store = lib.prepare_store(out, jobs, cfg, overwrite)
     return store, lib.shards_of(jobs, cfg.houses_per_shard)
 

@@ -48,7 +48,7 @@ def listing(out: Path, depth: int = 2) -> list[str]:
 
 
 def main() -> None:
-    from archcomplete.demo import default_realdata
+    from archcomplete.realdata import default_realdata
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/demo")
@@ -70,7 +70,7 @@ def main() -> None:
     with local_server(home) as api:
         os.environ.update(server_env(home, api))
         print(f"Prefect UI: {api.removesuffix('/api')} — the DAG runs there while this lasts", flush=True)
-        from flows.pipeline import pipeline   # prefect reads PREFECT_API_URL on import
+        from flows.pipeline import pipeline  # prefect reads PREFECT_API_URL on import
 
         result = pipeline(out=str(out), procedural=a.procedural, augment=2, houses_per_shard=4, workers=2,
                           realdata=str(realdata) if realdata else None,

@@ -30,7 +30,7 @@ import shutil
 import threading
 import time
 from contextlib import contextmanager
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from prefect import flow, get_run_logger, task
@@ -38,8 +38,10 @@ from prefect.artifacts import create_table_artifact
 
 from archcomplete import __version__
 from archcomplete.design_space import DETAIL_RESOLUTIONS
+from archcomplete.errors import OptionError
 
 MODELS = ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")
+ALL_LEVELS = [1, 2, 3]
 LEVELS_TO = {128: 1, 256: 2, 512: 3}   # detailing to R needs the levels up to this one
 KEY_FILE = "pipeline-key"          # in a training run: the key of the step that owns it
 CACHE_DIR = ".prefect-cache"       # in every step's output: its Prefect cache record
@@ -244,15 +246,15 @@ def check_parameters(preset: str, levels: list[int], steps: dict | None, detail_
                      devices: dict | None = None) -> None:
     """Refuse a bad parameter before anything runs, with one line naming it."""
     if not set(levels) <= {1, 2, 3}:
-        raise ValueError(f"levels must be among 1, 2, 3, got {levels}")
+        raise OptionError(f"levels must be among 1, 2, 3, got {levels}")
     for name, table in (("steps", steps or {}), ("devices", devices or {})):
         unknown = set(table) - set(MODELS)
         if unknown:
-            raise ValueError(f"{name} has unknown keys {sorted(unknown)}; keys are {', '.join(MODELS)}")
+            raise OptionError(f"{name} has unknown keys {sorted(unknown)}; keys are {', '.join(MODELS)}")
     if detail_to not in (None, 0, *DETAIL_RESOLUTIONS):
-        raise ValueError(f"detail_to must be 128, 256 or 512 (or 0: none), got {detail_to}")
+        raise OptionError(f"detail_to must be 128, 256 or 512 (or 0: none), got {detail_to}")
     if detail_to and not set(range(1, LEVELS_TO[detail_to] + 1)) <= set(levels):
-        raise ValueError(f"detail_to={detail_to} needs upsampler levels 1 to {LEVELS_TO[detail_to]}, got {levels}")
+        raise OptionError(f"detail_to={detail_to} needs upsampler levels 1 to {LEVELS_TO[detail_to]}, got {levels}")
     for model in MODELS:
         resolved_config(model, preset, (steps or {}).get(model))   # an unknown preset fails here
 
@@ -265,115 +267,151 @@ def _record(name: str, key: str, state) -> dict:
             "seconds": result.get("seconds")}
 
 
+@dataclass
+class _Training:
+    """What every training step of one ``retrain`` shares: where runs go, how they launch, the
+    store's fingerprint, and the records of the steps so far (``pipeline.json``)."""
+
+    data: str
+    runs: Path
+    preset: str
+    steps: dict[str, int]
+    devices: dict[str, str]
+    nproc_per_node: int
+    parallel: int
+    threads: int | None
+    init_from: str | None
+    store: str                      # the store's fingerprint
+    holdout: list[str]
+    records: list[dict] = field(default_factory=list)
+
+    def submit(self, name: str, args: list[str], inputs: dict, tokens: str | None = None):
+        """Submit training step ``name`` (keyed on its resolved config and ``inputs``); returns (key, future)."""
+        cfg = resolved_config(name, self.preset, self.steps.get(name))
+        if self.init_from:   # the weights started from are an input: new shipped weights retrain
+            args = [*args, "--init-from", self.init_from]
+            inputs = inputs | {"init_from": self.init_from, "init_sha256": init_digest(self.init_from, name)}
+        key = step_key(name, config=cfg, nproc_per_node=self.nproc_per_node, **inputs)
+        run = str(self.runs / name)
+        fut = train_model.with_options(result_storage=Path(run) / CACHE_DIR).submit(
+            key, name, args, run, self.nproc_per_node, self.devices.get(name), self.threads, self.parallel,
+            tokens, cfg)
+        return key, fut
+
+    def wait(self, step: str, key: str, fut) -> dict:
+        result = fut.result()
+        self.records.append(_record(step, key, fut.state))
+        return result
+
+
+def _stage1(t: _Training, vq_key: str, vq) -> dict:
+    """VQGAN (already submitted) -> encode the store -> transformer; returns the transformer's step result."""
+    vq_run = t.wait("train-vqgan", vq_key, vq)
+    enc_key = step_key("encode", store=t.store, vqgan=vq_run["sha256"])
+    enc_state = encode_dataset.with_options(result_storage=t.runs / "tokens" / CACHE_DIR)(
+        enc_key, t.data, vq_run["run"], str(t.runs / "tokens"), return_state=True)
+    enc = enc_state.result()
+    t.records.append(_record("encode-dataset", enc_key, enc_state))
+    gpt_key, gpt = t.submit("transformer", ["transformer", "--data", t.data, "--vqgan", vq_run["run"], *t.holdout],
+                            {"store": t.store, "vqgan": vq_run["sha256"], "tokens": enc["sha256"],
+                             "holdout": t.holdout}, enc["tokens"])
+    return {"vqgan": vq_run, "transformer": t.wait("train-transformer", gpt_key, gpt)}
+
+
+def _evaluate(t: _Training, out: str, gpt_run: dict, up_runs: dict[int, dict], levels: list[int],
+              eval_cfg: dict) -> dict:
+    """The evaluation step (keyed on the store, the checkpoints and its config): the report's paths."""
+    up_hashes = [up_runs[lv]["sha256"] for lv in levels]
+    ev_key = step_key("evaluate", store=t.store, transformer=gpt_run["sha256"], upsamplers=up_hashes, config=eval_cfg)
+    eval_dir = Path(out) / "evaluation"
+    ev_state = evaluate_models.with_options(result_storage=eval_dir / CACHE_DIR)(
+        ev_key, gpt_run["run"], t.data, str(eval_dir), eval_cfg, [up_runs[lv]["run"] for lv in levels],
+        return_state=True)
+    report = ev_state.result()
+    t.records.append(_record("evaluate-models", ev_key, ev_state))
+    return report
+
+
+def _designs(t: _Training, out: str, gpt_run: dict, up_runs: dict[int, dict], levels: list[int], n: int,
+             seed: int, top_k: int | None, detail_to: int | None, detail_designs: int) -> dict:
+    """The sample-designs step: ``n`` designs, the first ``detail_designs`` detailed to ``detail_to``."""
+    detail_levels = levels[:LEVELS_TO.get(detail_to or 0, 0)]
+    ds_key = step_key("designs", transformer=gpt_run["sha256"], upsamplers=[up_runs[lv]["sha256"] for lv in detail_levels],
+                      n=n, seed=seed, detail_to=detail_to, detail_designs=detail_designs, ifc=True)
+    design_dir = Path(out) / "designs"
+    ds_state = sample_designs.with_options(result_storage=design_dir / CACHE_DIR)(
+        ds_key, gpt_run["run"], str(design_dir), n, seed, top_k, [up_runs[lv]["run"] for lv in detail_levels],
+        detail_to, detail_designs, return_state=True)
+    result = ds_state.result()
+    t.records.append(_record("sample-designs", ds_key, ds_state))
+    return result
+
+
 @flow(name="archcomplete-retrain")
-def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] = [1, 2, 3], steps: dict[str, int] | None = None,
-            nproc_per_node: int = 1, parallel: int = 2, evaluation: dict | None = None, designs: int = 4,
-            detail_to: int | None = 256, devices: dict[str, str] | None = None, seed: int = 0,
-            detail_designs: int = 1, init_from: str | None = None) -> dict:
-    """Stage 1 (VQGAN -> encode -> transformer) beside stage 2 (the upsampler levels), then
-    evaluation, sample designs (the first ``detail_designs`` of them detailed to
-    ``detail_to``) and the published report; every step cached on its key. ``init_from``:
+def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] | None = None,
+            steps: dict[str, int] | None = None, nproc_per_node: int = 1, parallel: int = 2,
+            evaluation: dict | None = None, designs: int = 4, detail_to: int | None = 256,
+            devices: dict[str, str] | None = None, seed: int = 0, detail_designs: int = 1,
+            init_from: str | None = None) -> dict:
+    """Stage 1 (VQGAN -> encode -> transformer) beside stage 2 (the upsampler levels, default
+    all three), then evaluation, sample designs (the first ``detail_designs`` of them detailed
+    to ``detail_to``) and the published report; every step cached on its key. ``init_from``:
     ``pretrained`` fine-tunes every model from the shipped weights (``--init-from``)."""
     from archcomplete.evaluate.suite import EvalConfig
 
-    log = get_run_logger()
-    levels = sorted(set(int(x) for x in levels))
+    levels = sorted(set(int(x) for x in (levels if levels is not None else ALL_LEVELS)))
     check_parameters(preset, levels, steps, detail_to, devices)
-    steps, devices = dict(steps or {}), dict(devices or {})
-    runs = Path(out) / "runs"
-    fp = store_fingerprint(data)
-    threads = None if devices else max(1, (os.cpu_count() or 1) // max(1, parallel))
-    records = []
-
-    def submit_training(name: str, args: list[str], inputs: dict, tokens: str | None = None):
-        cfg = resolved_config(name, preset, steps.get(name))
-        if init_from:   # the weights started from are an input: new shipped weights retrain
-            args = [*args, "--init-from", init_from]
-            inputs = inputs | {"init_from": init_from, "init_sha256": init_digest(init_from, name)}
-        key = step_key(name, config=cfg, nproc_per_node=nproc_per_node, **inputs)
-        run = str(runs / name)
-        fut = train_model.with_options(result_storage=Path(run) / CACHE_DIR).submit(
-            key, name, args, run, nproc_per_node, devices.get(name), threads, parallel, tokens, cfg)
-        return key, fut
-
     # the store's last valid houses (and every other variant of their sources) stay out of
     # every model's training; each run records its split, and the report's held-out figures
     # (reconstruction, completion of unseen shapes, upsampler IoU) are measured on them
     eval_cfg = asdict(EvalConfig()) | dict(evaluation or {})
-    holdout = ["--holdout", str(eval_cfg["heldout_houses"])]
+    t = _Training(data=data, runs=Path(out) / "runs", preset=preset, steps=dict(steps or {}),
+                  devices=dict(devices or {}), nproc_per_node=nproc_per_node, parallel=parallel,
+                  threads=None if devices else max(1, (os.cpu_count() or 1) // max(1, parallel)),
+                  init_from=init_from, store=store_fingerprint(data),
+                  holdout=["--holdout", str(eval_cfg["heldout_houses"])])
     # stage 1's first step and every stage-2 level start together
-    vq_key, vq = submit_training("vqgan", ["vqgan", "--data", data, *holdout], {"store": fp, "holdout": holdout})
-    ups = {lv: submit_training(f"upsampler{lv}", ["upsampler", "--level", str(lv), "--data", data, *holdout],
-                               {"store": fp, "holdout": holdout}) for lv in levels}
-    vq_run = vq.result()
-    records.append(_record("train-vqgan", vq_key, vq.state))
-
-    enc_key = step_key("encode", store=fp, vqgan=vq_run["sha256"])
-    enc_state = encode_dataset.with_options(result_storage=runs / "tokens" / CACHE_DIR)(
-        enc_key, data, vq_run["run"], str(runs / "tokens"), return_state=True)
-    enc = enc_state.result()
-    records.append(_record("encode-dataset", enc_key, enc_state))
-
-    gpt_key, gpt = submit_training("transformer", ["transformer", "--data", data, "--vqgan", vq_run["run"], *holdout],
-                                   {"store": fp, "vqgan": vq_run["sha256"], "tokens": enc["sha256"],
-                                    "holdout": holdout}, enc["tokens"])
-    gpt_run = gpt.result()
-    records.append(_record("train-transformer", gpt_key, gpt.state))
-    up_runs = {}
-    for lv, (key, fut) in ups.items():
-        up_runs[lv] = fut.result()
-        records.append(_record(f"train-upsampler{lv}", key, fut.state))
-    up_paths = [up_runs[lv]["run"] for lv in levels]
-    up_hashes = [up_runs[lv]["sha256"] for lv in levels]
-
-    ev_key = step_key("evaluate", store=fp, transformer=gpt_run["sha256"], upsamplers=up_hashes, config=eval_cfg)
-    eval_dir = Path(out) / "evaluation"
-    ev_state = evaluate_models.with_options(result_storage=eval_dir / CACHE_DIR)(
-        ev_key, gpt_run["run"], data, str(eval_dir), eval_cfg, up_paths, return_state=True)
-    report = ev_state.result()
-    records.append(_record("evaluate-models", ev_key, ev_state))
-
-    design_dir = Path(out) / "designs"
-    result = {"data": data, "runs": {"vqgan": vq_run["run"], "transformer": gpt_run["run"],
+    vq = t.submit("vqgan", ["vqgan", "--data", data, *t.holdout], {"store": t.store, "holdout": t.holdout})
+    ups = {lv: t.submit(f"upsampler{lv}", ["upsampler", "--level", str(lv), "--data", data, *t.holdout],
+                        {"store": t.store, "holdout": t.holdout}) for lv in levels}
+    stage1 = _stage1(t, *vq)
+    up_runs = {lv: t.wait(f"train-upsampler{lv}", key, fut) for lv, (key, fut) in ups.items()}
+    gpt_run = stage1["transformer"]
+    report = _evaluate(t, out, gpt_run, up_runs, levels, eval_cfg)
+    result = {"data": data, "runs": {"vqgan": stage1["vqgan"]["run"], "transformer": gpt_run["run"],
                                      **{f"upsampler{lv}": up_runs[lv]["run"] for lv in levels}},
               "evaluation": report}
     if designs:
-        detail_ups = up_paths[:LEVELS_TO.get(detail_to or 0, 0)]
-        ds_key = step_key("designs", transformer=gpt_run["sha256"], upsamplers=up_hashes[:len(detail_ups)],
-                          n=designs, seed=seed, detail_to=detail_to, detail_designs=detail_designs, ifc=True)
-        ds_state = sample_designs.with_options(result_storage=design_dir / CACHE_DIR)(
-            ds_key, gpt_run["run"], str(design_dir), designs, seed, eval_cfg["top_k"], detail_ups, detail_to,
-            detail_designs, return_state=True)
-        result["designs"] = ds_state.result()
-        records.append(_record("sample-designs", ds_key, ds_state))
-    cached = sum(r["cached"] for r in records)
-    log.info("%d of %d steps taken from the cache", cached, len(records))
-    result["pipeline"] = publish(out, report, records)
-    result["steps"] = records
+        result["designs"] = _designs(t, out, gpt_run, up_runs, levels, designs, seed, eval_cfg["top_k"], detail_to,
+                                     detail_designs)
+    get_run_logger().info("%d of %d steps taken from the cache", sum(r["cached"] for r in t.records), len(t.records))
+    result["pipeline"] = publish(out, report, t.records)
+    result["steps"] = t.records
     return result
 
 
 @flow(name="archcomplete-pipeline")
 def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, procedural: int = 8, augment: int = 2,
              seed: int = 0, houses_per_shard: int = 4, workers: int = 2, dask_address: str | None = None,
-             preset: str = "tiny", levels: list[int] = [1, 2, 3], steps: dict[str, int] | None = None,
+             preset: str = "tiny", levels: list[int] | None = None, steps: dict[str, int] | None = None,
              nproc_per_node: int = 1, parallel: int = 2, evaluation: dict | None = None, designs: int = 4,
              detail_to: int | None = 256, realdata: str | None = None, detail_designs: int = 1,
              init_from: str | None = None) -> dict:
     """Build (or reuse) the store from ``sources``, the house files under ``realdata`` and
     ``procedural`` generated houses, then ``retrain`` from it into ``out``."""
-    from archcomplete.demo import real_house_files
+    from archcomplete.realdata import real_house_files
     from flows.data import data_build
 
-    check_parameters(preset, levels, steps, detail_to)
+    check_parameters(preset, levels if levels is not None else ALL_LEVELS, steps, detail_to)
     files = [str(p) for p in real_house_files(Path(realdata))] if realdata else []
     store = str(Path(out) / "dataset.zarr")
     summary = data_build(list(sources or []) + files, store, procedural, augment, seed, houses_per_shard, workers,
                          dask_address, overwrite="changed")
     get_run_logger().info("store %s: %d houses valid, %d chunks, %d failures", store, summary["houses_valid"],
                           summary["chunks_written"], len(summary["failures"]))
-    result = retrain(store, out, preset, levels, steps, nproc_per_node, parallel, evaluation, designs, detail_to,
-                     None, seed, detail_designs, init_from)
+    result = retrain(store, out, preset=preset, levels=levels, steps=steps, nproc_per_node=nproc_per_node,
+                     parallel=parallel, evaluation=evaluation, designs=designs, detail_to=detail_to, seed=seed,
+                     detail_designs=detail_designs, init_from=init_from)
     return {"store": store, "build": {k: v for k, v in summary.items() if k != "failures"},
             "failures": summary["failures"], **result}
 

@@ -84,7 +84,7 @@ def export_all(out: Path, package: Path, result: dict, real_rows: list[dict], wa
 
 
 def main() -> None:
-    from archcomplete.demo import default_realdata
+    from archcomplete.realdata import default_realdata
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/pretrained", help="where the store, runs and report go")

@@ -57,23 +57,97 @@ def store_markers(store) -> dict[int, dict]:
             for s in sorted(done_shards(store))}
 
 
-def tiny_runs(root: Path, houses: int, holdout: int = 0) -> tuple[Path, Path, Path, Path]:
-    """(store, VQGAN run, transformer run, level-1 upsampler run) of ``houses`` procedural
-    houses, trained a step or two with the tiny presets (every run with ``--holdout``)."""
-    from typer.testing import CliRunner
-
-    from archcomplete.cli import app
+# -- shared stores and tiny runs -------------------------------------------------------------
+# Built once per test session and only read by the tests that take them (a test that writes
+# makes its own store or run under tmp_path): a store of N procedural houses (seed 0, one shard,
+# one variant each), and tiny runs trained a step or two on the 2-house store with the CLI, as
+# a user would train them.
+def _procedural_store(root: Path, houses: int) -> Path:
     from archcomplete.dataset.build import BuildConfig, run_build
 
     store = root / "ds.zarr"
     run_build([], store, houses, BuildConfig(houses_per_shard=houses), workers=1)
+    return store
+
+
+@pytest.fixture(scope="session")
+def store2(tmp_path_factory) -> Path:
+    """The store of procedural houses 0 and 1."""
+    return _procedural_store(tmp_path_factory.mktemp("store2"), 2)
+
+
+@pytest.fixture(scope="session")
+def store3(tmp_path_factory) -> Path:
+    """The store of procedural houses 0, 1 and 2."""
+    return _procedural_store(tmp_path_factory.mktemp("store3"), 3)
+
+
+def train_cli(*args: str) -> None:
+    """``archcomplete train ...`` in this process, asserting it succeeds."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    res = CliRunner().invoke(app, ["train", *map(str, args)])
+    assert res.exit_code == 0, res.output
+
+
+@pytest.fixture(scope="session")
+def tiny_stage1(store2, tmp_path_factory) -> tuple[Path, Path]:
+    """(VQGAN run, transformer run) on ``store2``: 2 steps each of the tiny presets."""
+    root = tmp_path_factory.mktemp("tiny-stage1")
+    vq, gpt = root / "vq", root / "gpt"
+    train_cli("vqgan", "--data", store2, "--out", vq, "--max-steps", "2")
+    train_cli("transformer", "--data", store2, "--vqgan", vq, "--out", gpt, "--max-steps", "2")
+    return vq, gpt
+
+
+@pytest.fixture(scope="session")
+def tiny_upsamplers(store2, tmp_path_factory) -> list[Path]:
+    """The runs of stage-2 levels 1, 2 and 3 on ``store2``: 2 steps each of the tiny presets."""
+    root = tmp_path_factory.mktemp("tiny-stage2")
+    runs = []
+    for level in (1, 2, 3):
+        run = root / f"up{level}"
+        train_cli("upsampler", "--level", str(level), "--data", store2, "--out", run, "--max-steps", "2")
+        runs.append(run)
+    return runs
+
+
+@pytest.fixture(scope="session")
+def store1(tmp_path_factory) -> Path:
+    """The store of procedural house 0."""
+    return _procedural_store(tmp_path_factory.mktemp("store1"), 1)
+
+
+@pytest.fixture(scope="session")
+def prefect_harness(tmp_path_factory):
+    """One temporary Prefect server (and database) for every flow test of the session: starting
+    one costs ~11 s. Its own PREFECT_HOME; analytics off (no network)."""
+    import os
+
+    mp = pytest.MonkeyPatch()
+    mp.setenv("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    mp.setenv("DO_NOT_TRACK", "1")
+    mp.setenv("PREFECT_HOME", str(tmp_path_factory.mktemp("prefect-home")))
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    from prefect.testing.utilities import prefect_test_harness
+
+    try:
+        with prefect_test_harness(server_startup_timeout=120):
+            yield
+    finally:
+        mp.undo()
+
+
+def tiny_runs(root: Path, houses: int, holdout: int = 0) -> tuple[Path, Path, Path, Path]:
+    """(store, VQGAN run, transformer run, level-1 upsampler run) of ``houses`` procedural
+    houses, trained a step or two with the tiny presets (every run with ``--holdout``): for
+    tests that need runs of their own (other houses, a held-out split)."""
+    store = _procedural_store(root, houses)
     vq, gpt, up = root / "vq", root / "gpt", root / "up1"
     held = ["--holdout", str(holdout)]
-    for args in (["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2", *held],
-                 ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt),
-                  "--max-steps", "2", *held],
-                 ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(up), "--max-steps", "1",
-                  *held]):
-        res = CliRunner().invoke(app, args)
-        assert res.exit_code == 0, res.output
+    train_cli("vqgan", "--data", store, "--out", vq, "--max-steps", "2", *held)
+    train_cli("transformer", "--data", store, "--vqgan", vq, "--out", gpt, "--max-steps", "2", *held)
+    train_cli("upsampler", "--level", "1", "--data", store, "--out", up, "--max-steps", "1", *held)
     return store, vq, gpt, up

@@ -23,11 +23,11 @@ REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
-    from tests.conftest import tiny_runs
-
+def setup(tmp_path_factory, tiny_stage1, tiny_upsamplers):
+    """The session's tiny transformer and level-1 runs on the 2-house store (tests/conftest.py)."""
     root = tmp_path_factory.mktemp("apps")
-    store, vq, gpt, up1 = tiny_runs(root, 2)
+    _, gpt = tiny_stage1
+    up1 = tiny_upsamplers[0]
     for i in range(2):
         save_grid(voxelize_parts(generate_house(0, i)[0], 64), root / f"h{i}.npz")
     return root, gpt, up1
@@ -60,7 +60,7 @@ def test_complete_keeps_the_observed_half(setup, tmp_path):
     side = _check_outputs(tmp_path, "complete", 2)
     assert side["keep"] == "half-z" and side["input_sha256"]
     tok = _tokens(tmp_path, "complete")
-    from archcomplete.apps.completion import observed_voxels, keep_cells
+    from archcomplete.apps.completion import keep_cells, observed_voxels
     from archcomplete.apps.designs import Models
 
     m = Models(gpt)

@@ -67,7 +67,7 @@ def bad_files(tmp_path):
 
 
 def test_every_bad_file_raises_one_line_input_error(bad_files):
-    for name, path in bad_files.items():
+    for path in bad_files.values():
         with pytest.raises(InputError) as info:
             load_parts(path)
         msg = str(info.value)

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.models.perceptual import Perceptual25D, load_vgg16
 from archcomplete.train.box import Box, occupied_box
 from archcomplete.train.checkpoint import load_checkpoint
@@ -54,9 +53,8 @@ def test_perceptual_loss_on_the_box_is_the_whole_grids():
         assert torch.allclose(full, cut, atol=1e-6)
 
 
-def test_a_run_trains_on_the_box_of_its_houses_and_records_it(tmp_path):
-    store = tmp_path / "ds.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+def test_a_run_trains_on_the_box_of_its_houses_and_records_it(store2, tmp_path):
+    store = store2
     houses = StoreHouses(store)
     union = np.asarray(houses.many([0, 1]))[:, 0].astype(bool).any(0)
     assert np.array_equal(houses.occupied(slab=1), union)
@@ -72,9 +70,8 @@ def test_a_run_trains_on_the_box_of_its_houses_and_records_it(tmp_path):
     assert (tuple(recorded["lo"]), tuple(recorded["hi"])) == (expected.lo, expected.hi)
 
 
-def test_a_step_may_take_its_own_batch_box_inside_the_set_box(tmp_path):
-    store = tmp_path / "ds.zarr"
-    run_build([], store, 3, BuildConfig(houses_per_shard=3), workers=1)
+def test_a_step_may_take_its_own_batch_box_inside_the_set_box(store3, tmp_path):
+    store = store3
     houses = StoreHouses(store)
     grids = np.asarray(houses.many([0, 1, 2]))[:, 0].astype(bool)
     cfg = MICRO.replace(vqgan=dataclasses.replace(MICRO.vqgan, box_margin=8, box_per_batch=True))

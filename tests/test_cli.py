@@ -16,7 +16,7 @@ runner = CliRunner()
 
 
 @pytest.mark.parametrize("cmd", [[], ["houses"], ["houses", "generate"], ["parts"], ["voxelize"],
-                                 ["preview"], ["demo"]])
+                                 ["preview"], ["tour"]])
 def test_help_on_every_command(cmd):
     res = runner.invoke(app, [*cmd, "--help"])
     assert res.exit_code == 0, res.output

@@ -367,6 +367,7 @@ def prefect_stack(tmp_path_factory):
             stop(proc, grace_s=15)
 
 
+@pytest.mark.slow
 def test_data_build_deployment_runs_on_a_process_worker_then_hits_the_cache(prefect_stack, tmp_path):
     from archcomplete.store.validate import validate_store
 
@@ -411,6 +412,7 @@ def test_data_build_deployment_runs_on_a_process_worker_then_hits_the_cache(pref
     assert retrain.state.is_scheduled() and retrain.work_pool_name == gpu_pool
 
 
+@pytest.mark.slow
 def test_pipeline_deployment_runs_the_dag_then_takes_each_step_from_the_cache(prefect_stack, tmp_path):
     """The whole DAG deployed from prefect.yaml runs on the process worker; run again, every
     step is Cached; with one level's config changed, that level (and the evaluation that

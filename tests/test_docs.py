@@ -30,11 +30,11 @@ def out(tmp_path_factory) -> Path:
     from archcomplete.evaluate.report import write_report
     from archcomplete.evaluate.suite import EvalConfig, evaluate_models
     from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.store.detail import write_detail
     from archcomplete.train.config import preset
     from archcomplete.train.engine import train
     from archcomplete.train.transformer import transformer_recipe
     from archcomplete.train.vqgan import vqgan_recipe
-    from archcomplete.store.detail import write_detail
 
     OUT = tmp_path_factory.mktemp("demo")
     store = OUT / "dataset.zarr"
@@ -65,6 +65,7 @@ def out(tmp_path_factory) -> Path:
     return OUT
 
 
+@pytest.mark.slow
 def test_every_python_block_runs_and_computes_the_right_numbers(out, tmp_path, monkeypatch):
     import zarr
 

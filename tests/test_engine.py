@@ -11,7 +11,6 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.errors import InputError
 from archcomplete.models.precision import resolve
 from archcomplete.models.vqgan import VQGANShape
@@ -28,10 +27,8 @@ MICRO = TrainConfig("vqgan", "micro", batch_size=2, max_steps=6, log_every=1, ck
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    out = tmp_path_factory.mktemp("engine") / "ds.zarr"
-    run_build([], out, 3, BuildConfig(houses_per_shard=3), workers=1)
-    return str(out)
+def store(store3):
+    return str(store3)   # the session's 3-house store (tests/conftest.py)
 
 
 def _losses(run):

@@ -12,17 +12,15 @@ from typer.testing import CliRunner
 
 from archcomplete.apps.completion import complete_tokens, keep_cells, observed_voxels
 from archcomplete.cli import app
-from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.models.transformer import GPTShape, MiniGPT
 
 runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, store3):
     root = tmp_path_factory.mktemp("evaluate")
-    store = root / "ds.zarr"
-    run_build([], store, 3, BuildConfig(houses_per_shard=3), workers=1)
+    store = store3
     vq, gpt = root / "vq", root / "gpt"
     assert runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2"]).exit_code == 0
     assert runner.invoke(app, ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt),

@@ -9,14 +9,13 @@ import dataclasses
 import pytest
 import torch
 
-from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.errors import InputError
 from archcomplete.models.vqgan import VQGANShape
 from archcomplete.pretrained import run_folder, upsampler_folders
-from archcomplete.train.export import export_run
 from archcomplete.train.checkpoint import load_checkpoint
 from archcomplete.train.config import TrainConfig, VQGANTrain, upsampler_preset
 from archcomplete.train.engine import train
+from archcomplete.train.export import export_run
 from archcomplete.train.inference import load_upsampler, load_vqgan
 from archcomplete.train.upsampler import upsampler_recipe
 from archcomplete.train.vqgan import vqgan_recipe
@@ -29,10 +28,8 @@ SOURCE = TrainConfig("vqgan", "src", batch_size=2, max_steps=2, log_every=1, ckp
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    out = tmp_path_factory.mktemp("finetune") / "ds.zarr"
-    run_build([], out, 2, BuildConfig(houses_per_shard=2), workers=1)
-    return str(out)
+def store(store2):
+    return str(store2)   # the session's 2-house store (tests/conftest.py)
 
 
 def test_init_from_takes_the_weights_and_shape_and_records_the_source(store, tmp_path):

@@ -12,18 +12,14 @@ os.environ.setdefault("DO_NOT_TRACK", "1")
 
 
 @pytest.fixture(scope="module")
-def harness(tmp_path_factory):
-    home = tmp_path_factory.mktemp("prefect-home")
-    os.environ["PREFECT_HOME"] = str(home)
-    from prefect.testing.utilities import prefect_test_harness
-
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
+def harness(prefect_harness):
+    """The session's Prefect test server (tests/conftest.py)."""
 
 
+@pytest.mark.slow
 def test_flow_builds_then_hits_the_cache(harness, tmp_path, monkeypatch):
-    from flows import data as flow_mod
     from archcomplete.store.validate import validate_store
+    from flows import data as flow_mod
 
     out = tmp_path / "ds.zarr"
     summary = flow_mod.data_build(out=str(out), procedural=2, houses_per_shard=1, workers=1)
@@ -39,6 +35,7 @@ def test_flow_builds_then_hits_the_cache(harness, tmp_path, monkeypatch):
     assert state.result()["houses_valid"] == 2
 
 
+@pytest.mark.slow
 def test_flow_builds_its_shards_on_an_existing_dask_cluster(harness, tmp_path):
     """dask_address: every shard task submits its shard to that cluster (none built in the
     flow's own process), and the store is the same valid store."""
@@ -59,13 +56,12 @@ def test_flow_builds_its_shards_on_an_existing_dask_cluster(harness, tmp_path):
     assert ran.get("build_shard") == 2, ran
 
 
-def test_stage1_flow_trains_encodes_and_trains(harness, tmp_path):
-    from archcomplete.dataset.build import BuildConfig, run_build
+@pytest.mark.slow
+def test_stage1_flow_trains_encodes_and_trains(harness, store2, tmp_path):
     from archcomplete.train.checkpoint import load_checkpoint
     from flows import train as train_flow
 
-    store = tmp_path / "ds.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    store = store2
     runs = train_flow.train_stage1(str(store), str(tmp_path / "runs"), preset="tiny", vqgan_steps=2,
                                    transformer_steps=2)
     vq = load_checkpoint(tmp_path / "runs" / "vqgan" / "checkpoint.pt", "vqgan")
@@ -75,13 +71,12 @@ def test_stage1_flow_trains_encodes_and_trains(harness, tmp_path):
     assert runs["transformer"].endswith("transformer")
 
 
-def test_stage2_flow_trains_the_three_levels_in_parallel(harness, tmp_path):
-    from archcomplete.dataset.build import BuildConfig, run_build
+@pytest.mark.slow
+def test_stage2_flow_trains_the_three_levels_in_parallel(harness, store1, tmp_path):
     from archcomplete.train.checkpoint import load_checkpoint
     from flows import train as train_flow
 
-    store = tmp_path / "ds.zarr"
-    run_build([], store, 1, BuildConfig(houses_per_shard=1), workers=1)
+    store = store1
     runs = train_flow.train_stage2(str(store), str(tmp_path / "runs"), preset="tiny", steps=1)
     assert sorted(runs) == [1, 2, 3]
     for level, run in runs.items():
@@ -90,17 +85,16 @@ def test_stage2_flow_trains_the_three_levels_in_parallel(harness, tmp_path):
         assert state["metadata"]["fine"] == f"l{8 << level}"
 
 
-def test_evaluate_flow_publishes_the_report(harness, tmp_path):
+@pytest.mark.slow
+def test_evaluate_flow_publishes_the_report(harness, store2, tmp_path):
     import asyncio
 
     from prefect.client.orchestration import get_client
 
-    from archcomplete.dataset.build import BuildConfig, run_build
     from flows import evaluate as eval_flow
     from flows import train as train_flow
 
-    store = tmp_path / "ds.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    store = store2
     runs = train_flow.train_stage1(str(store), str(tmp_path / "runs"), preset="tiny", vqgan_steps=1, transformer_steps=1)
     paths = eval_flow.evaluate(runs["transformer"], str(store), str(tmp_path / "eval"),
                                config={"samples": 2, "refs": 2, "points": 64, "completion_inputs": 1, "completions": 2})
@@ -113,7 +107,8 @@ def test_evaluate_flow_publishes_the_report(harness, tmp_path):
     assert {"evaluation-report", "evaluation-metrics"} <= keys
 
 
-def test_torchrun_two_gloo_processes_from_the_flow(harness, tmp_path):
+@pytest.mark.slow
+def test_torchrun_two_gloo_processes_from_the_flow(harness, store1, tmp_path):
     """A training task launched as `torchrun --nproc_per_node 2` (gloo on CPU) completes,
     both ranks trained (world size 2 in rank 0's metrics) and the metrics became artifacts."""
     import asyncio
@@ -121,14 +116,12 @@ def test_torchrun_two_gloo_processes_from_the_flow(harness, tmp_path):
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterKey
 
-    from archcomplete.dataset.build import BuildConfig, run_build
     from archcomplete.train.checkpoint import load_checkpoint
     from flows import train as train_flow
     from flows.launch import read_metrics, torchrun_command
 
     assert torchrun_command(["vqgan"], 2)[1:4] == ["--standalone", "--nproc_per_node", "2"]
-    store = tmp_path / "ds.zarr"
-    run_build([], store, 1, BuildConfig(houses_per_shard=1), workers=1)
+    store = store1
     runs = train_flow.train_stage2(str(store), str(tmp_path / "runs"), preset="tiny", steps=2, gpus=2, levels=(1,))
     state = load_checkpoint(f"{runs[1]}/checkpoint.pt", "upsampler")
     assert state["step"] == 2
@@ -145,7 +138,8 @@ def test_torchrun_two_gloo_processes_from_the_flow(harness, tmp_path):
     assert '"world_size": 2' in str(latest.data).replace("'", '"')
 
 
-def test_a_killed_training_step_is_retried_and_resumes_its_checkpoint(harness, tmp_path):
+@pytest.mark.slow
+def test_a_killed_training_step_is_retried_and_resumes_its_checkpoint(harness, store1, tmp_path):
     """The pipeline's training task, its subprocess killed (SIGKILL) once the step-4
     checkpoint is written: Prefect retries the task, the retry finds the run stamped with its
     own key and continues it with --resume (the records up to step 4 are the first attempt's),
@@ -156,13 +150,11 @@ def test_a_killed_training_step_is_retried_and_resumes_its_checkpoint(harness, t
     import psutil
     from prefect import flow
 
-    from archcomplete.dataset.build import BuildConfig, run_build
     from archcomplete.train.checkpoint import load_checkpoint
     from flows.launch import read_metrics
     from flows.pipeline import KEY_FILE, train_model
 
-    store = tmp_path / "ds.zarr"
-    run_build([], store, 1, BuildConfig(houses_per_shard=1), workers=1)
+    store = store1
     run = tmp_path / "upsampler1"
     killed, before = [], []
 

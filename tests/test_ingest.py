@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from archcomplete.geometry.ingest import IngestConfig
 from archcomplete.errors import InputError
-from archcomplete.geometry.ingest import load_house, load_parts
-from archcomplete.geometry.labels import LabelRule, Labeller
+from archcomplete.geometry.ingest import IngestConfig, load_house, load_parts
+from archcomplete.geometry.labels import Labeller, LabelRule
 from archcomplete.geometry.part import edges_balanced
 from tests.conftest import box
 

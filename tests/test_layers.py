@@ -22,12 +22,12 @@ REPO = Path(__file__).resolve().parents[1]
 # (layer, module prefixes); the longest prefix that matches a module decides its layer
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("base", ("archcomplete", "archcomplete.errors", "archcomplete.design_space", "archcomplete.files")),
-    ("geometry", ("archcomplete.geometry", "archcomplete.config")),
+    ("geometry", ("archcomplete.geometry", "archcomplete.config", "archcomplete.realdata")),
     ("voxels/formats", ("archcomplete.voxels", "archcomplete.formats")),
     ("dataset/store", ("archcomplete.store", "archcomplete.dataset")),
     ("models", ("archcomplete.models",)),
     ("train/upsample", ("archcomplete.train", "archcomplete.upsample", "archcomplete.pretrained")),
-    ("apps/evaluate", ("archcomplete.apps", "archcomplete.evaluate", "archcomplete.viewer", "archcomplete.demo")),
+    ("apps/evaluate", ("archcomplete.apps", "archcomplete.evaluate", "archcomplete.viewer", "archcomplete.tour")),
     # entry points: a __main__ is a command line (torchrun -m archcomplete.train)
     ("flows/cli", ("archcomplete.cli", "archcomplete.train.__main__", "flows")),
 ]

@@ -159,26 +159,14 @@ def test_a_tiny_run_trains_from_the_bucket(built, tmp_path):
 
 
 @pytest.mark.slow
-def test_the_pipelines_retrain_runs_from_the_bucket(built, tmp_path):
-    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-    os.environ.setdefault("DO_NOT_TRACK", "1")
-    home = tmp_path / "prefect-home"
-    home.mkdir()
-    mp = pytest.MonkeyPatch()
-    mp.setenv("PREFECT_HOME", str(home))
-    from prefect.testing.utilities import prefect_test_harness
-
+def test_the_pipelines_retrain_runs_from_the_bucket(built, prefect_harness, tmp_path):
     from flows.pipeline import retrain
 
     out = tmp_path / "retrain"
-    try:
-        with prefect_test_harness(server_startup_timeout=120):
-            result = retrain(URL, str(out), preset="tiny", levels=[1], parallel=1, designs=0, detail_to=None,
-                             steps={"vqgan": 2, "transformer": 2, "upsampler1": 1},
-                             evaluation={"samples": 2, "refs": 2, "points": 64, "completion_inputs": 1,
-                                         "completions": 2, "upsampler_patches": 2, "heldout_houses": 1})
-    finally:
-        mp.undo()
+    result = retrain(URL, str(out), preset="tiny", levels=[1], parallel=1, designs=0, detail_to=None,
+                     steps={"vqgan": 2, "transformer": 2, "upsampler1": 1},
+                     evaluation={"samples": 2, "refs": 2, "points": 64, "completion_inputs": 1,
+                                 "completions": 2, "upsampler_patches": 2, "heldout_houses": 1})
     assert result["data"] == URL
     assert [r["step"] for r in result["steps"]] == ["train-vqgan", "encode-dataset", "train-transformer",
                                                     "train-upsampler1", "evaluate-models"]

@@ -17,16 +17,11 @@ runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, store2, tiny_stage1):
+    """The session's 2-house store and its tiny VQGAN and transformer runs (tests/conftest.py)."""
     root = tmp_path_factory.mktemp("stage1")
-    store = root / "ds.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
-    vq, gpt = root / "vq", root / "gpt"
-    res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2"])
-    assert res.exit_code == 0, res.output
-    res = runner.invoke(app, ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt),
-                              "--max-steps", "2"])
-    assert res.exit_code == 0, res.output
+    store = store2
+    vq, gpt = tiny_stage1
     grid = voxelize_parts(generate_house(0, 0)[0], 64)
     save_grid(grid, root / "house.npz")
     return root, store, vq, gpt

@@ -10,7 +10,6 @@ import zarr
 from typer.testing import CliRunner
 
 from archcomplete.cli import app
-from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.geometry.procedural import generate_house
 from archcomplete.geometry.raster import or_pool
 from archcomplete.geometry.voxelize import voxelize_parts
@@ -21,17 +20,11 @@ runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, store2, tiny_upsamplers):
+    """The session's 2-house store and its tiny level 1-3 runs (tests/conftest.py)."""
     root = tmp_path_factory.mktemp("stage2")
-    store = root / "ds.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
-    out = []
-    for level in (1, 2, 3):
-        run = root / f"up{level}"
-        res = runner.invoke(app, ["train", "upsampler", "--level", str(level), "--data", str(store),
-                                  "--out", str(run), "--max-steps", "2"])
-        assert res.exit_code == 0, res.output
-        out.append(run)
+    store = store2
+    out = tiny_upsamplers
     grid = voxelize_parts(generate_house(0, 3)[0], 64)
     save_grid(grid, root / "house.npz")
     return root, store, out

@@ -4,9 +4,9 @@ line), and the build's "replace only a changed plan" mode."""
 from __future__ import annotations
 
 import importlib.util
-import sys
 import pickle
 import shutil
+import sys
 
 import fsspec
 import numpy as np
@@ -16,7 +16,6 @@ import zarr
 from typer.testing import CliRunner
 
 from archcomplete.cli import app
-from tests.conftest import store_arrays, store_markers
 from archcomplete.dataset.build import BuildConfig, plan_build, prepare_store, run_build
 from archcomplete.errors import InputError
 from archcomplete.store import open_dataset
@@ -24,6 +23,7 @@ from archcomplete.store.location import Location, is_url
 from archcomplete.store.validate import validate_store
 from archcomplete.store.zarr_store import PLAN_FILE, create_store, creation_stamp, done_shards, open_root
 from archcomplete.train.data import StoreHouses, StorePatchPairs
+from tests.conftest import store_arrays, store_markers
 
 CFG = BuildConfig(houses_per_shard=1)
 N = 2   # procedural houses: 2 shards

@@ -13,6 +13,7 @@ from archcomplete.train.upsampler import upsampler_recipe
 from archcomplete.upsample.evaluate import heldout_iou
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_tiny_level1_beats_subdivision_on_heldout_patches(tmp_path):
     store = tmp_path / "ds.zarr"

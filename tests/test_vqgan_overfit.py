@@ -6,7 +6,6 @@ from __future__ import annotations
 import pytest
 import torch
 
-from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.train.config import preset
 from archcomplete.train.data import StoreHouses
 from archcomplete.train.engine import train
@@ -14,10 +13,10 @@ from archcomplete.train.inference import load_vqgan
 from archcomplete.train.vqgan import vqgan_recipe
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(1200)   # ~5 min alone on 2 cores; the safety net allows a busy machine
-def test_tiny_vqgan_overfits_two_houses(tmp_path):
-    store = tmp_path / "ds.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+def test_tiny_vqgan_overfits_two_houses(store2, tmp_path):
+    store = store2
     cfg = preset("vqgan", "tiny")
     assert cfg.max_steps == 300
     metrics = train(vqgan_recipe(str(store)), cfg, tmp_path / "run", progress=False)

@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from archcomplete.errors import OptionError
+
 LATENT = 8          # tokens per axis
 BLOCK = 8           # voxels per token per axis at 64^3
 
@@ -35,10 +37,10 @@ def keep_cells(keep: str) -> np.ndarray:
         try:
             (z0, z1), (y0, y1), (x0, x1) = [tuple(int(v) for v in part.split(":")) for part in keep.split(",")]
         except ValueError:
-            raise ValueError(f"--keep must be half-x, half-y, half-z or a token box Z0:Z1,Y0:Y1,X0:X1 "
+            raise OptionError(f"--keep must be half-x, half-y, half-z or a token box Z0:Z1,Y0:Y1,X0:X1 "
                              f"(cells 0-8), got {keep!r}") from None
         if not (0 <= z0 < z1 <= LATENT and 0 <= y0 < y1 <= LATENT and 0 <= x0 < x1 <= LATENT):
-            raise ValueError(f"the box {keep!r} must lie within 0:{LATENT} on every axis and not be empty")
+            raise OptionError(f"the box {keep!r} must lie within 0:{LATENT} on every axis and not be empty")
         cells[z0:z1, y0:y1, x0:x1] = True
     return cells
 
@@ -72,7 +74,7 @@ def complete_grid(gpt, vqgan, occ: np.ndarray, keep: str, n: int, top_k: int | N
 
     occ = np.asarray(occ, bool)
     if occ.shape != (64, 64, 64):
-        raise ValueError(f"completion takes a 64^3 grid, got {occ.shape}")
+        raise OptionError(f"completion takes a 64^3 grid, got {occ.shape}")
     cells = keep_cells(keep)
     tokens = vqgan.encode(torch.from_numpy(observed_voxels(occ, cells).astype(np.float32))[None, None])[0]
     ids = complete_tokens(gpt, tokens, cells, n, top_k, seed)

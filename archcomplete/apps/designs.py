@@ -25,6 +25,7 @@ from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, obs
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.apps.decoding import CLEANUP_PASSES, decode_designs
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
+from archcomplete.errors import OptionError
 from archcomplete.files import sha256_of
 from archcomplete.formats.tokens import write_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
@@ -47,7 +48,7 @@ class Models:
     def encode(self, occ: np.ndarray) -> torch.Tensor:
         occ = np.asarray(occ, bool)
         if occ.shape != (64, 64, 64):
-            raise ValueError(f"the applications take 64^3 designs, got {occ.shape}")
+            raise OptionError(f"the applications take 64^3 designs, got {occ.shape}")
         return self.vq.encode(torch.from_numpy(occ.astype(np.float32))[None, None])[0]
 
     def decode(self, ids: torch.Tensor, cleanup_iterations: int = CLEANUP_PASSES) -> list[np.ndarray]:
@@ -87,8 +88,8 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
         if ifc and occ.any():
             export_grid(grid, stem.with_suffix(".ifc"), provenance=provenance)
         if detail and occ.any() and (detail_only is None or i in detail_only):
-            from archcomplete.upsample.hierarchy import detail as run_detail
             from archcomplete.store.detail import write_detail
+            from archcomplete.upsample.hierarchy import detail as run_detail
             from archcomplete.upsample.hierarchy import stats_table
 
             fine, stats = run_detail(grid, upsamplers, detail, seed=params.get("seed", 0) + i)
@@ -129,7 +130,7 @@ def plan_cells(plan: np.ndarray) -> np.ndarray:
     """The token cells (8, 8, 8) holding the plan's voxels: the ones kept."""
     cells = np.asarray(plan, bool).reshape(8, BLOCK, 8, BLOCK, 8, BLOCK).any(axis=(1, 3, 5))
     if not cells.any():
-        raise ValueError("the plan is empty")
+        raise OptionError("the plan is empty")
     return cells
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from archcomplete.errors import OptionError
 from archcomplete.files import write_bytes_atomic
 from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -34,19 +35,19 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
 
         occ = np.asarray(grid.occ, bool)
         if not occ.any():
-            raise ValueError("an empty grid cannot be written as .vox (MagicaVoxel needs a model)")
+            raise OptionError("an empty grid cannot be written as .vox (MagicaVoxel needs a model)")
         nz = np.argwhere(occ)
         lo, hi = nz.min(axis=0), nz.max(axis=0) + 1
         box = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
         if max(box.shape) > MAX_SIZE:
-            raise ValueError(f"the mass spans {box.shape[::-1]} voxels; a .vox model holds at most {MAX_SIZE} per "
+            raise OptionError(f"the mass spans {box.shape[::-1]} voxels; a .vox model holds at most {MAX_SIZE} per "
                              "axis (write .npz or .zarr, or pool the grid)")
         return write_vox(box, out)
     if suffix in (".glb", ".obj", ".ply"):
         from archcomplete.voxels.surface import smooth_mesh, voxel_mesh
 
         if not grid.occ.any():
-            raise ValueError("an empty grid has no surface to export")
+            raise OptionError("an empty grid has no surface to export")
         mesh = (smooth_mesh if smooth else voxel_mesh)(grid.occ, grid.pitch_m, grid.origin_m)
         data = mesh.export(file_type=suffix[1:])
         return write_bytes_atomic(out, data if isinstance(data, bytes) else data.encode())
@@ -58,4 +59,4 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
         from archcomplete.voxels.preview import write_preview
 
         return write_preview(grid, out, title=title)
-    raise ValueError(f"cannot write {out.name}: the output must end in {', '.join(SUFFIXES)}")
+    raise OptionError(f"cannot write {out.name}: the output must end in {', '.join(SUFFIXES)}")

@@ -24,9 +24,9 @@ from archcomplete import __version__
 from archcomplete.dataset.augment import Augmentation, apply_to_grid, apply_to_points, draw_augmentations
 from archcomplete.dataset.pyramid import chunk_origins, crop_pyramid, sample_surface_points
 from archcomplete.design_space import DESIGN_RESOLUTION, DESIGN_SPACE_M, FINE_PITCH_M, pitch_m
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.files import replacing_folder, sha256_of
-from archcomplete.geometry.ingest import IngestConfig
+from archcomplete.geometry.ingest import IngestConfig, house_files
 from archcomplete.geometry.part import DEFAULT_DROP
 from archcomplete.geometry.raster import or_pool
 from archcomplete.store.layout import (
@@ -53,9 +53,9 @@ class BuildConfig:
 
     def __post_init__(self) -> None:
         if self.augment < 1:
-            raise ValueError("augment must be at least 1")
+            raise OptionError("augment must be at least 1")
         if self.houses_per_shard < 1:
-            raise ValueError("houses_per_shard must be at least 1")
+            raise OptionError("houses_per_shard must be at least 1")
 
     def hash(self) -> str:
         blob = json.dumps(asdict(self), sort_keys=True, default=str).encode()
@@ -75,12 +75,10 @@ class HouseJob:
 
 def expand_sources(sources: Sequence[str | Path]) -> list[Path]:
     """Files as given, folders expanded to their supported house files (sorted)."""
-    from archcomplete.geometry.ingest import SUPPORTED_SUFFIXES
-
     out: list[Path] = []
     for s in map(Path, sources):
         if s.is_dir():
-            out += sorted(p for p in s.rglob("*") if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES)
+            out += house_files(s)
         else:
             out.append(s)
     return out
@@ -278,7 +276,7 @@ def overwrite_mode(overwrite: bool | str) -> str:
     try:
         return OVERWRITE_MODES[overwrite]
     except (KeyError, TypeError):
-        raise ValueError(f"overwrite must be True, False or 'changed', got {overwrite!r}") from None
+        raise OptionError(f"overwrite must be True, False or 'changed', got {overwrite!r}") from None
 
 
 def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
@@ -391,7 +389,7 @@ def run_build(sources: Sequence[str | Path], out: str | Path, procedural: int = 
 
     jobs = plan_build(sources, procedural, cfg)
     if not jobs:
-        raise ValueError("nothing to build: give SOURCE files or folders, or --procedural N")
+        raise OptionError("nothing to build: give SOURCE files or folders, or --procedural N")
     where = f"store {out}"
     with fault_context(where, "creating the store", RESUME_ADVICE):
         store = prepare_store(out, jobs, cfg, overwrite)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from archcomplete.errors import OptionError
+
 N_POINTS = 2048
 
 
@@ -28,7 +30,7 @@ def sample_points(occ: np.ndarray, n: int = N_POINTS, seed: int = 0, method: str
     if occ.shape != (R, R, R):
         raise ValueError(f"expected a cubic grid, got {occ.shape}")
     if not occ.any():
-        raise ValueError("an empty grid has no surface to sample")
+        raise OptionError("an empty grid has no surface to sample")
     rng = np.random.default_rng(seed)
     if method == "faces":
         corners, axes = voxel_faces(occ)

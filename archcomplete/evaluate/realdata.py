@@ -21,7 +21,7 @@ from archcomplete.voxels.iou import voxel_iou
 
 def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, object]]:
     """(name, 512^3 VoxelGrid) of every readable house file under ``root``; a bad file is said and skipped."""
-    from archcomplete.demo import real_house_files
+    from archcomplete.realdata import real_house_files
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_parts
 

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
+from archcomplete.errors import OptionError
 
 
 @dataclass(frozen=True)
@@ -62,11 +63,11 @@ def _training_clouds(store: str | Path, rows: list[int], cfg: EvalConfig, slab: 
 def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | Path, cfg: EvalConfig = EvalConfig(),
                     upsamplers: list[str | Path] | None = None,
                     progress: Callable[[str], None] | None = None) -> dict:
-    from archcomplete.apps.decoding import decode_designs
     """Every table of the report. Held-out figures are computed only on houses the runs in
     question never saw, by the splits their checkpoints record (``train/split.py``); a run
     without held-out houses gets a note instead of a held-out row."""
     from archcomplete.apps.completion import complete_grid, is_prefix, keep_cells, observed_voxels
+    from archcomplete.apps.decoding import decode_designs
     from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer, tmd, uhd
     from archcomplete.evaluate.novelty import nearest_in_blocks
     from archcomplete.evaluate.points import sample_points
@@ -95,7 +96,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
             ref_kind += f" (only {len(unseen)} unseen houses: too few to compare sets with)"
     refs = _grids(store, ref_rows)
     if len(refs) < 2:
-        raise ValueError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
+        raise OptionError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
     tables: dict = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
                     "store": str(store), "splits": {"transformer": describe(gpt_split, fingerprint),
                                                     "vqgan": describe(vq_split, fingerprint)},
@@ -188,6 +189,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
                                                     "(trained without --holdout, or no split recorded)")
 
     if upsamplers:
+        from archcomplete.store.zarr_store import open_root
         from archcomplete.train.inference import load_upsampler
         from archcomplete.train.split import positions_of
         from archcomplete.upsample.evaluate import heldout_iou

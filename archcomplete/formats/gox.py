@@ -56,7 +56,7 @@ def _dict(data: bytes, path: Path) -> dict[str, bytes]:
     return out
 
 
-def read_gox(path: str | Path) -> tuple[list[np.ndarray], list[GoxLayer]]:
+def read_gox(path: str | Path) -> tuple[list[np.ndarray], list[GoxLayer]]:  # noqa: C901  (one guarded branch per chunk kind, each refusing bad input)
     """(the BL16 blocks as (16, 16, 16) bool [z, y, x], the layers)."""
     from PIL import Image
 

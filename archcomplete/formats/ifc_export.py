@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from archcomplete.errors import OptionError
 from archcomplete.files import replacing
 from archcomplete.formats.ifc_elements import Element, SplitConfig, split_elements, storey_of, storeys
 from archcomplete.geometry.ifc import DESIGN_PSET
@@ -69,7 +70,7 @@ def write_ifc(grid: VoxelGrid, out: str | Path, provenance: dict | None = None,
     out = Path(out)
     occ = np.asarray(grid.occ, bool)
     if not occ.any():
-        raise ValueError("an empty grid has no mass to write as IFC")
+        raise OptionError("an empty grid has no mass to write as IFC")
     pitch = float(grid.pitch_m)
     elements = split_elements(occ, pitch, cfg)
     levels = storeys(elements, pitch, cfg)

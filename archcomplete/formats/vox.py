@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.files import write_bytes_atomic
 from archcomplete.formats.common import occupancy_box, read_bytes_bounded
 
@@ -95,7 +95,7 @@ class _Reader:
         return {self.string(end): self.string(end) for _ in range(n)}
 
 
-def read_vox(path: str | Path) -> VoxFile:
+def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch per chunk kind, each refusing bad input)
     path = Path(path)
     data = read_bytes_bounded(path, MAX_FILE_BYTES, ".vox")
     r = _Reader(data, path)
@@ -266,9 +266,9 @@ def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121) -> Pat
     """One model (each axis at most 256) with the default palette stored, atomically."""
     occ = np.asarray(occ, bool)
     if occ.ndim != 3 or any(s > MAX_SIZE or s < 1 for s in occ.shape):
-        raise ValueError(f"a .vox model holds at most {MAX_SIZE} voxels per axis, got {occ.shape}")
+        raise OptionError(f"a .vox model holds at most {MAX_SIZE} voxels per axis, got {occ.shape}")
     if not 1 <= colour_index <= 255:
-        raise ValueError("colour_index must lie in 1-255")
+        raise OptionError("colour_index must lie in 1-255")
     zyx = np.argwhere(occ)
     xyzi = np.concatenate([zyx[:, ::-1], np.full((len(zyx), 1), colour_index)], axis=1).astype(np.uint8)
     sz, sy, sx = occ.shape

@@ -25,7 +25,6 @@ import numpy as np
 
 from archcomplete.geometry.labels import Labeller, ifc_class_label
 
-
 DESIGN_PSET = "ArchComplete_Design"
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.files import sha256_of
 from archcomplete.geometry.ifc import DesignFrame, read_ifc_file
 from archcomplete.geometry.labels import Labeller, LabelRule
@@ -45,9 +45,9 @@ class IngestConfig:
 
     def __post_init__(self) -> None:
         if self.unit is not None and self.unit.lower() not in UNIT_SCALE:
-            raise ValueError(f"unknown unit {self.unit!r}; use one of {', '.join(UNIT_SCALE)}")
+            raise OptionError(f"unknown unit {self.unit!r}; use one of {', '.join(UNIT_SCALE)}")
         if self.up not in ("auto", "y", "z"):
-            raise ValueError(f"up must be auto, y or z, not {self.up!r}")
+            raise OptionError(f"up must be auto, y or z, not {self.up!r}")
 
 
 @dataclass
@@ -61,6 +61,11 @@ class House:
     up: str
     notes: list[str] = field(default_factory=list)
     design_frame: DesignFrame | None = None   # the grid an IFC written by archcomplete records
+
+
+def house_files(folder: str | Path) -> list[Path]:
+    """Every file under ``folder`` (recursively) in a supported format, sorted."""
+    return sorted(p for p in Path(folder).rglob("*") if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES)
 
 
 def load_parts(path: str | Path, config: IngestConfig | None = None) -> list[Part]:

@@ -15,6 +15,7 @@ import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+from archcomplete.errors import OptionError
 from archcomplete.geometry.part import LABELS
 
 
@@ -27,11 +28,11 @@ class LabelRule:
 
     def __post_init__(self) -> None:
         if self.label not in LABELS:
-            raise ValueError(f"label rule {self.pattern!r}: unknown label {self.label!r}")
+            raise OptionError(f"label rule {self.pattern!r}: unknown label {self.label!r}")
         try:
             re.compile(self.pattern)
         except re.error as exc:
-            raise ValueError(f"label rule {self.pattern!r}: bad regex ({exc})") from None
+            raise OptionError(f"label rule {self.pattern!r}: bad regex ({exc})") from None
 
 
 # A name that names an element beats one that names a room or zone: the room rule comes

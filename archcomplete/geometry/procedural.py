@@ -401,74 +401,16 @@ def generate_house(seed: int, index: int = 0) -> tuple[list[Part], HouseSpec]:
             parts.append(Part(mesh, "stair", f"stair_{labels[k]}"))
             stair_holes[k + 1] = hole
 
+    # storey by storey, in the order the random draws were made: slab, exterior walls,
+    # partitions, terrace railings
     for k, mask in enumerate(masks):
         z0, h = floors[k], heights[k]
-        # floor slab: this storey's footprint and the roof of what is below it
         below = masks[k - 1] if k else np.zeros_like(mask)
-        slab_poly = lay.polygon(mask | below)
-        if k in stair_holes:
-            slab_poly = slab_poly.difference(stair_holes[k])
-        if k > 0 and rng.random() < 0.2:  # a double-height room
-            shared = [(j, i) for j, i in zip(*np.nonzero(mask & below)) if (j, i) not in taken]
-            if len(shared) > 1:
-                j, i = shared[int(rng.integers(len(shared)))]
-                slab_poly = slab_poly.difference(lay.cell(i, j))
-                taken.add((j, i))
-        slab = _extrude(slab_poly, z0 - t_slab, z0)
-        if slab is not None:
-            parts.append(Part(slab, "slab", f"slab_{labels[k]}"))
-        # exterior walls with their openings
-        poly = lay.polygon(mask)
-        ring = poly.difference(poly.buffer(-t_wall, join_style="mitre"))
-        holes, panels = [], []
-        runs = lay.boundary_runs(mask)
-        door_run = int(rng.integers(len(runs))) if labels[k] == "s0" else -1
-        for r_i, run in enumerate(runs):
-            for hole, panel, label in _openings_along(run, rng, t_wall, z0, h, r_i == door_run):
-                holes.append(hole)
-                panels.append((panel, label))
-        walls = _extrude(ring, z0 - t_slab, z0 + h)
-        parts.append(Part(_cut(walls, holes), "wall", f"wall_exterior_{labels[k]}"))
-        for p_i, (panel, label) in enumerate(panels):
-            name = "door_front" if label == "door" else f"window_{labels[k]}_{p_i:02d}"
-            parts.append(Part(panel, label, name))
-        # interior partitions, most grid edges, each with a door
-        for e_i, (x0, y0, x1, y1) in enumerate(lay.internal_edges(mask)):
-            if rng.random() > 0.75:
-                continue
-            length = float(np.hypot(x1 - x0, y1 - y0))
-            horizontal = y0 == y1
-            a = _r(rng.uniform(0.5, max(0.5, length - 0.5 - 0.9)))
-            # three boxes around the door opening: left of it, right of it, above it
-            spans = [(0.0, a, 0.0, h), (a + 0.9, length, 0.0, h), (a, a + 0.9, 2.1, h)]
-            t2 = PARTITION_T / 2
-            pieces = []
-            for u0, u1, w0, w1 in spans:
-                if u1 <= u0:
-                    continue
-                if horizontal:
-                    pieces.append(_box(x0 + u0, y0 - t2, z0 + w0, x0 + u1, y0 + t2, z0 + w1))
-                else:
-                    pieces.append(_box(x0 - t2, y0 + u0, z0 + w0, x0 + t2, y0 + u1, z0 + w1))
-            if horizontal:
-                leaf = _box(x0 + a, y0 - 0.025, z0, x0 + a + 0.9, y0 + 0.025, z0 + 2.1)
-            else:
-                leaf = _box(x0 - 0.025, y0 + a, z0, x0 + 0.025, y0 + a + 0.9, z0 + 2.1)
-            wall = trimesh.util.concatenate(pieces)
-            parts.append(Part(wall, "wall", f"partition_{labels[k]}_{e_i:02d}"))
-            parts.append(Part(leaf, "door", f"door_{labels[k]}_{e_i:02d}"))
-        # terrace railings where this storey steps back from the one below
+        parts += _floor_slab(lay, mask, below, k, stair_holes, taken, z0, t_slab, labels[k], rng)
+        parts += _exterior_walls(lay, mask, z0, h, t_wall, t_slab, labels[k], rng)
+        parts += _partitions(lay, mask, z0, h, labels[k], rng)
         if k > 0:
-            terrace = below & ~mask
-            for t_i, run in enumerate(lay.boundary_runs(terrace)):
-                x0, y0, x1, y1, (nx_, ny_) = run
-                if poly.buffer(0.01).contains(sg.LineString([(x0, y0), (x1, y1)])):
-                    continue  # this edge is the wall of the storey itself
-                d0, d1 = 0.0, 0.05
-                lo = np.min([[x0 + nx_ * d0, y0 + ny_ * d0], [x1 + nx_ * d1, y1 + ny_ * d1]], axis=0)
-                hi = np.max([[x0 + nx_ * d0, y0 + ny_ * d0], [x1 + nx_ * d1, y1 + ny_ * d1]], axis=0)
-                parts.append(Part(_box(lo[0], lo[1], z0, hi[0], hi[1], z0 + 1.0), "railing",
-                                  f"railing_{labels[k]}_{t_i:02d}"))
+            parts += _terrace_railings(lay, mask, below, z0, labels[k])
 
     top = len(masks) - 1
     z_top = floors[top] + heights[top]
@@ -485,9 +427,90 @@ def generate_house(seed: int, index: int = 0) -> tuple[list[Part], HouseSpec]:
     lo = np.min([p.mesh.bounds[0] for p in parts if p.label != "ground"], axis=0)
     hi = np.max([p.mesh.bounds[1] for p in parts if p.label != "ground"], axis=0)
     spec = HouseSpec(seed, index, lay.footprint, storeys, basement, roof_kind, lay.wx, lay.wy,
-                     heights, t_wall, floor_levels_m=[round(f, 3) for f in floors], extent_m=[round(float(v), 3) for v in hi - lo],
-                     faces=sum(p.faces for p in parts))
+                     heights, t_wall, floor_levels_m=[round(f, 3) for f in floors],
+                     extent_m=[round(float(v), 3) for v in hi - lo], faces=sum(p.faces for p in parts))
     return parts, spec
+
+
+def _floor_slab(lay: _Layout, mask, below, k: int, stair_holes: dict, taken: set, z0: float, t_slab: float,
+                label: str, rng) -> list[Part]:
+    """A storey's floor slab: its footprint and the roof of what is below it, less the stair's
+    hole, sometimes less a double-height room."""
+    slab_poly = lay.polygon(mask | below)
+    if k in stair_holes:
+        slab_poly = slab_poly.difference(stair_holes[k])
+    if k > 0 and rng.random() < 0.2:  # a double-height room
+        shared = [(j, i) for j, i in zip(*np.nonzero(mask & below)) if (j, i) not in taken]
+        if len(shared) > 1:
+            j, i = shared[int(rng.integers(len(shared)))]
+            slab_poly = slab_poly.difference(lay.cell(i, j))
+            taken.add((j, i))
+    slab = _extrude(slab_poly, z0 - t_slab, z0)
+    return [Part(slab, "slab", f"slab_{label}")] if slab is not None else []
+
+
+def _exterior_walls(lay: _Layout, mask, z0: float, h: float, t_wall: float, t_slab: float, label: str,
+                    rng) -> list[Part]:
+    """A storey's exterior walls with their openings cut, and the door and window panels."""
+    poly = lay.polygon(mask)
+    ring = poly.difference(poly.buffer(-t_wall, join_style="mitre"))
+    holes, panels = [], []
+    runs = lay.boundary_runs(mask)
+    door_run = int(rng.integers(len(runs))) if label == "s0" else -1
+    for r_i, run in enumerate(runs):
+        for hole, panel, kind in _openings_along(run, rng, t_wall, z0, h, r_i == door_run):
+            holes.append(hole)
+            panels.append((panel, kind))
+    walls = _extrude(ring, z0 - t_slab, z0 + h)
+    out = [Part(_cut(walls, holes), "wall", f"wall_exterior_{label}")]
+    for p_i, (panel, kind) in enumerate(panels):
+        name = "door_front" if kind == "door" else f"window_{label}_{p_i:02d}"
+        out.append(Part(panel, kind, name))
+    return out
+
+
+def _partitions(lay: _Layout, mask, z0: float, h: float, label: str, rng) -> list[Part]:
+    """Interior partitions on most grid edges of a storey, each with a door."""
+    out = []
+    for e_i, (x0, y0, x1, y1) in enumerate(lay.internal_edges(mask)):
+        if rng.random() > 0.75:
+            continue
+        length = float(np.hypot(x1 - x0, y1 - y0))
+        horizontal = y0 == y1
+        a = _r(rng.uniform(0.5, max(0.5, length - 0.5 - 0.9)))
+        # three boxes around the door opening: left of it, right of it, above it
+        spans = [(0.0, a, 0.0, h), (a + 0.9, length, 0.0, h), (a, a + 0.9, 2.1, h)]
+        t2 = PARTITION_T / 2
+        pieces = []
+        for u0, u1, w0, w1 in spans:
+            if u1 <= u0:
+                continue
+            if horizontal:
+                pieces.append(_box(x0 + u0, y0 - t2, z0 + w0, x0 + u1, y0 + t2, z0 + w1))
+            else:
+                pieces.append(_box(x0 - t2, y0 + u0, z0 + w0, x0 + t2, y0 + u1, z0 + w1))
+        if horizontal:
+            leaf = _box(x0 + a, y0 - 0.025, z0, x0 + a + 0.9, y0 + 0.025, z0 + 2.1)
+        else:
+            leaf = _box(x0 - 0.025, y0 + a, z0, x0 + 0.025, y0 + a + 0.9, z0 + 2.1)
+        out.append(Part(trimesh.util.concatenate(pieces), "wall", f"partition_{label}_{e_i:02d}"))
+        out.append(Part(leaf, "door", f"door_{label}_{e_i:02d}"))
+    return out
+
+
+def _terrace_railings(lay: _Layout, mask, below, z0: float, label: str) -> list[Part]:
+    """Railings where a storey steps back from the one below (not along its own walls)."""
+    out = []
+    poly = lay.polygon(mask)
+    for t_i, run in enumerate(lay.boundary_runs(below & ~mask)):
+        x0, y0, x1, y1, (nx_, ny_) = run
+        if poly.buffer(0.01).contains(sg.LineString([(x0, y0), (x1, y1)])):
+            continue  # this edge is the wall of the storey itself
+        d0, d1 = 0.0, 0.05
+        lo = np.min([[x0 + nx_ * d0, y0 + ny_ * d0], [x1 + nx_ * d1, y1 + ny_ * d1]], axis=0)
+        hi = np.max([[x0 + nx_ * d0, y0 + ny_ * d0], [x1 + nx_ * d1, y1 + ny_ * d1]], axis=0)
+        out.append(Part(_box(lo[0], lo[1], z0, hi[0], hi[1], z0 + 1.0), "railing", f"railing_{label}_{t_i:02d}"))
+    return out
 
 
 def parts_to_glb(parts: list[Part]) -> bytes:

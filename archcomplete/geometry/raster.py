@@ -165,7 +165,7 @@ def _column_misses(v, a, b, ca, cb):
 
 
 @njit(cache=True)
-def mark_touched(tris, strict, occ):
+def mark_touched(tris, strict, occ):  # noqa: C901  (a numba kernel: one loop nest, no calls)
     """Set ``occ[z, y, x]`` for every voxel a triangle touches: its open interior where
     ``strict[t]`` (triangles of closed parts, whose solid side the centre rule fills), its
     closed cube otherwise (so an open sheet lying on a grid plane is never lost)."""

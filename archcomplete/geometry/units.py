@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from archcomplete.errors import OptionError
+
 UNIT_SCALE: dict[str, float] = {
     "m": 1.0, "mm": 1e-3, "cm": 1e-2, "dm": 0.1, "km": 1e3, "in": 0.0254, "ft": 0.3048,
 }
@@ -34,7 +36,7 @@ def unit_scale(unit: str) -> float:
     try:
         return UNIT_SCALE[unit.lower()]
     except KeyError:
-        raise ValueError(f"unknown unit {unit!r}; use one of {', '.join(UNIT_SCALE)}") from None
+        raise OptionError(f"unknown unit {unit!r}; use one of {', '.join(UNIT_SCALE)}") from None
 
 
 def writer_of(path: Path, head_bytes: int = 2048) -> str:

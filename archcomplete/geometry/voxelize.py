@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from archcomplete.design_space import DESIGN_SPACE_M, FINEST, RESOLUTIONS, pitch_m
+from archcomplete.errors import OptionError
 from archcomplete.geometry import raster
 from archcomplete.geometry.part import DEFAULT_DROP, LABELS, Part
 
@@ -35,10 +36,10 @@ class VoxelizeConfig:
 
     def __post_init__(self) -> None:
         if self.resolution not in RESOLUTIONS:
-            raise ValueError(f"resolution must be one of {RESOLUTIONS}, not {self.resolution}")
+            raise OptionError(f"resolution must be one of {RESOLUTIONS}, not {self.resolution}")
         bad = set(self.drop) - set(LABELS)
         if bad:
-            raise ValueError(f"unknown labels to drop: {', '.join(sorted(bad))}")
+            raise OptionError(f"unknown labels to drop: {', '.join(sorted(bad))}")
 
 
 @dataclass
@@ -120,10 +121,10 @@ def voxelize_parts(
     on this grid, whose whole-voxel faces float rounding would otherwise push into the
     neighbouring voxel, which the surface rule then marks)."""
     if resolution not in RESOLUTIONS:
-        raise ValueError(f"resolution must be one of {RESOLUTIONS}, not {resolution}")
+        raise OptionError(f"resolution must be one of {RESOLUTIONS}, not {resolution}")
     kept, dropped = select_parts(parts, drop)
     if not kept:
-        raise ValueError("every part was dropped: nothing to voxelise")
+        raise OptionError("every part was dropped: nothing to voxelise")
     report = VoxelizeReport(kept=[p.name for p in kept], dropped=[p.name for p in dropped],
                             surface_only=[p.name for p in kept if not p.closed])
     tris = np.concatenate([p.triangles for p in kept])

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import torch
 
+from archcomplete.errors import OptionError
+
 EMPTY = -1.0
 
 
@@ -56,7 +58,7 @@ def make_schedule(name: str, T: int) -> Schedule:
         return linear_schedule(T)
     if name == "cosine":
         return cosine_schedule(T)
-    raise ValueError(f"unknown schedule {name!r} (linear or cosine)")
+    raise OptionError(f"unknown schedule {name!r} (linear or cosine)")
 
 
 def to_signed(occ: torch.Tensor) -> torch.Tensor:
@@ -93,7 +95,7 @@ def ddim_timesteps(T: int, steps: int) -> list[int]:
     """The ``steps`` diffusion steps a DDIM pass visits, from the last down: evenly spaced
     over [0, T) and always ending at 0 (Song et al. 2021, uniform skip)."""
     if not 1 <= steps <= T:
-        raise ValueError(f"steps must lie in 1..{T}, got {steps}")
+        raise OptionError(f"steps must lie in 1..{T}, got {steps}")
     return sorted({int(round(i * (T - 1) / max(1, steps - 1))) for i in range(steps)} if steps > 1 else {T - 1},
                   reverse=True)
 
@@ -174,9 +176,9 @@ class Sampler:
 
     def __post_init__(self) -> None:
         if self.kind not in ("ddim", "ddpm"):
-            raise ValueError(f"unknown sampler {self.kind!r} (ddim or ddpm)")
+            raise OptionError(f"unknown sampler {self.kind!r} (ddim or ddpm)")
         if self.eta < 0:
-            raise ValueError("eta must be >= 0")
+            raise OptionError("eta must be >= 0")
 
     def timesteps(self, sched: Schedule) -> list[int]:
         return list(range(sched.T - 1, -1, -1)) if self.kind == "ddpm" else ddim_timesteps(sched.T, self.steps)

@@ -16,6 +16,8 @@ from contextlib import nullcontext
 
 import torch
 
+from archcomplete.errors import OptionError
+
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
@@ -34,7 +36,7 @@ def bf16_native(device: torch.device | str) -> bool:
 def resolve(precision: str, device: torch.device | str) -> str:
     """``fp32`` or ``bf16``: what ``precision`` means on ``device``."""
     if precision not in PRECISIONS:
-        raise ValueError(f"unknown precision {precision!r} ({', '.join(PRECISIONS)})")
+        raise OptionError(f"unknown precision {precision!r} ({', '.join(PRECISIONS)})")
     if precision == "auto":
         return "bf16" if bf16_native(device) else "fp32"
     return precision

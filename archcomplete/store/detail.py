@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.files import replacing_folder
 from archcomplete.geometry.voxelize import VoxelGrid
 from archcomplete.store.zarr_store import COMPRESSOR
@@ -32,7 +32,7 @@ def write_detail(grid: VoxelGrid, out: str | Path, source: str, meta: dict) -> P
     if suffix == ".npz":
         return save_grid(grid, out, source=source)
     if suffix != ".zarr":
-        raise ValueError(f"--out must end in .npz or .zarr, got {out.name}")
+        raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
     import zarr
 
     with replacing_folder(out) as tmp:

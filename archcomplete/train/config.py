@@ -10,6 +10,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+from archcomplete.errors import OptionError
 from archcomplete.models.precision import PRECISIONS
 from archcomplete.models.transformer import GPTShape
 from archcomplete.models.unet3d import UNetShape
@@ -65,11 +66,11 @@ class UpsamplerTrain:
 
     def __post_init__(self) -> None:
         if self.level not in (1, 2, 3):
-            raise ValueError(f"level must be 1, 2 or 3, got {self.level}")
+            raise OptionError(f"level must be 1, 2 or 3, got {self.level}")
         if self.prediction not in ("eps", "x0"):
-            raise ValueError(f"prediction must be eps or x0, got {self.prediction!r}")
+            raise OptionError(f"prediction must be eps or x0, got {self.prediction!r}")
         if self.patch is not None and not 4 <= self.patch <= self.chunk_size:
-            raise ValueError(f"patch must lie in 4..{self.chunk_size} for level {self.level}, got {self.patch}")
+            raise OptionError(f"patch must lie in 4..{self.chunk_size} for level {self.level}, got {self.patch}")
 
     @property
     def chunk_size(self) -> int:
@@ -100,13 +101,13 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.model not in ("vqgan", "transformer", "upsampler"):
-            raise ValueError(f"unknown model {self.model!r}")
+            raise OptionError(f"unknown model {self.model!r}")
         if self.batch_size < 1 or self.grad_accum < 1 or self.batch_size % self.grad_accum:
-            raise ValueError("batch_size must be a positive multiple of grad_accum")
+            raise OptionError("batch_size must be a positive multiple of grad_accum")
         if self.epochs is not None and not self.epochs > 0:
-            raise ValueError(f"epochs must be > 0, got {self.epochs}")
+            raise OptionError(f"epochs must be > 0, got {self.epochs}")
         if self.precision not in PRECISIONS:
-            raise ValueError(f"unknown precision {self.precision!r} ({', '.join(PRECISIONS)})")
+            raise OptionError(f"unknown precision {self.precision!r} ({', '.join(PRECISIONS)})")
 
     def replace(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, **changes)
@@ -223,5 +224,5 @@ def preset(model: str, name: str) -> TrainConfig:
     try:
         return PRESETS[(model, name)]
     except KeyError:
-        raise ValueError(f"no preset {name!r} for {model}; presets: "
+        raise OptionError(f"no preset {name!r} for {model}; presets: "
                          f"{', '.join(n for m, n in PRESETS if m == model)}") from None

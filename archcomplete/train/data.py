@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, OptionError
 
 
 def checked_store(path: str | Path, sample: int = 64) -> Path | str:
@@ -120,7 +120,7 @@ class StorePatchPairs(Dataset):
         from archcomplete.store.layout import CHUNKS_PER_HOUSE
 
         if level not in (1, 2, 3):
-            raise ValueError(f"level must be 1, 2 or 3, got {level}")
+            raise OptionError(f"level must be 1, 2 or 3, got {level}")
         self.path, chosen = valid_houses(store, houses, validate)
         self.coarse_name, self.fine_name = f"l{4 << level}", f"l{8 << level}"
         self.rows = (np.asarray(chosen, np.int64)[:, None] * CHUNKS_PER_HOUSE

@@ -24,6 +24,7 @@ from typing import Protocol
 import torch
 import torch.distributed as dist
 
+from archcomplete.errors import OptionError
 from archcomplete.files import write_text_atomic
 from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
@@ -84,10 +85,10 @@ class Engine:
         self.rank, self.world, self.device = rank, world, device
         per_rank = cfg.batch_size // world
         if cfg.batch_size % world or per_rank % cfg.grad_accum:
-            raise ValueError(f"batch size {cfg.batch_size} does not split into {world} processes x "
+            raise OptionError(f"batch size {cfg.batch_size} does not split into {world} processes x "
                              f"{cfg.grad_accum} micro-batches")
         if len(recipe) < 1:
-            raise ValueError("the training set is empty")
+            raise OptionError("the training set is empty")
         self.micro = per_rank // cfg.grad_accum
         self.step = 0
         self.precision = numerics.resolve(cfg.precision, device)   # what this run computes in
@@ -202,7 +203,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
     run = Path(run_dir)
     ckpt = run / CHECKPOINT
     if ckpt.exists() and not resume:
-        raise ValueError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+        raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
     source = None
     if init_from is not None:
         path, state = init.load_source(init_from, cfg)

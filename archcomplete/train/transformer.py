@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.models.transformer import MiniGPT
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.split import METADATA_KEY, Split, as_split
@@ -22,9 +22,9 @@ class TransformerRecipe:
     def __init__(self, cfg: TrainConfig, device: torch.device, world: int, tokens: np.ndarray, meta: dict):
         g = cfg.gpt
         if tokens.ndim != 2 or tokens.shape[1] + 1 > g.shape.block_size:
-            raise ValueError(f"token sequences of shape {tokens.shape} do not fit a context of {g.shape.block_size}")
+            raise OptionError(f"token sequences of shape {tokens.shape} do not fit a context of {g.shape.block_size}")
         if int(tokens.max()) >= g.shape.codebook_size:
-            raise ValueError(f"tokens up to {int(tokens.max())} do not fit a codebook of {g.shape.codebook_size}")
+            raise OptionError(f"tokens up to {int(tokens.max())} do not fit a codebook of {g.shape.codebook_size}")
         self.cfg, self.device, self.meta = cfg, device, meta
         self.tokens = torch.from_numpy(tokens.astype(np.int64))
         self.model = MiniGPT(g.shape).to(device)

@@ -14,8 +14,7 @@ import copy
 
 import torch
 
-from archcomplete.models.diffusion import (make_schedule, masked_eps_loss, masked_x0_loss, q_sample, subdivide,
-                                           to_signed)
+from archcomplete.models.diffusion import make_schedule, masked_eps_loss, masked_x0_loss, q_sample, subdivide, to_signed
 from archcomplete.models.unet3d import UNet3D
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.data import StorePatchPairs, crop_pairs

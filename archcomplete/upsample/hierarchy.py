@@ -13,6 +13,7 @@ from dataclasses import asdict
 import numpy as np
 
 from archcomplete.design_space import DETAIL_RESOLUTIONS
+from archcomplete.errors import OptionError
 from archcomplete.geometry.voxelize import VoxelGrid
 from archcomplete.models.diffusion import Sampler
 from archcomplete.upsample.level import LevelStats, upsample_level
@@ -23,16 +24,16 @@ LEVEL_INPUT = {1: 64, 2: 128, 3: 256}   # the grid size each level takes
 def level_chain(runs: Sequence, start: int, to: int) -> list:
     """The runs that take a ``start``^3 grid to ``to``^3, checked: one per level, in order."""
     if to not in DETAIL_RESOLUTIONS or to <= start:
-        raise ValueError(f"--to must be 128, 256 or 512 and above the input's {start}")
+        raise OptionError(f"--to must be 128, 256 or 512 and above the input's {start}")
     first = {v: k for k, v in LEVEL_INPUT.items()}.get(start)
     if first is None:
-        raise ValueError(f"a {start}^3 input cannot be detailed: inputs are 64^3, 128^3 or 256^3")
+        raise OptionError(f"a {start}^3 input cannot be detailed: inputs are 64^3, 128^3 or 256^3")
     needed = list(range(first, first + int(np.log2(to // start))))
     by_level = {r.level: r for r in runs}
     missing = [lv for lv in needed if lv not in by_level]
     if missing:
         have = ", ".join(f"level {r.level} ({r.path})" for r in runs) or "none"
-        raise ValueError(f"{start}^3 -> {to}^3 needs upsampler level(s) {', '.join(map(str, missing))}; given: {have}")
+        raise OptionError(f"{start}^3 -> {to}^3 needs upsampler level(s) {', '.join(map(str, missing))}; given: {have}")
     return [by_level[lv] for lv in needed]
 
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from archcomplete.errors import OptionError
 from archcomplete.models.diffusion import EMPTY, Sampler, Schedule, keep_one_child, subdivide
 from archcomplete.models.precision import autocast
 from archcomplete.upsample.patches import gaussian_window, patch_corners, tile_size
@@ -71,7 +72,7 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
     import time
 
     if fusion not in FUSIONS:
-        raise ValueError(f"unknown fusion {fusion!r} ({' or '.join(FUSIONS)})")
+        raise OptionError(f"unknown fusion {fusion!r} ({' or '.join(FUSIONS)})")
     coarse = np.asarray(coarse, dtype=bool)
     R = coarse.shape[0]
     if coarse.shape != (R, R, R):
@@ -136,20 +137,30 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
             state = torch.where(mask, state, torch.full_like(state, EMPTY))
 
     if fusion == "average":   # the paper's aggregation: the mean of the final patch predictions
-        acc, cnt = tiles.new(0.0), tiles.new(0.0)
-        for b in batches:
-            ids = ids_all[b]
-            tiles.scatter_add(acc, ids, per_patch[b])
-            tiles.scatter_add(cnt, ids, torch.ones_like(per_patch[b]))
-        state = torch.where(cnt > 0, acc / cnt.clamp(min=1), torch.full_like(acc, EMPTY))
-    if keep_child:   # tiles start at even fine coordinates: a tile's coarse voxels are its own
-        fine = keep_one_child(state[:tiles.count], mask[:tiles.count, ::2, ::2, ::2])
-        fine = torch.cat([fine, torch.zeros_like(mask[-1:])])
-    else:
-        fine = (state > 0) & mask
-    out = tiles.to_dense(fine, empty=False)
+        state = _mean_of_patches(tiles, per_patch, ids_all, batches)
+    out = tiles.to_dense(_fine_tiles(tiles, state, mask, keep_child), empty=False)
     stats.seconds = time.perf_counter() - t0
     return out, stats
+
+
+def _mean_of_patches(tiles: TileGrid, per_patch: torch.Tensor, ids_all: torch.Tensor,
+                     batches: list[list[int]]) -> torch.Tensor:
+    """The tiles' state as the mean of the final patch predictions over each voxel (-1 where none)."""
+    acc, cnt = tiles.new(0.0), tiles.new(0.0)
+    for b in batches:
+        ids = ids_all[b]
+        tiles.scatter_add(acc, ids, per_patch[b])
+        tiles.scatter_add(cnt, ids, torch.ones_like(per_patch[b]))
+    return torch.where(cnt > 0, acc / cnt.clamp(min=1), torch.full_like(acc, EMPTY))
+
+
+def _fine_tiles(tiles: TileGrid, state: torch.Tensor, mask: torch.Tensor, keep_child: bool) -> torch.Tensor:
+    """The final state as bool tiles: mass where > 0 inside the input, or ``keep_one_child``."""
+    if not keep_child:
+        return (state > 0) & mask
+    # tiles start at even fine coordinates: a tile's coarse voxels are its own
+    fine = keep_one_child(state[:tiles.count], mask[:tiles.count, ::2, ::2, ::2])
+    return torch.cat([fine, torch.zeros_like(mask[-1:])])
 
 
 @torch.no_grad()

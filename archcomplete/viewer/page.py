@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from archcomplete.errors import OptionError
 from archcomplete.files import write_text_atomic
 from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -84,7 +85,7 @@ def view_glb(grid: VoxelGrid, max_triangles: int = MAX_TRIANGLES) -> tuple[bytes
 
     occ, pitch = np.asarray(grid.occ, bool), float(grid.pitch_m)
     if not occ.any():
-        raise ValueError("an empty grid has no surface to view")
+        raise OptionError("an empty grid has no surface to view")
     while True:
         verts, faces = merged_voxel_mesh(occ)
         if len(faces) <= max_triangles or occ.shape[0] <= 64 or occ.shape[0] % 2:

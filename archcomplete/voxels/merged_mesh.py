@@ -48,7 +48,7 @@ def _rectangles(xyz: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _plane_rectangles(m, d):
+def _plane_rectangles(m, d):  # noqa: C901  (one sweep over the plane's cells)
     """The rectangles of ``_rectangles`` with normal axis ``d``, ``m`` indexed [normal, a, b]:
     in each plane, greedy (along b, then rows along a) over the exposed faces."""
     _, na, nb = m.shape
@@ -132,7 +132,7 @@ def _corners(r):
 
 
 @njit(cache=True)
-def _triangulate(rects, M):
+def _triangulate(rects, M):  # noqa: C901  (one sweep over a rectangle's edges)
     n = rects.shape[0]
     corners = np.empty((n, 4, 3), np.int64)
     for i in range(n):

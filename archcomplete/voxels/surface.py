@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from archcomplete.errors import OptionError
+
 # the two in-plane axes of a face normal to each axis; with the corners in this order a
 # face whose mass lies below it (outward sign +1) is wound outward once written as x, y, z
 _PLANE = {0: (1, 2), 1: (2, 0), 2: (0, 1)}
@@ -61,7 +63,7 @@ def smooth_mesh(occ: np.ndarray, pitch_m: float = 1.0, origin_m=(0.0, 0.0, 0.0))
 
     occ = np.asarray(occ, bool)
     if not occ.any():
-        raise ValueError("an empty grid has no surface")
+        raise OptionError("an empty grid has no surface")
     verts, faces, _, _ = marching_cubes(np.pad(occ, 1).astype(np.float32), level=0.5)
     zyx = verts - 1 + 0.5                      # padded sample i is the centre of voxel i - 1
     # swapping [z, y, x] to x, y, z mirrors the winding scikit-image gives: it comes out outward

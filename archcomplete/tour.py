@@ -1,4 +1,5 @@
-"""The main job on the embedded default data (README's first command).
+"""The quick tour of the data half (``archcomplete tour``; the main job is ``make demo``, the
+whole pipeline DAG: ``flows/demo.py``).
 
 Generates procedural houses, finds the real houses at hand (``../shared/realdata`` beside
 the checkout, or ``$ARCHCOMPLETE_REALDATA``), voxelises every house at 64^3 and 256^3,
@@ -9,34 +10,20 @@ and ``summary.json`` into the output folder. A bad real file is recorded and ski
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 from archcomplete.errors import InputError
-from archcomplete.geometry.ingest import SUPPORTED_SUFFIXES, load_house
+from archcomplete.geometry.ingest import load_house
 from archcomplete.geometry.procedural import generate_houses
 from archcomplete.geometry.voxelize import voxelize_parts
+from archcomplete.realdata import default_realdata, real_house_files
 from archcomplete.voxels.npz import save_grid
 from archcomplete.voxels.preview import write_preview
 
 
-def default_realdata() -> Path | None:
-    env = os.environ.get("ARCHCOMPLETE_REALDATA")
-    candidates = [Path(env)] if env else []
-    candidates += [Path.cwd().parent / "shared" / "realdata",
-                   Path(__file__).resolve().parents[2] / "shared" / "realdata"]
-    return next((c for c in candidates if c.is_dir()), None)
-
-
-def real_house_files(root: Path | None) -> list[Path]:
-    if root is None or not root.is_dir():
-        return []
-    return sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES)
-
-
-def run_demo(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
+def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
              progress: Callable[[int, int, str], None] | None = None) -> dict:
     out = Path(out)
     step = progress or (lambda done, total, what: None)
@@ -68,15 +55,15 @@ def run_demo(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
                      "mass_64": int(g64.occ.sum()), "mass_256": int(g256.occ.sum()),
                      "seconds": time.perf_counter() - t0})
     step(len(todo), len(todo), "building the dataset store")
-    dataset = build_demo_store(out / "dataset.zarr", n, seed, real)
+    dataset = build_tour_store(out / "dataset.zarr", n, seed, real)
     step(len(todo), len(todo), "done")
     summary = {"out": str(out), "houses": rows, "failures": failures, "dataset": dataset}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 
 
-def build_demo_store(store: Path, n: int, seed: int, real: list[Path], workers: int = 2) -> dict:
-    """The training store of the demo's houses (2 variants each), validated."""
+def build_tour_store(store: Path, n: int, seed: int, real: list[Path], workers: int = 2) -> dict:
+    """The training store of the tour's houses (2 variants each), validated."""
     from archcomplete.dataset.build import BuildConfig, run_build
     from archcomplete.store.validate import validate_store
 
