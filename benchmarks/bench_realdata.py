@@ -12,8 +12,8 @@ import argparse
 import json
 from pathlib import Path
 
-from archcomplete.realdata import default_realdata
 from archcomplete.evaluate.realdata import evaluate_real_houses, real_house_grids, summary
+from archcomplete.realdata import default_realdata
 
 
 def main() -> None:

@@ -268,7 +268,7 @@ def _png_truncated(d):
 
 
 def _store(d: Path, name: str = "ds.zarr") -> Path:
-    from archcomplete.dataset.build import BuildConfig, prepare_store, plan_build
+    from archcomplete.dataset.build import BuildConfig, plan_build, prepare_store
 
     cfg = BuildConfig(houses_per_shard=1)
     return Path(prepare_store(d / name, plan_build([], 1, cfg), cfg))

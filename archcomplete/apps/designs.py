@@ -22,8 +22,8 @@ import numpy as np
 import torch
 
 from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, observed_voxels
-from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.apps.decoding import CLEANUP_PASSES, decode_designs
+from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
 from archcomplete.errors import OptionError
 from archcomplete.files import sha256_of
@@ -193,8 +193,8 @@ def plan_from_npz(path: str | Path) -> np.ndarray:
     """A plan drawn as an npz grid (``occ`` [z, y, x] of any box, ``pitch_m``) as a 64^3
     design: resampled to the design grid's 0.75 m voxels (a cell is mass when it overlaps
     drawn mass) and placed as the .vox plans are. A 64^3 grid at 0.75 m is taken as placed."""
-    from archcomplete.errors import InputError
     from archcomplete.apps.inputs import place_on_floor, resample_any
+    from archcomplete.errors import InputError
     from archcomplete.voxels.npz import load_grid
 
     grid = load_grid(path, cube=False)

@@ -21,9 +21,9 @@ from archcomplete.voxels.iou import voxel_iou
 
 def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, object]]:
     """(name, 512^3 VoxelGrid) of every readable house file under ``root``; a bad file is said and skipped."""
-    from archcomplete.realdata import real_house_files
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_parts
+    from archcomplete.realdata import real_house_files
 
     out = []
     for path in real_house_files(root):

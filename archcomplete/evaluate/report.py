@@ -33,9 +33,35 @@ def markdown(tables: dict) -> str:
     if sp:
         lines += [f"Trained on: transformer — {sp['transformer']}; VQGAN — {sp['vqgan']}. Held-out figures "
                   "below are computed only on houses these runs never saw (by row and by source).", ""]
+    lines += _unconditional_md(tables) + _completion_md(tables.get("completion", {}))
+    n = tables.get("novelty")
+    if n:
+        lines += ["", "## Novelty (paper Figure 9)", "",
+                  f"Searched: {n.get('training_set', 'the training houses')}, {_fmt(n.get('training_houses'))} houses.",
+                  "",
+                  f"Median CD of a generated shape to its nearest training house: {_fmt(n['median_nearest_cd'])}; "
+                  f"median CD of a reference house to its nearest other reference: "
+                  f"{_fmt(n['training_self_cd_median'])}.", "",
+                  "![novelty](novelty.png)", "", "The generated shapes closest to a training house, beside it:", "",
+                  "![pairs](novelty_pairs.png)"]
+    if tables.get("reconstruction"):
+        lines += _reconstruction_md(tables["reconstruction"])
+    if tables.get("upsamplers"):
+        lines += _upsamplers_md(tables["upsamplers"])
+    mem = tables.get("memory")
+    if mem:
+        lines += ["", "## Training memory, batch 32 (paper Table 3)", "", f"Measured as: {mem['measure']}.", ""]
+        lines += _table(["model", "resolution", "parameters", "peak memory (GB)"],
+                        [[m["model"], m["resolution"], m["parameters"],
+                          f"OOM ({m['estimate_gb']:g} GB)" if m["peak"] == "OOM" and m.get("estimate_gb") else m["peak"]]
+                         for m in mem["rows"]])
+    return "\n".join(lines) + "\n"
+
+
+def _unconditional_md(tables: dict) -> list[str]:
     s = tables.get("samples", {})
     u = tables.get("unconditional")
-    lines += ["## Unconditional synthesis (paper Table 1)", ""]
+    lines = ["## Unconditional synthesis (paper Table 1)", ""]
     if u:
         rows = [["all (empty ones match nothing)", u["samples"], u["refs"], _pct(u["cov"]), u["mmd"], _pct(u["nna"])]]
         n = tables.get("unconditional_nonempty")
@@ -48,8 +74,11 @@ def markdown(tables: dict) -> str:
                       f"({_pct(s.get('empty_rate', 0.0))} %); they are counted above, not dropped.", ""]
         if s.get("empty", 0) < s.get("generated", 0):
             lines += ["![samples](samples.png)", ""]
-    c = tables.get("completion", {})
-    lines += ["## Shape completion of unseen houses (paper Table 2)", ""]
+    return lines
+
+
+def _completion_md(c: dict) -> list[str]:
+    lines = ["## Shape completion of unseen houses (paper Table 2)", ""]
     observed = c.get("keep")
     if "prefix" in c:
         kind = "a prefix of the token order, as the paper" if c["prefix"] else "not a prefix of the token order"
@@ -61,48 +90,35 @@ def markdown(tables: dict) -> str:
     elif "prefix" in c and not c["prefix"]:
         lines += ["", f"With {c.get('keep')} observed, some sampled tokens come before observed ones in the raster "
                       "order and do not see them: this is not the paper's protocol (half-z is)."]
-    n = tables.get("novelty")
-    if n:
-        lines += ["", "## Novelty (paper Figure 9)", "",
-                  f"Searched: {n.get('training_set', 'the training houses')}, {_fmt(n.get('training_houses'))} houses.",
-                  "",
-                  f"Median CD of a generated shape to its nearest training house: {_fmt(n['median_nearest_cd'])}; "
-                  f"median CD of a reference house to its nearest other reference: "
-                  f"{_fmt(n['training_self_cd_median'])}.", "",
-                  "![novelty](novelty.png)", "", "The generated shapes closest to a training house, beside it:", "",
-                  "![pairs](novelty_pairs.png)"]
-    r = tables.get("reconstruction")
-    if r:
-        lines += ["", "## VQGAN reconstruction", ""]
-        seen = r.get("references_seen_in_training")
-        label = "the reference houses (the store's first valid ones" + (f"; {seen} seen in training)"
-                                                                         if seen is not None else ")")
-        rows = [[label, r["houses"], r["iou_mean"], r["iou_min"]]]
-        if "heldout_houses" in r:
-            rows.append(["held-out houses (never seen by the VQGAN run)", r["heldout_houses"], r["heldout_iou_mean"],
-                         r["heldout_iou_min"]])
-        lines += _table(["houses", "n", "mean IoU", "min IoU"], rows)
-        if r.get("heldout_note"):
-            lines += ["", f"No held-out row: {r['heldout_note']}."]
-    ups = tables.get("upsamplers")
-    if ups:
-        lines += ["", "## Upsamplers on held-out patches", ""]
-        measured = [x for x in ups if x.get("patches")]
-        if measured:
-            lines += _table(["level", "sampler", "held-out houses", "patches", "model IoU", "subdivision IoU"],
-                            [[x["level"], x["sampler"], x.get("heldout_houses"), x["patches"], x["model_iou"],
-                              x["subdivision_iou"]] for x in measured])
-        for x in ups:
-            if x.get("note"):
-                lines += ["", f"Level {x['level']}: {x['note']}."]
-    mem = tables.get("memory")
-    if mem:
-        lines += ["", "## Training memory, batch 32 (paper Table 3)", "", f"Measured as: {mem['measure']}.", ""]
-        lines += _table(["model", "resolution", "parameters", "peak memory (GB)"],
-                        [[m["model"], m["resolution"], m["parameters"],
-                          f"OOM ({m['estimate_gb']:g} GB)" if m["peak"] == "OOM" and m.get("estimate_gb") else m["peak"]]
-                         for m in mem["rows"]])
-    return "\n".join(lines) + "\n"
+    return lines
+
+
+def _reconstruction_md(r: dict) -> list[str]:
+    lines = ["", "## VQGAN reconstruction", ""]
+    seen = r.get("references_seen_in_training")
+    label = "the reference houses (the store's first valid ones" + (f"; {seen} seen in training)"
+                                                                     if seen is not None else ")")
+    rows = [[label, r["houses"], r["iou_mean"], r["iou_min"]]]
+    if "heldout_houses" in r:
+        rows.append(["held-out houses (never seen by the VQGAN run)", r["heldout_houses"], r["heldout_iou_mean"],
+                     r["heldout_iou_min"]])
+    lines += _table(["houses", "n", "mean IoU", "min IoU"], rows)
+    if r.get("heldout_note"):
+        lines += ["", f"No held-out row: {r['heldout_note']}."]
+    return lines
+
+
+def _upsamplers_md(ups: list[dict]) -> list[str]:
+    lines = ["", "## Upsamplers on held-out patches", ""]
+    measured = [x for x in ups if x.get("patches")]
+    if measured:
+        lines += _table(["level", "sampler", "held-out houses", "patches", "model IoU", "subdivision IoU"],
+                        [[x["level"], x["sampler"], x.get("heldout_houses"), x["patches"], x["model_iou"],
+                          x["subdivision_iou"]] for x in measured])
+    for x in ups:
+        if x.get("note"):
+            lines += ["", f"Level {x['level']}: {x['note']}."]
+    return lines
 
 
 def _pct(v):

@@ -149,7 +149,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     cells = keep_cells(cfg.keep)
     inputs = unseen[:cfg.completion_inputs]
     uhds, tmds = [], []
-    for j, (row, house) in enumerate(zip(inputs, _grids(store, inputs))):
+    for j, house in enumerate(_grids(store, inputs)):
         grids, _, _ = complete_grid(gpt, vq, house, cfg.keep, cfg.completions, cfg.top_k, cfg.seed + j, cfg.cleanup)
         partial = observed_voxels(house, cells)
         grids = [g for g in grids if g.any()]
@@ -189,7 +189,6 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
                                                     "(trained without --holdout, or no split recorded)")
 
     if upsamplers:
-        from archcomplete.store.zarr_store import open_root
         from archcomplete.train.inference import load_upsampler
         from archcomplete.train.split import positions_of
         from archcomplete.upsample.evaluate import heldout_iou

@@ -39,7 +39,6 @@ def valid_houses(store: str | Path, positions: list[int] | None = None, validate
     """(the store's path, checked unless ``validate`` is off; the house rows of its valid
     houses, or of the given positions among them: a split)."""
     from archcomplete.store.location import store_text
-
     from archcomplete.store.zarr_store import open_root
 
     path = store_text(checked_store(store) if validate else store)
