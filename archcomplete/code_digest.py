@@ -34,7 +34,7 @@ _MODULE_TEXT = re.compile(rf"{PACKAGE}(\.[A-Za-z_]\w*)+")
 # the code of each step of the pipeline (flows/pipeline.py, flows/data.py): (closure roots,
 # shell files), relative to the package (so this table is not itself read as imports)
 _TRAIN = ("train.engine", "train.split", "train.config_file")
-_TRAIN_SHELL = ("cli.py", "train/__main__.py")
+_TRAIN_SHELL = ("cli/common.py", "cli/train.py", "train/__main__.py")
 STEP_CODE: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "data": (("dataset.build", "store.validate"), ()),
     "vqgan": (("train.vqgan", *_TRAIN), _TRAIN_SHELL),

@@ -11,6 +11,7 @@ import hashlib
 import os
 import secrets
 import shutil
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -50,8 +51,18 @@ def replacing_folder(target: str | Path, tmp_name: str | None = None) -> Iterato
             shutil.rmtree(target)
         os.replace(tmp, target)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        _remove_tree(tmp)
         raise
+
+
+def _remove_tree(path: Path, attempts: int = 20, settle_s: float = 0.05) -> None:
+    """Remove a folder that writes still finishing in other threads (Zarr's I/O loop goes on
+    with a write's other chunks after one fails) may add to: until it stays gone."""
+    for _ in range(attempts):
+        shutil.rmtree(path, ignore_errors=True)
+        time.sleep(settle_s)
+        if not path.exists():
+            return
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:

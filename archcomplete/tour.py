@@ -42,7 +42,8 @@ def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
         except InputError as exc:
             failures.append(str(exc))
             continue
-        name = path.stem if kind == "procedural" else "real_" + "_".join(path.relative_to(root).with_suffix("").parts[-2:])
+        rel = path.relative_to(root) if root is not None else path   # real files lie under root
+        name = path.stem if kind == "procedural" else "real_" + "_".join(rel.with_suffix("").parts[-2:])
         g256 = voxelize_parts(house.parts, 256)
         g64 = g256.pooled(4)
         save_grid(g64, out / "voxels" / f"{name}_64.npz", source=str(path), source_sha256=house.sha256)

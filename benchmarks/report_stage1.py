@@ -119,7 +119,7 @@ def main() -> None:
     vq_seconds = time.perf_counter() - t0
     usage = evaluate(vq_run, store, train_pos)
 
-    from archcomplete.cli import sample_cmd
+    from archcomplete.cli.designs import sample_cmd
 
     gpt_run, last, gpt_seconds = out / "transformer", {}, 0.0
     if args.gpt_steps:

@@ -13,17 +13,20 @@ server; with one, the flow reports to that server.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 from dataclasses import asdict
 from pathlib import Path
+from typing import Annotated, Optional
 
+import typer
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 
+from archcomplete.cli.common import StoreHelp
 from archcomplete.dataset import build as lib
 from archcomplete.errors import OptionError
+from flows.command import DaskOpt, WorkersOpt, run
 
 
 def _shard_key(context, parameters) -> str:
@@ -123,25 +126,27 @@ def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", proc
     return summary
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("sources", nargs="*")
-    ap.add_argument("--out", default="dataset.zarr")
-    ap.add_argument("--procedural", type=int, default=0)
-    ap.add_argument("--augment", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--houses-per-shard", type=int, default=16)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--dask-address")
-    ap.add_argument("--overwrite", action="store_true")
-    ap.add_argument("--retrain-deployment", help="then trigger this deployment, e.g. archcomplete-retrain/retrain")
-    a = ap.parse_args()
-    summary = data_build(a.sources, a.out, a.procedural, a.augment, a.seed, a.houses_per_shard, a.workers,
-                         a.dask_address, a.overwrite, a.retrain_deployment)
+def main(
+    sources: Annotated[Optional[list[str]], typer.Argument(help="House files or folders (none needed with "
+                                                                "--procedural).")] = None,
+    out: Annotated[str, typer.Option("--out", help="The store to write. " + StoreHelp)] = "dataset.zarr",
+    procedural: Annotated[int, typer.Option("--procedural", min=0, help="Add N procedural houses.")] = 0,
+    augment: Annotated[int, typer.Option("--augment", min=1, help="K variants per house (variant 0 is as "
+                                                                  "modelled).")] = 1,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    houses_per_shard: Annotated[int, typer.Option("--houses-per-shard", min=1, help="Houses per shard (one writer "
+                                                                                    "each).")] = 16,
+    workers: WorkersOpt = 2, dask_address: DaskOpt = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace whatever store is at --out.")] = False,
+    retrain_deployment: Annotated[Optional[str], typer.Option(
+        "--retrain-deployment", help="Then trigger this deployment on the new store, e.g. "
+                                     "archcomplete-retrain/retrain.")] = None,
+) -> None:
+    """Build (or resume) the dataset store as a Prefect flow; prints the build summary."""
+    summary = data_build(list(sources or []), out, procedural, augment, seed, houses_per_shard, workers, dask_address,
+                         overwrite, retrain_deployment)
     print(json.dumps({k: v for k, v in summary.items() if k != "failures"}, indent=1))
 
 
 if __name__ == "__main__":
-    from archcomplete.faults import exit_on_fault
-
-    exit_on_fault("flows.data", main)
+    run(main, "data")

@@ -7,14 +7,18 @@ report and its tables published as Prefect artifacts.
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import asdict
+from typing import Annotated, Optional
 
+import typer
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
+from archcomplete.cli.common import StoreHelp
+from archcomplete.evaluate.config import DEFAULTS
 from archcomplete.evaluate.report import markdown, write_report
 from archcomplete.evaluate.suite import EvalConfig, evaluate_models
+from flows.command import run
 
 
 @task(name="evaluate-models")
@@ -56,18 +60,21 @@ def evaluate(transformer: str, data: str, out: str, upsamplers: list[str] | None
     return report_task(tables, out)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--transformer", required=True)
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--upsamplers", help="comma-separated upsampler runs")
-    ap.add_argument("--samples", type=int, default=256)
-    ap.add_argument("--refs", type=int, default=256)
-    a = ap.parse_args()
-    ups = [u for u in (a.upsamplers or "").split(",") if u]
-    print(evaluate(a.transformer, a.data, a.out, ups or None, {"samples": a.samples, "refs": a.refs}))
+def main(
+    transformer: Annotated[str, typer.Option("--transformer", help="The transformer run (it knows its VQGAN).")],
+    data: Annotated[str, typer.Option("--data", help="The dataset store (its houses are the references). "
+                                                     + StoreHelp)],
+    out: Annotated[str, typer.Option("--out", help="The report folder.")],
+    upsamplers: Annotated[Optional[str], typer.Option("--upsamplers", help="Upsampler runs, comma-separated: their "
+                                                                           "held-out IoU.")] = None,
+    samples: Annotated[int, typer.Option("--samples", min=2, max=10_000, help="Generated shapes.")] = DEFAULTS.samples,
+    refs: Annotated[int, typer.Option("--refs", min=2, max=10_000,
+                                      help="Reference houses from the store.")] = DEFAULTS.refs,
+) -> None:
+    """The evaluation as a Prefect flow: the report and its tables published as artifacts."""
+    ups = [u for u in (upsamplers or "").split(",") if u]
+    print(evaluate(transformer, data, out, ups or None, {"samples": samples, "refs": refs}))
 
 
 if __name__ == "__main__":
-    main()
+    run(main, "evaluate")

@@ -22,7 +22,6 @@ between them; ``devices`` pins steps to GPUs (``{"upsampler1": "0", "vqgan": "1,
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
@@ -32,13 +31,28 @@ import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Annotated, Optional
 
+import typer
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 
 from archcomplete import __version__
+from archcomplete.cli.common import StoreHelp
+from archcomplete.cli.train import PresetOpt
 from archcomplete.design_space import DETAIL_RESOLUTIONS
 from archcomplete.errors import OptionError
+from flows.command import (
+    DaskOpt,
+    LevelsOpt,
+    NprocOpt,
+    ParallelOpt,
+    StepsOpt,
+    WorkersOpt,
+    parse_levels,
+    parse_steps,
+    run,
+)
 
 MODELS = ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")
 ALL_LEVELS = [1, 2, 3]
@@ -416,41 +430,38 @@ def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, proced
             "failures": summary["failures"], **result}
 
 
-def _steps_arg(text: str | None) -> dict[str, int]:
-    pairs = [p.split("=", 1) for p in (text or "").split(",") if p]
-    return {k.strip(): int(v) for k, v in pairs}
-
-
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("sources", nargs="*")
-    ap.add_argument("--out", default="out/pipeline")
-    ap.add_argument("--data", help="retrain from this existing store (skips the data build)")
-    ap.add_argument("--procedural", type=int, default=8)
-    ap.add_argument("--augment", type=int, default=2)
-    ap.add_argument("--realdata", help="also every house file under this folder")
-    ap.add_argument("--preset", default="tiny")
-    ap.add_argument("--levels", default="1,2,3")
-    ap.add_argument("--steps", help="max steps per model, e.g. vqgan=300,upsampler3=200")
-    ap.add_argument("--nproc-per-node", type=int, default=1)
-    ap.add_argument("--parallel", type=int, default=2)
-    ap.add_argument("--designs", type=int, default=4)
-    ap.add_argument("--detail-to", type=int, default=256)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--dask-address")
-    a = ap.parse_args()
-    levels = [int(x) for x in a.levels.split(",") if x]
-    common = dict(preset=a.preset, levels=levels, steps=_steps_arg(a.steps), nproc_per_node=a.nproc_per_node,
-                  parallel=a.parallel, designs=a.designs, detail_to=a.detail_to or None)
-    if a.data:
-        result = retrain(a.data, a.out, **common)
+def main(
+    sources: Annotated[Optional[list[str]], typer.Argument(help="House files or folders for the store (besides "
+                                                                "--realdata and --procedural).")] = None,
+    out: Annotated[str, typer.Option("--out", help="The output folder: store, runs, evaluation, designs, "
+                                                   "pipeline.json.")] = "out/pipeline",
+    data: Annotated[Optional[str], typer.Option("--data", help="Retrain from this existing store (a path or a URL): "
+                                                               "no data build. " + StoreHelp)] = None,
+    procedural: Annotated[int, typer.Option("--procedural", min=0, help="Procedural houses in the store.")] = 8,
+    augment: Annotated[int, typer.Option("--augment", min=1, help="Variants per house (variant 0 is as "
+                                                                  "modelled).")] = 2,
+    realdata: Annotated[Optional[str], typer.Option("--realdata", help="Also every house file under this "
+                                                                       "folder.")] = None,
+    preset: PresetOpt = "tiny", levels: LevelsOpt = "1,2,3", steps: StepsOpt = None, nproc_per_node: NprocOpt = 1,
+    parallel: ParallelOpt = 2,
+    designs: Annotated[int, typer.Option("--designs", min=0, help="Sample designs written at the end (0: "
+                                                                  "none).")] = 4,
+    detail_to: Annotated[int, typer.Option("--detail-to", help="Detail the first design to 128, 256 or 512 through "
+                                                               "stage 2 (0: no detailing).")] = 256,
+    workers: WorkersOpt = 2, dask_address: DaskOpt = None,
+) -> None:
+    """The whole DAG: data build, both stages' training, evaluation, designs and the report,
+    every step cached on its key (--data: everything after the data build)."""
+    common = dict(preset=preset, levels=parse_levels(levels), steps=parse_steps(steps), nproc_per_node=nproc_per_node,
+                  parallel=parallel, designs=designs, detail_to=detail_to or None)
+    check_parameters(common["preset"], common["levels"], common["steps"], common["detail_to"])
+    if data:
+        result = retrain(data, out, **common)
     else:
-        result = pipeline(a.out, a.sources, a.procedural, a.augment, workers=a.workers, dask_address=a.dask_address,
-                          realdata=a.realdata, **common)
+        result = pipeline(out, sources, procedural, augment, workers=workers, dask_address=dask_address,
+                          realdata=realdata, **common)
     print(json.dumps(result.get("steps"), indent=1))
 
 
 if __name__ == "__main__":
-    from archcomplete.faults import exit_on_fault
-
-    exit_on_fault("flows.pipeline", main)
+    run(main, "pipeline")

@@ -1,5 +1,5 @@
-"""The training flows. Stage 1: train-vqgan -> encode-dataset -> train-transformer.
-Stage 2: the three upsampler levels, independent of each other and of stage 1, as
+"""The training flows. Stage 1: train-vqgan -> encode-dataset (the pipeline's task,
+``flows/pipeline.py``) -> train-transformer. Stage 2: the three upsampler levels, independent of each other and of stage 1, as
 parallel tasks.
 
 Each training task starts ``python -m archcomplete.train`` in a subprocess (``torchrun
@@ -12,11 +12,16 @@ flow's logs and rank 0's metrics become artifacts.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+from typing import Annotated, Optional
 
+import typer
 from prefect import flow, task
 
+from archcomplete.cli.common import DataOpt
+from archcomplete.cli.train import PresetOpt, ResumeOpt
+from archcomplete.errors import OptionError
+from flows.command import run
 from flows.launch import launch, publish_metrics
 
 
@@ -43,16 +48,6 @@ def train_vqgan(data: str, run: str, preset: str, max_steps: int | None, gpus: i
     return run
 
 
-@task(name="encode-dataset")
-def encode_dataset(data: str, vqgan_run: str, run: str) -> str:
-    """The store's houses as tokens, cached where the transformer run looks for them."""
-    from archcomplete.train.runs import encode_store, tokens_source
-
-    out = encode_store(vqgan_run, data, Path(run) / "tokens.npy")
-    (Path(run) / "tokens.source").write_text(tokens_source(data, vqgan_run))
-    return str(out)
-
-
 @task(name="train-transformer", retries=1)
 def train_transformer(data: str, vqgan_run: str, run: str, preset: str, max_steps: int | None, gpus: int,
                       resume: bool) -> str:
@@ -65,9 +60,13 @@ def train_transformer(data: str, vqgan_run: str, run: str, preset: str, max_step
 def train_stage1(data: str, out: str, preset: str = "tiny", vqgan_steps: int | None = None,
                  transformer_steps: int | None = None, gpus: int = 1, resume: bool = False) -> dict:
     """Train the VQGAN, encode the store with it, train the transformer; returns the runs."""
+    from archcomplete.train.runs import checkpoint_digest
+    from flows.pipeline import encode_dataset, step_key, store_fingerprint
+
     vq = train_vqgan(data, str(Path(out) / "vqgan"), preset, vqgan_steps, gpus, resume)
     gpt_run = str(Path(out) / "transformer")
-    encode_dataset(data, vq, gpt_run)
+    # the pipeline's encode step, into the transformer run (where its recipe looks for the tokens)
+    encode_dataset(step_key("encode", store=store_fingerprint(data), vqgan=checkpoint_digest(vq)), data, vq, gpt_run)
     gpt = train_transformer(data, vq, gpt_run, preset, transformer_steps, gpus, resume)
     return {"vqgan": vq, "transformer": gpt}
 
@@ -90,25 +89,31 @@ def train_stage2(data: str, out: str, preset: str = "tiny", steps: int | None = 
     return {lv: f.result() for lv, f in futures.items()}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--preset", default="tiny")
-    ap.add_argument("--vqgan-steps", type=int)
-    ap.add_argument("--transformer-steps", type=int)
-    ap.add_argument("--gpus", type=int, default=1)
-    ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--stage", choices=["1", "2", "all"], default="1")
-    ap.add_argument("--upsampler-steps", type=int)
-    a = ap.parse_args()
-    if a.stage in ("1", "all"):
-        print(train_stage1(a.data, a.out, a.preset, a.vqgan_steps, a.transformer_steps, a.gpus, a.resume))
-    if a.stage in ("2", "all"):
-        print(train_stage2(a.data, a.out, a.preset, a.upsampler_steps, a.gpus, a.resume))
+def main(
+    data: DataOpt,
+    out: Annotated[str, typer.Option("--out", help="The folder of the runs: vqgan/, transformer/, upsamplerN/.")],
+    preset: PresetOpt = "tiny",
+    vqgan_steps: Annotated[Optional[int], typer.Option("--vqgan-steps", min=1, help="Stop the VQGAN after this many "
+                                                                                   "steps (default: the preset's).")] = None,
+    transformer_steps: Annotated[Optional[int], typer.Option("--transformer-steps", min=1,
+                                                             help="Stop the transformer after this many steps.")] = None,
+    gpus: Annotated[int, typer.Option("--gpus", min=1, help="Processes per run (torchrun; one GPU each on a GPU "
+                                                            "machine).")] = 1,
+    resume: ResumeOpt = False,
+    stage: Annotated[str, typer.Option("--stage", help="1 (VQGAN -> tokens -> transformer), 2 (the three upsampler "
+                                                       "levels in parallel) or all.")] = "1",
+    upsampler_steps: Annotated[Optional[int], typer.Option("--upsampler-steps", min=1,
+                                                           help="Stop each upsampler level after this many "
+                                                                "steps.")] = None,
+) -> None:
+    """Train stage 1, stage 2 or both as Prefect flows; prints the runs."""
+    if stage not in ("1", "2", "all"):
+        raise OptionError(f"--stage must be 1, 2 or all, got {stage!r}")
+    if stage in ("1", "all"):
+        print(train_stage1(data, out, preset, vqgan_steps, transformer_steps, gpus, resume))
+    if stage in ("2", "all"):
+        print(train_stage2(data, out, preset, upsampler_steps, gpus, resume))
 
 
 if __name__ == "__main__":
-    from archcomplete.faults import exit_on_fault
-
-    exit_on_fault("flows.train", main)
+    run(main, "train")

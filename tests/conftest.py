@@ -1,17 +1,24 @@
-"""Shared fixtures: the real third-party files in ../shared/realdata, and box builders."""
+"""Shared fixtures: the real third-party files in ../shared/realdata, box builders, and the
+stores, tiny runs and Prefect test server that several modules share (built once a session)."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 from archcomplete.geometry.part import Part
 
 REPO = Path(__file__).resolve().parents[1]
 REALDATA = REPO.parent / "shared" / "realdata"
+
+if os.environ.get("PYTEST_XDIST_WORKER"):   # under pytest-xdist: one torch thread per worker process
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from archcomplete.errors import OptionError
+from archcomplete.voxels.regularise import CLEANUP_PASSES
 
 LATENT = 8          # tokens per axis
 BLOCK = 8           # voxels per token per axis at 64^3
@@ -68,7 +69,7 @@ def complete_tokens(gpt, tokens: torch.Tensor, cells: np.ndarray, n: int, top_k:
 
 @torch.no_grad()
 def complete_grid(gpt, vqgan, occ: np.ndarray, keep: str, n: int, top_k: int | None = None, seed: int = 0,
-                  cleanup_iterations: int = 32) -> tuple[list[np.ndarray], torch.Tensor, np.ndarray]:
+                  cleanup_iterations: int = CLEANUP_PASSES) -> tuple[list[np.ndarray], torch.Tensor, np.ndarray]:
     """(completed 64^3 grids, their tokens, the observed cells) of a 64^3 design."""
     from archcomplete.apps.decoding import decode_designs
 

@@ -12,17 +12,16 @@ import torch
 from archcomplete.design_space import DESIGN_RESOLUTION
 from archcomplete.formats.tokens import read_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
+from archcomplete.voxels import regularise
 from archcomplete.voxels.iou import voxel_iou
-from archcomplete.voxels.regularise import cleanup
-
-CLEANUP_PASSES = 32   # the paper's
+from archcomplete.voxels.regularise import CLEANUP_PASSES
 
 
 @torch.no_grad()
 def decode_designs(vqgan, ids: torch.Tensor, cleanup_iterations: int = CLEANUP_PASSES) -> list[np.ndarray]:
     """64^3 bool designs of token sequences (B, 512), each cleaned up."""
     grids = vqgan.decode_grids(ids.reshape(-1, ids.shape[-1]).long())
-    return [cleanup(g, iterations=cleanup_iterations) for g in grids]
+    return [regularise.cleanup(g, iterations=cleanup_iterations) for g in grids]   # by module: tests patch it
 
 
 def decode_token_file(vqgan, path: str | Path) -> VoxelGrid:

@@ -16,10 +16,11 @@ import torch
 
 from archcomplete.errors import InputError
 from archcomplete.evaluate.whole_house import compare, subdivided
+from archcomplete.geometry.voxelize import VoxelGrid
 from archcomplete.voxels.iou import voxel_iou
 
 
-def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, object]]:
+def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, VoxelGrid]]:
     """(name, 512^3 VoxelGrid) of every readable house file under ``root``; a bad file is said and skipped."""
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_parts
@@ -40,7 +41,7 @@ def reconstruction_iou(vqgan, occ64: np.ndarray) -> float:
     return voxel_iou(vqgan.reconstruct_grids(np.asarray(occ64, bool)[None])[0], occ64)
 
 
-def evaluate_real_houses(houses: list[tuple[str, object]], vqgan=None, upsamplers: list | None = None,
+def evaluate_real_houses(houses: list[tuple[str, VoxelGrid]], vqgan=None, upsamplers: list | None = None,
                          sampler=None, seed: int = 0, say: Callable[[str], None] | None = None) -> list[dict]:
     """One row per house: its VQGAN IoU (given a VQGAN) and its 64^3 -> 512^3 detail against the
     512^3 truth beside subdivision (given the three levels)."""

@@ -6,32 +6,18 @@ Returns the tables; ``report.write_report`` turns them into Markdown and HTML wi
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
 from archcomplete.errors import OptionError
+from archcomplete.evaluate.config import EvalConfig
 
+__all__ = ["EvalConfig", "evaluate_models"]   # EvalConfig: where the flows have always taken it
 
-@dataclass(frozen=True)
-class EvalConfig:
-    samples: int = 256            # generated shapes (the paper: 256)
-    refs: int = 256               # reference houses: unseen ones (see ``references``), else the store's first
-    references: str = "unseen"    # unseen: houses no run trained on, as the paper's test set, when 2 or
-                                  # more exist; store: the store's first valid houses
-    points: int = 2048            # per shape
-    top_k: int | None = DEFAULT_TOP_K   # as `archcomplete sample`
-    completion_inputs: int = 8    # unseen houses to complete
-    completions: int = 10         # k per input (the paper: 10)
-    keep: str = DEFAULT_KEEP      # half-z: a prefix of the token order, as the paper
-    upsampler_patches: int = 64   # held-out patches per level
-    heldout_houses: int = 4       # the pipeline trains every model with --holdout this many
-    seed: int = 0
-    cleanup: int = 32
 
 
 def _grids(store: str | Path, rows: list[int]) -> list[np.ndarray]:
@@ -61,7 +47,7 @@ def _training_clouds(store: str | Path, rows: list[int], cfg: EvalConfig, slab: 
 
 
 def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | Path, cfg: EvalConfig = EvalConfig(),
-                    upsamplers: list[str | Path] | None = None,
+                    upsamplers: Sequence[str | Path] | None = None,
                     progress: Callable[[str], None] | None = None) -> dict:
     """Every table of the report. Held-out figures are computed only on houses the runs in
     question never saw, by the splits their checkpoints record (``train/split.py``); a run

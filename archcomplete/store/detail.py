@@ -66,6 +66,12 @@ def read_detail(path: str | Path) -> VoxelGrid:
     if "occupancy" not in root:
         raise InputError(path, "no occupancy array")
     arr = root["occupancy"]
+    if not isinstance(arr, zarr.Array):
+        raise InputError(path, "occupancy is a group, not an array")
     if arr.ndim != 3 or len(set(arr.shape)) != 1 or arr.dtype != bool or arr.shape[0] > MAX_RESOLUTION:
         raise InputError(path, f"occupancy must be a cubic bool grid of at most {MAX_RESOLUTION}, got {arr.shape} {arr.dtype}")
-    return VoxelGrid(np.asarray(arr[:], bool), np.asarray(attrs["origin_m"], float), float(attrs["pitch_m"]))
+    try:
+        origin, pitch = np.asarray(attrs["origin_m"], float), float(attrs["pitch_m"])  # type: ignore[arg-type]
+    except (KeyError, TypeError, ValueError):
+        raise InputError(path, "no valid origin_m and pitch_m attributes") from None
+    return VoxelGrid(np.asarray(arr[:], bool), origin, pitch)

@@ -1,7 +1,8 @@
-"""``torchrun --nproc_per_node N -m archcomplete.train vqgan|transformer ...``: the train
-commands of the CLI, as a module torchrun can start on every process."""
+"""``torchrun --nproc_per_node N -m archcomplete.train vqgan|transformer|upsampler ...``: the
+train commands of the CLI (``archcomplete/cli/train.py``, and nothing else of it), as a module
+torchrun can start on every process."""
 
-from archcomplete.cli import train_app
+from archcomplete.cli.train import train_app
 
 if __name__ == "__main__":
     train_app()

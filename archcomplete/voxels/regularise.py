@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+CLEANUP_PASSES = 32   # the paper's
+
 
 def variation(occ: np.ndarray) -> np.ndarray:
     """Axis-wise V_c,i of every voxel, shape (3, *occ.shape), uint8 (axes in array order)."""
@@ -40,7 +42,7 @@ def removable(occ: np.ndarray) -> np.ndarray:
     return occ & ((total >= 5) | ((total == 4) & ~column))
 
 
-def cleanup(occ: np.ndarray, iterations: int = 32) -> np.ndarray:
+def cleanup(occ: np.ndarray, iterations: int = CLEANUP_PASSES) -> np.ndarray:
     """The cleaned grid (a new array); ``occ`` is any 3D bool grid."""
     occ = np.asarray(occ)
     if occ.ndim != 3 or occ.dtype != np.bool_:

@@ -1,0 +1,5 @@
+"""``python -m archcomplete.cli``: the ``archcomplete`` command."""
+
+from archcomplete.cli import main
+
+main()

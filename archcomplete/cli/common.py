@@ -1,0 +1,109 @@
+"""What every command group shares: the consoles, one-line failures, progress bars, the
+options several groups take, and ``guard``, which turns bad files and bad options into one line
+(and lets a bug show its traceback)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from archcomplete.config import load_config, parse_labels
+from archcomplete.errors import InputError, OptionError
+from archcomplete.geometry.ingest import IngestConfig
+
+out_console = Console()
+
+
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+UnitOpt = Annotated[Optional[str], typer.Option("--unit", help="Unit of unit-less mesh files (m, mm, cm, in, ft).")]
+
+
+UpOpt = Annotated[str, typer.Option("--up", help="Up axis of OBJ/PLY/STL/OFF files: auto, y or z.")]
+
+
+ForceOpt = Annotated[bool, typer.Option("--force", help="Accept a house outside the plausible 2-200 m.")]
+
+
+DropOpt = Annotated[Optional[str], typer.Option("--drop", help="Also drop these labels (comma-separated).")]
+
+
+KeepOpt = Annotated[Optional[str], typer.Option("--keep", help="Keep these labels, dropped by default (comma-separated).")]
+
+
+ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML or YAML config file.")]
+
+
+# a dataset store is a local path or an fsspec URL (s3://bucket/ds.zarr): taken as text, since
+# a Path would turn s3://x into s3:/x; the store layer makes local text a Path itself
+StoreHelp = "A dataset store: a path, or a URL (file://, s3://, gs://; see storage_schemas/README.md)."
+
+
+DataOpt = Annotated[str, typer.Option("--data", help=StoreHelp)]
+
+
+def fail(message: str) -> None:
+    err_console.print(f"error: {message}", markup=False)
+
+
+def progress_bar() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), console=err_console, transient=False,
+                    disable=not err_console.is_terminal)
+
+
+def ingest_config(config: Path | None, unit, up, force) -> tuple[IngestConfig, object]:
+    cfg = load_config(config)
+    ing = cfg.ingest
+    overrides = {}
+    if unit is not None:
+        overrides["unit"] = unit
+    if up != "auto":
+        overrides["up"] = up
+    if force:
+        overrides["force"] = True
+    if overrides:
+        ing = dataclasses.replace(ing, **overrides)
+    return ing, cfg
+
+
+def drop_set(cfg, drop: str | None, keep: str | None) -> frozenset[str]:
+    return (frozenset(cfg.voxelize.drop) | parse_labels(drop)) - parse_labels(keep)
+
+
+def guard(fn):
+    """Bad files (``InputError``: exit code 1) and bad options (``OptionError``: exit code 2)
+    become one line on stderr; anything else is a bug and keeps its traceback."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        from archcomplete.faults import Fault, cause_of, report
+
+        command = fn.__name__.removesuffix("_cmd").replace("_", "-")
+        try:
+            return fn(*args, **kwargs)
+        except InputError as exc:
+            fail(str(exc))
+            raise typer.Exit(1) from None
+        except OptionError as exc:
+            fail(str(exc))
+            raise typer.Exit(2) from None
+        except Fault as exc:            # an actionable fault: one line, the traceback in a log file
+            fail(report(exc, command))
+            raise typer.Exit(1) from None
+        except Exception as exc:
+            cause = cause_of(exc)
+            if cause is None:           # a bug: its traceback is the report
+                raise
+            fault = Fault(f"archcomplete {command}", "running", cause, "fix that and run the same command again")
+            fault.__cause__ = exc
+            fail(report(fault, command))
+            raise typer.Exit(1) from None
+    return wrapper

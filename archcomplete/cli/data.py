@@ -1,0 +1,133 @@
+"""The dataset store: build, validate, and the quick tour of the data half."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.table import Table
+
+from archcomplete.cli.common import (
+    ConfigOpt,
+    DropOpt,
+    ForceOpt,
+    KeepOpt,
+    StoreHelp,
+    UnitOpt,
+    UpOpt,
+    drop_set,
+    err_console,
+    fail,
+    guard,
+    ingest_config,
+    out_console,
+    progress_bar,
+)
+from archcomplete.errors import OptionError
+
+commands = typer.Typer()
+data_app = typer.Typer(no_args_is_help=True, help="The training dataset: a schema'd, sharded Zarr store.")
+
+
+@commands.command("tour")
+@guard
+def tour_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/tour"),
+    n: Annotated[int, typer.Option("--n", min=1, help="Procedural houses to generate.")] = 8,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    realdata: Annotated[Optional[Path], typer.Option("--realdata", help="Folder of real house files (default: ../shared/realdata if present).")] = None,
+) -> None:
+    """A quick tour of the data half in 30 s (the main job is make demo).
+
+    Procedural houses and the real houses at hand, voxelised at 64^3 and 256^3 with previews,
+    and built into a validated dataset store."""
+    from archcomplete.tour import run_tour
+
+    with progress_bar() as prog:
+        task = prog.add_task("tour", total=None)
+
+        def step(done: int, total: int, what: str) -> None:
+            prog.update(task, completed=done, total=total, description=what)
+
+        summary = run_tour(out, n=n, seed=seed, realdata=realdata, progress=step)
+    table = Table(title=f"tour output in {out}")
+    for col in ("house", "source", "parts kept", "mass 64^3", "mass 256^3", "seconds"):
+        table.add_column(col)
+    for row in summary["houses"]:
+        table.add_row(row["name"], row["source"], str(row["kept"]), str(row["mass_64"]),
+                      str(row["mass_256"]), f"{row['seconds']:.2f}")
+    out_console.print(table)
+    ds = summary["dataset"]
+    out_console.print(f"dataset store {ds['store']}: {ds['houses']} house samples, {ds['chunks']} chunk pyramids, "
+                      f"{ds['bytes_on_disk']:,} bytes, {'valid' if ds['valid'] else 'INVALID: ' + '; '.join(ds['problems'])}",
+                      markup=False, highlight=False)
+    for failure in summary["failures"] + [f"{f['source']}: {f['reason']}" for f in ds["failures"]]:
+        fail(failure)
+
+
+@data_app.command("build")
+@guard
+def data_build_cmd(
+    sources: Annotated[Optional[list[Path]], typer.Argument(help="House files or folders (none needed with --procedural).")] = None,
+    out: Annotated[str, typer.Option("--out", help="The store to write: a .zarr folder, or a URL "
+                                                   "(s3://bucket/ds.zarr; see storage_schemas/README.md).")] = "dataset.zarr",
+    procedural: Annotated[int, typer.Option("--procedural", min=0, help="Add N procedural houses.")] = 0,
+    augment: Annotated[int, typer.Option("--augment", min=1, help="K variants per house (variant 0 is as modelled).")] = 1,
+    free_angle: Annotated[bool, typer.Option("--free-angle", help="Variants also turn by a free angle (re-voxelised).")] = False,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    workers: Annotated[int, typer.Option("--workers", min=1, help="Local Dask workers (processes).")] = 2,
+    dask_address: Annotated[Optional[str], typer.Option("--dask-address", help="An existing Dask scheduler, e.g. tcp://HOST:8786.")] = None,
+    houses_per_shard: Annotated[int, typer.Option("--houses-per-shard", min=1, help="Houses per shard (one writer each).")] = 16,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace whatever store is at --out.")] = False,
+    replace_changed: Annotated[bool, typer.Option("--replace-changed", help="Replace the store only if it was built "
+                                                  "from other inputs, settings or code; resume it otherwise.")] = False,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
+    drop: DropOpt = None, keep: KeepOpt = None, config: ConfigOpt = None,
+) -> None:
+    """Build (or resume) the dataset store: houses at 64^3 and 100 chunk pyramids per house."""
+    from archcomplete.dataset.build import BuildConfig, run_build
+
+    if overwrite and replace_changed:
+        raise OptionError("--overwrite (always replace) and --replace-changed (replace only another build) exclude each other")
+    ing, cfg = ingest_config(config, unit, up, force)
+    build_cfg = BuildConfig(augment=augment, free_angle=free_angle, houses_per_shard=houses_per_shard, seed=seed,
+                            drop=tuple(sorted(drop_set(cfg, drop, keep))), ingest=ing)
+    with progress_bar() as prog:
+        task = prog.add_task("building shards", total=None)
+        summary = run_build(sources or [], out, procedural, build_cfg, workers, dask_address,
+                            "changed" if replace_changed else overwrite,
+                            progress=lambda done, total: prog.update(task, completed=done, total=total))
+    table = Table(title=f"dataset {out}")
+    table.add_column("what")
+    table.add_column("value", justify="right")
+    table.add_row("houses in", str(summary["houses_in"]))
+    table.add_row("houses written", str(summary["houses_valid"]))
+    table.add_row("parts dropped", str(summary["parts_dropped"]))
+    table.add_row("chunks written", str(summary["chunks_written"]))
+    for reason, count in summary["failures_by_reason"].items():
+        table.add_row(f"failed: {reason}", str(count))
+    table.add_row("bytes on disk", f"{summary['bytes_on_disk']:,}")
+    table.add_row("complete", "yes" if summary["complete"] else "no")
+    out_console.print(table)
+    for f in summary["failures"]:
+        fail(f"{f['source']}: {f['reason']}")
+
+
+@commands.command("validate")
+@guard
+def validate_cmd(
+    store: Annotated[str, typer.Argument(help=StoreHelp)],
+    sample: Annotated[int, typer.Option("--sample", min=1, help="Chunks checked for containment.")] = 256,
+) -> None:
+    """Check a store's metadata, shapes, dtypes, chunking and containment; name what is wrong."""
+    from archcomplete.faults import fault_context
+    from archcomplete.store.validate import validate_store
+
+    with fault_context(f"store {store}", "reading", "fix that (the connection, permissions) and run it again"):
+        problems = validate_store(store, sample=sample)
+    for p in problems:
+        err_console.print(f"invalid: {p}", markup=False)
+    if problems:
+        raise typer.Exit(1)
+    out_console.print(f"{store}: valid")

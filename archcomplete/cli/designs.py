@@ -1,0 +1,251 @@
+"""The design applications (sample, complete, plan, interpolate, vary) and detailing a design
+through stage 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.progress import TaskID
+
+from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
+from archcomplete.cli.common import guard, out_console, progress_bar
+from archcomplete.errors import OptionError
+from archcomplete.voxels.regularise import CLEANUP_PASSES
+
+commands = typer.Typer()
+
+
+RunOpt = Annotated[str, typer.Option("--run", help="A transformer run (it knows its VQGAN); pretrained: the shipped one.")]
+
+
+NOpt = Annotated[int, typer.Option("--n", min=1, max=10_000, help="Results to generate.")]
+
+
+OutDirOpt = Annotated[Path, typer.Option("--out", help="Output folder.")]
+
+
+TopKOpt = Annotated[Optional[int], typer.Option("--top-k", min=1, help="Sample among the k likeliest codes "
+                                                                         "(the evaluation's default too).")]
+
+
+SeedOpt = Annotated[int, typer.Option("--seed")]
+
+
+UpsamplersOpt = Annotated[Optional[str], typer.Option("--upsamplers", help="Upsampler runs for --detail, comma-separated "
+                                                                             "(default: pretrained, the shipped levels).")]
+
+
+DetailOpt = Annotated[Optional[int], typer.Option("--detail", help="Also detail every result to 128, 256 or 512.")]
+
+
+IfcOpt = Annotated[bool, typer.Option("--ifc", help="Also write every result (and detailed result) as IFC4: slabs, "
+                                                    "walls and proxies on storeys, provenance in a property set.")]
+
+
+def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
+    if detail is None:
+        return None
+    from archcomplete.design_space import DETAIL_RESOLUTIONS
+
+    if detail not in DETAIL_RESOLUTIONS:
+        raise OptionError("--detail must be 128, 256 or 512")
+    from archcomplete.train.inference import load_upsamplers
+    from archcomplete.upsample.hierarchy import level_chain
+
+    runs = load_upsamplers(upsamplers or "pretrained")
+    level_chain(runs, 64, detail)      # refuse a chain that cannot reach --detail before any work
+    return runs
+
+
+def _design_input(spec: str):
+    from archcomplete.apps.inputs import load_voxel_input
+
+    grid = load_voxel_input(spec, 64)
+    if grid.resolution != 64:
+        from archcomplete.errors import InputError
+
+        raise InputError(spec, f"a {grid.resolution}^3 grid; the applications take 64^3 designs")
+    return grid.occ
+
+
+def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sidecar=None, ifc: bool = False) -> None:
+    from archcomplete.apps.designs import write_results
+
+    write_results(grids, ids, out, app_name, params, ups, detail, sidecar_name=sidecar, ifc=ifc)
+    empty = sum(1 for g in grids if not g.any())
+    out_console.print(f"wrote {len(grids)} {app_name} results to {out}" + (f" ({empty} empty)" if empty else ""),
+                      markup=False, highlight=False)
+
+
+@commands.command("sample")
+@guard
+def sample_cmd(
+    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("samples"), top_k: TopKOpt = DEFAULT_TOP_K,
+    seed: SeedOpt = 0,
+    cleanup_iterations: Annotated[int, typer.Option("--cleanup", min=0, help="Clean-up passes.")] = CLEANUP_PASSES,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
+) -> None:
+    """Unconditional synthesis: sample tokens, decode, clean up; npz grids, .vox, .glb and previews."""
+    from archcomplete.apps import designs
+
+    ups = _detail_runs(upsamplers, detail)
+    models = designs.Models(run)
+    grids, ids = designs.sample(models, n, top_k, seed, cleanup_iterations)
+    _finish("sample", grids, ids, out, {"run": str(run), "n": n, "top_k": top_k, "seed": seed,
+                                        "cleanup": cleanup_iterations, "vqgan_run": models.vqgan_run}, ups, detail,
+            sidecar="samples.json", ifc=ifc)
+
+
+@commands.command("complete")
+@guard
+def complete_cmd(
+    input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A partial design: mesh, IFC, .vox, .gox or npz.")],
+    run: RunOpt = "pretrained",
+    keep: Annotated[str, typer.Option("--keep", help="half-z (the lower half: a prefix of the token order, as the "
+                                                     "paper), half-x, half-y or a token box Z0:Z1,Y0:Y1,X0:X1 "
+                                                     "(cells 0-8).")] = DEFAULT_KEEP,
+    n: NOpt = 4, out: OutDirOpt = Path("completions"), top_k: TopKOpt = DEFAULT_TOP_K, seed: SeedOpt = 0,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
+) -> None:
+    """Shape completion: the observed part's tokens kept, the rest sampled."""
+    from archcomplete.apps import designs
+
+    designs.keep_cells(keep)
+    ups = _detail_runs(upsamplers, detail)
+    occ = _design_input(input_spec)
+    models = designs.Models(run)
+    grids, ids = designs.complete(models, occ, keep, n, top_k, seed)
+    _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
+                                          "keep": keep, "n": n, "top_k": top_k, "seed": seed}, ups, detail, ifc=ifc)
+
+
+@commands.command("plan")
+@guard
+def plan_cmd(
+    input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A plan: .vox/.gox (as Goxel saves it), an npz "
+                                                                    "of any flat [z, y, x] box with its pitch_m, or a "
+                                                                    "black-and-white PNG.")],
+    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = DEFAULT_TOP_K,
+    seed: SeedOpt = 0,
+    scale: Annotated[float, typer.Option("--scale", min=0.01, max=10.0, help="PNG: metres per pixel.")] = 0.75,
+    height: Annotated[int, typer.Option("--height", min=1, max=8, help="PNG: voxel layers of the plan.")] = 1,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
+) -> None:
+    """Plan-drawing completion: a plan on the floor of the design space, completed to houses."""
+    from archcomplete.apps import designs
+
+    ups = _detail_runs(upsamplers, detail)
+    plan_grid = designs.load_plan(input_spec, scale, height)
+    models = designs.Models(run)
+    grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
+    _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
+                                      "kept_cells": int(cells.sum()), "n": n, "top_k": top_k, "seed": seed,
+                                      "scale_m": scale, "height": height}, ups, detail, ifc=ifc)
+
+
+@commands.command("interpolate")
+@guard
+def interpolate_cmd(
+    a: Annotated[str, typer.Argument(metavar="A", help="First parent design.")],
+    b: Annotated[str, typer.Argument(metavar="B", help="Second parent design.")],
+    run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("interpolations"), seed: SeedOpt = 0,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
+) -> None:
+    """Genetic interpolation: uniform crossover (p = 0.5) of two designs' tokens."""
+    from archcomplete.apps import designs
+
+    ups = _detail_runs(upsamplers, detail)
+    occ_a, occ_b = _design_input(a), _design_input(b)
+    models = designs.Models(run)
+    grids, ids = designs.interpolate(models, occ_a, occ_b, n, seed)
+    _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs._sha(a),
+                                             "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5}, ups, detail, ifc=ifc)
+
+
+@commands.command("vary")
+@guard
+def vary_cmd(
+    a: Annotated[str, typer.Argument(metavar="A", help="The design to vary.")],
+    run: RunOpt = "pretrained", swaps: Annotated[int, typer.Option("--swaps", min=1, max=100_000)] = 128,
+    n: NOpt = 4, out: OutDirOpt = Path("variations"), seed: SeedOpt = 0,
+    upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
+) -> None:
+    """Genetic variation: swap mutation of token pairs."""
+    from archcomplete.apps import designs
+
+    ups = _detail_runs(upsamplers, detail)
+    occ = _design_input(a)
+    models = designs.Models(run)
+    grids, ids = designs.vary(models, occ, swaps, n, seed)
+    _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs._sha(a), "swaps": swaps, "n": n,
+                                      "seed": seed}, ups, detail, ifc=ifc)
+
+
+@commands.command("detail")
+@guard
+def detail_cmd(
+    input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A 64^3 npz grid, STORE.zarr#N, or a house file.")],
+    upsamplers: Annotated[str, typer.Option("--upsamplers", help="Upsampler runs, comma-separated (levels 1,2,3); "
+                                                                 "pretrained: the shipped levels.")] = "pretrained",
+    to: Annotated[int, typer.Option("--to", help="128, 256 or 512.")] = 512,
+    out: Annotated[Path, typer.Option("--out", help="OUT.npz or OUT.zarr.")] = Path("detailed.zarr"),
+    steps: Annotated[Optional[int], typer.Option("--steps", min=1, help="DDIM steps (default: the run's).")] = None,
+    fusion: Annotated[str, typer.Option("--fusion", help="average (the paper) or gaussian (per-step).")] = "average",
+    sampler_kind: Annotated[str, typer.Option("--sampler", help="ddim or ddpm (all T steps).")] = "ddim",
+    eta: Annotated[Optional[float], typer.Option("--eta", min=0.0, help="DDIM eta, 0 deterministic (default: the run's).")] = None,
+    batch: Annotated[int, typer.Option("--batch", min=1, max=1024, help="Patches per network call.")] = 8,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    dense: Annotated[bool, typer.Option("--dense", help="Also run patches whose input is empty.")] = False,
+    preview: Annotated[Optional[Path], typer.Option("--preview", help="Also write a PNG preview.")] = None,
+    device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
+    ifc: Annotated[bool, typer.Option("--ifc", help="Also write the result as IFC4 beside OUT (OUT.ifc).")] = False,
+) -> None:
+    """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
+    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.models.diffusion import Sampler
+    from archcomplete.store.detail import write_detail
+    from archcomplete.train.inference import load_upsamplers
+    from archcomplete.upsample.hierarchy import detail, stats_table
+
+    if out.suffix.lower() not in (".npz", ".zarr"):
+        raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
+    grid = load_voxel_input(input_spec, 64)
+    runs = load_upsamplers(upsamplers, device)
+    sampler = None   # each level's own default, unless the options say otherwise
+    if steps is not None or eta is not None or sampler_kind != "ddim":
+        sampler = Sampler(sampler_kind, steps or runs[0].train.sample_steps,
+                          runs[0].train.sample_eta if eta is None else eta)
+    with progress_bar() as prog:
+        tasks: dict[int, TaskID] = {}
+
+        def report(level: int, done: int, total: int) -> None:
+            if level not in tasks:
+                tasks[level] = prog.add_task(f"level {level}", total=total)
+            prog.update(tasks[level], completed=done)
+
+        result, stats = detail(grid, runs, to, sampler, fusion, batch, seed, not dense, device, report)
+    meta = {"upsamplers": [str(r.path) for r in runs], "fusion": fusion, "seed": seed,
+            "sampler": sampler_kind, "steps": steps, "eta": eta, "levels": stats_table(stats)}
+    from archcomplete.faults import fault_context
+
+    with fault_context(f"detail {out}", f"writing the {result.resolution}^3 result",
+                       "nothing was left half-written; free space or choose another --out and run the same "
+                       "command again"):
+        write_detail(result, out, str(input_spec), meta)
+    if ifc:
+        from archcomplete.apps.provenance import detail_properties, provenance_of
+        from archcomplete.formats.ifc_export import write_ifc
+
+        summary = write_ifc(result, out.with_suffix(".ifc"), detail_properties(meta, provenance_of(input_spec)))
+        out_console.print(f"{out.with_suffix('.ifc')}: {summary.line()}", markup=False, highlight=False, soft_wrap=True)
+    if preview is not None:
+        from archcomplete.voxels.preview import write_preview
+
+        write_preview(result, preview, title=f"{input_spec} at {result.resolution}^3")
+    for st in stats:
+        out_console.print(f"level {st.coarse_size}^3 -> {2 * st.coarse_size}^3: {st.denoised} of {st.patches} patches "
+                          f"denoised, {st.skipped} skipped (empty input), {st.seconds:.1f} s", markup=False)
+    out_console.print(f"{input_spec} -> {out}: {result.resolution}^3, {int(result.occ.sum())} mass voxels",
+                      markup=False, highlight=False)

@@ -1,0 +1,65 @@
+"""A VQGAN run's commands on single designs: encode to tokens, decode, reconstruct."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from archcomplete.cli.common import guard, out_console
+
+commands = typer.Typer()
+
+
+@commands.command("encode")
+@guard
+def encode_cmd(
+    grid_path: Annotated[Path, typer.Argument(help="A 64^3 voxel-grid .npz.")],
+    run: Annotated[Path, typer.Option("--run", help="A VQGAN run.")],
+    out: Annotated[Path, typer.Option("--out", help="Output .npy of 512 token ids.")] = Path("tokens.npy"),
+) -> None:
+    """Encode a 64^3 grid to its 512 tokens (z, y, x raster order)."""
+    import numpy as np
+
+    from archcomplete.apps.decoding import encode_design, vqgan_grid
+    from archcomplete.formats.tokens import write_tokens
+    from archcomplete.train.inference import load_vqgan
+
+    ids = encode_design(load_vqgan(run), vqgan_grid(grid_path))
+    out = write_tokens(out, ids)
+    out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens")
+
+
+@commands.command("decode")
+@guard
+def decode_cmd(
+    tokens: Annotated[Path, typer.Argument(help="A .npy of 512 token ids.")],
+    run: Annotated[Path, typer.Option("--run", help="A VQGAN run.")],
+    out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("decoded.npz"),
+) -> None:
+    """Decode 512 tokens to a 64^3 grid (threshold 0.5)."""
+    from archcomplete.apps.decoding import decode_token_file
+    from archcomplete.train.inference import load_vqgan
+    from archcomplete.voxels.npz import save_grid
+
+    grid = decode_token_file(load_vqgan(run), tokens)
+    save_grid(grid, out, source=str(tokens))
+    out_console.print(f"{tokens} -> {out}: {int(grid.occ.sum())} mass voxels")
+
+
+@commands.command("reconstruct")
+@guard
+def reconstruct_cmd(
+    grid_path: Annotated[Path, typer.Argument(help="A 64^3 voxel-grid .npz.")],
+    run: Annotated[Path, typer.Option("--run", help="A VQGAN run.")],
+    out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("reconstruction.npz"),
+) -> None:
+    """Encode, decode and threshold a grid; print the IoU with the input."""
+    from archcomplete.apps.decoding import reconstruct, vqgan_grid
+    from archcomplete.train.inference import load_vqgan
+    from archcomplete.voxels.npz import save_grid
+
+    rec, iou = reconstruct(load_vqgan(run), vqgan_grid(grid_path))
+    save_grid(rec, out, source=str(grid_path))
+    out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")

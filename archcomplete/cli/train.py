@@ -1,0 +1,169 @@
+"""The training commands, the one command group ``torchrun -m archcomplete.train`` imports on
+every process (archcomplete/train/__main__.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from archcomplete.cli.common import DataOpt, guard, out_console
+from archcomplete.errors import InputError, OptionError
+
+train_app = typer.Typer(no_args_is_help=True, help="Train the models (one process, or torchrun -m archcomplete.train).")
+
+
+PresetOpt = Annotated[str, typer.Option("--preset", help="paper (the paper's numbers), cpu (the shipped weights' "
+                                                           "recipe), finetune (from a trained run) or tiny (2 CPU "
+                                                           "cores, minutes).")]
+
+
+MaxStepsOpt = Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps.")]
+
+
+ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")]
+
+
+CkptEveryOpt = Annotated[Optional[int], typer.Option("--ckpt-every", min=1, help="Checkpoint every this many steps (default: the preset's).")]
+
+
+LogEveryOpt = Annotated[Optional[int], typer.Option("--log-every", min=1, help="Write metrics every this many steps (default: the preset's).")]
+
+
+InitFromOpt = Annotated[Optional[str], typer.Option(
+    "--init-from", help="Fine-tune: start from this run's weights (a run folder, or pretrained: the shipped model), "
+                        "in its architecture.")]
+
+
+PrecisionOpt = Annotated[Optional[str], typer.Option(
+    "--precision", help="auto (bf16 where the CPU or GPU runs it natively, else fp32), fp32 or bf16 (default: the preset's).")]
+
+
+def _overrides(cfg, max_steps: int | None, seed: int | None, ckpt_every: int | None = None,
+               log_every: int | None = None, precision: str | None = None):
+    """A preset with the command line's --max-steps, --seed, --ckpt-every, --log-every and
+    --precision applied."""
+    given = {"max_steps": max_steps, "seed": seed, "ckpt_every": ckpt_every, "log_every": log_every,
+             "precision": precision}
+    return cfg.replace(**{k: v for k, v in given.items() if v is not None})
+
+
+def _train_config(model: str, preset_name: str, config_file: Path | None, level: int | None = None):
+    """The run's config: the resolved config file when given (what the pipeline launches
+    with: the config its cache key was made of), else the named preset."""
+    if config_file is not None:
+        from archcomplete.train.config_file import read_train_config
+
+        cfg = read_train_config(config_file, model)
+        if level is not None and cfg.ddpm.level != level:
+            raise InputError(config_file, f"a level-{cfg.ddpm.level} config, but --level {level}")
+        return cfg
+    from archcomplete.train.config import preset, upsampler_preset
+
+    if model == "upsampler":
+        assert level is not None, "an upsampler config needs its level"
+        return upsampler_preset(preset_name, level)
+    return preset(model, preset_name)
+
+
+def _split(data: str, holdout: int):
+    """The run's split of the store (train/split.py); an unreachable store is one line."""
+    from archcomplete.faults import fault_context
+    from archcomplete.train.split import make_split
+
+    with fault_context(f"store {data}", "reading", "fix that (the connection, permissions) and run the same "
+                                                   "command again"):
+        return make_split(data, holdout)
+
+
+TrainConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="A resolved training config (JSON, as "
+                                                        "RUN/train-config.json holds it) instead of --preset.")]
+
+
+HoldoutOpt = Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses (and the other "
+                                         "variants of their sources) out of training; the split is recorded in the "
+                                         "checkpoint and evaluation measures held-out figures on them.")]
+
+
+@train_app.command("vqgan")
+@guard
+def train_vqgan_cmd(
+    data: DataOpt,
+    out: Annotated[Path, typer.Option("--out", help="The run folder.")],
+    preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
+    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
+    init_from: InitFromOpt = None,
+    perceptual_weights: Annotated[Optional[str], typer.Option("--perceptual-weights", help="VGG-16 state dict, or 'random'.")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
+) -> None:
+    """Train the 3D Voxel VQGAN on the store's houses."""
+    from archcomplete.train.engine import train
+    from archcomplete.train.vqgan import vqgan_recipe
+
+    cfg = _overrides(_train_config("vqgan", preset_name, config_file), max_steps, seed, ckpt_every, log_every,
+                     precision)
+    if perceptual_weights is not None:
+        cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
+    metrics = train(vqgan_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume, init_from=init_from)
+    _report_run(out, metrics)
+
+
+@train_app.command("transformer")
+@guard
+def train_transformer_cmd(
+    data: DataOpt,
+    vqgan: Annotated[Path, typer.Option("--vqgan", help="The VQGAN run whose tokens to model.")],
+    out: Annotated[Path, typer.Option("--out", help="The run folder.")],
+    preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
+    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
+    init_from: InitFromOpt = None,
+    seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
+) -> None:
+    """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
+    from archcomplete.train.engine import train
+    from archcomplete.train.transformer import transformer_recipe
+
+    cfg = _overrides(_train_config("transformer", preset_name, config_file), max_steps, seed, ckpt_every, log_every,
+                     precision)
+    metrics = train(transformer_recipe(str(data), str(vqgan), str(out), _split(data, holdout)), cfg, out,
+                    resume=resume, init_from=init_from)
+    _report_run(out, metrics)
+
+
+@train_app.command("upsampler")
+@guard
+def train_upsampler_cmd(
+    level: Annotated[int, typer.Option("--level", help="1 (8->16), 2 (16->32) or 3 (32->64).")],
+    data: DataOpt,
+    out: Annotated[Path, typer.Option("--out", help="The run folder.")],
+    preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
+    ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
+    init_from: InitFromOpt = None,
+    seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
+) -> None:
+    """Train one stage-2 level (a 3D conditional DDPM) on the store's chunk pyramids."""
+    from archcomplete.train.engine import train
+    from archcomplete.train.upsampler import upsampler_recipe
+
+    if level not in (1, 2, 3):
+        raise OptionError(f"--level must be 1, 2 or 3, got {level}")
+    cfg = _overrides(_train_config("upsampler", preset_name, config_file, level), max_steps, seed, ckpt_every,
+                     log_every, precision)
+    metrics = train(upsampler_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume,
+                    init_from=init_from)
+    _report_run(out, metrics)
+
+
+def _report_run(run: Path, metrics: dict) -> None:
+    """One line with the last step's metrics, from rank 0 only under torchrun."""
+    import os
+
+    if os.environ.get("RANK", "0") != "0":
+        return
+    shown = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("loss", "rec", "iou", "codes_used", "lr"))
+    out_console.print(f"{run}: step {int(metrics.get('step', 0))}, {shown}", markup=False, highlight=False)

@@ -1,0 +1,56 @@
+"""The flows' command lines (python -m flows.pipeline, .data, .train, .evaluate): --help says
+what every option does, from the definitions the archcomplete command uses, and a bad value is
+refused in one line (exit code 2) before any flow or server starts."""
+
+from __future__ import annotations
+
+import pytest
+from typer.testing import CliRunner
+
+from flows import data, evaluate, pipeline, train
+from flows.command import command, parse_levels, parse_steps
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize("module,options", [
+    (pipeline, ["--steps", "--levels", "--parallel", "--nproc-per-node", "--detail-to", "--data", "--preset"]),
+    (data, ["--procedural", "--houses-per-shard", "--workers", "--dask-address", "--retrain-deployment"]),
+    (train, ["--stage", "--gpus", "--vqgan-steps", "--upsampler-steps", "--resume", "--preset"]),
+    (evaluate, ["--transformer", "--upsamplers", "--samples", "--refs"]),
+])
+def test_every_option_has_help(module, options):
+    res = runner.invoke(command(module.main, module.__name__.split(".")[-1]), ["--help"], terminal_width=200)
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    for opt in options:
+        (line,) = [x for x in lines if f" {opt} " in x]
+        assert len(line.split(opt, 1)[1].strip().split()) > 3, line   # a description, not just the type
+    if module in (pipeline, train):   # the presets, as the archcomplete train commands say them
+        assert "finetune" in res.output and "cpu" in res.output
+
+
+@pytest.mark.parametrize("args,reason", [
+    (["--steps", "vqgan=300,gpt=5"], "--steps takes MODEL=N pairs"),
+    (["--steps", "vqgan=0"], "--steps takes MODEL=N pairs"),
+    (["--levels", "1,4"], "--levels must be comma-separated levels 1, 2, 3"),
+    (["--detail-to", "300"], "detail_to must be 128, 256 or 512"),
+    (["--detail-to", "512", "--levels", "1"], "needs upsampler levels 1 to 3"),
+    (["--preset", "huge"], "no preset 'huge'"),
+])
+def test_the_pipeline_refuses_a_bad_value_in_one_line_before_it_starts(args, reason, monkeypatch, tmp_path):
+    def must_not_run(*a, **k):
+        raise AssertionError("a flow started")
+
+    monkeypatch.setattr(pipeline, "pipeline", must_not_run)
+    monkeypatch.setattr(pipeline, "retrain", must_not_run)
+    res = runner.invoke(command(pipeline.main, "pipeline"), ["--out", str(tmp_path / "o"), *args])
+    assert res.exit_code == 2, res.output
+    assert reason in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+
+def test_the_parsers():
+    assert parse_steps("vqgan=300, upsampler3=2") == {"vqgan": 300, "upsampler3": 2} and parse_steps(None) == {}
+    assert parse_levels("3,1") == [3, 1]
+    with pytest.raises(ValueError, match="--stage must be"):
+        train.main(data="x", out="y", stage="3")
