@@ -7,7 +7,7 @@ Returns the tables; ``report.write_report`` turns them into Markdown and HTML wi
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +15,9 @@ import torch
 
 from archcomplete.errors import OptionError
 from archcomplete.evaluate.config import EvalConfig
+from archcomplete.models.transformer import MiniGPT
+from archcomplete.models.vqgan import VQGAN
+from archcomplete.train.split import Split
 
 __all__ = ["EvalConfig", "evaluate_models"]   # EvalConfig: where the flows have always taken it
 
@@ -46,154 +49,212 @@ def _training_clouds(store: str | Path, rows: list[int], cfg: EvalConfig, slab: 
         yield [r for r, _ in kept], [sample_points(g, cfg.points, seed=_ref_seed(cfg, r)) for r, g in kept]
 
 
+@dataclass
+class _Evaluation:
+    """What the sections of one evaluation share: the models, the runs' splits, the store's
+    houses no run saw, and the tables so far."""
+
+    cfg: EvalConfig
+    store: str | Path
+    out: Path
+    say: Callable[[str], None]
+    gpt: MiniGPT
+    vq: VQGAN
+    gpt_split: Split | None
+    vq_split: Split | None
+    fingerprint: str
+    valid: list[int]
+    unseen: list[int]
+    tables: dict = field(default_factory=dict)
+
+
 def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | Path, cfg: EvalConfig = EvalConfig(),
                     upsamplers: Sequence[str | Path] | None = None,
                     progress: Callable[[str], None] | None = None) -> dict:
     """Every table of the report. Held-out figures are computed only on houses the runs in
     question never saw, by the splits their checkpoints record (``train/split.py``); a run
     without held-out houses gets a note instead of a held-out row."""
-    from archcomplete.apps.completion import complete_grid, is_prefix, keep_cells, observed_voxels
-    from archcomplete.apps.decoding import decode_designs
-    from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer, tmd, uhd
-    from archcomplete.evaluate.novelty import nearest_in_blocks
-    from archcomplete.evaluate.points import sample_points
-    from archcomplete.evaluate.report import save_views
     from archcomplete.store.zarr_store import store_fingerprint
     from archcomplete.train.data import valid_houses
     from archcomplete.train.inference import load_gpt, load_vqgan
     from archcomplete.train.split import describe, run_split, unseen_rows
-    from archcomplete.voxels.iou import voxel_iou
 
-    say = progress or (lambda msg: None)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     gpt, meta = load_gpt(transformer_run)
     vq = load_vqgan(meta["vqgan_run"])
     gpt_split, vq_split = run_split(transformer_run, "transformer"), run_split(meta["vqgan_run"], "vqgan")
-    fingerprint = store_fingerprint(store)
     _, valid = valid_houses(store, validate=False)
     unseen = unseen_rows(store, [s for s in (gpt_split, vq_split) if s is not None]) \
         if gpt_split is not None and vq_split is not None else []
-    if cfg.references == "unseen" and len(unseen) >= 2:
-        ref_rows, ref_kind = unseen[:cfg.refs], "unseen houses (neither the transformer nor its VQGAN trained on them)"
-    else:
-        ref_rows, ref_kind = [int(r) for r in valid[:cfg.refs]], "the store's first valid houses"
-        if cfg.references == "unseen":
-            ref_kind += f" (only {len(unseen)} unseen houses: too few to compare sets with)"
+    ev = _Evaluation(cfg, store, out, progress or (lambda msg: None), gpt, vq, gpt_split, vq_split,
+                     store_fingerprint(store), [int(r) for r in valid], unseen)
+    ref_rows, ref_kind = _reference_rows(ev)
     refs = _grids(store, ref_rows)
     if len(refs) < 2:
         raise OptionError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
-    tables: dict = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
-                    "store": str(store), "splits": {"transformer": describe(gpt_split, fingerprint),
-                                                    "vqgan": describe(vq_split, fingerprint)},
-                    "references": {"kind": ref_kind, "rows": ref_rows}}
+    ev.tables = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
+                 "store": str(store), "splits": {"transformer": describe(gpt_split, ev.fingerprint),
+                                                 "vqgan": describe(vq_split, ev.fingerprint)},
+                 "references": {"kind": ref_kind, "rows": ref_rows}}
+    _unconditional(ev, refs, ref_rows)
+    _completion(ev)
+    _reconstruction(ev, refs, ref_rows)
+    if upsamplers:
+        _upsamplers(ev, upsamplers)
+    return ev.tables
 
-    say(f"sampling {cfg.samples} shapes")
+
+def _reference_rows(ev: _Evaluation) -> tuple[list[int], str]:
+    """The reference houses' rows and what they are: unseen houses (as the paper's test set)
+    when at least 2 exist and the config asks for them, else the store's first valid houses."""
+    cfg = ev.cfg
+    if cfg.references == "unseen" and len(ev.unseen) >= 2:
+        return ev.unseen[:cfg.refs], "unseen houses (neither the transformer nor its VQGAN trained on them)"
+    kind = "the store's first valid houses"
+    if cfg.references == "unseen":
+        kind += f" (only {len(ev.unseen)} unseen houses: too few to compare sets with)"
+    return ev.valid[:cfg.refs], kind
+
+
+def _unconditional(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int]) -> None:
+    """Samples (empty ones counted), COV / MMD / 1-NNA against the references, and novelty
+    against the transformer's training houses, with their figures."""
+    from archcomplete.apps.decoding import decode_designs
+    from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer
+    from archcomplete.evaluate.novelty import nearest_in_blocks
+    from archcomplete.evaluate.points import sample_points
+    from archcomplete.evaluate.report import save_views
+
+    cfg, tables, out = ev.cfg, ev.tables, ev.out
+    ev.say(f"sampling {cfg.samples} shapes")
     gen = torch.Generator().manual_seed(cfg.seed)
     samples: list[np.ndarray] = []
     for s in range(0, cfg.samples, 16):
-        ids = gpt.generate(min(16, cfg.samples - s), top_k=cfg.top_k, generator=gen)
-        samples += decode_designs(vq, ids, cfg.cleanup)
+        ids = ev.gpt.generate(min(16, cfg.samples - s), top_k=cfg.top_k, generator=gen)
+        samples += decode_designs(ev.vq, ids, cfg.cleanup)
     kept = [g for g in samples if g.any()]
     empty = len(samples) - len(kept)
     tables["samples"] = {"generated": len(samples), "empty": empty, "empty_rate": empty / max(1, len(samples))}
 
-    say("surface points")
+    ev.say("surface points")
     ref_pts = [sample_points(g, cfg.points, seed=_ref_seed(cfg, r)) for r, g in zip(ref_rows, refs)]
     gen_pts = [sample_points(g, cfg.points, seed=cfg.seed + i) for i, g in enumerate(kept)]
 
-    say("COV, MMD, 1-NNA")
+    ev.say("COV, MMD, 1-NNA")
     # the three CD matrices once, over the non-empty samples; the empty ones count as matching nothing
     rr = pairwise_chamfer(ref_pts)
     sr = pairwise_chamfer(gen_pts, ref_pts) if gen_pts else np.zeros((0, len(ref_pts)))
     ss = pairwise_chamfer(gen_pts) if gen_pts else np.zeros((0, 0))
     tables["unconditional"] = mmd_cov_1nna_from(sr, ss, rr, empty_samples=empty)
-    if gen_pts:
-        tables["unconditional_nonempty"] = mmd_cov_1nna_from(sr, ss, rr)   # the drop-empties variant
-        train_rows = list(gpt_split.rows) if gpt_split is not None else [int(r) for r in valid]
-        say(f"novelty against the {len(train_rows)} training houses")
-        rows_k, cds = nearest_in_blocks(gen_pts, _training_clouds(store, train_rows, cfg), k=5)
-        tables["novelty"] = {"nearest_cd": cds[:, 0].tolist(), "top5_cd": cds.tolist(),
-                             "nearest_row": rows_k[:, 0].tolist(), "training_houses": len(train_rows),
-                             "training_set": "the transformer's training houses" if gpt_split is not None else
-                             "every valid house of the store (the run records no split)",
-                             "median_nearest_cd": float(np.median(cds[:, 0])),
-                             "training_self_cd_median": _median_nn_within(rr)}
-        np.save(out / "novelty_top5_cd.npy", cds)
-        from archcomplete.evaluate.novelty import plot_distribution, render_pairs
+    if not gen_pts:
+        return
+    tables["unconditional_nonempty"] = mmd_cov_1nna_from(sr, ss, rr)   # the drop-empties variant
+    train_rows = list(ev.gpt_split.rows) if ev.gpt_split is not None else ev.valid
+    ev.say(f"novelty against the {len(train_rows)} training houses")
+    rows_k, cds = nearest_in_blocks(gen_pts, _training_clouds(ev.store, train_rows, cfg), k=5)
+    tables["novelty"] = {"nearest_cd": cds[:, 0].tolist(), "top5_cd": cds.tolist(),
+                         "nearest_row": rows_k[:, 0].tolist(), "training_houses": len(train_rows),
+                         "training_set": "the transformer's training houses" if ev.gpt_split is not None else
+                         "every valid house of the store (the run records no split)",
+                         "median_nearest_cd": float(np.median(cds[:, 0])),
+                         "training_self_cd_median": _median_nn_within(rr)}
+    np.save(out / "novelty_top5_cd.npy", cds)
+    from archcomplete.evaluate.novelty import plot_distribution, render_pairs
 
-        order = np.argsort(cds[:, 0])[:4]
-        shown = sorted({int(rows_k[g, 0]) for g in order})
-        by_row = dict(zip(shown, _grids(store, shown)))
-        plot_distribution(cds, out / "novelty.png",
-                          title=f"{len(kept)} generated shapes vs {len(train_rows)} training houses")
-        render_pairs(kept, by_row, rows_k, cds, out / "novelty_pairs.png")
-        _sample_sheet(kept[:8], out / "samples.png")
-        save_views(out, "sample", kept[:8])                # the report shows them in 3D
+    order = np.argsort(cds[:, 0])[:4]
+    shown = sorted({int(rows_k[g, 0]) for g in order})
+    by_row = dict(zip(shown, _grids(ev.store, shown)))
+    plot_distribution(cds, out / "novelty.png",
+                      title=f"{len(kept)} generated shapes vs {len(train_rows)} training houses")
+    render_pairs(kept, by_row, rows_k, cds, out / "novelty_pairs.png")
+    _sample_sheet(kept[:8], out / "samples.png")
+    save_views(out, "sample", kept[:8])                # the report shows them in 3D
 
-    say(f"completion ({cfg.keep}, k = {cfg.completions})")
+
+def _completion(ev: _Evaluation) -> None:
+    """UHD and TMD of completions of the unseen houses (paper Table 2)."""
+    from archcomplete.apps.completion import complete_grid, is_prefix, keep_cells, observed_voxels
+    from archcomplete.evaluate.metrics import tmd, uhd
+    from archcomplete.evaluate.points import sample_points
+    from archcomplete.evaluate.report import save_views
+
+    cfg = ev.cfg
+    ev.say(f"completion ({cfg.keep}, k = {cfg.completions})")
     cells = keep_cells(cfg.keep)
-    inputs = unseen[:cfg.completion_inputs]
+    inputs = ev.unseen[:cfg.completion_inputs]
     uhds, tmds = [], []
-    for j, house in enumerate(_grids(store, inputs)):
-        grids, _, _ = complete_grid(gpt, vq, house, cfg.keep, cfg.completions, cfg.top_k, cfg.seed + j, cfg.cleanup)
+    for j, house in enumerate(_grids(ev.store, inputs)):
+        grids, _, _ = complete_grid(ev.gpt, ev.vq, house, cfg.keep, cfg.completions, cfg.top_k, cfg.seed + j,
+                                    cfg.cleanup)
         partial = observed_voxels(house, cells)
         grids = [g for g in grids if g.any()]
         if j == 0:
-            save_views(out, "completion", grids)
+            save_views(ev.out, "completion", grids)
         if not partial.any() or len(grids) < 2:
             continue
         pts = [sample_points(g, cfg.points, seed=cfg.seed + 7 * k) for k, g in enumerate(grids)]
         uhds.append(uhd(sample_points(partial, cfg.points, seed=cfg.seed), pts))
         tmds.append(tmd(pts))
-    tables["completion"] = {"inputs": len(uhds), "k": cfg.completions, "keep": cfg.keep, "prefix": is_prefix(cells),
-                            "input_rows": inputs, "unseen_houses": len(unseen),
-                            "uhd": float(np.mean(uhds)) if uhds else None, "tmd": float(np.mean(tmds)) if tmds else None}
-    if not unseen:
-        tables["completion"]["note"] = ("no house of this store is unseen by both the transformer and its VQGAN "
-                                        "(train them with --holdout K): completion of unseen shapes is not measured")
+    ev.tables["completion"] = {"inputs": len(uhds), "k": cfg.completions, "keep": cfg.keep, "prefix": is_prefix(cells),
+                               "input_rows": inputs, "unseen_houses": len(ev.unseen),
+                               "uhd": float(np.mean(uhds)) if uhds else None,
+                               "tmd": float(np.mean(tmds)) if tmds else None}
+    if not ev.unseen:
+        ev.tables["completion"]["note"] = ("no house of this store is unseen by both the transformer and its VQGAN "
+                                           "(train them with --holdout K): completion of unseen shapes is not "
+                                           "measured")
 
-    say("VQGAN reconstruction IoU")
+
+def _reconstruction(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int]) -> None:
+    """The VQGAN's reconstruction IoU on the references and on the houses it never saw."""
+    from archcomplete.train.split import unseen_rows
+    from archcomplete.voxels.iou import voxel_iou
+
+    ev.say("VQGAN reconstruction IoU")
 
     def reconstruction_ious(grids: list[np.ndarray]) -> list[float]:
         ious = []
         for s in range(0, len(grids), 8):
-            rec = vq.reconstruct_grids(np.stack(grids[s:s + 8]))
+            rec = ev.vq.reconstruct_grids(np.stack(grids[s:s + 8]))
             ious += [voxel_iou(r, g) for r, g in zip(rec, grids[s:s + 8])]
         return ious
     ious = reconstruction_ious(refs)
-    vq_seen = set(vq_split.rows) if vq_split is not None and vq_split.fingerprint == fingerprint else set()
-    tables["reconstruction"] = {"houses": len(ious), "iou_mean": float(np.mean(ious)), "iou_min": float(np.min(ious)),
-                                "references_seen_in_training": sum(r in vq_seen for r in ref_rows)}
-    vq_unseen = unseen_rows(store, [vq_split]) if vq_split is not None else []
+    vq_split = ev.vq_split
+    vq_seen = set(vq_split.rows) if vq_split is not None and vq_split.fingerprint == ev.fingerprint else set()
+    table: dict = {"houses": len(ious), "iou_mean": float(np.mean(ious)), "iou_min": float(np.min(ious)),
+             "references_seen_in_training": sum(r in vq_seen for r in ref_rows)}
+    vq_unseen = unseen_rows(ev.store, [vq_split]) if vq_split is not None else []
     if vq_unseen:   # the houses the VQGAN run never saw
-        held = reconstruction_ious(_grids(store, vq_unseen))
-        tables["reconstruction"] |= {"heldout_houses": len(held), "heldout_iou_mean": float(np.mean(held)),
-                                     "heldout_iou_min": float(np.min(held))}
+        held = reconstruction_ious(_grids(ev.store, vq_unseen))
+        table |= {"heldout_houses": len(held), "heldout_iou_mean": float(np.mean(held)),
+                  "heldout_iou_min": float(np.min(held))}
     else:
-        tables["reconstruction"]["heldout_note"] = ("the VQGAN run has no held-out houses in this store "
-                                                    "(trained without --holdout, or no split recorded)")
+        table["heldout_note"] = ("the VQGAN run has no held-out houses in this store "
+                                 "(trained without --holdout, or no split recorded)")
+    ev.tables["reconstruction"] = table
 
-    if upsamplers:
-        from archcomplete.train.inference import load_upsampler
-        from archcomplete.train.split import positions_of
-        from archcomplete.upsample.evaluate import heldout_iou
 
-        rows = []
-        for run_path in upsamplers:
-            run = load_upsampler(run_path)
-            split = run_split(run_path, "upsampler1")
-            held = unseen_rows(store, [split]) if split is not None else []
-            if not held:
-                rows.append({"level": run.level, "run": str(run_path), "patches": 0,
-                             "note": "no held-out houses (trained without --holdout, or no split recorded)"})
-                continue
-            say(f"upsampler level {run.level}")
-            rows.append(heldout_iou(run, store, positions_of(store, held), run.default_sampler(),
-                                    limit=cfg.upsampler_patches, seed=cfg.seed)
-                        | {"run": str(run_path), "heldout_houses": len(held)})
-        tables["upsamplers"] = rows
-    return tables
+def _upsamplers(ev: _Evaluation, upsamplers: Sequence[str | Path]) -> None:
+    """Each upsampler level's IoU on patches of the houses it never saw, beside subdivision."""
+    from archcomplete.train.inference import load_upsampler
+    from archcomplete.train.split import positions_of, run_split, unseen_rows
+    from archcomplete.upsample.evaluate import heldout_iou
+
+    rows = []
+    for run_path in upsamplers:
+        run = load_upsampler(run_path)
+        split = run_split(run_path, "upsampler1")
+        held = unseen_rows(ev.store, [split]) if split is not None else []
+        if not held:
+            rows.append({"level": run.level, "run": str(run_path), "patches": 0,
+                         "note": "no held-out houses (trained without --holdout, or no split recorded)"})
+            continue
+        ev.say(f"upsampler level {run.level}")
+        rows.append(heldout_iou(run, ev.store, positions_of(ev.store, held), run.default_sampler(),
+                                limit=ev.cfg.upsampler_patches, seed=ev.cfg.seed)
+                    | {"run": str(run_path), "heldout_houses": len(held)})
+    ev.tables["upsamplers"] = rows
 
 
 def _median_nn_within(rr: np.ndarray) -> float | None:
