@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from archcomplete.apps.completion import complete_tokens, keep_cells, observed_voxels
 from archcomplete.cli import app
+from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.models.transformer import GPTShape, MiniGPT
 
 runner = CliRunner()
