@@ -25,7 +25,7 @@ import zarr
 from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.train.config import preset
 from archcomplete.train.engine import train
-from archcomplete.train.runs import load_vqgan
+from archcomplete.train.inference import load_vqgan
 from archcomplete.train.transformer import transformer_recipe
 from archcomplete.train.vqgan import vqgan_recipe
 
@@ -119,7 +119,7 @@ def main() -> None:
     vq_seconds = time.perf_counter() - t0
     usage = evaluate(vq_run, store, train_pos)
 
-    from archcomplete.cli import sample_cmd
+    from archcomplete.cli.designs import sample_cmd
 
     gpt_run, last, gpt_seconds = out / "transformer", {}, 0.0
     if args.gpt_steps:

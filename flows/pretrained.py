@@ -83,7 +83,7 @@ def ensure_splits(runs: dict, store: str, heldout: int) -> None:
 def sweep_levels(runs: dict, store: str, limit: int) -> tuple[dict, dict]:
     """Per level: the sampler its held-out sweep chose, and the sweep's rows."""
     from archcomplete.models.diffusion import Sampler
-    from archcomplete.train.runs import load_upsampler
+    from archcomplete.train.inference import load_upsampler
     from archcomplete.train.split import positions_of, run_split, unseen_rows
     from archcomplete.upsample.evaluate import sampler_sweep
 
@@ -103,7 +103,7 @@ def sweep_levels(runs: dict, store: str, limit: int) -> tuple[dict, dict]:
 
 def real_houses(runs: dict, chosen: dict, realdata: Path | None) -> list[dict]:
     from archcomplete.evaluate.realdata import evaluate_real_houses, real_house_grids
-    from archcomplete.train.runs import load_upsampler, load_vqgan
+    from archcomplete.train.inference import load_upsampler, load_vqgan
 
     if realdata is None:
         return []
@@ -120,7 +120,7 @@ def export_all(runs: dict, package: Path, tables: dict, sweep: dict, chosen: dic
                build: dict, wall: dict, commit: str, heldout: int = HELDOUT) -> list[Path]:
     """Every run into ``package`` with its card."""
     from archcomplete.evaluate.realdata import summary
-    from archcomplete.pretrained.export import export_run
+    from archcomplete.train.export import export_run
 
     real = summary(real_rows) if real_rows else {}
     written = []
@@ -169,7 +169,7 @@ def _commit() -> str:
 
 
 def main() -> None:
-    from archcomplete.demo import default_realdata
+    from archcomplete.realdata import default_realdata
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/pretrained", help="where the store, runs and report go")

@@ -19,10 +19,9 @@ runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, store3):
     root = tmp_path_factory.mktemp("evaluate")
-    store = root / "ds.zarr"
-    run_build([], store, 3, BuildConfig(houses_per_shard=3), workers=1)
+    store = store3
     vq, gpt = root / "vq", root / "gpt"
     assert runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2"]).exit_code == 0
     assert runner.invoke(app, ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt),

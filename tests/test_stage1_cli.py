@@ -17,16 +17,11 @@ runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, store2, tiny_stage1):
+    """The session's 2-house store and its tiny VQGAN and transformer runs (tests/conftest.py)."""
     root = tmp_path_factory.mktemp("stage1")
-    store = root / "ds.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
-    vq, gpt = root / "vq", root / "gpt"
-    res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "2"])
-    assert res.exit_code == 0, res.output
-    res = runner.invoke(app, ["train", "transformer", "--data", str(store), "--vqgan", str(vq), "--out", str(gpt),
-                              "--max-steps", "2"])
-    assert res.exit_code == 0, res.output
+    store = store2
+    vq, gpt = tiny_stage1
     grid = voxelize_parts(generate_house(0, 0)[0], 64)
     save_grid(grid, root / "house.npz")
     return root, store, vq, gpt
@@ -52,7 +47,8 @@ def test_sample_writes_grids_previews_and_parameters(runs, tmp_path):
     names = {p.name for p in tmp_path.iterdir()}
     assert {"sample_000.npz", "sample_000.png", "sample_001.npz", "sample_001.png", "samples.json",
             "sample_000.tokens.npy", "sample_001.tokens.npy"} <= names
-    assert names <= {f"sample_00{i}{s}" for i in (0, 1) for s in (".npz", ".png", ".vox", ".glb", ".tokens.npy")} | {"samples.json"}
+    assert names <= {f"sample_00{i}{s}" for i in (0, 1) for s in (".npz", ".png", ".vox", ".glb", ".tokens.npy")} | \
+        {"samples.json", "index.html"}   # index.html: every design in 3D (the gallery page)
     assert load_grid(tmp_path / "sample_000.npz").occ.shape == (64, 64, 64)
     again = tmp_path / "again"
     runner.invoke(app, ["sample", "--run", str(gpt), "--n", "2", "--top-k", "20", "--out", str(again)])

@@ -8,11 +8,12 @@ import pytest
 from archcomplete.dataset.build import BuildConfig, run_build
 from archcomplete.train.config import upsampler_preset
 from archcomplete.train.engine import train
-from archcomplete.train.runs import load_upsampler
+from archcomplete.train.inference import load_upsampler
 from archcomplete.train.upsampler import upsampler_recipe
 from archcomplete.upsample.evaluate import heldout_iou
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_tiny_level1_beats_subdivision_on_heldout_patches(tmp_path):
     store = tmp_path / "ds.zarr"

@@ -17,6 +17,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from archcomplete.errors import OptionError
+from archcomplete.voxels.regularise import CLEANUP_PASSES
+
 LATENT = 8          # tokens per axis
 BLOCK = 8           # voxels per token per axis at 64^3
 
@@ -35,10 +38,10 @@ def keep_cells(keep: str) -> np.ndarray:
         try:
             (z0, z1), (y0, y1), (x0, x1) = [tuple(int(v) for v in part.split(":")) for part in keep.split(",")]
         except ValueError:
-            raise ValueError(f"--keep must be half-x, half-y, half-z or a token box Z0:Z1,Y0:Y1,X0:X1 "
+            raise OptionError(f"--keep must be half-x, half-y, half-z or a token box Z0:Z1,Y0:Y1,X0:X1 "
                              f"(cells 0-8), got {keep!r}") from None
         if not (0 <= z0 < z1 <= LATENT and 0 <= y0 < y1 <= LATENT and 0 <= x0 < x1 <= LATENT):
-            raise ValueError(f"the box {keep!r} must lie within 0:{LATENT} on every axis and not be empty")
+            raise OptionError(f"the box {keep!r} must lie within 0:{LATENT} on every axis and not be empty")
         cells[z0:z1, y0:y1, x0:x1] = True
     return cells
 
@@ -66,15 +69,15 @@ def complete_tokens(gpt, tokens: torch.Tensor, cells: np.ndarray, n: int, top_k:
 
 @torch.no_grad()
 def complete_grid(gpt, vqgan, occ: np.ndarray, keep: str, n: int, top_k: int | None = None, seed: int = 0,
-                  cleanup_iterations: int = 32) -> tuple[list[np.ndarray], torch.Tensor, np.ndarray]:
+                  cleanup_iterations: int = CLEANUP_PASSES) -> tuple[list[np.ndarray], torch.Tensor, np.ndarray]:
     """(completed 64^3 grids, their tokens, the observed cells) of a 64^3 design."""
-    from archcomplete.voxels.regularise import cleanup
+    from archcomplete.apps.decoding import decode_designs
 
     occ = np.asarray(occ, bool)
     if occ.shape != (64, 64, 64):
-        raise ValueError(f"completion takes a 64^3 grid, got {occ.shape}")
+        raise OptionError(f"completion takes a 64^3 grid, got {occ.shape}")
     cells = keep_cells(keep)
     tokens = vqgan.encode(torch.from_numpy(observed_voxels(occ, cells).astype(np.float32))[None, None])[0]
     ids = complete_tokens(gpt, tokens, cells, n, top_k, seed)
-    grids = [cleanup(vqgan.decode(seq[None])[0, 0].numpy() > 0.5, iterations=cleanup_iterations) for seq in ids]
+    grids = decode_designs(vqgan, ids, cleanup_iterations)
     return grids, ids, cells

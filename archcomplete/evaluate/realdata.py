@@ -15,15 +15,16 @@ import numpy as np
 import torch
 
 from archcomplete.errors import InputError
-from archcomplete.evaluate.metrics import voxel_iou
 from archcomplete.evaluate.whole_house import compare, subdivided
+from archcomplete.geometry.voxelize import VoxelGrid
+from archcomplete.voxels.iou import voxel_iou
 
 
-def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, object]]:
+def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, VoxelGrid]]:
     """(name, 512^3 VoxelGrid) of every readable house file under ``root``; a bad file is said and skipped."""
-    from archcomplete.demo import real_house_files
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_parts
+    from archcomplete.realdata import real_house_files
 
     out = []
     for path in real_house_files(root):
@@ -37,11 +38,10 @@ def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tup
 @torch.no_grad()
 def reconstruction_iou(vqgan, occ64: np.ndarray) -> float:
     """IoU of a 64^3 grid with its VQGAN reconstruction (encode, decode, threshold 0.5)."""
-    x = torch.from_numpy(np.asarray(occ64, np.float32))[None, None]
-    return voxel_iou(vqgan.decode(vqgan.encode(x))[0, 0].numpy() > 0.5, occ64)
+    return voxel_iou(vqgan.reconstruct_grids(np.asarray(occ64, bool)[None])[0], occ64)
 
 
-def evaluate_real_houses(houses: list[tuple[str, object]], vqgan=None, upsamplers: list | None = None,
+def evaluate_real_houses(houses: list[tuple[str, VoxelGrid]], vqgan=None, upsamplers: list | None = None,
                          sampler=None, seed: int = 0, say: Callable[[str], None] | None = None) -> list[dict]:
     """One row per house: its VQGAN IoU (given a VQGAN) and its 64^3 -> 512^3 detail against the
     512^3 truth beside subdivision (given the three levels)."""

@@ -24,6 +24,8 @@ from typing import Protocol
 import torch
 import torch.distributed as dist
 
+from archcomplete.errors import OptionError
+from archcomplete.files import write_text_atomic
 from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 from archcomplete.train.config import TrainConfig
@@ -83,10 +85,10 @@ class Engine:
         self.rank, self.world, self.device = rank, world, device
         per_rank = cfg.batch_size // world
         if cfg.batch_size % world or per_rank % cfg.grad_accum:
-            raise ValueError(f"batch size {cfg.batch_size} does not split into {world} processes x "
+            raise OptionError(f"batch size {cfg.batch_size} does not split into {world} processes x "
                              f"{cfg.grad_accum} micro-batches")
         if len(recipe) < 1:
-            raise ValueError("the training set is empty")
+            raise OptionError("the training set is empty")
         self.micro = per_rank // cfg.grad_accum
         self.step = 0
         self.precision = numerics.resolve(cfg.precision, device)   # what this run computes in
@@ -201,7 +203,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
     run = Path(run_dir)
     ckpt = run / CHECKPOINT
     if ckpt.exists() and not resume:
-        raise ValueError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+        raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
     source = None
     if init_from is not None:
         path, state = init.load_source(init_from, cfg)
@@ -219,7 +221,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
         if resume and ckpt.exists():
             engine.restore(load_checkpoint(ckpt, kind=recipe.kind))
         elif source is not None:
-            from archcomplete.formats.common import sha256_of
+            from archcomplete.files import sha256_of
 
             init.load_weights(recipe.modules, source[1], source[0])
             engine.init_from = {"spec": str(init_from), "path": str(source[0]), "sha256": sha256_of(source[0])}
@@ -306,9 +308,7 @@ def _keep_records_upto(path: Path, step: int) -> None:
     lines = [line for line in path.read_text().splitlines() if line.strip()]
     kept = [r for r in _parse_records(lines) if isinstance(r, dict) and r.get("step", step + 1) <= step]
     if len(kept) < len(lines):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))   # as write() writes them
-        os.replace(tmp, path)
+        write_text_atomic(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))   # as write() writes them
 
 
 class _Progress:
