@@ -9,6 +9,7 @@ chosen by a held-out sweep, the whole-house detail test; and every run exported 
 
     python -m flows.pretrained --out out/pretrained [--procedural 1500] [--package archcomplete/pretrained]
     python -m flows.pretrained --out out/pretrained --from-runs    # evaluate and export the runs there again
+    python -m flows.pretrained --out out/pretrained --from-runs --levels-only   # the levels alone, cached
 
 A run that is stopped resumes where it stopped: run the same command again (the pipeline's
 steps are cached and each training continues from its last checkpoint).
@@ -116,6 +117,29 @@ def real_houses(runs: dict, chosen: dict, realdata: Path | None) -> list[dict]:
                                 say=lambda m: print(m, flush=True))
 
 
+def evaluate_levels(runs: dict, store: str, limit: int, realdata: Path | None, cache: Path) -> tuple[dict, dict, list]:
+    """Each level's sampler sweep and the whole-house test of the real houses, cached in
+    ``cache`` under the digests of the runs they measured (the slow half of the evaluation:
+    it can run while the transformer still trains, ``--levels-only``, and is reused after)."""
+    from archcomplete.train.runs import checkpoint_digest
+
+    key = {"runs": {m: checkpoint_digest(runs[m]) for m in MODELS if m != "transformer"},
+           "limit": limit, "sweep": [list(s) for s in SWEEP], "realdata": str(realdata)}
+    if cache.exists():
+        saved = json.loads(cache.read_text())
+        if saved.get("key") == key:
+            print(f"levels: the sweep and the real houses from {cache}", flush=True)
+            return ({int(k): tuple(v) for k, v in saved["chosen"].items()}, {int(k): v for k, v in saved["sweep"].items()},
+                    saved["real_houses"])
+    chosen, sweep = sweep_levels(runs, store, limit)
+    rows = real_houses(runs, chosen, realdata)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"key": key, "chosen": chosen, "sweep": sweep, "real_houses": rows}, indent=1) + "\n")
+    tmp.replace(cache)
+    return chosen, sweep, rows
+
+
 def export_all(runs: dict, package: Path, tables: dict, sweep: dict, chosen: dict, real_rows: list[dict],
                build: dict, wall: dict, commit: str, heldout: int = HELDOUT) -> list[Path]:
     """Every run into ``package`` with its card."""
@@ -158,6 +182,20 @@ def _pipeline(out: Path, procedural: int, steps: dict | None, evaluation: dict, 
     return result
 
 
+def training_seconds(run: str | Path) -> float | None:
+    """A run's training time from its metrics log (each record's step time times the steps since
+    the record before): for runs trained outside the pipeline, which has no step record of them."""
+    log = Path(run) / "metrics.jsonl"
+    if not log.exists():
+        return None
+    total, last = 0.0, 0
+    for line in log.read_text().splitlines():
+        rec = json.loads(line)
+        total += rec["seconds"] * (rec["step"] - last)
+        last = rec["step"]
+    return round(total, 1)
+
+
 def _commit() -> str:
     import subprocess
 
@@ -179,6 +217,9 @@ def main() -> None:
     ap.add_argument("--realdata", help="real house files for the never-seen figures (default: ../shared/realdata)")
     ap.add_argument("--from-runs", action="store_true",
                     help="skip the pipeline: evaluate and export the runs already in OUT/runs (trained on OUT/dataset.zarr)")
+    ap.add_argument("--trained-at", help="with --from-runs: the commit the runs were trained at (default: this checkout's)")
+    ap.add_argument("--levels-only", action="store_true",
+                    help="with --from-runs: only the levels' sampler sweep and the real houses (cached for the next run)")
     ap.add_argument("--smoke", action="store_true",
                     help="a check of the whole flow in minutes: 2 steps per model, 2 held-out houses, a small evaluation")
     a = ap.parse_args()
@@ -190,7 +231,7 @@ def main() -> None:
         heldout, limit = 2, 4
         evaluation = EVALUATION | {"samples": 2, "refs": 2, "completion_inputs": 1, "completions": 2,
                                    "upsampler_patches": 4, "heldout_houses": heldout}
-    commit = _commit()
+    commit = a.trained_at or _commit()
     t0 = time.monotonic()
     store = str(out / "dataset.zarr")
     runs = {m: str(out / "runs" / m) for m in MODELS}
@@ -199,6 +240,15 @@ def main() -> None:
     from archcomplete.store.zarr_store import open_root
 
     eval_dir = out / "evaluation"
+    realdata = a.realdata or default_realdata()
+    realdata = Path(realdata) if realdata else None
+    levels_cache = eval_dir / "levels.json"
+    if a.levels_only:
+        if not a.from_runs:
+            ap.error("--levels-only goes with --from-runs")
+        ensure_splits({m: r for m, r in runs.items() if m != "transformer"}, store, heldout)
+        evaluate_levels(runs, store, limit, realdata, levels_cache)
+        return
     if a.from_runs:   # runs trained earlier (perhaps before splits were recorded): evaluate them here
         ensure_splits(runs, store, heldout)
         tables = evaluate_models(runs["transformer"], store, eval_dir, EvalConfig(**evaluation),
@@ -208,16 +258,15 @@ def main() -> None:
         print(f"pipeline finished in {(time.monotonic() - t0) / 60:.1f} min", flush=True)
         runs = {m: result["runs"][m] for m in MODELS}
         tables = json.loads(Path(result["evaluation"]["tables"]).read_text())
-    chosen, sweep = sweep_levels(runs, store, limit)
+    chosen, sweep, rows = evaluate_levels(runs, store, limit, realdata, levels_cache)
     tables["sampler_sweep"] = sweep
-    realdata = a.realdata or default_realdata()
-    rows = real_houses(runs, chosen, Path(realdata) if realdata else None)
     tables["real_houses"] = rows
     write_report(tables, eval_dir)
     summary_file = out / "pipeline.json"
     wall = {}
     if summary_file.exists():
         wall = {s["step"].removeprefix("train-"): s["seconds"] for s in json.loads(summary_file.read_text())["steps"]}
+    wall = {m: wall.get(m) or training_seconds(runs[m]) for m in MODELS}
     build = dict((open_root(store).attrs.get("summary") or {}))
     for path in export_all(runs, a.package, tables, sweep, chosen, rows, build, wall, commit, heldout):
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")

@@ -19,7 +19,7 @@ from archcomplete.formats.common import sha256_of
 from archcomplete.pretrained import MODELS, UPSAMPLERS, card, shipped_run
 
 # the real houses at 64^3 (OR-pool of 512^3): the shipped VQGAN's measured IoU is in its card
-REAL_RECONSTRUCTION_FLOOR = 0.5
+REAL_RECONSTRUCTION_FLOOR = 0.55   # every house; measured: 0.63 (kvkh_house.obj) to 0.81, mean 0.73
 CARD_KEYS = ("model", "preset", "steps", "wall_s", "machine", "seed", "data", "heldout", "figures", "sha256", "reproduce")
 
 

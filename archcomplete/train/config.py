@@ -161,8 +161,9 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
     ("transformer", "finetune"): TrainConfig("transformer", "finetune", batch_size=8, max_steps=100, ckpt_every=50,
                                              log_every=10, gpt=GPTTrain(shape=GPTShape(n_layer=4, n_head=4, n_embd=256),
                                                                         lr=1e-4, min_lr=1e-5)),
-    # cpu: 4 layers of 256 (3.6 M parameters), batch 8 (~0.4 s a step in bf16 on a core), 24 epochs
-    ("transformer", "cpu"): TrainConfig("transformer", "cpu", batch_size=8, epochs=24, max_steps=4_500,
+    # cpu: 4 layers of 256 (3.6 M parameters), batch 8 (~0.6 s a step in bf16 on a shared core), 24
+    # epochs capped at 2000 steps (11 epochs of 1400 houses): the shipped run's length
+    ("transformer", "cpu"): TrainConfig("transformer", "cpu", batch_size=8, epochs=24, max_steps=2_000,
                                         ckpt_every=500, log_every=50,
                                         gpt=GPTTrain(shape=GPTShape(n_layer=4, n_head=4, n_embd=256), lr=5e-4)),
 }
@@ -191,17 +192,19 @@ CPU_UNETS = {1: UNetShape(base=32, mults=(1, 2, 4), res_blocks=1),
              2: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1),
              3: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1)}
 CPU_LEVELS = {1: dict(epochs=0.25, max_steps=4_000),
-              2: dict(epochs=0.7, max_steps=6_000, batch_size=16, patch=8),
-              3: dict(epochs=0.7, max_steps=6_000, batch_size=16, patch=8)}
+              2: dict(epochs=0.7, max_steps=4_000, batch_size=16, patch=8),
+              3: dict(epochs=0.7, max_steps=4_000, batch_size=16, patch=8)}
+# DDIM-1: the held-out sweep of the shipped levels (flows/pretrained.py) found one step from noise
+# best at every level with x0 prediction (DDIM-5 / 10 / 25 lose 0.02-0.03 IoU; DESIGN.md §5)
 PRESETS[("upsampler", "cpu")] = TrainConfig("upsampler", "cpu", batch_size=8, max_steps=7_000, ckpt_every=500,
                                             log_every=50, ddpm=UpsamplerTrain(shape=CPU_UNETS[1], lr=5e-4,
-                                                                              prediction="x0", sample_steps=5,
+                                                                              prediction="x0", sample_steps=1,
                                                                               sample_eta=0.0))
 
 PRESETS[("upsampler", "finetune")] = TrainConfig("upsampler", "finetune", batch_size=8, max_steps=60, ckpt_every=20,
                                                  log_every=10, ddpm=UpsamplerTrain(shape=CPU_UNETS[1], lr=1e-4,
                                                                                    ema_decay=0.9, prediction="x0",
-                                                                                   sample_steps=5))
+                                                                                   sample_steps=1))
 
 
 def upsampler_preset(name: str, level: int) -> TrainConfig:
