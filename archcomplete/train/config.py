@@ -193,7 +193,8 @@ CPU_UNETS = {1: UNetShape(base=32, mults=(1, 2, 4), res_blocks=1),
              3: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1)}
 CPU_LEVELS = {1: dict(epochs=0.25, max_steps=4_000),
               2: dict(epochs=0.7, max_steps=4_000, batch_size=16, patch=8),
-              3: dict(epochs=0.7, max_steps=4_000, batch_size=16, patch=8)}
+              3: dict(epochs=0.7, max_steps=7_000, batch_size=16, patch=8)}   # 6125 steps on 1400 houses
+# (level 3 gains least over subdivision, +0.034 at 4000 steps: it trains its whole 0.7 epochs)
 # DDIM-1: the held-out sweep of the shipped levels (flows/pretrained.py) found one step from noise
 # best at every level with x0 prediction (DDIM-5 / 10 / 25 lose 0.02-0.03 IoU; DESIGN.md §5)
 PRESETS[("upsampler", "cpu")] = TrainConfig("upsampler", "cpu", batch_size=8, max_steps=7_000, ckpt_every=500,
