@@ -146,11 +146,13 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
                                                    box_per_batch=True)),
     # finetune: from a trained run (--init-from RUN|pretrained, whose shapes it takes); lower rates,
     # no dead-code restarts (they would re-seed the codes the new houses do not use, which the
-    # shipped transformer still samples); lengths for the demo's few houses
+    # shipped transformer still samples); lengths for the demo's few houses. The VQGAN's lr: on the
+    # demo's 4 held-out houses the shipped VQGAN reconstructs at 0.832; 150 steps at 2e-4 overfit the
+    # 22 training houses (train 0.94, held-out 0.792), at 5e-5 held-out stays 0.816
     ("vqgan", "finetune"): TrainConfig("vqgan", "finetune", batch_size=2, max_steps=150, ckpt_every=50, log_every=10,
                                        vqgan=VQGANTrain(shape=dataclasses.replace(CPU_VQGAN, restart_every=0),
                                                         disc_channels=16, disc_start=10 ** 9, beta=0.0,
-                                                        pos_weight=2.0, lr=2e-4, lr_floor=0.1,
+                                                        pos_weight=2.0, lr=5e-5, lr_floor=0.1,
                                                         perceptual_weights="random", perceptual_size=32,
                                                         box_margin=8, box_per_batch=True)),
     # paper: batch 32, AdamW with cosine annealing 2.5e-4 -> 1e-5, 128 epochs
