@@ -121,6 +121,7 @@ def evaluate_levels(runs: dict, store: str, limit: int, realdata: Path | None, c
     """Each level's sampler sweep and the whole-house test of the real houses, cached in
     ``cache`` under the digests of the runs they measured (the slow half of the evaluation:
     it can run while the transformer still trains, ``--levels-only``, and is reused after)."""
+    from archcomplete.files import write_text_atomic
     from archcomplete.train.runs import checkpoint_digest
 
     key = {"runs": {m: checkpoint_digest(runs[m]) for m in MODELS if m != "transformer"},
@@ -134,9 +135,8 @@ def evaluate_levels(runs: dict, store: str, limit: int, realdata: Path | None, c
     chosen, sweep = sweep_levels(runs, store, limit)
     rows = real_houses(runs, chosen, realdata)
     cache.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cache.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"key": key, "chosen": chosen, "sweep": sweep, "real_houses": rows}, indent=1) + "\n")
-    tmp.replace(cache)
+    write_text_atomic(cache, json.dumps({"key": key, "chosen": chosen, "sweep": sweep, "real_houses": rows}, indent=1)
+                      + "\n")
     return chosen, sweep, rows
 
 

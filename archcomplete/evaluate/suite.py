@@ -218,10 +218,10 @@ def _reconstruction(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int]
     def reconstruction_ious(grids: list[np.ndarray], count_codes: bool = False) -> list[float]:
         ious = []
         for s in range(0, len(grids), 8):
-            batch = np.stack(grids[s:s + 8])
+            ids = ev.vq.encode_grids(np.stack(grids[s:s + 8]))
             if count_codes:
-                codes.update(ev.vq.encode(torch.from_numpy(batch.astype(np.float32))[:, None]).flatten().tolist())
-            rec = ev.vq.reconstruct_grids(batch)
+                codes.update(ids.flatten().tolist())
+            rec = ev.vq.decode_grids(ids)
             ious += [voxel_iou(r, g) for r, g in zip(rec, grids[s:s + 8])]
         return ious
     ious = reconstruction_ious(refs)

@@ -189,8 +189,11 @@ class VQGAN(nn.Module):
         occupancy threshold."""
         return self.decode(ids).cpu().numpy()[:, 0] > OCCUPANCY_THRESHOLD
 
+    def encode_grids(self, occ: np.ndarray) -> torch.Tensor:
+        """Token ids (B, 512) of bool grids (B, 64, 64, 64), on the model's device."""
+        device = next(self.parameters()).device
+        return self.encode(torch.from_numpy(np.asarray(occ, np.float32))[:, None].to(device))
+
     def reconstruct_grids(self, occ: np.ndarray) -> np.ndarray:
         """Bool grids (B, 64, 64, 64) encoded and decoded again (what the VQGAN keeps of them)."""
-        device = next(self.parameters()).device
-        x = torch.from_numpy(np.asarray(occ, np.float32))[:, None].to(device)
-        return self.decode_grids(self.encode(x))
+        return self.decode_grids(self.encode_grids(occ))
