@@ -30,7 +30,7 @@ pretrained: $(STAMP)
 
 # the 15 slowest tests are printed, so the next slowdown is seen where it happens
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q --durations=15 tests
+	$(BIN)/python -m pytest -q -n 2 --durations=15 tests
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q --durations=10 -m "not slow" tests

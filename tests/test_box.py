@@ -78,9 +78,59 @@ def test_a_step_may_take_its_own_batch_box_inside_the_set_box(store3, tmp_path):
     recipe = vqgan_recipe(str(store))(cfg, torch.device("cpu"), 1)
     assert recipe.box == occupied_box(grids.any(0), margin=8)
     for batch in ([0], [1, 2], [2, 0]):
-        own = recipe.plan(batch)
-        assert own == occupied_box(grids[batch].any(0), margin=8)
+        plan = recipe.plan(batch)
+        own = plan.box
+        assert own == occupied_box(grids[batch].any(0), margin=8) and plan.turns == {}
         assert all(a >= b for a, b in zip(own.lo, recipe.box.lo)) and all(a <= b for a, b in zip(own.hi, recipe.box.hi))
-        x, box = recipe.batch(batch, torch.device("cpu"), own)
+        x, box = recipe.batch(batch, torch.device("cpu"), plan)
         assert box == own and x.shape[2:] == tuple(np.subtract(own.hi, own.lo))
         assert int(x.sum()) == int(grids[batch].sum())       # the whole of each house is inside
+
+
+def test_turns_are_the_eight_symmetries_and_the_box_holds_every_turn(store3):
+    from archcomplete.train.augment import draw_turn, turn, turned_bounds
+    from archcomplete.train.box import occupied_bounds
+
+    grid = np.asarray(StoreHouses(store3).many([0]))[0, 0].astype(bool)
+    g = torch.from_numpy(grid)
+    images = {(k, m): turn(g, k, m).numpy() for k in range(4) for m in (False, True)}
+    assert len({im.tobytes() for im in images.values()}) == 8          # a house with no symmetry of its own
+    assert all(int(im.sum()) == int(grid.sum()) for im in images.values())   # exact: no voxel lost or made
+    assert np.array_equal(turn(turn(g, 1, False), 3, False).numpy(), grid)
+    held = turned_bounds(occupied_bounds(grid)[None])[0]
+    for im in images.values():
+        b = occupied_bounds(im)
+        assert (b[:3] >= held[:3]).all() and (b[3:] <= held[3:]).all()
+    assert (held[[0, 3]] == occupied_bounds(grid)[[0, 3]]).all()         # z is never turned
+    draws = [draw_turn(0, step, 5) for step in range(64)]
+    assert draws == [draw_turn(0, step, 5) for step in range(64)] and len(set(draws)) == 8
+
+
+def test_the_augmented_cooldown_turns_houses_and_restarts_the_lr(store3, tmp_path):
+    cfg = MICRO.replace(max_steps=10, cooldown_steps=4,
+                        vqgan=dataclasses.replace(MICRO.vqgan, box_margin=8, box_per_batch=True, lr_floor=0.1,
+                                                  cooldown_lr=5e-4, cooldown_augment=True))
+    recipe = vqgan_recipe(str(store3))(cfg, torch.device("cpu"), 1)
+    assert recipe.cooldown_start == 6
+    lr = [recipe.lr_factor(s) for s in range(10)]
+    assert lr[0] == 1.0 and lr[5] < lr[6] == pytest.approx(0.5) and lr[9] > 0.1 and lr[6] > lr[7] > lr[8] > lr[9]
+    assert recipe.plan([0, 1], 5).turns == {}
+    plan = recipe.plan([0, 1, 2], 7)
+    assert set(plan.turns) == {0, 1, 2} and plan.turns == recipe.plan([0, 1, 2], 7).turns
+    x, box = recipe.batch([1, 2], torch.device("cpu"), plan)
+    grids = np.asarray(StoreHouses(store3).many([1, 2]))[:, 0]
+    assert [int(v.sum()) for v in x] == [int(g.sum()) for g in grids]   # every turned house inside its box
+
+
+
+def test_a_vqgan_resumed_with_an_augmented_cooldown_is_the_run_that_had_it(store3, tmp_path):
+    first = MICRO.replace(max_steps=4,
+                          vqgan=dataclasses.replace(MICRO.vqgan, box_margin=8, box_per_batch=True, lr_floor=0.1,
+                                                    disc_start=100))
+    whole = first.replace(max_steps=6, cooldown_steps=2,
+                          vqgan=dataclasses.replace(first.vqgan, cooldown_lr=5e-4, cooldown_augment=True))
+    train(vqgan_recipe(str(store3)), whole, tmp_path / "whole", progress=False)
+    train(vqgan_recipe(str(store3)), first, tmp_path / "parts", progress=False)
+    train(vqgan_recipe(str(store3)), whole, tmp_path / "parts", resume=True, progress=False)
+    a, b = (load_checkpoint(tmp_path / n / "checkpoint.pt")["modules"]["vqgan"] for n in ("whole", "parts"))
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -72,10 +72,10 @@ def test_cleanup_command(tmp_path):
     save_grid(VoxelGrid(g, np.zeros(3), 0.75), tmp_path / "in.npz")
     res = CliRunner().invoke(app, ["cleanup", str(tmp_path / "in.npz"), "--out", str(tmp_path / "out.npz")])
     assert res.exit_code == 0, res.output
-    assert "removed 1 of" in res.stdout
+    assert "removed 1 of" in " ".join(res.stdout.split())   # rich wraps lines at a long tmp path
     assert np.array_equal(load_grid(tmp_path / "out.npz").occ, _room())
     bad = CliRunner().invoke(app, ["cleanup", str(tmp_path / "missing.npz")])
-    assert bad.exit_code == 1 and "missing.npz: no such file" in bad.stderr
+    assert bad.exit_code == 1 and "missing.npz: no such file" in " ".join(bad.stderr.split())
 
 
 def test_a_ground_terrace_beside_a_hollow_box_survives_and_a_floating_voxel_goes():

@@ -132,3 +132,42 @@ def test_upsampler_resume_equals_an_uninterrupted_run(runs, tmp_path):
 
     last = lambda run: json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])  # noqa: E731
     assert last(whole)["step"] == last(parts)["step"] == 4 and last(whole)["loss"] == last(parts)["loss"]
+
+
+def test_cooldown_lengthens_the_run_and_decays_its_lr_to_near_zero():
+    from archcomplete.errors import OptionError
+    from archcomplete.train.config import TrainConfig, upsampler_preset
+
+    cfg = TrainConfig("upsampler", "t", batch_size=16, epochs=0.7, max_steps=9_000, cooldown_steps=2_000)
+    total = cfg.steps_for(140_000)
+    assert total == 6125 + 2000                                          # the epochs, then the cooldown
+    assert cfg.replace(max_steps=100).steps_for(140_000) == 100          # max_steps caps the whole run
+    assert [cfg.lr_factor(s, total) for s in (0, 6124)] == [1.0, 1.0]
+    assert cfg.lr_factor(6125, total) == pytest.approx(2000 / 2001)
+    assert cfg.lr_factor(total - 1, total) == pytest.approx(1 / 2001)
+    assert cfg.replace(max_steps=4).lr_factor(0, 4) == pytest.approx(4 / 5)   # a short run decays throughout
+    assert cfg.replace(cooldown_steps=0).lr_factor(total - 1, total) == 1.0
+    with pytest.raises(OptionError, match="cooldown_steps must be >= 0"):
+        cfg.replace(cooldown_steps=-1)
+    shipped = upsampler_preset("cpu", 3)
+    assert shipped.steps_for(140_000) - shipped.cooldown_steps == 6125   # the shipped constant-lr phase
+
+
+def test_a_constant_lr_run_resumed_with_a_cooldown_is_the_run_that_had_it(runs, tmp_path):
+    from archcomplete.train.config import upsampler_preset
+    from archcomplete.train.engine import train
+    from archcomplete.train.upsampler import upsampler_recipe
+
+    _, store, _ = runs
+    tiny = upsampler_preset("tiny", 1).replace(max_steps=4, log_every=1, ckpt_every=2)
+    with_cooldown = tiny.replace(cooldown_steps=2)
+    train(upsampler_recipe(str(store)), with_cooldown, tmp_path / "whole", progress=False)
+    train(upsampler_recipe(str(store)), tiny.replace(max_steps=2), tmp_path / "parts", progress=False)
+    train(upsampler_recipe(str(store)), with_cooldown, tmp_path / "parts", resume=True, progress=False)
+    train(upsampler_recipe(str(store)), tiny, tmp_path / "constant", progress=False)
+    states = {n: load_checkpoint(tmp_path / n / "checkpoint.pt", "upsampler") for n in ("whole", "parts", "constant")}
+    a, b, c = (states[n]["modules"]["unet"] for n in ("whole", "parts", "constant"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)                   # the cooldown changed the last steps
+    lr = states["whole"]["optimizers"]["unet"]["param_groups"][0]["lr"]
+    assert lr == pytest.approx(tiny.ddpm.lr / 3)                          # step 3 of 4: factor 1/3

@@ -30,6 +30,10 @@ class VQGANTrain:
     disc_lr: float = 1e-6
     pos_weight: float = 1.0           # BCE weight of mass voxels (houses are mostly void)
     lr_floor: float | None = None     # cosine decay of the autoencoder's lr to lr * floor (None: constant, as the paper)
+    cooldown_lr: float | None = None  # with lr_floor: the run's cooldown_steps are a second cosine from this lr down
+                                      # to the floor (a warm restart); None: they stay at the floor
+    cooldown_augment: bool = False    # in the cooldown, each house quarter-turned and mirrored about the vertical
+                                      # axis at random (train/augment.py): the first cycle overfits its houses
     perceptual_weights: str | None = None   # a state-dict path, None: torch hub cache, "random"
     perceptual_size: int | None = None      # projections resampled to this size for VGG (None: 64)
     box_margin: int | None = None     # train on the training houses' occupied box grown by this many
@@ -91,6 +95,9 @@ class TrainConfig:
     grad_accum: int = 1               # micro-batches per step
     max_steps: int = 1000             # the run's length, or with ``epochs`` its cap
     epochs: float | None = None       # the length as the paper gives it: passes over the training set
+    cooldown_steps: int = 0           # steps after the epochs, in which the lr decays (warmup-stable-decay):
+                                      # stage 2 linearly to 0 (``lr_factor``; constant before), the VQGAN
+                                      # a second cosine (VQGANTrain.cooldown_lr)
     seed: int = 0
     log_every: int = 10
     ckpt_every: int = 100
@@ -106,6 +113,8 @@ class TrainConfig:
             raise OptionError("batch_size must be a positive multiple of grad_accum")
         if self.epochs is not None and not self.epochs > 0:
             raise OptionError(f"epochs must be > 0, got {self.epochs}")
+        if self.cooldown_steps < 0:
+            raise OptionError(f"cooldown_steps must be >= 0, got {self.cooldown_steps}")
         if self.precision not in PRECISIONS:
             raise OptionError(f"unknown precision {self.precision!r} ({', '.join(PRECISIONS)})")
 
@@ -114,10 +123,21 @@ class TrainConfig:
 
     def steps_for(self, samples: int) -> int:
         """Optimiser steps of a run over ``samples`` training samples: ``epochs`` passes at
-        ``batch_size`` (rounded up), capped by ``max_steps``; ``max_steps`` without epochs."""
+        ``batch_size`` (rounded up) and then ``cooldown_steps``, capped by ``max_steps``;
+        ``max_steps`` without epochs."""
         if self.epochs is None:
             return self.max_steps
-        return max(1, min(self.max_steps, math.ceil(self.epochs * samples / self.batch_size)))
+        return max(1, min(self.max_steps, math.ceil(self.epochs * samples / self.batch_size) + self.cooldown_steps))
+
+    def lr_factor(self, step: int, total: int) -> float:
+        """The lr multiplier of optimiser step ``step`` (0-based) of a ``total``-step run: 1, then
+        falling linearly towards 0 over the last ``cooldown_steps`` (all of a shorter run). A
+        function of the step alone, so a constant-lr run resumed with a cooldown is the run that
+        had it from the start."""
+        cooldown = min(self.cooldown_steps, total)
+        if cooldown == 0 or step < total - cooldown:
+            return 1.0
+        return max(0.0, (total - step) / (cooldown + 1))
 
 
 TINY_VQGAN = VQGANShape(channels=(16, 16, 32, 64), res_blocks=1, light_top=True, codebook_size=512, code_dim=32,
@@ -138,10 +158,11 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
                                                     pos_weight=2.0, lr=1e-3, perceptual_weights="random",
                                                     perceptual_size=32, box_margin=8)),
     # cpu: sized for 2 CPU cores in bf16 (benchmarks/bench_precision.py); see CPU_VQGAN below
-    ("vqgan", "cpu"): TrainConfig("vqgan", "cpu", batch_size=2, epochs=34, max_steps=24_000, ckpt_every=500,
-                                  log_every=50,
-                                  vqgan=VQGANTrain(shape=CPU_VQGAN, disc_channels=16, disc_start=24_000, beta=0.0,
-                                                   pos_weight=2.0, lr=1e-3, lr_floor=0.05,
+    ("vqgan", "cpu"): TrainConfig("vqgan", "cpu", batch_size=2, epochs=34, max_steps=32_000, ckpt_every=500,
+                                  log_every=50, cooldown_steps=8_000,
+                                  vqgan=VQGANTrain(shape=CPU_VQGAN, disc_channels=16, disc_start=32_000, beta=0.0,
+                                                   pos_weight=2.0, lr=1e-3, lr_floor=0.05, cooldown_lr=3e-4,
+                                                   cooldown_augment=True,
                                                    perceptual_weights="random", perceptual_size=32, box_margin=8,
                                                    box_per_batch=True)),
     # finetune: from a trained run (--init-from RUN|pretrained, whose shapes it takes); lower rates,
@@ -193,10 +214,13 @@ PRESETS[("upsampler", "tiny")] = TrainConfig("upsampler", "tiny", batch_size=8, 
 CPU_UNETS = {1: UNetShape(base=32, mults=(1, 2, 4), res_blocks=1),
              2: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1),
              3: UNetShape(base=16, mults=(1, 2, 4), res_blocks=1)}
-CPU_LEVELS = {1: dict(epochs=0.25, max_steps=4_000),
-              2: dict(epochs=0.7, max_steps=4_000, batch_size=16, patch=8),
-              3: dict(epochs=0.7, max_steps=7_000, batch_size=16, patch=8)}   # 6125 steps on 1400 houses
-# (level 3 gains least over subdivision, +0.034 at 4000 steps: it trains its whole 0.7 epochs)
+CPU_LEVELS = {1: dict(epochs=0.25, max_steps=6_000, cooldown_steps=2_000),
+              2: dict(epochs=0.7, max_steps=6_000, cooldown_steps=2_000, batch_size=16, patch=8),
+              3: dict(epochs=0.7, max_steps=9_000, cooldown_steps=2_000, batch_size=16, patch=8)}
+# steps on 1400 houses: levels 1 and 2 4000 at a constant lr (the cap), level 3 its whole 0.7 epochs
+# (6125: it gains least over subdivision), then each 2000 with the lr falling linearly to 0; that
+# cooldown raised level 3's held-out IoU from 0.835 to 0.838. A level-3 network of level 1's width
+# (base 32) ran at 0.95 steps/s beside the VQGAN, against ~3 for base 16: 2.4 h, beyond the budget
 # DDIM-1: the held-out sweep of the shipped levels (flows/pretrained.py) found one step from noise
 # best at every level with x0 prediction (DDIM-5 / 10 / 25 lose 0.02-0.03 IoU; DESIGN.md §5)
 PRESETS[("upsampler", "cpu")] = TrainConfig("upsampler", "cpu", batch_size=8, max_steps=7_000, ckpt_every=500,

@@ -47,7 +47,7 @@ class Recipe(Protocol):
     def batch(self, indices: list[int], device) -> object: ...
     def step(self, micro_batches: list, step: int, sync: Callable) -> dict[str, float]: ...
     def metadata(self) -> dict: ...
-    # optional: plan(indices) -> p, called with each step's whole (global) batch; then batch(indices, device, p)
+    # optional: plan(indices, step) -> p, called with each step's whole (global) batch; then batch(indices, device, p)
 
 
 def distributed() -> tuple[int, int, torch.device]:
@@ -172,7 +172,7 @@ class Engine:
         """This rank's micro-batches of global step ``step``. A recipe with ``plan`` sees the
         whole global batch first and its plan goes to every micro-batch (the VQGAN's box)."""
         idx = batch_positions(step, self.cfg.batch_size, len(self.recipe), self.cfg.seed)
-        extra = (self.recipe.plan(idx),) if hasattr(self.recipe, "plan") else ()
+        extra = (self.recipe.plan(idx, step),) if hasattr(self.recipe, "plan") else ()
         per_rank = self.micro * self.cfg.grad_accum
         mine = idx[self.rank * per_rank:(self.rank + 1) * per_rank]
         return [self.recipe.batch(mine[i:i + self.micro], self.device, *extra) for i in range(0, len(mine), self.micro)]

@@ -34,7 +34,8 @@ class UpsamplerRecipe:
         self.ema = copy.deepcopy(self.model).requires_grad_(False).eval()
         self.modules = {"unet": self.model, "ema": self.ema}
         self.optimizers = {"unet": torch.optim.Adam(self.model.parameters(), lr=d.lr)}
-        self.schedulers = {}
+        self.schedulers = {}   # the lr follows cfg.lr_factor of the step (stateless: see step)
+        self.total = cfg.steps_for(len(data))
         self.world = world
 
     def __len__(self) -> int:
@@ -84,6 +85,8 @@ class UpsamplerRecipe:
                 (loss / len(micro)).backward()
             total += float(loss.detach()) / len(micro)
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+        for group in opt.param_groups:
+            group["lr"] = self.d.lr * self.cfg.lr_factor(step, self.total)
         opt.step()
         self._update_ema()
         return {"loss": total}

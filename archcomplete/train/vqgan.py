@@ -4,6 +4,9 @@ delta L_D; Adam 1e-4 for the autoencoder and 1e-6 for the discriminator, which j
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -12,10 +15,19 @@ from archcomplete.design_space import OCCUPANCY_THRESHOLD
 from archcomplete.models.discriminator import PatchGAN3D
 from archcomplete.models.perceptual import Perceptual25D, load_vgg16
 from archcomplete.models.vqgan import VQGAN
+from archcomplete.train.augment import draw_turn, turn, turned_bounds
 from archcomplete.train.box import Box, bounds_box
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.data import StoreHouses
 from archcomplete.train.split import METADATA_KEY, Split, as_split
+
+
+@dataclass(frozen=True)
+class StepPlan:
+    """What every micro-batch of one step shares: the box, and each position's turn (empty: none)."""
+
+    box: Box
+    turns: dict[int, tuple[int, bool]]
 
 
 class VQGANRecipe:
@@ -36,14 +48,24 @@ class VQGANRecipe:
         self.modules = {"vqgan": self.model, "disc": self.disc}
         self.optimizers = {"vqgan": torch.optim.Adam(self.model.parameters(), lr=v.lr, betas=(0.5, 0.9)),
                            "disc": torch.optim.Adam(self.disc.parameters(), lr=v.disc_lr, betas=(0.5, 0.9))}
+        # the lr is a function of the step alone (``lr_factor``, set in ``step``), so a run resumed
+        # with a cooldown added is the run that had it from the start
         self.schedulers = {}
-        if v.lr_floor is not None:
-            import math
+        self.total = cfg.steps_for(len(data))
+        self.cooldown_start = self.total - min(cfg.cooldown_steps, self.total)   # the cooldown's first step
 
-            total, floor = cfg.steps_for(len(data)), v.lr_floor
-            self.schedulers["vqgan"] = torch.optim.lr_scheduler.LambdaLR(
-                self.optimizers["vqgan"],
-                lambda s: floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(s, total) / total)))
+    def lr_factor(self, step: int) -> float:
+        """1 without ``lr_floor``; else a cosine from 1 to the floor over the steps before the
+        cooldown and, in it, a second cosine from ``cooldown_lr / lr`` to the floor (or the floor)."""
+        floor, start, total = self.v.lr_floor, self.cooldown_start, self.total
+        if floor is None:
+            return 1.0
+        if step < start:
+            return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * step / start))
+        if self.v.cooldown_lr is None:
+            return floor
+        top, span = self.v.cooldown_lr / self.v.lr, max(1, total - start)
+        return floor + (top - floor) * 0.5 * (1 + math.cos(math.pi * min(step - start, span) / span))
 
     def __len__(self) -> int:
         return len(self.data)
@@ -65,16 +87,26 @@ class VQGANRecipe:
         self.model = self.modules["vqgan"] = DDP(self.model, device_ids=ids, broadcast_buffers=False)
         self.disc = self.modules["disc"] = DDP(self.disc, device_ids=ids, broadcast_buffers=False)
 
-    def plan(self, indices: list[int]) -> Box:
-        """The box of a step, from its whole (global) batch: the batch's own with box_per_batch."""
-        if self.v.box_per_batch and self.bounds is not None:
-            return bounds_box(self.bounds[np.asarray(indices)], self.v.box_margin)
-        return self.box
+    def plan(self, indices: list[int], step: int = 0) -> StepPlan:
+        """The box of a step, from its whole (global) batch (the batch's own with box_per_batch),
+        and in an augmented cooldown each house's turn, the box grown to hold every turn."""
+        turns = ({i: draw_turn(self.cfg.seed, step, i) for i in indices}
+                 if self.v.cooldown_augment and step >= self.cooldown_start else {})
+        if self.bounds is None:
+            return StepPlan(self.box, turns)
+        bounds = self.bounds[np.asarray(indices)] if self.v.box_per_batch else self.bounds
+        if not turns and not self.v.box_per_batch:
+            return StepPlan(self.box, turns)
+        return StepPlan(bounds_box(turned_bounds(bounds) if turns else bounds, self.v.box_margin), turns)
 
-    def batch(self, indices: list[int], device: torch.device, box: Box | None = None) -> tuple[torch.Tensor, Box]:
-        """A micro-batch cut to its step's box, and the box."""
-        box = box or self.box
-        return box.cut(self.data.many(indices)).contiguous().to(device), box
+    def batch(self, indices: list[int], device: torch.device,
+              plan: StepPlan | None = None) -> tuple[torch.Tensor, Box]:
+        """A micro-batch, turned as planned and cut to its step's box, and the box."""
+        plan = plan or StepPlan(self.box, {})
+        grids = self.data.many(indices)
+        if plan.turns:
+            grids = torch.stack([turn(g, *plan.turns[i]) for g, i in zip(grids, indices)])
+        return plan.box.cut(grids).contiguous().to(device), plan.box
 
     def step(self, micro: list[tuple[torch.Tensor, Box]], step: int, sync) -> dict:
         v = self.v
@@ -105,9 +137,9 @@ class VQGANRecipe:
             for name, val in (("loss", loss), ("rec", rec), ("perceptual", perc), ("vq", vq_loss),
                               ("perplexity", stats["perplexity"]), ("codes_used", stats["codes_used"])):
                 sums[name] += float(val.detach()) / len(micro)
+        for group in opt_g.param_groups:
+            group["lr"] = v.lr * self.lr_factor(step)
         opt_g.step()
-        if "vqgan" in self.schedulers:
-            self.schedulers["vqgan"].step()
         if gan:
             opt_d.zero_grad(set_to_none=True)
             for k, ((x, _), fake) in enumerate(zip(micro, fakes)):
