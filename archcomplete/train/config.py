@@ -157,7 +157,10 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
                                    vqgan=VQGANTrain(shape=TINY_VQGAN, disc_channels=8, disc_start=300,
                                                     pos_weight=2.0, lr=1e-3, perceptual_weights="random",
                                                     perceptual_size=32, box_margin=8)),
-    # cpu: sized for 2 CPU cores in bf16 (benchmarks/bench_precision.py); see CPU_VQGAN below
+    # cpu: sized for 2 CPU cores in bf16 (benchmarks/bench_precision.py); see CPU_VQGAN above. 34
+    # epochs (23800 steps on 1400 houses) of cosine 1e-3 -> 5e-5 ended with held-out IoU 0.838 and
+    # training batches ~0.05 above it; the 8000-step cooldown (a second cosine from 3e-4 on turned
+    # and mirrored houses) took it to 0.857, and the real houses from 0.734 to 0.751
     ("vqgan", "cpu"): TrainConfig("vqgan", "cpu", batch_size=2, epochs=34, max_steps=32_000, ckpt_every=500,
                                   log_every=50, cooldown_steps=8_000,
                                   vqgan=VQGANTrain(shape=CPU_VQGAN, disc_channels=16, disc_start=32_000, beta=0.0,
@@ -185,8 +188,8 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
                                              log_every=10, gpt=GPTTrain(shape=GPTShape(n_layer=4, n_head=4, n_embd=256),
                                                                         lr=1e-4, min_lr=1e-5)),
     # cpu: 4 layers of 256 (3.6 M parameters), batch 8 (~0.6 s a step in bf16 on a shared core), 24
-    # epochs capped at 2000 steps (11 epochs of 1400 houses): the shipped run's length
-    ("transformer", "cpu"): TrainConfig("transformer", "cpu", batch_size=8, epochs=24, max_steps=2_000,
+    # epochs: 4200 steps on 1400 houses (at 2000 its loss was still falling and COV was 43 %)
+    ("transformer", "cpu"): TrainConfig("transformer", "cpu", batch_size=8, epochs=24, max_steps=4_500,
                                         ckpt_every=500, log_every=50,
                                         gpt=GPTTrain(shape=GPTShape(n_layer=4, n_head=4, n_embd=256), lr=5e-4)),
 }
