@@ -35,7 +35,8 @@ MODELS = ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")
 
 def config(model: str, precision: str, seed: int = 0):
     cfg = upsampler_preset("cpu", int(model[-1])) if model.startswith("upsampler") else preset(model, "cpu")
-    return cfg.replace(precision=precision, seed=seed, log_every=1, ckpt_every=10 ** 9, epochs=None)
+    # the main phase's steps: a short run with the preset's cooldown would be all cooldown
+    return cfg.replace(precision=precision, seed=seed, log_every=1, ckpt_every=10 ** 9, epochs=None, cooldown_steps=0)
 
 
 def factory(model: str, store: str, vqgan_run: Path, run: Path):

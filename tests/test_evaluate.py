@@ -232,3 +232,16 @@ def test_the_report_says_when_the_mask_is_not_a_prefix():
                                              "tmd": 0.2}})
         assert ("not a prefix of the token order" in md) is (not prefix)
         assert ("a prefix of the token order, as the paper" in md) is prefix
+
+
+def test_the_report_shows_the_sampler_sweep_and_the_real_houses():
+    from archcomplete.evaluate.report import markdown
+
+    sweep = {lv: [{"sampler": "ddim-1", "model_iou": 0.8 + lv / 100, "subdivision_iou": 0.6, "chosen": True},
+                  {"sampler": "ddim-5", "model_iou": 0.7, "subdivision_iou": 0.6, "chosen": False}] for lv in (1, 2, 3)}
+    real = [{"house": "ifc/A.ifc", "vqgan_iou": 0.81, "detail_s": 2.5,
+             "model": {"iou": 0.61, "fscore": 0.93, "isolated": 2e-5}, "subdivision": {"iou": 0.35, "fscore": 0.44}}]
+    md = markdown({"transformer_run": "g", "vqgan_run": "v", "store": "s", "sampler_sweep": sweep,
+                   "real_houses": real})
+    assert "| 3 | **0.83** | 0.7 | 0.6 |" in md
+    assert "| ifc/A.ifc | 0.81 | 0.61 | 0.35 | 0.93 | 0.44 | 0.0020 | 2.5 |" in md

@@ -48,6 +48,10 @@ def markdown(tables: dict) -> str:
         lines += _reconstruction_md(tables["reconstruction"])
     if tables.get("upsamplers"):
         lines += _upsamplers_md(tables["upsamplers"])
+    if tables.get("sampler_sweep"):
+        lines += _sweep_md(tables["sampler_sweep"])
+    if tables.get("real_houses"):
+        lines += _real_houses_md(tables["real_houses"])
     mem = tables.get("memory")
     if mem:
         lines += ["", "## Training memory, batch 32 (paper Table 3)", "", f"Measured as: {mem['measure']}.", ""]
@@ -124,6 +128,36 @@ def _upsamplers_md(ups: list[dict]) -> list[str]:
         if x.get("note"):
             lines += ["", f"Level {x['level']}: {x['note']}."]
     return lines
+
+
+def _sweep_md(sweep: dict) -> list[str]:
+    """Per level, held-out IoU of every sampler tried (the shipped one chosen by it, marked)."""
+    levels = sorted(sweep, key=int)
+    samplers = [r["sampler"] for r in sweep[levels[0]]]
+    lines = ["", "## Sampler per level, measured", "",
+             "Held-out patch IoU of each DDIM sampler tried on the same patches; **bold**: the one the "
+             "level ships with (the best; ties go to fewer steps).", ""]
+    rows = []
+    for level in levels:
+        by = {r["sampler"]: r for r in sweep[level]}
+        cells = [f"**{_fmt(by[n]['model_iou'])}**" if by[n].get("chosen") else by[n]["model_iou"] for n in samplers]
+        rows.append([level, *cells, sweep[level][0]["subdivision_iou"]])
+    return lines + _table(["level", *samplers, "subdivision"], rows)
+
+
+def _real_houses_md(rows: list[dict]) -> list[str]:
+    """The whole-house test: each real house's 64^3 grid detailed to 512^3, against the house
+    voxelised at 512^3 directly, beside subdivision; and its VQGAN reconstruction."""
+    lines = ["", "## Real houses never seen: 64³ → 512³ against direct 512³ voxelisation", ""]
+    table = []
+    for r in rows:
+        m, sub = r.get("model", {}), r.get("subdivision", {})
+        table.append([r["house"], r.get("vqgan_iou"), m.get("iou"), sub.get("iou"), m.get("fscore"), sub.get("fscore"),
+                      None if m.get("isolated") is None else f"{100 * m['isolated']:.4f}", r.get("detail_s")])
+    lines += _table(["house", "VQGAN IoU (64³)", "IoU model", "IoU subdivision", "F@2 model", "F@2 subdivision",
+                     "isolated (%)", "detail (s)"], table)
+    return lines + ["", "F@2: surface F-score at a tolerance of 2 fine voxels; isolated: output voxels with "
+                        "no occupied 26-neighbour."]
 
 
 def _pct(v):
