@@ -50,7 +50,7 @@ class VQGANRecipe:
                            "disc": torch.optim.Adam(self.disc.parameters(), lr=v.disc_lr, betas=(0.5, 0.9))}
         # the lr is a function of the step alone (``lr_factor``, set in ``step``), so a run resumed
         # with a cooldown added is the run that had it from the start
-        self.schedulers = {}
+        self.schedulers: dict[str, object] = {}
         self.total = cfg.steps_for(len(data))
         self.cooldown_start = self.total - min(cfg.cooldown_steps, self.total)   # the cooldown's first step
 
