@@ -16,12 +16,11 @@ import argparse
 import numpy as np
 import zarr
 
+from archcomplete.evaluate.config import EvalConfig
 from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer
 from archcomplete.evaluate.points import sample_points
+from archcomplete.evaluate.suite import reference_seed
 from archcomplete.train.inference import load_vqgan
-
-POINTS = 2048          # flows/pretrained.py's EVALUATION["points"]
-REF_SEED = 100_000     # evaluate/suite.py's _ref_seed at seed 0: a reference's cloud by its row
 
 
 def main() -> None:
@@ -30,6 +29,7 @@ def main() -> None:
     ap.add_argument("--vqgan", default="pretrained", help="a VQGAN run, or pretrained")
     ap.add_argument("--n", type=int, default=100, help="references (held out) and stand-in samples")
     a = ap.parse_args()
+    cfg = EvalConfig()   # its points per shape and seeds, as the evaluation draws them
     houses = zarr.open_group(a.data, mode="r")["houses"]
     total = houses.shape[0]
     if total < 2 * a.n:
@@ -38,7 +38,7 @@ def main() -> None:
     train_rows = np.linspace(0, total - a.n - 1, a.n).round().astype(int).tolist()
     refs = [np.asarray(houses[r]).astype(bool) for r in ref_rows]
     stand_ins = [np.asarray(houses[r]).astype(bool) for r in train_rows]
-    ref_pts = [sample_points(g, POINTS, seed=REF_SEED + r) for r, g in zip(ref_rows, refs)]
+    ref_pts = [sample_points(g, cfg.points, seed=reference_seed(cfg, r)) for r, g in zip(ref_rows, refs)]
     rr = pairwise_chamfer(ref_pts)
     vq = load_vqgan(a.vqgan)
     decoded: list[np.ndarray] = []
@@ -47,7 +47,7 @@ def main() -> None:
     print(f"{a.n} training houses as samples against the last {a.n} houses of {a.data}")
     print(f"{'stand-in samples':<28}{'COV (%)':>9}{'MMD':>11}{'1-NNA (%)':>11}")
     for label, grids in (("training houses", stand_ins), ("through the VQGAN", decoded)):
-        pts = [sample_points(g, POINTS, seed=i) for i, g in enumerate(grids)]
+        pts = [sample_points(g, cfg.points, seed=cfg.seed + i) for i, g in enumerate(grids)]
         m = mmd_cov_1nna_from(pairwise_chamfer(pts, ref_pts), pairwise_chamfer(pts), rr)
         print(f"{label:<28}{100 * m['cov']:>9.1f}{m['mmd']:>11.6f}{100 * m['nna']:>11.1f}", flush=True)
 

@@ -30,7 +30,7 @@ def _grids(store: str | Path, rows: list[int]) -> list[np.ndarray]:
     return [np.asarray(houses[int(r)], bool) for r in rows]
 
 
-def _ref_seed(cfg: EvalConfig, row: int) -> int:
+def reference_seed(cfg: EvalConfig, row: int) -> int:
     """The points of a store house are seeded by its row: a house that is both a reference
     and a training house gets the same cloud in both roles."""
     return cfg.seed + 100_000 + int(row)
@@ -46,7 +46,7 @@ def _training_clouds(store: str | Path, rows: list[int], cfg: EvalConfig, slab: 
         block = [int(r) for r in rows[s:s + slab]]
         grids = np.asarray(houses.get_orthogonal_selection((block,)), bool)
         kept = [(r, g) for r, g in zip(block, grids) if g.any()]
-        yield [r for r, _ in kept], [sample_points(g, cfg.points, seed=_ref_seed(cfg, r)) for r, g in kept]
+        yield [r for r, _ in kept], [sample_points(g, cfg.points, seed=reference_seed(cfg, r)) for r, g in kept]
 
 
 @dataclass
@@ -138,7 +138,7 @@ def _unconditional(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int])
     tables["samples"] = {"generated": len(samples), "empty": empty, "empty_rate": empty / max(1, len(samples))}
 
     ev.say("surface points")
-    ref_pts = [sample_points(g, cfg.points, seed=_ref_seed(cfg, r)) for r, g in zip(ref_rows, refs)]
+    ref_pts = [sample_points(g, cfg.points, seed=reference_seed(cfg, r)) for r, g in zip(ref_rows, refs)]
     gen_pts = [sample_points(g, cfg.points, seed=cfg.seed + i) for i, g in enumerate(kept)]
 
     ev.say("COV, MMD, 1-NNA")

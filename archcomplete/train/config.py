@@ -129,15 +129,19 @@ class TrainConfig:
             return self.max_steps
         return max(1, min(self.max_steps, math.ceil(self.epochs * samples / self.batch_size) + self.cooldown_steps))
 
+    def cooldown_start(self, total: int) -> int:
+        """The first step of a ``total``-step run's cooldown: its last ``cooldown_steps`` (all of a
+        shorter run); ``total`` without one."""
+        return total - min(self.cooldown_steps, total)
+
     def lr_factor(self, step: int, total: int) -> float:
         """The lr multiplier of optimiser step ``step`` (0-based) of a ``total``-step run: 1, then
-        falling linearly towards 0 over the last ``cooldown_steps`` (all of a shorter run). A
-        function of the step alone, so a constant-lr run resumed with a cooldown is the run that
-        had it from the start."""
-        cooldown = min(self.cooldown_steps, total)
-        if cooldown == 0 or step < total - cooldown:
+        falling linearly towards 0 over the cooldown. A function of the step alone, so a
+        constant-lr run resumed with a cooldown is the run that had it from the start."""
+        start = self.cooldown_start(total)
+        if step < start:
             return 1.0
-        return max(0.0, (total - step) / (cooldown + 1))
+        return max(0.0, (total - step) / (total - start + 1))
 
 
 TINY_VQGAN = VQGANShape(channels=(16, 16, 32, 64), res_blocks=1, light_top=True, codebook_size=512, code_dim=32,

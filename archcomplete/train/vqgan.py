@@ -52,7 +52,11 @@ class VQGANRecipe:
         # with a cooldown added is the run that had it from the start
         self.schedulers: dict[str, object] = {}
         self.total = cfg.steps_for(len(data))
-        self.cooldown_start = self.total - min(cfg.cooldown_steps, self.total)   # the cooldown's first step
+        self.cooldown_start = cfg.cooldown_start(self.total)
+        # the set's box grown to hold every turn: the box of an augmented step without box_per_batch
+        bounds, margin = self.bounds, v.box_margin
+        self.turned_box = (bounds_box(turned_bounds(bounds), margin)
+                           if v.cooldown_augment and bounds is not None and margin is not None else self.box)
 
     def lr_factor(self, step: int) -> float:
         """1 without ``lr_floor``; else a cosine from 1 to the floor over the steps before the
@@ -92,11 +96,9 @@ class VQGANRecipe:
         and in an augmented cooldown each house's turn, the box grown to hold every turn."""
         turns = ({i: draw_turn(self.cfg.seed, step, i) for i in indices}
                  if self.v.cooldown_augment and step >= self.cooldown_start else {})
-        if self.bounds is None:
-            return StepPlan(self.box, turns)
-        bounds = self.bounds[np.asarray(indices)] if self.v.box_per_batch else self.bounds
-        if not turns and not self.v.box_per_batch:
-            return StepPlan(self.box, turns)
+        if self.bounds is None or not self.v.box_per_batch:
+            return StepPlan(self.turned_box if turns else self.box, turns)
+        bounds = self.bounds[np.asarray(indices)]
         return StepPlan(bounds_box(turned_bounds(bounds) if turns else bounds, self.v.box_margin), turns)
 
     def batch(self, indices: list[int], device: torch.device,
