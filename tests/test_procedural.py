@@ -77,3 +77,24 @@ def test_rooms_are_void_inside_the_envelope(index):
     dropped = voxelize_parts(parts, 128)
     still_enclosed = ndimage.binary_fill_holes(dropped.occ) & ~dropped.occ
     assert still_enclosed.sum() < 0.5 * enclosed.sum()
+
+
+def test_openings_cut_out_no_more_than_their_own_volume(monkeypatch):
+    """House 225 of seed 0 has a wall whose 14 openings manifold3d 3.5 cut wrongly: 19.7 m^3
+    removed by openings of 11.96 m^3 in all (a missing stretch of wall). A cut removes at most
+    the openings' volume, and never nothing when they overlap the wall."""
+    import archcomplete.geometry.procedural as procedural
+
+    cut, seen = procedural._cut, []
+
+    def recording_cut(solid, holes):
+        out = cut(solid, holes)
+        seen.append((solid.volume, sum(h.volume for h in holes), out.volume, len(holes)))
+        return out
+
+    monkeypatch.setattr(procedural, "_cut", recording_cut)
+    generate_house(0, 225)
+    assert any(n == 14 for *_, n in seen)
+    for solid, holes, out, n in seen:
+        assert solid - holes - 1e-6 <= out <= solid + 1e-6
+        assert n == 0 or out < solid - 1e-3

@@ -92,19 +92,12 @@ def _extrude(poly, z0: float, z1: float) -> trimesh.Trimesh | None:
     for p in polys:
         rings.append(np.asarray(p.exterior.coords)[:-1])
         rings.extend(np.asarray(r.coords)[:-1] for r in p.interiors)
-    solid = _even_odd(m3, rings).extrude(z1 - z0).to_mesh()
+    # even-odd: a ring inside a ring is a hole
+    solid = m3.CrossSection.even_odd(rings).extrude(z1 - z0).to_mesh()
     # process=False keeps manifold's topology (a vertex where two rings touch stays two)
     mesh = trimesh.Trimesh(solid.vert_properties[:, :3].astype(np.float64), solid.tri_verts, process=False)
     mesh.apply_translation([0, 0, z0])
     return mesh
-
-
-def _even_odd(m3, rings: list[np.ndarray]):
-    """The cross-section of ``rings`` read by the even-odd rule (holes are rings inside rings):
-    ``CrossSection.even_odd`` from manifold3d 4, the ``FillRule`` argument before it."""
-    if hasattr(m3.CrossSection, "even_odd"):
-        return m3.CrossSection.even_odd(rings)
-    return m3.CrossSection(rings, m3.FillRule.EvenOdd)
 
 
 def _cut(solid: trimesh.Trimesh, holes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
