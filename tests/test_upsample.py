@@ -237,3 +237,37 @@ def test_unknown_fusion_and_bad_grids_are_refused():
         upsample_level(np.zeros((16, 16, 8), bool), _oracle(sched), 8, sched)
     with pytest.raises(ValueError):
         Sampler("euler")
+
+
+def _counts(houses, model, subdivision):
+    """heldout_counts-shaped data: per patch its house and (intersection, union) pairs."""
+    out = {"house": np.asarray(houses)}
+    for name, pairs in (("model", model), ("subdivision", subdivision)):
+        out[f"{name}_inter"] = np.asarray([i for i, _ in pairs])
+        out[f"{name}_union"] = np.asarray([u for _, u in pairs])
+    return out
+
+
+def test_pooled_iou_counts_every_voxel_once_and_resampled_patches_again():
+    from archcomplete.upsample.evaluate import pooled_iou
+
+    c = _counts([0, 0, 1], [(3, 4), (1, 4), (0, 0)], [(1, 4), (1, 4), (0, 0)])
+    assert pooled_iou(c, "model") == 4 / 8          # not the mean of per-patch IoUs (0.75, 0.25, 1)
+    assert pooled_iou(c, "model", np.array([0, 0, 2])) == 6 / 8
+    assert pooled_iou(c, "subdivision", np.array([2])) == 1.0   # nothing true, nothing made
+
+
+def test_the_margins_interval_resamples_houses_and_holds_the_estimate():
+    from archcomplete.upsample.evaluate import margin_interval, pooled_iou
+
+    same = _counts([0, 1, 2], [(2, 4), (1, 4), (3, 4)], [(2, 4), (1, 4), (3, 4)])
+    assert margin_interval(same, reps=200) == (0.0, 0.0)
+    # every house's margin is 0.25: so is every resample's
+    even = _counts([0, 0, 1, 2], [(3, 4), (3, 4), (3, 4), (3, 4)], [(2, 4), (2, 4), (2, 4), (2, 4)])
+    lo, hi = margin_interval(even, reps=200)
+    assert lo == pytest.approx(0.25) and hi == pytest.approx(0.25)
+    mixed = _counts(list(range(8)), [(4, 4)] * 4 + [(1, 4)] * 4, [(2, 4)] * 8)
+    lo, hi = margin_interval(mixed, reps=500)
+    estimate = pooled_iou(mixed, "model") - pooled_iou(mixed, "subdivision")
+    assert lo < estimate < hi and lo < 0 < hi
+    assert margin_interval(mixed, reps=500) == (lo, hi)   # seeded

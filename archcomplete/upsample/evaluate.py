@@ -11,7 +11,6 @@ import torch
 
 from archcomplete.models.diffusion import EMPTY, Sampler, keep_one_child, subdivide
 from archcomplete.upsample.level import denoise_batch
-from archcomplete.voxels.iou import voxel_iou
 
 
 def sample_states(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, batch: int = 8,
@@ -41,10 +40,13 @@ def sample_patches(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, b
     return keep_one_child(state, coarse) if keep_child else (state > 0) & subdivide(coarse.bool())
 
 
-def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
-                batch: int = 8) -> dict:
-    """IoU of the model's samples and of plain subdivision on up to ``limit`` chunk pairs of
-    the given valid-house positions (chosen evenly over them)."""
+def heldout_counts(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
+                   batch: int = 8) -> dict:
+    """Per held-out patch (up to ``limit`` chunk pairs of the given valid-house positions, chosen
+    evenly over them): its house position and the voxel counts of intersection and union with
+    the true fine patch, of the model's samples (``model``: keep-one-child, as ``upsample_level``
+    makes them; ``plain``: the bare threshold) and of plain subdivision."""
+    from archcomplete.store.layout import CHUNKS_PER_HOUSE
     from archcomplete.train.data import StorePatchPairs, crop_pairs
 
     data = StorePatchPairs(store, run.level, houses, validate=False)
@@ -55,12 +57,50 @@ def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, lim
                                                          for i in items])
     state = sample_states(run, coarse, sampler, seed=seed, batch=batch)
     base = subdivide(coarse)
-    # pooled over the batch: every voxel of every patch counts once; the plain threshold of the
-    # same samples beside the shipped keep-one-child rule, so the rule's gain is measured
-    return {"level": run.level, "patches": len(items),
-            "model_iou": voxel_iou(keep_one_child(state, coarse).numpy(), fine.numpy()),
-            "model_iou_plain": voxel_iou(((state > 0) & base).numpy(), fine.numpy()),
-            "subdivision_iou": voxel_iou(base.numpy(), fine.numpy()),
+    truth = fine.bool()
+    out = {"house": np.asarray([houses[i // CHUNKS_PER_HOUSE] for i in items])}
+    for name, grid in (("model", keep_one_child(state, coarse)), ("plain", (state > 0) & base), ("subdivision", base)):
+        dims = tuple(range(1, grid.dim()))
+        out[f"{name}_inter"] = (grid & truth).sum(dim=dims).numpy()
+        out[f"{name}_union"] = (grid | truth).sum(dim=dims).numpy()
+    return out
+
+
+def pooled_iou(counts: dict, name: str, rows: np.ndarray | None = None) -> float:
+    """IoU pooled over patches (every voxel of every patch counts once) from ``heldout_counts``;
+    ``rows`` picks patches (repeats count again); 1 when the union is empty."""
+    inter, union = counts[f"{name}_inter"], counts[f"{name}_union"]
+    if rows is not None:
+        inter, union = inter[rows], union[rows]
+    total = int(union.sum())
+    return float(int(inter.sum()) / total) if total else 1.0
+
+
+def margin_interval(counts: dict, reps: int = 1000, level: float = 0.95, seed: int = 0) -> tuple[float, float]:
+    """A bootstrap interval of the model's pooled IoU minus subdivision's, resampling whole
+    houses (patches of one house are not independent): how far a figure on these patches can
+    be trusted."""
+    rng = np.random.default_rng(seed)
+    houses = np.unique(counts["house"])
+    by_house = [np.flatnonzero(counts["house"] == h) for h in houses]
+    margins = []
+    for _ in range(reps):
+        rows = np.concatenate([by_house[i] for i in rng.integers(0, len(houses), len(houses))])
+        margins.append(pooled_iou(counts, "model", rows) - pooled_iou(counts, "subdivision", rows))
+    lo, hi = np.quantile(margins, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
+                batch: int = 8) -> dict:
+    """IoU of the model's samples and of plain subdivision on up to ``limit`` chunk pairs of
+    the given valid-house positions (chosen evenly over them), pooled over the patches."""
+    counts = heldout_counts(run, store, houses, sampler, limit, seed, batch)
+    # the plain threshold of the same samples beside the shipped keep-one-child rule, so the
+    # rule's gain is measured
+    return {"level": run.level, "patches": len(counts["house"]),
+            "model_iou": pooled_iou(counts, "model"), "model_iou_plain": pooled_iou(counts, "plain"),
+            "subdivision_iou": pooled_iou(counts, "subdivision"),
             "sampler": f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")}
 
 
