@@ -171,3 +171,31 @@ def test_a_constant_lr_run_resumed_with_a_cooldown_is_the_run_that_had_it(runs, 
     assert not all(torch.equal(a[k], c[k]) for k in a)                   # the cooldown changed the last steps
     lr = states["whole"]["optimizers"]["unet"]["param_groups"][0]["lr"]
     assert lr == pytest.approx(tiny.ddpm.lr / 3)                          # step 3 of 4: factor 1/3
+
+
+def test_final_step_fraction_moves_only_the_diffusion_step_to_the_last(runs):
+    """With the fraction 1 every sample trains at t = T - 1 (one-step DDIM's only step) and
+    draws the same crops and noise as without it; 0 (the paper's uniform t) is the default."""
+    import dataclasses
+
+    from archcomplete.errors import OptionError
+    from archcomplete.train.config import upsampler_preset
+    from archcomplete.train.upsampler import upsampler_recipe
+
+    _, store, _ = runs
+    tiny = upsampler_preset("tiny", 1)
+    assert tiny.ddpm.final_step_fraction == 0.0 and upsampler_preset("cpu", 3).ddpm.final_step_fraction == 0.0
+    draws = {}
+    for fraction in (0.0, 0.5, 1.0):
+        cfg = tiny.replace(ddpm=dataclasses.replace(tiny.ddpm, final_step_fraction=fraction))
+        recipe = upsampler_recipe(str(store))(cfg, torch.device("cpu"), 1)
+        indices, coarse, fine = recipe.batch(list(range(16)), torch.device("cpu"))
+        draws[fraction] = recipe.noised(indices, coarse, fine, step=3)
+    T = tiny.ddpm.timesteps
+    t0, t_half, t1 = (draws[f][2] for f in (0.0, 0.5, 1.0))
+    assert (t1 == T - 1).all() and not (t0 == T - 1).any()
+    assert 0 < int((t_half == T - 1).sum()) < 16 and bool(((t_half == T - 1) | (t_half == t0)).all())
+    for k in (3, 4, 5):            # eps, mask, fine: the same draws whatever the fraction
+        assert torch.equal(draws[0.0][k], draws[1.0][k])
+    with pytest.raises(OptionError, match="final_step_fraction must lie in"):
+        dataclasses.replace(tiny.ddpm, final_step_fraction=1.5)

@@ -67,12 +67,17 @@ class UpsamplerTrain:
     patch: int | None = None          # coarse patch edge it trains and samples on; None: the
                                       # level's whole 6 m chunk (8, 16, 32), as the paper; smaller:
                                       # random crops of the chunks in training, such patches in use
+    final_step_fraction: float = 0.0  # training samples drawn at the last diffusion step t = T - 1 (the
+                                      # rest uniform over [0, T), as the paper): the one step that
+                                      # one-step DDIM, the cpu preset's sampler, evaluates
 
     def __post_init__(self) -> None:
         if self.level not in (1, 2, 3):
             raise OptionError(f"level must be 1, 2 or 3, got {self.level}")
         if self.prediction not in ("eps", "x0"):
             raise OptionError(f"prediction must be eps or x0, got {self.prediction!r}")
+        if not 0.0 <= self.final_step_fraction <= 1.0:
+            raise OptionError(f"final_step_fraction must lie in [0, 1], got {self.final_step_fraction}")
         if self.patch is not None and not 4 <= self.patch <= self.chunk_size:
             raise OptionError(f"patch must lie in 4..{self.chunk_size} for level {self.level}, got {self.patch}")
 

@@ -65,6 +65,9 @@ class UpsamplerRecipe:
         for g in gens:
             ts.append(torch.randint(0, T, (1,), generator=g))
             eps.append(torch.randn(fine.shape[1:], generator=g))
+            # drawn after the rest, and only when asked for: runs without it draw what they always did
+            if self.d.final_step_fraction and float(torch.rand(1, generator=g)) < self.d.final_step_fraction:
+                ts[-1] = torch.full((1,), T - 1, dtype=ts[-1].dtype)
         t = torch.cat(ts).to(fine.device)
         eps = torch.stack(eps)[:, None].to(fine.device)
         mask = subdivide(coarse)[:, None]
