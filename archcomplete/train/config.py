@@ -69,7 +69,10 @@ class UpsamplerTrain:
                                       # random crops of the chunks in training, such patches in use
     final_step_fraction: float = 0.0  # training samples drawn at the last diffusion step t = T - 1 (the
                                       # rest uniform over [0, T), as the paper): the one step that
-                                      # one-step DDIM, the cpu preset's sampler, evaluates
+                                      # one-step DDIM, the cpu preset's sampler, evaluates. Measured:
+                                      # 400 more steps of the shipped level 3 took its held-out IoU
+                                      # (4096 patches) from 0.8401 to 0.8427 at 0, 0.8438 at 1: most
+                                      # of the gain is the steps themselves, so the presets keep 0
 
     def __post_init__(self) -> None:
         if self.level not in (1, 2, 3):
