@@ -18,7 +18,7 @@ import argparse
 from archcomplete.pretrained import upsampler_folders
 from archcomplete.train.inference import load_upsampler
 from archcomplete.train.split import positions_of, run_split, unseen_rows
-from archcomplete.upsample.evaluate import heldout_counts, margin_interval, pooled_iou
+from archcomplete.upsample.evaluate import heldout_counts, margin_interval, pooled_iou, sampler_label
 
 
 def main() -> None:
@@ -39,7 +39,7 @@ def main() -> None:
             raise SystemExit(f"{folder}: its checkpoint records no split, so its held-out houses are unknown")
         held = positions_of(a.data, unseen_rows(a.data, [split]))
         sampler = run.default_sampler()
-        name = f"ddim-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")
+        name = sampler_label(sampler)
         for n in sizes:
             counts = heldout_counts(run, a.data, held, sampler, limit=n)
             model, sub = pooled_iou(counts, "model"), pooled_iou(counts, "subdivision")

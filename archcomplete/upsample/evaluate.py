@@ -91,6 +91,11 @@ def margin_interval(counts: dict, reps: int = 1000, level: float = 0.95, seed: i
     return float(lo), float(hi)
 
 
+def sampler_label(sampler: Sampler) -> str:
+    """How the held-out rows name a sampler: ``ddim-10``, ``ddim-10-eta1``."""
+    return f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")
+
+
 def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
                 batch: int = 8) -> dict:
     """IoU of the model's samples and of plain subdivision on up to ``limit`` chunk pairs of
@@ -101,7 +106,7 @@ def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, lim
     return {"level": run.level, "patches": len(counts["house"]),
             "model_iou": pooled_iou(counts, "model"), "model_iou_plain": pooled_iou(counts, "plain"),
             "subdivision_iou": pooled_iou(counts, "subdivision"),
-            "sampler": f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")}
+            "sampler": sampler_label(sampler)}
 
 
 def sampler_sweep(run, store: str | Path, houses: list[int], samplers: list[Sampler], limit: int = 256,
