@@ -22,7 +22,8 @@ from archcomplete.train.config import TrainConfig
 
 CHECKPOINT = "checkpoint.pt"
 # stage-2 settings that belong to the weights, not to the fine-tuning schedule
-_DIFFUSION_KEYS = ("prediction", "patch", "schedule", "timesteps", "sample_steps", "sample_eta")
+_DIFFUSION_KEYS = ("prediction", "patch", "schedule", "timesteps", "sample_steps", "sample_eta",
+                  "sample_views")
 
 
 def _shape(cls, d: dict):

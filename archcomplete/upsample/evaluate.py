@@ -26,7 +26,7 @@ def sample_states(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, ba
         noise = torch.randn(mask.shape, generator=gen) if sampler.stochastic() else None
         for s in range(0, len(x), batch):
             sl = slice(s, s + batch)
-            eps = denoise_batch(denoiser, x[sl], mask[sl], t, batch, device)
+            eps = denoise_batch(denoiser, x[sl], mask[sl], t, batch, device, views=sampler.views)
             step = sampler.step(x[sl], eps, i, ts, run.schedule, None if noise is None else noise[sl])
             x[sl] = torch.where(mask[sl], step, torch.full_like(step, EMPTY))
     return x
@@ -91,9 +91,22 @@ def margin_interval(counts: dict, reps: int = 1000, level: float = 0.95, seed: i
     return float(lo), float(hi)
 
 
+def heldout_margin(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 4096, reps: int = 1000,
+                   seed: int = 0) -> dict:
+    """The model's pooled IoU, subdivision's and the 95 % interval over houses of the margin
+    between them, on up to ``limit`` held-out patches: a level's figure with its uncertainty."""
+    counts = heldout_counts(run, store, houses, sampler, limit, seed)
+    model, sub = pooled_iou(counts, "model"), pooled_iou(counts, "subdivision")
+    lo, hi = margin_interval(counts, reps=reps, seed=seed)
+    return {"sampler": sampler_label(sampler), "patches": len(counts["house"]),
+            "houses": len(set(counts["house"].tolist())), "model_iou": model, "subdivision_iou": sub,
+            "margin": model - sub, "margin_interval": [lo, hi]}
+
+
 def sampler_label(sampler: Sampler) -> str:
-    """How the held-out rows name a sampler: ``ddim-10``, ``ddim-10-eta1``."""
-    return f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")
+    """How the held-out rows name a sampler: ``ddim-10``, ``ddim-10-eta1``, ``ddim-1-views8``."""
+    return (f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")
+            + (f"-views{sampler.views}" if sampler.views > 1 else ""))
 
 
 def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
@@ -111,8 +124,10 @@ def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, lim
 
 def sampler_sweep(run, store: str | Path, houses: list[int], samplers: list[Sampler], limit: int = 256,
                   seed: int = 0) -> tuple[Sampler, list[dict]]:
-    """Held-out IoU of each sampler on the same patches; the best (ties: the fewest steps) and
-    every row. What a level ships with is measured this way, never assumed (DESIGN.md §5)."""
+    """Held-out IoU of each sampler on the same patches; the best (ties: the fewest network
+    evaluations) and every row. What a level ships with is measured this way, never assumed
+    (DESIGN.md §5)."""
     rows = [heldout_iou(run, store, houses, s, limit=limit, seed=seed) for s in samplers]
-    best = max(range(len(samplers)), key=lambda i: (round(rows[i]["model_iou"], 3), -samplers[i].steps))
+    best = max(range(len(samplers)),
+               key=lambda i: (round(rows[i]["model_iou"], 3), -samplers[i].evaluations(run.schedule)))
     return samplers[best], rows
