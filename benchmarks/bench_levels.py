@@ -3,13 +3,13 @@
 cards' are on 256 patches) can be trusted.
 
     python benchmarks/bench_levels.py [--data out/pretrained/dataset.zarr] [--upsamplers pretrained]
-                                      [--patches 256,4096] [--reps 1000] [--views 1,8]
+                                      [--patches 256,4096] [--reps 1000] [--decision half,iou]
 
 The held-out houses are those whose sources the run never trained on (its recorded split:
 for the shipped levels the store's last 100 houses); each level samples as it ships (its
 card's DDIM steps and eta) on patches spread evenly over them, as ``flows/pretrained.py``
-chooses them. ``--views`` measures the same sampler averaged over other numbers of plan
-views (voxels/symmetry.py) on the same patches, side by side.
+chooses them. ``--decision`` measures the same samples read by other decisions
+(voxels/decision.py) on the same patches, side by side.
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ def main() -> None:
     ap.add_argument("--upsamplers", default="pretrained", help="level runs (comma-separated), or pretrained")
     ap.add_argument("--patches", default="256,4096", help="sample sizes (comma-separated)")
     ap.add_argument("--reps", type=int, default=1000, help="bootstrap resamples of the houses")
-    ap.add_argument("--views", default="", help="plan views to measure (comma-separated; default: as each level ships)")
+    ap.add_argument("--decision", default="", help="decisions to measure, half and/or iou (comma-separated; default: "
+                                                   "as each level ships)")
     a = ap.parse_args()
     sizes = [int(n) for n in a.patches.split(",")]
     print(f"held-out patches of {a.data}; margin = model IoU - subdivision IoU, 95 % interval over houses")
@@ -42,8 +43,8 @@ def main() -> None:
             raise SystemExit(f"{folder}: its checkpoint records no split, so its held-out houses are unknown")
         held = positions_of(a.data, unseen_rows(a.data, [split]))
         shipped = run.default_sampler()
-        views = [int(v) for v in a.views.split(",")] if a.views else [shipped.views]
-        for sampler in (dataclasses.replace(shipped, views=v) for v in views):
+        decisions = a.decision.split(",") if a.decision else [shipped.decision]
+        for sampler in (dataclasses.replace(shipped, decision=d) for d in decisions):
             for n in sizes:
                 r = heldout_margin(run, a.data, held, sampler, limit=n, reps=a.reps)
                 lo, hi = r["margin_interval"]

@@ -23,7 +23,8 @@ def main() -> None:
     ap.add_argument("--realdata", type=Path, default=None)
     ap.add_argument("--steps", type=int, default=None, help="DDIM steps (default: each run's own).")
     ap.add_argument("--eta", type=float, default=None, help="DDIM eta (default: each run's own).")
-    ap.add_argument("--views", type=int, default=None, help="Plan views per estimate, 1/2/4/8 (default: each run's own).")
+    ap.add_argument("--decision", choices=("half", "iou"), default=None,
+                    help="How the final state reads as occupancy (default: each run's own).")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
@@ -40,10 +41,10 @@ def main() -> None:
         from archcomplete.train.inference import load_upsamplers
 
         runs = load_upsamplers(args.upsamplers)
-        if args.steps is not None or args.eta is not None or args.views is not None:
+        if args.steps is not None or args.eta is not None or args.decision is not None:
             first = runs[0].train
             sampler = Sampler("ddim", args.steps or first.sample_steps, first.sample_eta if args.eta is None else args.eta,
-                              first.sample_views if args.views is None else args.views)
+                              first.sample_decision if args.decision is None else args.decision)
     rows = evaluate_real_houses(real_house_grids(Path(root)), vq, runs, sampler, args.seed,
                                 say=lambda m: print(m, flush=True))
     print()

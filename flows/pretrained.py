@@ -30,7 +30,10 @@ MODELS = ("vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3")
 # as many samples as references: 1-NNA's 50 % holds only for sets of equal size
 EVALUATION = {"samples": HELDOUT, "refs": HELDOUT, "points": 2048, "completion_inputs": 8, "completions": 10,
               "upsampler_patches": 256, "heldout_houses": HELDOUT}
-SWEEP = ((1, 0.0), (5, 0.0), (10, 0.0), (10, 1.0), (25, 0.0))     # DDIM (steps, eta) tried per level
+# DDIM (steps, eta) tried per level, each read by both decisions (voxels/decision.py: p > 1/2,
+# or the highest expected IoU; one sampling serves both)
+SWEEP = tuple((steps, eta, decision) for steps, eta in ((1, 0.0), (5, 0.0), (10, 0.0), (10, 1.0), (25, 0.0))
+              for decision in ("half", "iou"))
 DESCRIPTIONS = {
     "vqgan": "3D Voxel VQGAN (paper §4.2.1): 64^3 occupancy to 8^3 tokens of a 512-code codebook and back.",
     "transformer": "Mini-GPT over the VQGAN's 512 tokens (paper §4.2.2); names its VQGAN pretrained:vqgan.",
@@ -93,12 +96,13 @@ def sweep_levels(runs: dict, store: str, limit: int) -> tuple[dict, dict]:
         name = f"upsampler{level}"
         run = load_upsampler(runs[name])
         held = positions_of(store, unseen_rows(store, [run_split(runs[name], name)]))
-        best, table = sampler_sweep(run, store, held, [Sampler("ddim", s, e) for s, e in SWEEP], limit=limit)
+        best, table = sampler_sweep(run, store, held, [Sampler("ddim", s, e, decision=d) for s, e, d in SWEEP],
+                                    limit=limit)
         for sampler, row in zip(SWEEP, table):
-            row["chosen"] = sampler == (best.steps, best.eta)
+            row["chosen"] = sampler == (best.steps, best.eta, best.decision)
             print(f"level {level} {row['sampler']:>12}: model {row['model_iou']:.4f} (threshold only "
                   f"{row['model_iou_plain']:.4f}), subdivision {row['subdivision_iou']:.4f}", flush=True)
-        chosen[level], rows[level] = (best.steps, best.eta), table
+        chosen[level], rows[level] = (best.steps, best.eta, best.decision), table
     return chosen, rows
 
 
@@ -111,8 +115,9 @@ def real_houses(runs: dict, chosen: dict, realdata: Path | None) -> list[dict]:
     ups = []
     for level in (1, 2, 3):
         run = load_upsampler(runs[f"upsampler{level}"])
-        steps, eta = chosen[level]
-        ups.append(dataclasses.replace(run, train=dataclasses.replace(run.train, sample_steps=steps, sample_eta=eta)))
+        steps, eta, decision = chosen[level]
+        ups.append(dataclasses.replace(run, train=dataclasses.replace(run.train, sample_steps=steps, sample_eta=eta,
+                                                                      sample_decision=decision)))
     return evaluate_real_houses(real_house_grids(realdata), load_vqgan(runs["vqgan"]), ups,
                                 say=lambda m: print(m, flush=True))
 

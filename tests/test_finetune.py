@@ -15,7 +15,7 @@ from archcomplete.pretrained import run_folder, upsampler_folders
 from archcomplete.train.checkpoint import load_checkpoint
 from archcomplete.train.config import TrainConfig, VQGANTrain, upsampler_preset
 from archcomplete.train.engine import train
-from archcomplete.train.export import export_run
+from archcomplete.train.export import export_run, shipped_state
 from archcomplete.train.inference import load_upsampler, load_vqgan
 from archcomplete.train.upsampler import upsampler_recipe
 from archcomplete.train.vqgan import vqgan_recipe
@@ -61,6 +61,19 @@ def test_a_weights_only_export_predicts_as_its_run(store, tmp_path):
     ids = full.encode(x, precision="bf16")
     assert torch.equal(ids, shipped.encode(x, precision="bf16"))
     assert torch.equal(full.decode(ids, precision="bf16"), shipped.decode(ids, precision="bf16"))
+
+
+def test_a_levels_chosen_sampler_and_decision_become_its_default(tmp_path):
+    from archcomplete.train.checkpoint import save_checkpoint
+
+    state = load_checkpoint(run_folder("pretrained:upsampler3", "upsampler1") / "checkpoint.pt", "upsampler")
+    out = shipped_state(state, sampler=(5, 1.0, "iou"))
+    assert {k: out["config"]["ddpm"][k] for k in ("sample_steps", "sample_eta", "sample_decision")} == \
+        {"sample_steps": 5, "sample_eta": 1.0, "sample_decision": "iou"}
+    save_checkpoint(tmp_path / "up3" / "checkpoint.pt", {k: v for k, v in out.items() if k != "format"})
+    sampler = load_upsampler(tmp_path / "up3").default_sampler()
+    assert (sampler.steps, sampler.eta, sampler.decision) == (5, 1.0, "iou")
+    assert "sample_decision" not in shipped_state(state, sampler=(1, 0.0))["config"]["ddpm"]
 
 
 def test_pretrained_names_resolve_or_are_refused_clearly(tmp_path):

@@ -83,7 +83,7 @@ def test_detail_to_512_stays_inside_the_input_and_zarr_equals_npz(runs, tmp_path
 def test_detail_to_128_with_one_level_from_a_store_sample(runs, tmp_path):
     _, store, ups = runs
     res = runner.invoke(app, ["detail", f"{store}#1", "--upsamplers", str(ups[0]), "--to", "128", "--steps", "2",
-                              "--fusion", "gaussian", "--eta", "1", "--views", "2", "--out", str(tmp_path / "s.npz")])
+                              "--fusion", "gaussian", "--eta", "1", "--decision", "iou", "--out", str(tmp_path / "s.npz")])
     assert res.exit_code == 0, res.output
     house = zarr.open_group(str(store), mode="r")["houses"][1]
     out = load_grid(tmp_path / "s.npz").occ
@@ -97,9 +97,9 @@ def test_refusals_name_the_problem(runs, tmp_path):
     assert res.exit_code != 0 and "needs upsampler level(s) 2, 3" in res.output
     res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--out", str(tmp_path / "x.vtk")])
     assert res.exit_code != 0 and "must end in .npz or .zarr" in res.output
-    res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--views", "3",
+    res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--decision", "mode",
                               "--out", str(tmp_path / "x.npz")])
-    assert res.exit_code != 0 and "views must be one of 1, 2, 4, 8, got 3" in res.output
+    assert res.exit_code != 0 and "decision must be half or iou, got 'mode'" in res.output
     assert not (tmp_path / "x.npz").exists()
     vq = tmp_path / "vq"
     runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "1"])

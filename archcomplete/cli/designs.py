@@ -195,8 +195,8 @@ def detail_cmd(
     fusion: Annotated[str, typer.Option("--fusion", help="average (the paper) or gaussian (per-step).")] = "average",
     sampler_kind: Annotated[str, typer.Option("--sampler", help="ddim or ddpm (all T steps).")] = "ddim",
     eta: Annotated[Optional[float], typer.Option("--eta", min=0.0, help="DDIM eta, 0 deterministic (default: the run's).")] = None,
-    views: Annotated[Optional[int], typer.Option("--views", help="Average each estimate over 1, 2, 4 or 8 turned and "
-                                                                 "mirrored views of the plan (default: the run's).")] = None,
+    decision: Annotated[Optional[str], typer.Option("--decision", help="half (p > 1/2) or iou (the highest expected "
+                                                                       "IoU) (default: the run's).")] = None,
     batch: Annotated[int, typer.Option("--batch", min=1, max=1024, help="Patches per network call.")] = 8,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     dense: Annotated[bool, typer.Option("--dense", help="Also run patches whose input is empty.")] = False,
@@ -216,10 +216,10 @@ def detail_cmd(
     grid = load_voxel_input(input_spec, 64)
     runs = load_upsamplers(upsamplers, device)
     sampler = None   # each level's own default, unless the options say otherwise
-    if steps is not None or eta is not None or views is not None or sampler_kind != "ddim":
-        sampler = Sampler(sampler_kind, steps or runs[0].train.sample_steps,
-                          runs[0].train.sample_eta if eta is None else eta,
-                          runs[0].train.sample_views if views is None else views)
+    if steps is not None or eta is not None or decision is not None or sampler_kind != "ddim":
+        first = runs[0].train
+        sampler = Sampler(sampler_kind, steps or first.sample_steps, first.sample_eta if eta is None else eta,
+                          first.sample_decision if decision is None else decision)
     with progress_bar() as prog:
         tasks: dict[int, TaskID] = {}
 
@@ -230,7 +230,7 @@ def detail_cmd(
 
         result, stats = detail(grid, runs, to, sampler, fusion, batch, seed, not dense, device, report)
     meta = {"upsamplers": [str(r.path) for r in runs], "fusion": fusion, "seed": seed,
-            "sampler": sampler_kind, "steps": steps, "eta": eta, "views": views, "levels": stats_table(stats)}
+            "sampler": sampler_kind, "steps": steps, "eta": eta, "decision": decision, "levels": stats_table(stats)}
     from archcomplete.faults import fault_context
 
     with fault_context(f"detail {out}", f"writing the {result.resolution}^3 result",

@@ -80,4 +80,4 @@ def summary(rows: list[dict]) -> dict:
 
 
 def _name(sampler) -> str:
-    return f"{sampler.kind}-{sampler.steps}-eta{sampler.eta:g}" + (f"-views{sampler.views}" if sampler.views > 1 else "")
+    return f"{sampler.kind}-{sampler.steps}-eta{sampler.eta:g}" + ("-iou" if sampler.decision == "iou" else "")

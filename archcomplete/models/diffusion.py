@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import torch
 
 from archcomplete.errors import OptionError
-from archcomplete.voxels.symmetry import VIEW_COUNTS
+from archcomplete.voxels.decision import DECISIONS
 
 EMPTY = -1.0
 
@@ -169,26 +169,21 @@ def ddpm_step(x_t: torch.Tensor, eps: torch.Tensor, t: int, sched: Schedule, noi
 @dataclass(frozen=True)
 class Sampler:
     """How to walk back from noise: ``ddim`` over ``steps`` steps with ``eta``, or ``ddpm``
-    over all T steps; at every step the network's estimate averaged over ``views`` of the
-    plan's symmetries (``voxels/symmetry.py``: 1, 2, 4 or 8; each view is one more network
-    evaluation)."""
+    over all T steps; the final state read as occupancy by ``decision`` (``voxels/decision.py``:
+    ``half``, p > 1/2, or ``iou``, the highest expected IoU)."""
 
     kind: str = "ddim"
     steps: int = 100
     eta: float = 0.0
-    views: int = 1
+    decision: str = "half"
 
     def __post_init__(self) -> None:
         if self.kind not in ("ddim", "ddpm"):
             raise OptionError(f"unknown sampler {self.kind!r} (ddim or ddpm)")
         if self.eta < 0:
             raise OptionError("eta must be >= 0")
-        if self.views not in VIEW_COUNTS:
-            raise OptionError(f"views must be one of {', '.join(map(str, VIEW_COUNTS))}, got {self.views}")
-
-    def evaluations(self, sched: Schedule) -> int:
-        """Network evaluations per patch: what the sampler costs."""
-        return len(self.timesteps(sched)) * self.views
+        if self.decision not in DECISIONS:
+            raise OptionError(f"decision must be {' or '.join(DECISIONS)}, got {self.decision!r}")
 
     def timesteps(self, sched: Schedule) -> list[int]:
         return list(range(sched.T - 1, -1, -1)) if self.kind == "ddpm" else ddim_timesteps(sched.T, self.steps)

@@ -15,7 +15,7 @@ from archcomplete.models.precision import PRECISIONS
 from archcomplete.models.transformer import GPTShape
 from archcomplete.models.unet3d import UNetShape
 from archcomplete.models.vqgan import VQGANShape
-from archcomplete.voxels.symmetry import VIEW_COUNTS
+from archcomplete.voxels.decision import DECISIONS
 
 
 @dataclass(frozen=True)
@@ -63,8 +63,8 @@ class UpsamplerTrain:
     ema_decay: float = 0.999
     sample_steps: int = 100           # DDIM steps the run's samples default to
     sample_eta: float = 0.0           # and their eta (0: deterministic DDIM)
-    sample_views: int = 1             # and the plan symmetries each estimate is averaged over
-                                      # (models/diffusion.Sampler.views: 1, 2, 4 or 8)
+    sample_decision: str = "half"     # and how their final state reads as occupancy
+                                      # (voxels/decision.py: half or iou)
     prediction: str = "eps"           # what the network predicts: eps (the paper's Eq. 4) or x0
                                       # (logits of the fine occupancy, trained with BCE)
     patch: int | None = None          # coarse patch edge it trains and samples on; None: the
@@ -82,8 +82,8 @@ class UpsamplerTrain:
             raise OptionError(f"level must be 1, 2 or 3, got {self.level}")
         if self.prediction not in ("eps", "x0"):
             raise OptionError(f"prediction must be eps or x0, got {self.prediction!r}")
-        if self.sample_views not in VIEW_COUNTS:
-            raise OptionError(f"sample_views must be one of {', '.join(map(str, VIEW_COUNTS))}, got {self.sample_views}")
+        if self.sample_decision not in DECISIONS:
+            raise OptionError(f"sample_decision must be {' or '.join(DECISIONS)}, got {self.sample_decision!r}")
         if not 0.0 <= self.final_step_fraction <= 1.0:
             raise OptionError(f"final_step_fraction must lie in [0, 1], got {self.final_step_fraction}")
         if self.patch is not None and not 4 <= self.patch <= self.chunk_size:

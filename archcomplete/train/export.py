@@ -34,9 +34,9 @@ def _bf16_keys(module_state: dict) -> set[str]:
             if k.endswith("weight") and v.dim() >= 2 and v.is_floating_point() and not any(s in k for s in keep_fp32)}
 
 
-def shipped_state(state: dict, vqgan_ref: str | None = None, sampler: tuple[int, float] | None = None) -> dict:
+def shipped_state(state: dict, vqgan_ref: str | None = None, sampler: tuple | None = None) -> dict:
     """The weights-only state of a full run checkpoint; a level's default ``sampler`` (DDIM
-    steps, eta) set to the one its held-out sweep chose."""
+    steps, eta and, if given, decision) set to the one its held-out sweep chose."""
     kind = state["kind"]
     modules = {}
     for name in SHIPPED_MODULES[kind]:
@@ -48,14 +48,17 @@ def shipped_state(state: dict, vqgan_ref: str | None = None, sampler: tuple[int,
         metadata["vqgan_run"] = vqgan_ref   # a shipped transformer names the shipped VQGAN
     config = state["config"]
     if sampler is not None:
-        config = {**config, "ddpm": {**config["ddpm"], "sample_steps": int(sampler[0]), "sample_eta": float(sampler[1])}}
+        chosen: dict[str, object] = {"sample_steps": int(sampler[0]), "sample_eta": float(sampler[1])}
+        if len(sampler) > 2:
+            chosen["sample_decision"] = str(sampler[2])
+        config = {**config, "ddpm": {**config["ddpm"], **chosen}}
     return {"kind": kind, "step": state["step"], "config": config, "metadata": metadata,
             "precision": state.get("precision"), "init_from": state.get("init_from"), "modules": modules,
             "weights_only": True}
 
 
 def export_run(run: str | Path, folder: str | Path, card: dict, vqgan_ref: str | None = None,
-               sampler: tuple[int, float] | None = None) -> Path:
+               sampler: tuple | None = None) -> Path:
     """Write ``folder/checkpoint.pt`` (weights only) and ``card.json`` / ``card.md`` from a run."""
     folder = Path(folder)
     state = load_checkpoint(Path(run) / CHECKPOINT)

@@ -64,7 +64,7 @@ class UpsamplerRun:
         return self.train.coarse_size
 
     def default_sampler(self) -> Sampler:
-        return Sampler("ddim", self.train.sample_steps, self.train.sample_eta, self.train.sample_views)
+        return Sampler("ddim", self.train.sample_steps, self.train.sample_eta, self.train.sample_decision)
 
     def denoiser(self):
         """(x_t, cond, t) -> epsilon, whatever the network predicts (the samplers take eps)."""

@@ -23,7 +23,7 @@ from archcomplete.train.config import TrainConfig
 CHECKPOINT = "checkpoint.pt"
 # stage-2 settings that belong to the weights, not to the fine-tuning schedule
 _DIFFUSION_KEYS = ("prediction", "patch", "schedule", "timesteps", "sample_steps", "sample_eta",
-                  "sample_views")
+                  "sample_decision")
 
 
 def _shape(cls, d: dict):

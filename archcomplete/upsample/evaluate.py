@@ -4,6 +4,7 @@ in IoU with the true fine patch, on chunk pairs of houses the run never saw."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import torch
 
 from archcomplete.models.diffusion import EMPTY, Sampler, keep_one_child, subdivide
 from archcomplete.upsample.level import denoise_batch
+from archcomplete.voxels.decision import decided_state
 
 
 def sample_states(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, batch: int = 8,
@@ -26,7 +28,7 @@ def sample_states(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, ba
         noise = torch.randn(mask.shape, generator=gen) if sampler.stochastic() else None
         for s in range(0, len(x), batch):
             sl = slice(s, s + batch)
-            eps = denoise_batch(denoiser, x[sl], mask[sl], t, batch, device, views=sampler.views)
+            eps = denoise_batch(denoiser, x[sl], mask[sl], t, batch, device)
             step = sampler.step(x[sl], eps, i, ts, run.schedule, None if noise is None else noise[sl])
             x[sl] = torch.where(mask[sl], step, torch.full_like(step, EMPTY))
     return x
@@ -37,15 +39,17 @@ def sample_patches(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, b
     """Fine bool patches (B, 2s, 2s, 2s) for independent coarse bool patches (B, s, s, s), as
     ``upsample_level`` makes them (``keep_child``: see ``diffusion.keep_one_child``)."""
     state = sample_states(run, coarse, sampler, seed, batch, device)
+    state = decided_state(state, subdivide(coarse.bool()), sampler.decision)
     return keep_one_child(state, coarse) if keep_child else (state > 0) & subdivide(coarse.bool())
 
 
 def heldout_counts(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
-                   batch: int = 8) -> dict:
+                   batch: int = 8, states: dict | None = None) -> dict:
     """Per held-out patch (up to ``limit`` chunk pairs of the given valid-house positions, chosen
     evenly over them): its house position and the voxel counts of intersection and union with
     the true fine patch, of the model's samples (``model``: keep-one-child, as ``upsample_level``
-    makes them; ``plain``: the bare threshold) and of plain subdivision."""
+    makes them; ``plain``: the bare threshold) and of plain subdivision. ``states`` keeps the
+    final states between calls: samplers that differ only in their decision sample once."""
     from archcomplete.store.layout import CHUNKS_PER_HOUSE
     from archcomplete.train.data import StorePatchPairs, crop_pairs
 
@@ -55,8 +59,14 @@ def heldout_counts(run, store: str | Path, houses: list[int], sampler: Sampler, 
     # a run on patches smaller than the chunk is measured on such patches (fixed crops with mass)
     coarse, fine = crop_pairs(coarse, fine, run.patch, [torch.Generator().manual_seed(seed * 1_000_033 + i)
                                                          for i in items])
-    state = sample_states(run, coarse, sampler, seed=seed, batch=batch)
+    key = dataclasses.replace(sampler, decision="half")
+    state = states.get(key) if states is not None else None
+    if state is None:
+        state = sample_states(run, coarse, sampler, seed=seed, batch=batch)
+        if states is not None:
+            states[key] = state
     base = subdivide(coarse)
+    state = decided_state(state, base.bool(), sampler.decision)
     truth = fine.bool()
     out = {"house": np.asarray([houses[i // CHUNKS_PER_HOUSE] for i in items])}
     for name, grid in (("model", keep_one_child(state, coarse)), ("plain", (state > 0) & base), ("subdivision", base)):
@@ -104,16 +114,16 @@ def heldout_margin(run, store: str | Path, houses: list[int], sampler: Sampler, 
 
 
 def sampler_label(sampler: Sampler) -> str:
-    """How the held-out rows name a sampler: ``ddim-10``, ``ddim-10-eta1``, ``ddim-1-views8``."""
+    """How the held-out rows name a sampler: ``ddim-10``, ``ddim-10-eta1``, ``ddim-1-iou``."""
     return (f"{sampler.kind}-{sampler.steps}" + (f"-eta{sampler.eta:g}" if sampler.eta else "")
-            + (f"-views{sampler.views}" if sampler.views > 1 else ""))
+            + ("-iou" if sampler.decision == "iou" else ""))
 
 
 def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
-                batch: int = 8) -> dict:
+                batch: int = 8, states: dict | None = None) -> dict:
     """IoU of the model's samples and of plain subdivision on up to ``limit`` chunk pairs of
     the given valid-house positions (chosen evenly over them), pooled over the patches."""
-    counts = heldout_counts(run, store, houses, sampler, limit, seed, batch)
+    counts = heldout_counts(run, store, houses, sampler, limit, seed, batch, states)
     # the plain threshold of the same samples beside the shipped keep-one-child rule, so the
     # rule's gain is measured
     return {"level": run.level, "patches": len(counts["house"]),
@@ -124,10 +134,9 @@ def heldout_iou(run, store: str | Path, houses: list[int], sampler: Sampler, lim
 
 def sampler_sweep(run, store: str | Path, houses: list[int], samplers: list[Sampler], limit: int = 256,
                   seed: int = 0) -> tuple[Sampler, list[dict]]:
-    """Held-out IoU of each sampler on the same patches; the best (ties: the fewest network
-    evaluations) and every row. What a level ships with is measured this way, never assumed
-    (DESIGN.md §5)."""
-    rows = [heldout_iou(run, store, houses, s, limit=limit, seed=seed) for s in samplers]
-    best = max(range(len(samplers)),
-               key=lambda i: (round(rows[i]["model_iou"], 3), -samplers[i].evaluations(run.schedule)))
+    """Held-out IoU of each sampler on the same patches; the best (ties: the fewest steps) and
+    every row. What a level ships with is measured this way, never assumed (DESIGN.md §5)."""
+    states: dict = {}   # one sampling for the decisions of the same walk
+    rows = [heldout_iou(run, store, houses, s, limit=limit, seed=seed, states=states) for s in samplers]
+    best = max(range(len(samplers)), key=lambda i: (round(rows[i]["model_iou"], 3), -samplers[i].steps))
     return samplers[best], rows

@@ -35,7 +35,7 @@ from archcomplete.models.diffusion import EMPTY, Sampler, Schedule, keep_one_chi
 from archcomplete.models.precision import autocast
 from archcomplete.upsample.patches import gaussian_window, patch_corners, tile_size
 from archcomplete.upsample.tiles import TileGrid
-from archcomplete.voxels.symmetry import view_average
+from archcomplete.voxels.decision import decided_state
 
 # (x_t, cond, t) -> predicted epsilon, all (B, 1, P, P, P) but t (B,)
 Denoiser = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -122,7 +122,7 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
             ids = ids_all[b]
             x = tiles.gather(state, ids) if fusion == "gaussian" else per_patch[b]
             cond = tiles.gather(mask, ids)
-            eps = denoise_batch(denoiser, x, cond, t, batch, device, views=sampler.views)
+            eps = denoise_batch(denoiser, x, cond, t, batch, device)
             if fusion == "gaussian":
                 tiles.scatter_add(eps_sum, ids, eps * window)
             else:
@@ -139,6 +139,8 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
 
     if fusion == "average":   # the paper's aggregation: the mean of the final patch predictions
         state = _mean_of_patches(tiles, per_patch, ids_all, batches)
+    # one cut for the whole grid (the sentinel tile is all outside the input)
+    state = decided_state(state, mask, sampler.decision, per_unit=False)
     out = tiles.to_dense(_fine_tiles(tiles, state, mask, keep_child), empty=False)
     stats.seconds = time.perf_counter() - t0
     return out, stats
@@ -166,10 +168,10 @@ def _fine_tiles(tiles: TileGrid, state: torch.Tensor, mask: torch.Tensor, keep_c
 
 @torch.no_grad()
 def denoise_batch(denoiser: Denoiser, x: torch.Tensor, cond: torch.Tensor, t: int, batch: int,
-                  device, precision: str = "auto", views: int = 1) -> torch.Tensor:
+                  device, precision: str = "auto") -> torch.Tensor:
     """Epsilon for a batch, padded to the fixed ``batch`` size (so results never depend on
     the batch's other members), on ``device`` in ``precision`` (models/precision.py), back on
-    the CPU as float32; averaged over ``views`` of the plan's symmetries (voxels/symmetry.py)."""
+    the CPU as float32."""
     B = x.shape[0]
     if B < batch:
         pad = batch - B
@@ -178,9 +180,6 @@ def denoise_batch(denoiser: Denoiser, x: torch.Tensor, cond: torch.Tensor, t: in
     xt = x[:, None].to(device)
     c = (cond[:, None].to(device).float() * 2 - 1)
     steps = torch.full((x.shape[0],), t, dtype=torch.long, device=device)
-
-    def estimate(xv: torch.Tensor, cv: torch.Tensor) -> torch.Tensor:
-        with autocast(precision, device):
-            return denoiser(xv, cv, steps).float()
-    eps = view_average(estimate, views, xt, c)
-    return eps[:B, 0].cpu()
+    with autocast(precision, device):
+        eps = denoiser(xt, c, steps)
+    return eps[:B, 0].float().cpu()
