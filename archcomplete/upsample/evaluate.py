@@ -49,7 +49,8 @@ def heldout_counts(run, store: str | Path, houses: list[int], sampler: Sampler, 
     evenly over them): its house position and the voxel counts of intersection and union with
     the true fine patch, of the model's samples (``model``: keep-one-child, as ``upsample_level``
     makes them; ``plain``: the bare threshold) and of plain subdivision. ``states`` keeps the
-    final states between calls: samplers that differ only in their decision sample once."""
+    final states between calls on the same run and patches (a sweep): samplers that differ only
+    in their decision sample once."""
     from archcomplete.store.layout import CHUNKS_PER_HOUSE
     from archcomplete.train.data import StorePatchPairs, crop_pairs
 
