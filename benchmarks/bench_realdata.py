@@ -37,14 +37,11 @@ def main() -> None:
 
         vq = load_vqgan(args.vqgan)
     if args.upsamplers:
-        from archcomplete.models.diffusion import Sampler
         from archcomplete.train.inference import load_upsamplers
 
         runs = load_upsamplers(args.upsamplers)
         if args.steps is not None or args.eta is not None or args.decision is not None:
-            first = runs[0].train
-            sampler = Sampler("ddim", args.steps or first.sample_steps, first.sample_eta if args.eta is None else args.eta,
-                              first.sample_decision if args.decision is None else args.decision)
+            sampler = runs[0].sampler_with(steps=args.steps, eta=args.eta, decision=args.decision)
     rows = evaluate_real_houses(real_house_grids(Path(root)), vq, runs, sampler, args.seed,
                                 say=lambda m: print(m, flush=True))
     print()

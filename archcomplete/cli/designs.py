@@ -206,7 +206,6 @@ def detail_cmd(
 ) -> None:
     """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
     from archcomplete.apps.inputs import load_voxel_input
-    from archcomplete.models.diffusion import Sampler
     from archcomplete.store.detail import write_detail
     from archcomplete.train.inference import load_upsamplers
     from archcomplete.upsample.hierarchy import detail, stats_table
@@ -217,9 +216,7 @@ def detail_cmd(
     runs = load_upsamplers(upsamplers, device)
     sampler = None   # each level's own default, unless the options say otherwise
     if steps is not None or eta is not None or decision is not None or sampler_kind != "ddim":
-        first = runs[0].train
-        sampler = Sampler(sampler_kind, steps or first.sample_steps, first.sample_eta if eta is None else eta,
-                          first.sample_decision if decision is None else decision)
+        sampler = runs[0].sampler_with(sampler_kind, steps, eta, decision)
     with progress_bar() as prog:
         tasks: dict[int, TaskID] = {}
 

@@ -64,7 +64,15 @@ class UpsamplerRun:
         return self.train.coarse_size
 
     def default_sampler(self) -> Sampler:
-        return Sampler("ddim", self.train.sample_steps, self.train.sample_eta, self.train.sample_decision)
+        return self.sampler_with()
+
+    def sampler_with(self, kind: str = "ddim", steps: int | None = None, eta: float | None = None,
+                     decision: str | None = None) -> Sampler:
+        """The run's own sampler with the settings given (not None) in place of its own: what
+        ``--steps``/``--eta``/``--decision`` make of it."""
+        t = self.train
+        return Sampler(kind, steps or t.sample_steps, t.sample_eta if eta is None else eta,
+                       t.sample_decision if decision is None else decision)
 
     def denoiser(self):
         """(x_t, cond, t) -> epsilon, whatever the network predicts (the samplers take eps)."""

@@ -38,9 +38,9 @@ def sample_patches(run, coarse: torch.Tensor, sampler: Sampler, seed: int = 0, b
                    device: str | torch.device = "cpu", keep_child: bool = True) -> torch.Tensor:
     """Fine bool patches (B, 2s, 2s, 2s) for independent coarse bool patches (B, s, s, s), as
     ``upsample_level`` makes them (``keep_child``: see ``diffusion.keep_one_child``)."""
-    state = sample_states(run, coarse, sampler, seed, batch, device)
-    state = decided_state(state, subdivide(coarse.bool()), sampler.decision)
-    return keep_one_child(state, coarse) if keep_child else (state > 0) & subdivide(coarse.bool())
+    mask = subdivide(coarse.bool())
+    state = decided_state(sample_states(run, coarse, sampler, seed, batch, device), mask, sampler.decision)
+    return keep_one_child(state, coarse) if keep_child else (state > 0) & mask
 
 
 def heldout_counts(run, store: str | Path, houses: list[int], sampler: Sampler, limit: int = 256, seed: int = 0,
