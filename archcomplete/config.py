@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Any
 
 from archcomplete.errors import InputError, OptionError
-from archcomplete.geometry.ingest import IngestConfig
+from archcomplete.geometry.ingest_config import IngestConfig
 from archcomplete.geometry.labels import LabelRule
 from archcomplete.geometry.part import LABELS
-from archcomplete.geometry.voxelize import VoxelizeConfig
+from archcomplete.geometry.voxelize_config import VoxelizeConfig
 
 
 @dataclass(frozen=True)

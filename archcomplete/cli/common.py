@@ -14,7 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from archcomplete.config import load_config, parse_labels
 from archcomplete.errors import InputError, OptionError
-from archcomplete.geometry.ingest import IngestConfig
+from archcomplete.geometry.ingest_config import IngestConfig
 
 out_console = Console()
 

@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from archcomplete.errors import InputError, OptionError
+from archcomplete.errors import InputError
 from archcomplete.files import sha256_of
 from archcomplete.geometry.ifc import DesignFrame, read_ifc_file
-from archcomplete.geometry.labels import Labeller, LabelRule
+from archcomplete.geometry.ingest_config import IngestConfig
+from archcomplete.geometry.labels import Labeller
 from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file
 from archcomplete.geometry.part import Part
 from archcomplete.geometry.repair import repaired_if_closes
 from archcomplete.geometry.units import (
-    UNIT_SCALE,
     Y_UP_TO_Z_UP,
     check_plausible_extent,
     guess_up_axis,
@@ -29,25 +29,6 @@ from archcomplete.geometry.units import (
 
 SUPPORTED_SUFFIXES = MESH_SUFFIXES + (".ifc",)
 ABSURD_COORDINATE_M = 1e6  # beyond this a coordinate is corrupt, whatever the unit
-
-
-@dataclass(frozen=True)
-class IngestConfig:
-    """How house files become parts."""
-
-    unit: str | None = None          # None: the file's own (IFC, glTF) or metres
-    up: str = "auto"                 # "auto", "y" or "z" for unit-less mesh formats
-    force: bool = False              # accept a house outside the plausible 2-200 m
-    repair: bool = True              # light pymeshlab repair of parts that are not closed
-    label_rules: tuple[LabelRule, ...] = ()
-    max_file_mb: float = 2048.0      # refuse larger files
-    max_faces: int = 20_000_000      # refuse meshes with more triangles in total
-
-    def __post_init__(self) -> None:
-        if self.unit is not None and self.unit.lower() not in UNIT_SCALE:
-            raise OptionError(f"unknown unit {self.unit!r}; use one of {', '.join(UNIT_SCALE)}")
-        if self.up not in ("auto", "y", "z"):
-            raise OptionError(f"up must be auto, y or z, not {self.up!r}")
 
 
 @dataclass

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
+
+if TYPE_CHECKING:   # only a type here: importing trimesh costs every command ~2 s at startup
+    import trimesh
 
 LABELS: tuple[str, ...] = (
     "wall", "slab", "roof", "stair", "column", "beam", "railing", "furniture",
