@@ -214,6 +214,33 @@ def test_exported_meshes_reload_with_the_expected_faces(tmp_path):
 
 
 @needs_real
+def test_voxel_mesh_shares_vertices_as_a_row_unique_would_and_is_watertight():
+    """The integer-key vertex sharing of ``voxel_mesh`` gives exactly the vertices (same order)
+    and faces of ``np.unique(rows, axis=0)``, for mass touching every face of the grid; a
+    solid's mesh is watertight."""
+    from archcomplete.voxels.surface import _PLANE, exposed_faces, voxel_mesh
+
+    occ = np.random.default_rng(3).random((7, 5, 9)) < 0.5
+    occ[0], occ[-1], occ[:, :, 0] = True, True, True          # corners on all sides of the cube
+    corners, axes, signs = exposed_faces(occ)
+    quads = np.empty((len(corners), 4, 3))
+    for axis in range(3):
+        du, dv = np.eye(3)[_PLANE[axis][0]], np.eye(3)[_PLANE[axis][1]]
+        c = corners[axes == axis]
+        quads[axes == axis] = np.stack([c, c + du, c + du + dv, c + dv], axis=1)
+    quads[signs > 0] = quads[signs > 0][:, ::-1]
+    tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    verts, inverse = np.unique(tris.reshape(-1, 3), axis=0, return_inverse=True)
+    mesh = voxel_mesh(occ, pitch_m=0.5, origin_m=(1.0, 2.0, 3.0))
+    assert np.array_equal(mesh.vertices, verts[:, ::-1] * 0.5 + [1.0, 2.0, 3.0])
+    assert np.array_equal(mesh.faces, inverse.reshape(-1, 3))
+    assert mesh.volume == pytest.approx(occ.sum() * 0.5 ** 3)      # outward: the signed volume is the mass
+    solid = np.zeros((5, 6, 7), bool)
+    solid[:, 1:4, 2:] = True
+    assert voxel_mesh(solid).is_watertight                        # (random voxels meet along bare edges)
+    assert len(voxel_mesh(np.zeros((3, 3, 3), bool)).faces) == 0
+
+
 def test_convert_command_round_trips_through_vox(tmp_path):
     from typer.testing import CliRunner
 
