@@ -1,5 +1,8 @@
 """A tiny level-1 model, trained for a few CPU minutes, beats nearest-neighbour subdivision
-in IoU on held-out patches (houses it never saw), with the sampler the tiny preset ships."""
+in IoU on held-out patches (houses it never saw), with the sampler the tiny preset ships.
+
+Measured (fp32, a Xeon without AMX): after 150 steps 0.770 against subdivision's 0.575; the
+floor asks for half that margin."""
 
 from __future__ import annotations
 
@@ -18,10 +21,10 @@ from archcomplete.upsample.evaluate import heldout_iou
 def test_tiny_level1_beats_subdivision_on_heldout_patches(tmp_path):
     store = tmp_path / "ds.zarr"
     run_build([], store, 12, BuildConfig(houses_per_shard=4), workers=1)
-    cfg = upsampler_preset("tiny", 1).replace(max_steps=300)
+    cfg = upsampler_preset("tiny", 1).replace(max_steps=150)
     train(upsampler_recipe(str(store), list(range(10))), cfg, tmp_path / "run", progress=False)
     run = load_upsampler(tmp_path / "run")
     result = heldout_iou(run, store, [10, 11], run.default_sampler(), limit=64)
     assert result["patches"] == 64
     assert 0.3 < result["subdivision_iou"] < 0.8          # the baseline is no straw man, nor perfect
-    assert result["model_iou"] > result["subdivision_iou"] + 0.03, result
+    assert result["model_iou"] > result["subdivision_iou"] + 0.1, result

@@ -222,10 +222,14 @@ TINY_UNETS = {1: UNetShape(base=16, mults=(1, 2), res_blocks=1),
               3: UNetShape(base=8, mults=(1, 2), res_blocks=1)}
 PRESETS[("upsampler", "paper")] = TrainConfig("upsampler", "paper", batch_size=32, epochs=256, max_steps=10 ** 8,
                                               ckpt_every=5000, log_every=100, ddpm=UpsamplerTrain(shape=PAPER_UNET))
+# tiny samples as the cpu preset does (x0 prediction, one DDIM step): on 2 held-out procedural
+# houses (tests/test_upsampler_quality.py), level 1 after 60 / 150 / 300 steps reached IoU 0.683 /
+# 0.770 / 0.797 against subdivision's 0.575, where eps with DDIM-10 (eta 1) reached 0.638 after
+# 300, and sampled in 1 s instead of 15
 PRESETS[("upsampler", "tiny")] = TrainConfig("upsampler", "tiny", batch_size=8, max_steps=400, ckpt_every=100,
                                              log_every=10, ddpm=UpsamplerTrain(shape=TINY_UNETS[1], lr=1e-3,
-                                                                               ema_decay=0.99, sample_steps=10,
-                                                                               sample_eta=1.0))
+                                                                               ema_decay=0.99, prediction="x0",
+                                                                               sample_steps=1, sample_eta=0.0))
 
 
 # cpu: full-resolution U-Nets; levels 2 and 3 train and sample on 8^3 -> 16^3 patches (random
