@@ -103,6 +103,30 @@ def test_perceptual_loss_zero_for_equal_grids_and_grows_with_difference(perceptu
     assert len(Perceptual25D.projections(a)) == 3
 
 
+@pytest.mark.parametrize("shape,size", [((2, 1, 40, 40, 24), 32), ((1, 1, 32, 48, 40), None)])
+def test_perceptual_loss_batches_the_planes_as_eq3_averages_them(perceptual, shape, size):
+    """One VGG call for the three planes of each grid gives Eq. 3 plane by plane (the mean of
+    the three planes' layer sums), and its gradient; non-cubic planes without a common size
+    go one by one. A target that needs a gradient gets one."""
+    import torch.nn.functional as F
+
+    loss = Perceptual25D(perceptual.vgg, size=size)
+    g = torch.Generator().manual_seed(1)
+    a = torch.rand(shape, generator=g, requires_grad=True)
+    b = (torch.rand(shape, generator=g) > 0.5).float().requires_grad_()
+    by_plane = 0.0
+    for p, t in zip(loss.projections(a), loss.projections(b)):
+        for w, fp, ft in zip(loss.layer_weights, loss._features(p), loss._features(t)):
+            by_plane = by_plane + w * (F.normalize(fp, dim=1, eps=1e-8) - F.normalize(ft, dim=1, eps=1e-8)
+                                       ).pow(2).sum(1).mean()
+    by_plane = by_plane / 3
+    ref_a, ref_b = torch.autograd.grad(by_plane, (a, b))
+    batched = loss(a, b)
+    got_a, got_b = torch.autograd.grad(batched, (a, b))
+    assert float(batched) == pytest.approx(float(by_plane), rel=1e-6)
+    assert torch.allclose(got_a, ref_a, rtol=1e-4, atol=1e-9) and torch.allclose(got_b, ref_b, rtol=1e-4, atol=1e-9)
+
+
 def test_vgg_weights_load_from_a_torchvision_state_dict_or_fail_clearly(tmp_path):
     net = VGG16Features()
     state = {f"features.{k}": v for k, v in net.features.state_dict().items()}

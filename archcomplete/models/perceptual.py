@@ -128,12 +128,33 @@ class Perceptual25D(nn.Module):
                 return self.vgg(x.float())
         return self.vgg(x)
 
+    def _resized(self, img: torch.Tensor) -> torch.Tensor:
+        if self.size is not None and img.shape[-2:] != (self.size, self.size):
+            return F.interpolate(img, size=(self.size, self.size), mode="area")
+        return img
+
     def forward(self, pred: torch.Tensor, target: torch.Tensor, box=None) -> torch.Tensor:
-        """``box``: the grids are that ``train.box.Box`` of whole grids (the loss is the whole grids')."""
-        total = pred.new_zeros((), dtype=torch.float32)
-        for p, t in zip(self.projections(pred, box), self.projections(target, box)):
-            for w, fp, ft in zip(self.layer_weights, self._features(p), self._features(t)):
-                fp = F.normalize(fp.float(), dim=1, eps=1e-8)
-                ft = F.normalize(ft.float(), dim=1, eps=1e-8)
-                total = total + w * (fp - ft).pow(2).sum(1).mean()
-        return total / 3.0
+        """``box``: the grids are that ``train.box.Box`` of whole grids (the loss is the whole grids').
+
+        The three planes of each grid go through VGG-16 as one batch, and the target's without
+        a graph when it needs none: two calls instead of six, half the step of the tiny VQGAN
+        spent here. Every plane has as many feature positions as the others, so the mean over
+        the stacked planes is the mean of the three planes' means."""
+        planes_p = [self._resized(p) for p in self.projections(pred, box)]
+        planes_t = [self._resized(t) for t in self.projections(target, box)]
+        if len({p.shape for p in planes_p}) > 1:          # non-cubic grids without a common size
+            return sum((self._loss(p, t) for p, t in zip(planes_p, planes_t)),
+                       pred.new_zeros((), dtype=torch.float32)) / 3.0
+        return self._loss(torch.cat(planes_p), torch.cat(planes_t))
+
+    def _loss(self, p: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Sum over the layers of lambda_j times the mean squared distance of unit features."""
+        feats_p = self._features(p)
+        with torch.set_grad_enabled(t.requires_grad and torch.is_grad_enabled()):
+            feats_t = self._features(t)
+        total = p.new_zeros((), dtype=torch.float32)
+        for w, fp, ft in zip(self.layer_weights, feats_p, feats_t):
+            fp = F.normalize(fp.float(), dim=1, eps=1e-8)
+            ft = F.normalize(ft.float(), dim=1, eps=1e-8)
+            total = total + w * (fp - ft).pow(2).sum(1).mean()
+        return total
