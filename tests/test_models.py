@@ -123,7 +123,7 @@ def test_perceptual_loss_batches_the_planes_as_eq3_averages_them(perceptual, sha
     ref_a, ref_b = torch.autograd.grad(by_plane, (a, b))
     batched = loss(a, b)
     got_a, got_b = torch.autograd.grad(batched, (a, b))
-    assert float(batched) == pytest.approx(float(by_plane), rel=1e-6)
+    assert float(batched.detach()) == pytest.approx(float(by_plane.detach()), rel=1e-6)
     assert torch.allclose(got_a, ref_a, rtol=1e-4, atol=1e-9) and torch.allclose(got_b, ref_b, rtol=1e-4, atol=1e-9)
 
 
