@@ -100,7 +100,7 @@ def sweep_levels(runs: dict, store: str, limit: int) -> tuple[dict, dict]:
                                     limit=limit)
         for sampler, row in zip(SWEEP, table):
             row["chosen"] = sampler == (best.steps, best.eta, best.decision)
-            print(f"level {level} {row['sampler']:>12}: model {row['model_iou']:.4f} (threshold only "
+            print(f"level {level} {row['sampler']:>16}: model {row['model_iou']:.4f} (threshold only "
                   f"{row['model_iou_plain']:.4f}), subdivision {row['subdivision_iou']:.4f}", flush=True)
         chosen[level], rows[level] = (best.steps, best.eta, best.decision), table
     return chosen, rows
