@@ -116,7 +116,7 @@ def test_perceptual_loss_batches_the_planes_as_eq3_averages_them(perceptual, sha
     b = (torch.rand(shape, generator=g) > 0.5).float().requires_grad_()
     by_plane = 0.0
     for p, t in zip(loss.projections(a), loss.projections(b)):
-        for w, fp, ft in zip(loss.layer_weights, loss._features(p), loss._features(t)):
+        for w, fp, ft in zip(loss.layer_weights, loss._features(loss._resized(p)), loss._features(loss._resized(t))):
             by_plane = by_plane + w * (F.normalize(fp, dim=1, eps=1e-8) - F.normalize(ft, dim=1, eps=1e-8)
                                        ).pow(2).sum(1).mean()
     by_plane = by_plane / 3

@@ -120,8 +120,7 @@ class Perceptual25D(nn.Module):
     BF16_MIN_SIZE = 64
 
     def _features(self, img: torch.Tensor) -> list[torch.Tensor]:
-        if self.size is not None and img.shape[-1] != self.size:
-            img = F.interpolate(img, size=(self.size, self.size), mode="area")
+        """VGG-16 features of projections already ``_resized``."""
         x = (img.expand(-1, 3, -1, -1) - self.mean) / self.std
         if img.shape[-1] < self.BF16_MIN_SIZE:
             with full_precision(x.device):
