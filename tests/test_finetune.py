@@ -47,6 +47,28 @@ def test_init_from_takes_the_weights_and_shape_and_records_the_source(store, tmp
               init_from=tmp_path / "src")
 
 
+def test_a_decoder_only_finetune_keeps_every_houses_tokens(store, tmp_path):
+    """trains=decoder: the encoder and codebook end bit for bit as they started, so the tokens a
+    transformer was trained on still mean what they meant; the decoder does learn."""
+    from archcomplete.errors import OptionError
+
+    train(vqgan_recipe(store), SOURCE, tmp_path / "src", progress=False)
+    shape = dataclasses.replace(SOURCE.vqgan.shape, restart_every=0)
+    decoder_only = dataclasses.replace(SOURCE.vqgan, shape=shape, trains="decoder")
+    train(vqgan_recipe(store), SOURCE.replace(max_steps=3, vqgan=decoder_only), tmp_path / "ft", progress=False,
+          init_from=tmp_path / "src")
+    src, ft = (load_checkpoint(tmp_path / n / "checkpoint.pt", "vqgan")["modules"]["vqgan"] for n in ("src", "ft"))
+    kept = [k for k in src if k.startswith(("encoder.", "quantizer.codebook"))]
+    assert kept and all(torch.equal(src[k], ft[k]) for k in kept)
+    assert not torch.equal(src["decoder.net.0.weight"], ft["decoder.net.0.weight"])
+    x = (torch.rand(2, 1, 64, 64, 64, generator=torch.Generator().manual_seed(1)) > 0.9).float()
+    assert torch.equal(load_vqgan(tmp_path / "src").encode(x), load_vqgan(tmp_path / "ft").encode(x))
+    with pytest.raises(OptionError, match="needs restart_every=0"):
+        dataclasses.replace(SOURCE.vqgan, trains="decoder")       # restarts would move the codebook
+    with pytest.raises(OptionError, match="trains must be all or decoder"):
+        dataclasses.replace(decoder_only, trains="encoder")
+
+
 def test_a_weights_only_export_predicts_as_its_run(store, tmp_path):
     train(vqgan_recipe(store), SOURCE, tmp_path / "run", progress=False)
     path = export_run(tmp_path / "run", tmp_path / "shipped" / "vqgan", {"model": "vqgan", "figures": {"iou": 0.5}})

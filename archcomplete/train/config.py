@@ -17,6 +17,8 @@ from archcomplete.models.unet3d import UNetShape
 from archcomplete.models.vqgan import VQGANShape
 from archcomplete.voxels.decision import DECISIONS
 
+VQGAN_TRAINS = ("all", "decoder")
+
 
 @dataclass(frozen=True)
 class VQGANTrain:
@@ -40,6 +42,16 @@ class VQGANTrain:
     box_margin: int | None = None     # train on the training houses' occupied box grown by this many
                                       # voxels (train/box.py); None: on whole 64^3 grids
     box_per_batch: bool = False       # with box_margin: each step on its batch's box (train/box.py)
+    trains: str = "all"               # all: encoder, codebook and decoder; decoder: the encoder and codebook
+                                      # stay as they start (--init-from), so every house keeps its tokens
+                                      # and a transformer trained on them still reads them (the finetune
+                                      # preset's choice, measured there)
+
+    def __post_init__(self) -> None:
+        if self.trains not in VQGAN_TRAINS:
+            raise OptionError(f"trains must be {' or '.join(VQGAN_TRAINS)}, got {self.trains!r}")
+        if self.trains == "decoder" and self.shape.restart_every:
+            raise OptionError("trains=decoder keeps the codebook as it is: it needs restart_every=0")
 
 
 @dataclass(frozen=True)
@@ -189,13 +201,19 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
     # no dead-code restarts (they would re-seed the codes the new houses do not use, which the
     # shipped transformer still samples); lengths for the demo's few houses. The VQGAN's lr: on the
     # demo's 4 held-out houses the shipped VQGAN reconstructs at 0.832; 150 steps at 2e-4 overfit the
-    # 22 training houses (train 0.94, held-out 0.792), at 5e-5 held-out stays 0.816
+    # 22 training houses (train 0.94, held-out 0.792), at 5e-5 held-out stays 0.816. It trains its
+    # decoder only (trains="decoder"): training the encoder too re-coded 48-58 % of the demo's
+    # tokens, which the shipped transformer's fine-tuning then had to relearn (its loss after 100
+    # steps 0.51, against 0.39 with the tokens kept). Measured later on a demo store, 150 steps at
+    # 5e-5, IoU of the shipped VQGAN / all trained / decoder only: real training houses 0.760 /
+    # 0.761 / 0.777, procedural training houses 0.864 / 0.862 / 0.869, held-out 0.839 / 0.815 /
+    # 0.824; a decoder-only step takes a third of the time
     ("vqgan", "finetune"): TrainConfig("vqgan", "finetune", batch_size=2, max_steps=150, ckpt_every=50, log_every=10,
                                        vqgan=VQGANTrain(shape=dataclasses.replace(CPU_VQGAN, restart_every=0),
                                                         disc_channels=16, disc_start=10 ** 9, beta=0.0,
                                                         pos_weight=2.0, lr=5e-5, lr_floor=0.1,
                                                         perceptual_weights="random", perceptual_size=32,
-                                                        box_margin=8, box_per_batch=True)),
+                                                        box_margin=8, box_per_batch=True, trains="decoder")),
     # paper: batch 32, AdamW with cosine annealing 2.5e-4 -> 1e-5, 128 epochs
     ("transformer", "paper"): TrainConfig("transformer", "paper", batch_size=32, epochs=128, max_steps=10 ** 7,
                                           ckpt_every=500),

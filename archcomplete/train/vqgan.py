@@ -45,8 +45,12 @@ class VQGANRecipe:
         self.bounds = data.bounds() if v.box_margin is not None else None
         self.box = (bounds_box(self.bounds, v.box_margin) if v.box_margin is not None
                     else Box((0, 0, 0), (64, 64, 64)))
+        if v.trains == "decoder":   # the tokens stay those of the weights it starts from
+            self.model.encoder.requires_grad_(False)
+            self.model.quantizer.requires_grad_(False)
+        trained = [p for p in self.model.parameters() if p.requires_grad]
         self.modules = {"vqgan": self.model, "disc": self.disc}
-        self.optimizers = {"vqgan": torch.optim.Adam(self.model.parameters(), lr=v.lr, betas=(0.5, 0.9)),
+        self.optimizers = {"vqgan": torch.optim.Adam(trained, lr=v.lr, betas=(0.5, 0.9)),
                            "disc": torch.optim.Adam(self.disc.parameters(), lr=v.disc_lr, betas=(0.5, 0.9))}
         # the lr is a function of the step alone (``lr_factor``, set in ``step``), so a run resumed
         # with a cooldown added is the run that had it from the start
