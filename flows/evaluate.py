@@ -37,6 +37,8 @@ def publish_report(tables: dict) -> None:
     rows = [{"metric": "COV (%)", "value": 100 * u["cov"]} if u else None,
             {"metric": "MMD", "value": u.get("mmd")} if u else None,
             {"metric": "1-NNA (%)", "value": 100 * u["nna"]} if u else None,
+            {"metric": "1-NNA ideal for these set sizes (%)", "value": 100 * u["nna_ideal"]}
+            if "nna_ideal" in u else None,
             {"metric": "UHD", "value": c.get("uhd")}, {"metric": "TMD", "value": c.get("tmd")}]
     rows += [{"metric": "empty samples (%)", "value": 100 * (tables.get("samples") or {}).get("empty_rate", 0.0)}]
     rows += [{"metric": f"upsampler level {x['level']} IoU (subdivision)",

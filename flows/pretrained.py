@@ -55,7 +55,7 @@ def model_figures(name: str, tables: dict, sweep: dict, real: dict) -> dict:
         return out
     if name == "transformer":
         u, s = tables.get("unconditional") or {}, tables.get("samples") or {}
-        out = {f"{k}": u[k] for k in ("samples", "refs", "cov", "mmd", "nna") if k in u}
+        out = {f"{k}": u[k] for k in ("samples", "refs", "cov", "mmd", "nna", "nna_ideal") if k in u}
         out |= {"empty_rate": s.get("empty_rate"), "references": (tables.get("references") or {}).get("kind")}
         c = tables.get("completion") or {}
         out |= {f"completion_{k}": c.get(k) for k in ("inputs", "k", "keep", "uhd", "tmd")}

@@ -42,6 +42,8 @@ def test_evaluate_writes_the_report_with_the_papers_tables(runs, tmp_path):
     assert tables["completion"]["k"] == 2 and tables["reconstruction"]["houses"] == 3
     md = (tmp_path / "report.md").read_text()
     assert "COV (%)" in md and "UHD" in md and "TMD" in md
+    # 1-NNA beside what one distribution scores at 4 samples against 3 references (not 50 %)
+    assert u["nna_ideal"] == pytest.approx(18 / 42) and " | 42.86 |" in md
     html = (tmp_path / "report.html").read_text()
     assert "<table>" in html and "novelty.png" in md
     assert (tmp_path / "novelty.png").stat().st_size > 1000

@@ -62,6 +62,27 @@ def test_1nna_tends_to_half_for_one_distribution():
     assert 0.4 < got["nna"] < 0.6
 
 
+def test_1nna_ideal_is_the_expected_score_of_one_distribution_at_any_set_sizes():
+    """Exchangeable distances (every cloud's nearest other cloud any of the rest alike): the
+    mean 1-NNA over many draws is nna_ideal, 79.7 % for 32 samples against 4 references."""
+    from archcomplete.evaluate.metrics import nna_ideal
+
+    assert nna_ideal(32, 4) == pytest.approx(1004 / 1260) and nna_ideal(100, 100) == pytest.approx(99 / 199)
+    rng = np.random.default_rng(0)
+    for n_s, n_r in ((32, 4), (8, 8), (3, 12)):
+        scores = []
+        for _ in range(1500):
+            m = rng.random((n_s + n_r,) * 2)
+            m = m + m.T
+            s, r = slice(0, n_s), slice(n_s, None)
+            got = mmd_cov_1nna_from(m[s, r], m[s, s], m[r, r])
+            scores.append(got["nna"])
+        assert got["nna_ideal"] == nna_ideal(n_s, n_r)
+        assert np.mean(scores) == pytest.approx(nna_ideal(n_s, n_r), abs=0.01)
+    with pytest.raises(ValueError, match="at least one sample"):
+        nna_ideal(0, 4)
+
+
 def test_1nna_by_hand():
     # samples at 0 and 1, references at 10 and 11 (1-D, as CD matrices): all classified right
     pos_s, pos_r = np.array([0.0, 1.0]), np.array([10.0, 11.0])

@@ -56,6 +56,7 @@ def evaluate_cmd(
     c = tables["completion"]
     mmd = u.get("mmd")
     out_console.print(f"COV {100 * u.get('cov', float('nan')):.1f} %, MMD {'–' if mmd is None else f'{mmd:.4g}'}, "
-                      f"1-NNA {100 * u.get('nna', float('nan')):.1f} % ({u.get('empty', 0)} of {u.get('samples', 0)} "
+                      f"1-NNA {100 * u.get('nna', float('nan')):.1f} % (ideal {100 * u.get('nna_ideal', float('nan')):.1f} %; "
+                      f"{u.get('empty', 0)} of {u.get('samples', 0)} "
                       f"samples empty); UHD {c['uhd']}, TMD {c['tmd']} on {c['inputs']} unseen houses", markup=False)
     out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False)

@@ -108,6 +108,17 @@ def mmd_cov_1nna(samples: Sequence, refs: Sequence, progress=None, empty_samples
     return mmd_cov_1nna_from(sr, ss, rr, empty_samples)
 
 
+def nna_ideal(samples: int, refs: int) -> float:
+    """The 1-NNA a perfect generator scores in expectation with these set sizes: its shapes
+    drawn from the references' own distribution, every cloud's nearest other cloud is any of
+    the rest alike. 1/2 only for equal sets (and just under it: (n - 1) / (2n - 1)); with 32
+    samples against 4 references it is 79.7 %, so a 1-NNA is read against this, not 50 %."""
+    total = samples + refs
+    if samples < 1 or refs < 1:
+        raise ValueError("need at least one sample and one reference")
+    return (samples * (samples - 1) + refs * (refs - 1)) / (total * (total - 1))
+
+
 def mmd_cov_1nna_from(sr: np.ndarray, ss: np.ndarray, rr: np.ndarray, empty_samples: int = 0) -> dict:
     """The same three metrics from precomputed CD matrices of the non-empty samples, over all
     samples: ``empty_samples`` more were generated empty. An empty shape has no surface, so it
@@ -127,8 +138,8 @@ def mmd_cov_1nna_from(sr: np.ndarray, ss: np.ndarray, rr: np.ndarray, empty_samp
     nearest = full.argmin(axis=1)
     right = (labels[nearest] == labels) & np.isfinite(full.min(axis=1))
     nna = float((right.sum() + empty_samples) / (n_s + empty_samples + n_r))
-    return {"mmd": mmd, "cov": cov, "nna": nna, "samples": n_s + empty_samples, "empty": int(empty_samples),
-            "refs": n_r}
+    return {"mmd": mmd, "cov": cov, "nna": nna, "nna_ideal": nna_ideal(n_s + empty_samples, n_r),
+            "samples": n_s + empty_samples, "empty": int(empty_samples), "refs": n_r}
 
 
 def uhd(partial, completions: Sequence) -> float:

@@ -67,18 +67,30 @@ def _unconditional_md(tables: dict) -> list[str]:
     u = tables.get("unconditional")
     lines = ["## Unconditional synthesis (paper Table 1)", ""]
     if u:
-        rows = [["all (empty ones match nothing)", u["samples"], u["refs"], _pct(u["cov"]), u["mmd"], _pct(u["nna"])]]
+        rows = [["all (empty ones match nothing)", u["samples"], u["refs"], _pct(u["cov"]), u["mmd"], _pct(u["nna"]),
+                 _pct(_nna_ideal(u))]]
         n = tables.get("unconditional_nonempty")
         if n and s.get("empty"):
-            rows.append(["non-empty only", n["samples"], n["refs"], _pct(n["cov"]), n["mmd"], _pct(n["nna"])])
-        lines += _table(["samples", "n", "references", "COV (%) ↑", "MMD ↓", "1-NNA (%) → 50"], rows)
+            rows.append(["non-empty only", n["samples"], n["refs"], _pct(n["cov"]), n["mmd"], _pct(n["nna"]),
+                         _pct(_nna_ideal(n))])
+        lines += _table(["samples", "n", "references", "COV (%) ↑", "MMD ↓", "1-NNA (%) → ideal", "ideal (%)"], rows)
         if tables.get("references"):
             lines += ["", f"References: {tables['references']['kind']}."]
+        lines += ["", "The ideal is the 1-NNA of a generator whose shapes are drawn from the references' own "
+                      "distribution, for these set sizes: 50 % with as many samples as references, more the more "
+                      "the two sizes differ (`evaluate/metrics.nna_ideal`)."]
         lines += ["", f"Empty after clean-up: {s.get('empty', 0)} of {s.get('generated', 0)} generated shapes "
                       f"({_pct(s.get('empty_rate', 0.0))} %); they are counted above, not dropped.", ""]
         if s.get("empty", 0) < s.get("generated", 0):
             lines += ["![samples](samples.png)", ""]
     return lines
+
+
+def _nna_ideal(row: dict) -> float:
+    """A row's ideal 1-NNA (tables written before it was stored: from the set sizes)."""
+    from archcomplete.evaluate.metrics import nna_ideal
+
+    return row.get("nna_ideal", nna_ideal(row["samples"], row["refs"]))
 
 
 def _completion_md(c: dict) -> list[str]:
