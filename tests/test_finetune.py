@@ -67,6 +67,19 @@ def test_a_decoder_only_finetune_keeps_every_houses_tokens(store, tmp_path):
         dataclasses.replace(SOURCE.vqgan, trains="decoder")       # restarts would move the codebook
     with pytest.raises(OptionError, match="trains must be all or decoder"):
         dataclasses.replace(decoder_only, trains="encoder")
+    # a random encoder is nothing to keep: one line, and no run folder
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    res = CliRunner().invoke(app, ["train", "vqgan", "--data", store, "--out", str(tmp_path / "none"),
+                                   "--trains", "decoder", "--max-steps", "1"])
+    assert res.exit_code != 0 and "give --init-from" in res.output and not (tmp_path / "none").exists()
+    res = CliRunner().invoke(app, ["train", "vqgan", "--data", store, "--out", str(tmp_path / "cli"),
+                                   "--trains", "decoder", "--max-steps", "1", "--init-from", str(tmp_path / "src")])
+    assert res.exit_code == 0, res.output
+    cfg = load_checkpoint(tmp_path / "cli" / "checkpoint.pt", "vqgan")["config"]["vqgan"]
+    assert cfg["trains"] == "decoder" and cfg["shape"]["restart_every"] == 0   # the tiny preset restarts: not here
 
 
 def test_a_weights_only_export_predicts_as_its_run(store, tmp_path):

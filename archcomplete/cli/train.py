@@ -96,6 +96,10 @@ def train_vqgan_cmd(
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     init_from: InitFromOpt = None,
     perceptual_weights: Annotated[Optional[str], typer.Option("--perceptual-weights", help="VGG-16 state dict, or 'random'.")] = None,
+    trains: Annotated[Optional[str], typer.Option(
+        "--trains", help="all (encoder, codebook, decoder) or decoder: with --init-from, the encoder and codebook "
+                         "stay as they start, so every house keeps its tokens (default: the preset's; finetune's "
+                         "is decoder).")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
     holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
 ) -> None:
@@ -107,6 +111,9 @@ def train_vqgan_cmd(
                      precision)
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
+    if trains is not None:   # a codebook that is kept cannot restart its dead codes
+        shape = cfg.vqgan.shape if trains != "decoder" else dataclasses.replace(cfg.vqgan.shape, restart_every=0)
+        cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, shape=shape, trains=trains))
     metrics = train(vqgan_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume, init_from=init_from)
     _report_run(out, metrics)
 
