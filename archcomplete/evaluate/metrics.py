@@ -111,8 +111,8 @@ def mmd_cov_1nna(samples: Sequence, refs: Sequence, progress=None, empty_samples
 def nna_ideal(samples: int, refs: int) -> float:
     """The 1-NNA a perfect generator scores in expectation with these set sizes: its shapes
     drawn from the references' own distribution, every cloud's nearest other cloud is any of
-    the rest alike. 1/2 only for equal sets (and just under it: (n - 1) / (2n - 1)); with 32
-    samples against 4 references it is 79.7 %, so a 1-NNA is read against this, not 50 %."""
+    the rest alike. About 1/2 only for equal sets ((n - 1) / (2n - 1)); with 32 samples against
+    4 references it is 79.7 %, so a 1-NNA is read against this, not 50 %."""
     total = samples + refs
     if samples < 1 or refs < 1:
         raise ValueError("need at least one sample and one reference")
