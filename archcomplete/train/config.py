@@ -204,7 +204,7 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
     # 22 training houses (train 0.94, held-out 0.792), at 5e-5 held-out stays 0.816. It trains its
     # decoder only (trains="decoder"): training the encoder too re-coded 48-58 % of the demo's
     # tokens, which the shipped transformer's fine-tuning then had to relearn (its loss after 100
-    # steps 0.51, against 0.39 with the tokens kept). Measured later on a demo store, 150 steps at
+    # steps 0.47, against 0.39 with the tokens kept). Measured later on a demo store, 150 steps at
     # 5e-5, IoU of the shipped VQGAN / all trained / decoder only: real training houses 0.760 /
     # 0.761 / 0.777, procedural training houses 0.864 / 0.862 / 0.869, held-out 0.839 / 0.815 /
     # 0.824; a decoder-only step takes a third of the time
