@@ -63,16 +63,18 @@ def markdown(tables: dict) -> str:
 
 
 def _unconditional_md(tables: dict) -> list[str]:
+    from archcomplete.evaluate.metrics import nna_ideal  # of the set sizes, so older tables get it too
+
     s = tables.get("samples", {})
     u = tables.get("unconditional")
     lines = ["## Unconditional synthesis (paper Table 1)", ""]
     if u:
         rows = [["all (empty ones match nothing)", u["samples"], u["refs"], _pct(u["cov"]), u["mmd"], _pct(u["nna"]),
-                 _pct(_nna_ideal(u))]]
+                 _pct(nna_ideal(u["samples"], u["refs"]))]]
         n = tables.get("unconditional_nonempty")
         if n and s.get("empty"):
             rows.append(["non-empty only", n["samples"], n["refs"], _pct(n["cov"]), n["mmd"], _pct(n["nna"]),
-                         _pct(_nna_ideal(n))])
+                         _pct(nna_ideal(n["samples"], n["refs"]))])
         lines += _table(["samples", "n", "references", "COV (%) ↑", "MMD ↓", "1-NNA (%) → ideal", "ideal (%)"], rows)
         if tables.get("references"):
             lines += ["", f"References: {tables['references']['kind']}."]
@@ -84,13 +86,6 @@ def _unconditional_md(tables: dict) -> list[str]:
         if s.get("empty", 0) < s.get("generated", 0):
             lines += ["![samples](samples.png)", ""]
     return lines
-
-
-def _nna_ideal(row: dict) -> float:
-    """A row's ideal 1-NNA (tables written before it was stored: from the set sizes)."""
-    from archcomplete.evaluate.metrics import nna_ideal
-
-    return row.get("nna_ideal", nna_ideal(row["samples"], row["refs"]))
 
 
 def _completion_md(c: dict) -> list[str]:

@@ -204,9 +204,8 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
     ckpt = run / CHECKPOINT
     if ckpt.exists() and not resume:
         raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
-    if cfg.model == "vqgan" and cfg.vqgan.trains == "decoder" and init_from is None and not (resume and ckpt.exists()):
-        raise OptionError("a VQGAN that trains its decoder only keeps the encoder and codebook it starts from: "
-                          "give --init-from RUN|pretrained")
+    if not (resume and ckpt.exists()):   # a resumed run starts from its own checkpoint
+        init.check_start(cfg, init_from)
     source = None
     if init_from is not None:
         path, state = init.load_source(init_from, cfg)

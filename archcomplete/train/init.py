@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.models.transformer import GPTShape
 from archcomplete.models.unet3d import UNetShape
 from archcomplete.models.vqgan import VQGANShape
@@ -33,6 +33,14 @@ def _shape(cls, d: dict):
 def source_name(cfg: TrainConfig) -> str:
     """The shipped model a config's run would start from under ``pretrained``."""
     return f"upsampler{cfg.ddpm.level}" if cfg.model == "upsampler" else cfg.model
+
+
+def check_start(cfg: TrainConfig, init_from: str | Path | None) -> None:
+    """Refuse a new run whose config keeps weights it would not be given: a VQGAN that trains
+    its decoder only keeps the encoder and codebook it starts from."""
+    if init_from is None and cfg.model == "vqgan" and cfg.vqgan.trains == "decoder":
+        raise OptionError("a VQGAN that trains its decoder only keeps the encoder and codebook it starts from: "
+                          "give --init-from RUN|pretrained")
 
 
 def load_source(init_from: str | Path, cfg: TrainConfig) -> tuple[Path, dict]:
