@@ -106,12 +106,7 @@ def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", proc
     store, shards = plan_store(list(sources or []), out, procedural, cfg, overwrite)
     cluster = None
     if dask_address is None and workers > 1:
-        import logging
-
-        from dask.distributed import LocalCluster
-
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, host="127.0.0.1", silence_logs=logging.CRITICAL)
+        cluster = lib.local_cluster(workers)
         dask_address = cluster.scheduler_address
     try:
         futures = [build_shard.submit(store, i, jobs, cfg, dask_address) for i, jobs in enumerate(shards)]

@@ -170,3 +170,21 @@ def test_build_on_an_existing_scheduler_by_address(clean, tmp_path):
         out = tmp_path / "remote.zarr"
         run_build([], out, N_PROCEDURAL, CFG, dask_address=cluster.scheduler_address)
     _assert_same(clean, out)
+
+
+def test_two_build_clusters_at_once_listen_on_loopback_only_and_not_on_8787():
+    """The scheduler of a build's cluster serves HTTP even without a dashboard: on 8787 it made
+    a second build beside the first warn that the port was taken."""
+    import warnings
+
+    import psutil
+
+    from archcomplete.dataset.build import local_cluster
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with local_cluster(1), local_cluster(1):
+            listening = [c.laddr for c in psutil.Process().net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+    assert not [w for w in caught if "already in use" in str(w.message)], [str(w.message) for w in caught]
+    assert len(listening) >= 4                       # two schedulers: their comms and their HTTP
+    assert {a.ip for a in listening} == {"127.0.0.1"} and 8787 not in {a.port for a in listening}

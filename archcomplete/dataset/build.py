@@ -403,12 +403,25 @@ RESUME_ADVICE = ("fix that (free space, permissions, the connection) and run the
                  "resumes at the first shard not written")
 
 
+def local_cluster(workers: int):
+    """A Dask cluster of ``workers`` one-thread processes on this machine, reachable on
+    loopback only, without a dashboard. Its scheduler still serves HTTP (health, metrics): on
+    a free port, since the default 8787 collided, with a warning, when two builds ran at once."""
+    import logging
+
+    from dask.distributed import LocalCluster
+
+    # the workers' own error logs would repeat a failed shard's traceback on the console;
+    # the failure reaches the caller as the shard's exception (and, if actionable, one line)
+    return LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True, host="127.0.0.1",
+                        dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                        silence_logs=logging.CRITICAL)
+
+
 def run_shards(store: str, shards: Sequence[Sequence[HouseJob]], cfg: BuildConfig, workers: int,
                dask_address: str | None, progress: Callable[[int, int], None] | None = None) -> list[dict]:
     """One Dask task per shard (so one writer per shard), results gathered as they finish."""
-    import logging
-
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import Client, as_completed
 
     from archcomplete.faults import fault_context
 
@@ -417,10 +430,7 @@ def run_shards(store: str, shards: Sequence[Sequence[HouseJob]], cfg: BuildConfi
     if dask_address:
         client = Client(dask_address)
     else:
-        # the workers' own error logs would repeat a failed shard's traceback on the console;
-        # the failure reaches the caller as the shard's exception (and, if actionable, one line)
-        cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                               dashboard_address=None, host="127.0.0.1", silence_logs=logging.CRITICAL)
+        cluster = local_cluster(workers)
         client = Client(cluster)
     try:
         futures = {client.submit(build_shard, store, s_i, list(jobs), cfg, key=f"shard-{s_i}-{store}", pure=False): s_i
