@@ -161,15 +161,15 @@ def test_transformer_overfits_a_token_set():
     gpt = MiniGPT(SMALL_GPT)
     data = torch.randint(0, 32, (4, 64), generator=torch.Generator().manual_seed(1))
     opt = torch.optim.AdamW(gpt.parameters(), lr=3e-3)
-    first = float(gpt.loss(data))
+    first = gpt.loss(data).item()
     for _ in range(150):
         opt.zero_grad()
         loss = gpt.loss(data)
         loss.backward()
         opt.step()
-    assert first > 3.0 and float(loss) < 0.2
+    assert first > 3.0 and loss.item() < 0.2
     # and with corruption the targets stay the clean tokens
-    assert float(gpt.loss(data, pkeep=0.5, generator=torch.Generator().manual_seed(0))) > float(loss)
+    assert gpt.loss(data, pkeep=0.5, generator=torch.Generator().manual_seed(0)).item() > loss.item()
 
 
 def test_context_is_513_with_its_own_start_token():
