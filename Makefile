@@ -28,9 +28,10 @@ demo: $(STAMP)
 pretrained: $(STAMP)
 	$(BIN)/python -m flows.pretrained --out out/pretrained
 
-# the 15 slowest tests are printed, so the next slowdown is seen where it happens
+# the 15 slowest tests are printed, so the next slowdown is seen where it happens; whole modules
+# go to a worker (--dist loadscope: their fixtures are made once), the slow ones first
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q -n 2 --durations=15 tests
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope --durations=15 tests
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q --durations=10 -m "not slow" tests

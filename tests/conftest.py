@@ -21,6 +21,15 @@ if os.environ.get("PYTEST_XDIST_WORKER"):   # under pytest-xdist: one torch thre
     torch.set_num_threads(1)
 
 
+def pytest_collection_modifyitems(session, config, items):
+    """The modules that hold a test marked slow run first, each module's tests kept together
+    (so a module's fixtures are made once). pytest-xdist hands tests out in this order: a
+    minutes-long test at the end of the list ran alone while the other worker sat idle, about
+    100 s of the suite's wall time on 2 cores."""
+    slow = {item.module.__name__ for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.module.__name__ not in slow)   # stable: the order within stays
+
+
 @pytest.fixture(scope="session")
 def realdata() -> Path:
     if not REALDATA.is_dir():
@@ -69,11 +78,38 @@ def store_markers(store) -> dict[int, dict]:
 # makes its own store or run under tmp_path): a store of N procedural houses (seed 0, one shard,
 # one variant each), and tiny runs trained a step or two on the 2-house store with the CLI, as
 # a user would train them.
-def _procedural_store(root: Path, houses: int) -> Path:
-    from archcomplete.dataset.build import BuildConfig, run_build
+_WARM_CLUSTER: list = []    # the session's one Dask cluster for the stores a test only reads
 
+
+def build_store(out, houses: int, cfg=None, sources=()) -> dict:
+    """``run_build`` of ``houses`` procedural houses (and ``sources``) on one Dask worker
+    process kept warm for the session: a fresh LocalCluster costs ~4 s per build (a process
+    start, its imports, numba's cache), more than a few houses take. For the stores and runs
+    a test only needs, not for the tests of the build itself, which start their own."""
+    from archcomplete.dataset.build import BuildConfig, local_cluster, run_build
+
+    if not _WARM_CLUSTER:
+        _WARM_CLUSTER.append(local_cluster(1))
+    cfg = cfg or BuildConfig(houses_per_shard=max(1, houses))
+    return run_build(list(sources), out, houses, cfg, dask_address=_WARM_CLUSTER[0].scheduler_address)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _close_warm_cluster():
+    import logging
+
+    yield
+    logging.disable(logging.WARNING)       # its closing lines would go to streams pytest has closed by then
+    try:
+        while _WARM_CLUSTER:
+            _WARM_CLUSTER.pop().close()
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+def _procedural_store(root: Path, houses: int) -> Path:
     store = root / "ds.zarr"
-    run_build([], store, houses, BuildConfig(houses_per_shard=houses), workers=1)
+    build_store(store, houses)
     return store
 
 

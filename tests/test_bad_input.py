@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 import trimesh
+from conftest import box
 
 from archcomplete.errors import InputError
 from archcomplete.geometry.ingest import load_parts
-from tests.conftest import box
 
 
 def _glb_bytes() -> bytes:

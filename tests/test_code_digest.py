@@ -112,14 +112,15 @@ def test_the_build_plan_and_shard_keys_see_the_build_code(package_copy, tmp_path
 def test_a_training_step_runs_with_the_config_its_key_was_made_of(tmp_path):
     """The pipeline writes the resolved config into the run and launches with it: the run's
     checkpoint holds exactly that config (here with a max_steps the preset does not have)."""
+    from conftest import build_store
+
     from archcomplete.cli import app
-    from archcomplete.dataset.build import BuildConfig, run_build
     from archcomplete.train.checkpoint import load_checkpoint
     from archcomplete.train.config_file import FILE_NAME
     from flows.pipeline import resolved_config, write_run_config
 
     store = tmp_path / "ds.zarr"
-    run_build([], store, 1, BuildConfig(houses_per_shard=1), workers=1)
+    build_store(store, 1)
     cfg = resolved_config("upsampler1", "tiny", 2)
     run = tmp_path / "run"
     path = write_run_config(run, cfg)

@@ -364,7 +364,7 @@ def prefect_stack(tmp_path_factory):
         yield stack
     finally:
         for proc in reversed(procs):
-            stop(proc, grace_s=15)
+            stop(proc, grace_s=3)     # the worker takes over 15 s to stop on SIGTERM; nothing here needs it to
 
 
 @pytest.mark.slow

@@ -24,9 +24,10 @@ def python_blocks(text: str) -> list[str]:
 def out(tmp_path_factory) -> Path:
     import torch
     import zarr
+    from conftest import build_store
 
     from archcomplete.apps.designs import write_results
-    from archcomplete.dataset.build import BuildConfig, run_build
+    from archcomplete.dataset.build import BuildConfig
     from archcomplete.evaluate.report import write_report
     from archcomplete.evaluate.suite import EvalConfig, evaluate_models
     from archcomplete.geometry.voxelize import VoxelGrid
@@ -38,7 +39,7 @@ def out(tmp_path_factory) -> Path:
 
     OUT = tmp_path_factory.mktemp("demo")
     store = OUT / "dataset.zarr"
-    run_build([], store, procedural=2, cfg=BuildConfig(houses_per_shard=1), workers=1)
+    build_store(store, 2, BuildConfig(houses_per_shard=1))
     runs = OUT / "runs"
     train(vqgan_recipe(str(store)), preset("vqgan", "tiny").replace(max_steps=3, log_every=1, ckpt_every=3),
           runs / "vqgan", progress=False)

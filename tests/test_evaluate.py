@@ -8,11 +8,12 @@ import json
 import numpy as np
 import pytest
 import torch
+from conftest import build_store
 from typer.testing import CliRunner
 
 from archcomplete.apps.completion import complete_tokens, keep_cells, observed_voxels
 from archcomplete.cli import app
-from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.dataset.build import BuildConfig
 from archcomplete.models.transformer import GPTShape, MiniGPT
 
 runner = CliRunner()
@@ -97,7 +98,7 @@ def test_keep_cells_and_observed_voxels():
 @pytest.fixture(scope="module")
 def heldout_runs(tmp_path_factory):
     """Four houses (procedural 0..3); every run trained with --holdout 1: house 3 is unseen."""
-    from tests.conftest import tiny_runs
+    from conftest import tiny_runs
 
     root = tmp_path_factory.mktemp("heldout")
     return (root, *tiny_runs(root, 4, holdout=1))
@@ -142,7 +143,7 @@ def test_the_set_metrics_compare_with_unseen_houses_as_the_papers_test_set(heldo
     unseen, and the references of COV / MMD / 1-NNA are those houses."""
     _, _, vq, gpt, _ = heldout_runs
     other = tmp_path / "other.zarr"
-    run_build([], other, 3, BuildConfig(houses_per_shard=3, seed=9), workers=1)
+    build_store(other, 3, BuildConfig(houses_per_shard=3, seed=9))
     from archcomplete.evaluate.suite import EvalConfig, evaluate_models
 
     tables = evaluate_models(gpt, other, tmp_path / "eval", EvalConfig(samples=3, refs=3, points=64,

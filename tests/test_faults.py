@@ -126,10 +126,10 @@ def test_a_lost_dask_worker_is_one_line(tmp_path, monkeypatch):
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
-    from archcomplete.dataset.build import BuildConfig, run_build
+    from conftest import build_store
 
     path = tmp_path_factory.mktemp("faults") / "ds.zarr"
-    run_build([], path, 1, BuildConfig(houses_per_shard=1), workers=1)
+    build_store(path, 1)
     return path
 
 

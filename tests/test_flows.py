@@ -210,16 +210,15 @@ def test_editing_a_library_function_reruns_that_step_and_what_depends_on_it(harn
     import sys
     from pathlib import Path
 
+    from conftest import build_store
     from prefect.settings import PREFECT_API_URL
-
-    from archcomplete.dataset.build import BuildConfig, run_build
 
     repo = Path(__file__).resolve().parents[1]
     src = tmp_path / "src"
     for pkg in ("archcomplete", "flows"):
         shutil.copytree(repo / pkg, src / pkg, ignore=shutil.ignore_patterns("__pycache__"))
     store = tmp_path / "ds.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=2), workers=1)
+    build_store(store, 2)
     out = tmp_path / "out"
     script = (
         "import json; from flows.pipeline import retrain; "

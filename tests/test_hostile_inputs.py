@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from conftest import box
 from typer.testing import CliRunner
 
 from archcomplete.cli import app
-from tests.conftest import box
 
 runner = CliRunner()
 RNG = np.random.default_rng(16)

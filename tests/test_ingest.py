@@ -7,12 +7,12 @@ from collections import Counter
 import numpy as np
 import pytest
 import trimesh
+from conftest import box
 
 from archcomplete.errors import InputError
 from archcomplete.geometry.ingest import IngestConfig, load_house, load_parts
 from archcomplete.geometry.labels import Labeller, LabelRule
 from archcomplete.geometry.part import edges_balanced
-from tests.conftest import box
 
 
 def _extent(parts, labels=None):

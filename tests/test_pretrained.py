@@ -58,10 +58,12 @@ def test_the_shipped_vqgan_reconstructs_the_real_houses(real64):
 @pytest.fixture(scope="module")
 def unseen_store(tmp_path_factory):
     """Procedural houses of seed 7: the shipped models trained on seed 0's."""
-    from archcomplete.dataset.build import BuildConfig, run_build
+    from conftest import build_store
+
+    from archcomplete.dataset.build import BuildConfig
 
     out = tmp_path_factory.mktemp("unseen") / "ds.zarr"
-    run_build([], out, 3, BuildConfig(houses_per_shard=3, seed=7), workers=1)
+    build_store(out, 3, BuildConfig(houses_per_shard=3, seed=7))
     return out
 
 

@@ -25,11 +25,12 @@ from typer.testing import CliRunner
 pytest.importorskip("s3fs", reason="s3:// stores need s3fs (pip install -e '.[dev]')")
 pytest.importorskip("moto.server", reason="the S3 server is moto's (pip install -e '.[dev]')")
 
+from conftest import build_store, store_arrays, store_markers  # noqa: E402
+
 from archcomplete.cli import app  # noqa: E402
-from archcomplete.dataset.build import BuildConfig, run_build  # noqa: E402
+from archcomplete.dataset.build import BuildConfig  # noqa: E402
 from archcomplete.store.location import Location  # noqa: E402
 from archcomplete.store.zarr_store import done_shards, open_root  # noqa: E402
-from tests.conftest import store_arrays, store_markers  # noqa: E402
 
 N = 3
 CFG = BuildConfig(houses_per_shard=1)          # 3 shards
@@ -84,7 +85,7 @@ def s3(tmp_path_factory):
 def built(s3, tmp_path_factory):
     """The same build on local disk and, killed midway and resumed, in the bucket."""
     local = tmp_path_factory.mktemp("local") / "ds.zarr"
-    assert run_build([], local, N, CFG, workers=2)["complete"]
+    assert build_store(local, N, CFG)["complete"]
     cmd = [sys.executable, "-m", "archcomplete.cli", "data", "build", "--procedural", str(N), "--houses-per-shard", "1",
            "--workers", "2", "--out", URL]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import build_store
 from typer.testing import CliRunner
 
 from archcomplete.cli import app
-from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.dataset.build import BuildConfig
 from archcomplete.geometry.procedural import generate_house
 from archcomplete.geometry.voxelize import voxelize_parts
 from archcomplete.voxels.npz import load_grid, save_grid
@@ -86,6 +87,6 @@ def test_holdout_also_keeps_out_the_other_variants_of_a_held_out_source(tmp_path
     from archcomplete.train.data import training_positions
 
     store = tmp_path / "aug.zarr"
-    run_build([], store, 2, BuildConfig(houses_per_shard=4, augment=2), workers=1)   # rows: s0 v0, s0 v1, s1 v0, s1 v1
+    build_store(store, 2, BuildConfig(houses_per_shard=4, augment=2))   # rows: s0 v0, s0 v1, s1 v0, s1 v1
     assert training_positions(store, 1) == [0, 1]      # row 2 shares its source with the held-out row 3
     assert training_positions(store, 2) == [0, 1]

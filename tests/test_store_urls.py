@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 import zarr
+from conftest import build_store, store_arrays, store_markers
 from typer.testing import CliRunner
 
 from archcomplete.cli import app
@@ -23,7 +24,6 @@ from archcomplete.store.location import Location, is_url
 from archcomplete.store.validate import validate_store
 from archcomplete.store.zarr_store import PLAN_FILE, create_store, creation_stamp, done_shards, open_root
 from archcomplete.train.data import StoreHouses, StorePatchPairs
-from tests.conftest import store_arrays, store_markers
 
 CFG = BuildConfig(houses_per_shard=1)
 N = 2   # procedural houses: 2 shards
@@ -36,7 +36,7 @@ def built(tmp_path_factory):
     base = tmp_path_factory.mktemp("urls")
     path = base / "local.zarr"
     url = (base / "remote.zarr").as_uri()   # file:///.../remote.zarr
-    assert run_build([], path, N, CFG, workers=1)["complete"]
+    assert build_store(path, N, CFG)["complete"]
     summary = run_build([], url, N, CFG, workers=1)
     assert summary["complete"] and summary["houses_valid"] == N and summary["bytes_on_disk"] > 0
     return path, url

@@ -7,8 +7,9 @@ floor asks for half that margin."""
 from __future__ import annotations
 
 import pytest
+from conftest import build_store
 
-from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.dataset.build import BuildConfig
 from archcomplete.train.config import upsampler_preset
 from archcomplete.train.engine import train
 from archcomplete.train.inference import load_upsampler
@@ -20,7 +21,7 @@ from archcomplete.upsample.evaluate import heldout_iou
 @pytest.mark.timeout(900)
 def test_tiny_level1_beats_subdivision_on_heldout_patches(tmp_path):
     store = tmp_path / "ds.zarr"
-    run_build([], store, 12, BuildConfig(houses_per_shard=4), workers=1)
+    build_store(store, 12, BuildConfig(houses_per_shard=4))
     cfg = upsampler_preset("tiny", 1).replace(max_steps=150)
     train(upsampler_recipe(str(store), list(range(10))), cfg, tmp_path / "run", progress=False)
     run = load_upsampler(tmp_path / "run")

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from conftest import box, box_part, count_covering
 
 from archcomplete.geometry.part import Part
 from archcomplete.geometry.voxelize import design_space_origin, voxelize_parts
-from tests.conftest import box, box_part, count_covering
 
 ORIGIN = (0.0, 0.0, 0.0)
 
