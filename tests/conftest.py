@@ -96,15 +96,9 @@ def build_store(out, houses: int, cfg=None, sources=()) -> dict:
 
 @pytest.fixture(scope="session", autouse=True)
 def _close_warm_cluster():
-    import logging
-
     yield
-    logging.disable(logging.WARNING)       # its closing lines would go to streams pytest has closed by then
-    try:
-        while _WARM_CLUSTER:
-            _WARM_CLUSTER.pop().close()
-    finally:
-        logging.disable(logging.NOTSET)
+    while _WARM_CLUSTER:
+        _WARM_CLUSTER.pop().close()
 
 
 def _procedural_store(root: Path, houses: int) -> Path:
