@@ -39,13 +39,13 @@ def test_flow_builds_then_hits_the_cache(harness, tmp_path, monkeypatch):
 def test_flow_builds_its_shards_on_an_existing_dask_cluster(harness, tmp_path):
     """dask_address: every shard task submits its shard to that cluster (none built in the
     flow's own process), and the store is the same valid store."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
+    from archcomplete.dataset.build import local_cluster
     from archcomplete.store.validate import validate_store
     from flows import data as flow_mod
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
-                      host="127.0.0.1") as cluster, Client(cluster) as client:
+    with local_cluster(1) as cluster, Client(cluster) as client:
         out = tmp_path / "ds.zarr"
         summary = flow_mod.data_build(out=str(out), procedural=2, houses_per_shard=1, workers=1,
                                       dask_address=cluster.scheduler_address)

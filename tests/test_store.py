@@ -163,10 +163,9 @@ def test_cli_build_records_a_bad_source_and_carries_on(tmp_path):
 
 
 def test_build_on_an_existing_scheduler_by_address(clean, tmp_path):
-    from dask.distributed import LocalCluster
+    from archcomplete.dataset.build import local_cluster
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
-                      host="127.0.0.1") as cluster:
+    with local_cluster(1) as cluster:
         out = tmp_path / "remote.zarr"
         run_build([], out, N_PROCEDURAL, CFG, dask_address=cluster.scheduler_address)
     _assert_same(clean, out)
