@@ -32,7 +32,7 @@ def merged_voxel_mesh(occ: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = nz.min(axis=0), nz.max(axis=0) + 1
     box = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
     xyz = np.ascontiguousarray(np.pad(box, 1).transpose(2, 1, 0))   # [x, y, z], padded by one void voxel
-    verts, faces = _triangulate(_rectangles(xyz), np.int64(max(xyz.shape) + 1))
+    verts, faces = _triangulate(_rectangles(xyz), max(xyz.shape) + 1)
     return verts - 1.0 + lo[::-1], faces                            # undo the padding and the crop
 
 
@@ -102,85 +102,80 @@ def rows_as_array(rows, width):
     return res
 
 
-@njit(cache=True, inline="always")
-def _point_key(p, M):
-    return (p[0] * M + p[1]) * M + p[2]
-
-
-@njit(cache=True, inline="always")
-def _line_key(p, axis, M):
-    """Key of point p on the grid line along ``axis`` through it: the line, then the position."""
-    o1 = (axis + 1) % 3
-    o2 = (axis + 2) % 3
-    return (p[o1] * M + p[o2]) * M + p[axis]
-
-
-@njit(cache=True)
-def _corners(r):
-    """The rectangle's four corners (x, y, z), counter-clockwise about +d."""
-    d, plane, a0, b0, a1, b1 = r[0], r[2], r[3], r[4], r[5], r[6]
-    a = (d + 1) % 3
-    b = (d + 2) % 3
-    c = np.empty((4, 3), np.int64)
-    for i in range(4):
-        c[i, d] = plane
-    c[0, a] = a0; c[0, b] = b0
-    c[1, a] = a1; c[1, b] = b0
-    c[2, a] = a1; c[2, b] = b1
-    c[3, a] = a0; c[3, b] = b1
+def _corners(rects: np.ndarray) -> np.ndarray:
+    """(n, 4, 3) the rectangles' corners (x, y, z), counter-clockwise about +d."""
+    n = rects.shape[0]
+    d, plane, a0, b0, a1, b1 = (rects[:, k] for k in (0, 2, 3, 4, 5, 6))
+    rows, four = np.arange(n)[:, None], np.arange(4)[None, :]
+    c = np.empty((n, 4, 3), np.int64)
+    c[rows, four, d[:, None]] = plane[:, None]
+    c[rows, four, ((d + 1) % 3)[:, None]] = np.stack([a0, a1, a1, a0], axis=1)
+    c[rows, four, ((d + 2) % 3)[:, None]] = np.stack([b0, b0, b1, b1], axis=1)
     return c
 
 
-@njit(cache=True)
-def _triangulate(rects, M):  # noqa: C901  (one sweep over a rectangle's edges)
-    n = rects.shape[0]
-    corners = np.empty((n, 4, 3), np.int64)
-    for i in range(n):
-        corners[i] = _corners(rects[i])
+def _triangulate(rects: np.ndarray, M: int) -> tuple[np.ndarray, np.ndarray]:
+    """Split every side at the rectangle corners on it and fan each rectangle (module
+    docstring). Each corner is placed once, by NumPy's sort, among the distinct points (its
+    vertex id, points in key order) and, per axis, among the points sorted along their grid
+    lines: a side's inner points are then the entries between its two ends, with no search
+    (binary searches per side and per vertex, and numba's slower sorts, took ~3 us a
+    rectangle; a noisy 64^3 design has ~200k)."""
+    corners = _corners(rects)
     flat = corners.reshape(-1, 3)
-    # every corner, on each of its three grid lines, sorted: a side's inner points are a range
-    lines = np.empty((3, flat.shape[0]), np.int64)
-    for axis in range(3):
-        for j in range(flat.shape[0]):
-            lines[axis, j] = _line_key(flat[j], axis, M)
-    lines_sorted = [np.unique(lines[axis]) for axis in range(3)]
-    pkeys = np.empty(flat.shape[0], np.int64)
-    for j in range(flat.shape[0]):
-        pkeys[j] = _point_key(flat[j], M)
-    ukeys = np.unique(pkeys)
-    n_grid = ukeys.shape[0]
-    loop = np.empty((4 * (2 * M + 2), 3), np.int64)
-    tris = []
-    centres = []
+    points, vertex = np.unique((flat[:, 0] * M + flat[:, 1]) * M + flat[:, 2], return_inverse=True)
+    vertex = vertex.ravel()
+    x, y, z = points // (M * M), (points // M) % M, points % M
+    # the distinct points along the grid lines on each axis: sorted by the line (the other two
+    # coordinates), then the position; along z that is the points' own order
+    on_line = np.empty((3, flat.shape[0]), np.int64)      # corner j's place along its line, per axis
+    line_vertex = np.empty((3, points.shape[0]), np.int64)  # the vertex at each place
+    for axis, keys in enumerate(((y * M + z) * M + x, (z * M + x) * M + y, None)):
+        order = np.argsort(keys) if keys is not None else np.arange(points.shape[0])
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.shape[0])
+        on_line[axis] = rank[vertex]
+        line_vertex[axis] = order
+    faces, centres = _fan(rects[:, 1], flat, vertex, on_line, line_vertex, points.shape[0], 4 * (2 * M + 2))
+    verts = np.empty((points.shape[0] + centres.shape[0], 3))
+    verts[:points.shape[0]] = np.stack([x, y, z], axis=1)
+    verts[points.shape[0]:] = (corners[centres, 0] + corners[centres, 2]) / 2.0
+    return verts, faces
+
+
+@njit(cache=True)
+def _fan(sign, flat, vertex, on_line, line_vertex, n_grid, max_loop):  # noqa: C901  (one sweep per rectangle)
+    """(triangles, the rectangles fanned from an added centre vertex, in order): each
+    rectangle's loop of vertex ids (corners and the corners of others on its sides), fanned
+    from a corner whose two sides were not split, or else from its centre (id n_grid + k)."""
+    n = sign.shape[0]
+    ids = np.empty(max_loop, np.int64)
+    at = np.empty(5, np.int64)                # where each corner sits in the loop (and the end)
+    faces = np.empty((max(16, 4 * n), 3), np.int64)
+    n_tris = 0
+    centres = np.empty(n, np.int64)
+    n_centres = 0
     for i in range(n):
-        c = corners[i]
         count = 0
-        at = np.empty(5, np.int64)            # where each corner sits in the loop (and the end)
         for e in range(4):
-            p, q = c[e], c[(e + 1) % 4]
+            jp, jq = 4 * i + e, 4 * i + (e + 1) % 4
             at[e] = count
-            loop[count] = p
+            ids[count] = vertex[jp]
             count += 1
             axis = 0
-            while p[axis] == q[axis]:
+            while flat[jp, axis] == flat[jq, axis]:
                 axis += 1
-            lo, hi = min(p[axis], q[axis]), max(p[axis], q[axis])
-            arr = lines_sorted[axis]
-            base = _line_key(p, axis, M) - p[axis]
-            i0 = np.searchsorted(arr, base + lo + 1)
-            i1 = np.searchsorted(arr, base + hi)
-            step = 1 if q[axis] > p[axis] else -1
-            js = range(i0, i1) if step > 0 else range(i1 - 1, i0 - 1, -1)
-            for j in js:
-                pt = p.copy()
-                pt[axis] = arr[j] - base
-                loop[count] = pt
+            ip, iq = on_line[axis, jp], on_line[axis, jq]
+            step = 1 if iq > ip else -1
+            for k in range(ip + step, iq, step):
+                ids[count] = line_vertex[axis, k]
                 count += 1
         at[4] = count
-        ids = np.empty(count, np.int64)
-        for j in range(count):
-            ids[j] = np.searchsorted(ukeys, _point_key(loop[j], M))
-        flip = rects[i, 1] < 0
+        if n_tris + count > faces.shape[0]:
+            grown = np.empty((2 * faces.shape[0] + count, 3), np.int64)
+            grown[:n_tris] = faces[:n_tris]
+            faces = grown
+        flip = sign[i] < 0
         apex = -1                             # a corner whose two sides were not split
         for e in range(4):
             before = at[e] - at[e - 1] if e else at[4] - at[3]          # the side ending at corner e
@@ -191,32 +186,18 @@ def _triangulate(rects, M):  # noqa: C901  (one sweep over a rectangle's edges)
             p0 = at[apex]
             for j in range(1, count - 1):
                 u, v = ids[(p0 + j) % count], ids[(p0 + j + 1) % count]
-                if flip:
-                    tris.append((ids[p0], v, u))
-                else:
-                    tris.append((ids[p0], u, v))
+                faces[n_tris, 0] = ids[p0]
+                faces[n_tris, 1] = v if flip else u
+                faces[n_tris, 2] = u if flip else v
+                n_tris += 1
             continue
-        centre = n_grid + len(centres)
-        centres.append(i)
+        centre = n_grid + n_centres
+        centres[n_centres] = i
+        n_centres += 1
         for j in range(count):
             u, v = ids[j], ids[(j + 1) % count]
-            if flip:
-                tris.append((centre, v, u))
-            else:
-                tris.append((centre, u, v))
-    verts = np.empty((n_grid + len(centres), 3))
-    for j in range(n_grid):
-        k = ukeys[j]
-        verts[j, 2] = k % M
-        verts[j, 1] = (k // M) % M
-        verts[j, 0] = k // (M * M)
-    for j in range(len(centres)):
-        c = corners[centres[j]]
-        for ax in range(3):
-            verts[n_grid + j, ax] = (c[0, ax] + c[2, ax]) / 2.0
-    faces = np.empty((len(tris), 3), np.int64)
-    for j in range(len(tris)):
-        faces[j, 0] = tris[j][0]
-        faces[j, 1] = tris[j][1]
-        faces[j, 2] = tris[j][2]
-    return verts, faces
+            faces[n_tris, 0] = centre
+            faces[n_tris, 1] = v if flip else u
+            faces[n_tris, 2] = u if flip else v
+            n_tris += 1
+    return faces[:n_tris].copy(), centres[:n_centres].copy()
