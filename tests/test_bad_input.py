@@ -81,11 +81,17 @@ def _cli(*args, cwd=None):
 
 
 def test_cli_refuses_each_bad_file_with_one_line_and_writes_nothing(bad_files, tmp_path):
+    """Each file through the command in this process (a subprocess per file cost ~3 s of
+    imports, 40 s in all); the batch test below runs the real process."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
     for name, path in bad_files.items():
         out = tmp_path / f"out_{name}.npz"
-        res = _cli("voxelize", path, "--out", out)
+        res = CliRunner().invoke(app, ["voxelize", str(path), "--out", str(out)])
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-        assert res.returncode != 0, name
+        assert res.exit_code == 1 and isinstance(res.exception, SystemExit), (name, res.exception)   # no bug
         assert "Traceback" not in res.stderr + res.stdout, name
         assert len(lines) == 1 and lines[0].startswith(f"error: {path}: "), (name, res.stderr)
         assert not out.exists(), name
@@ -98,8 +104,9 @@ def test_cli_batch_reports_the_bad_and_carries_on(bad_files, tmp_path):
     out = tmp_path / "grids"
     res = _cli("voxelize", bad_files["random.glb"], good, bad_files["nan.obj"], "--out", out)
     assert res.returncode == 1
+    assert "Traceback" not in res.stderr + res.stdout
     errors = [ln for ln in res.stderr.splitlines() if ln.startswith("error: ")]
-    assert len(errors) == 2
+    assert [e.split(": ")[1] for e in errors] == [str(bad_files["random.glb"]), str(bad_files["nan.obj"])]
     assert sorted(p.name for p in out.iterdir()) == ["good.npz"]
     with np.load(out / "good.npz") as z:
         # 6 x 3 x 5 m in glTF (Y up) is 6 x 5 x 3 m Z-up: 8 x 8 x 4 voxels at 0.75 m, centred
