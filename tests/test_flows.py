@@ -216,7 +216,7 @@ def test_editing_a_library_function_reruns_that_step_and_what_depends_on_it(harn
     repo = Path(__file__).resolve().parents[1]
     src = tmp_path / "src"
     for pkg in ("archcomplete", "flows"):
-        shutil.copytree(repo / pkg, src / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+        shutil.copytree(repo / pkg, src / pkg)
     store = tmp_path / "ds.zarr"
     build_store(store, 2)
     out = tmp_path / "out"
