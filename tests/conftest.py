@@ -30,6 +30,20 @@ def pytest_collection_modifyitems(session, config, items):
     items.sort(key=lambda item: item.module.__name__ not in slow)   # stable: the order within stays
 
 
+def benchmark(name: str):
+    """The script ``benchmarks/NAME.py`` as a module: a test that checks a benchmark's claim in
+    short runs the benchmark's own code."""
+    import importlib.util
+    import sys
+
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        sys.modules[name] = module
+    return sys.modules[name]
+
+
 @pytest.fixture(scope="session")
 def realdata() -> Path:
     if not REALDATA.is_dir():

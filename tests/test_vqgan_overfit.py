@@ -1,33 +1,27 @@
-"""The tiny VQGAN overfits 2 procedural houses to reconstruction IoU >= 0.87 within 300
-steps (about 5 CPU minutes on 2 cores): the codebook does not collapse.
+"""The tiny VQGAN learns 2 procedural houses in a third of its preset's length: after 100
+steps both reconstruct at IoU >= 0.45 and over 100 codes are in use (dead-code restarts keep
+the codebook from collapsing); encoding is deterministic. The preset's whole claim (IoU >=
+0.87 after its 300 steps) is benchmarks/bench_tiny_recipes.py's, run in the same code.
 
-Measured: >= 0.9 in bf16 on a CPU with AMX; 0.895 and 0.985 in fp32 on a Xeon without it
-(``--precision auto`` picks fp32 there), so the floor sits below both."""
+Measured (fp32, an AMD EPYC without AMX): after 100 steps 0.557 / 0.666 with 159 codes used
+(after 60: 0.443 / 0.508; after 150: 0.627 / 0.770; after 300: 0.918 / 0.950). ~35 s alone."""
 
 from __future__ import annotations
 
 import pytest
 import torch
+from conftest import benchmark
 
-from archcomplete.train.config import preset
 from archcomplete.train.data import StoreHouses
-from archcomplete.train.engine import train
 from archcomplete.train.inference import load_vqgan
-from archcomplete.train.vqgan import vqgan_recipe
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(1200)   # ~5 min alone on 2 cores; the safety net allows a busy machine
-def test_tiny_vqgan_overfits_two_houses(store2, tmp_path):
-    store = store2
-    cfg = preset("vqgan", "tiny")
-    assert cfg.max_steps == 300
-    metrics = train(vqgan_recipe(str(store)), cfg, tmp_path / "run", progress=False)
-    assert metrics["codes_used"] > 100  # dead-code restarts keep the codebook in use
+@pytest.mark.timeout(900)   # ~35 s alone on 2 cores; the safety net allows a busy machine
+def test_tiny_vqgan_learns_two_houses_and_keeps_its_codebook_in_use(store2, tmp_path):
+    ious, codes_used = benchmark("bench_tiny_recipes").vqgan_overfit(store2, tmp_path / "run", 100)
+    assert codes_used > 100
+    assert min(ious) >= 0.45, ious
     model = load_vqgan(tmp_path / "run")
-    x = StoreHouses(store).many([0, 1])
-    pred = model.decode(model.encode(x)) > 0.5
-    truth = x > 0.5
-    iou = [float((pred[i] & truth[i]).sum() / (pred[i] | truth[i]).sum()) for i in range(2)]
-    assert min(iou) >= 0.87, iou
+    x = StoreHouses(store2).many([0, 1])
     assert torch.equal(model.encode(x), model.encode(x))
