@@ -425,7 +425,7 @@ def test_pipeline_deployment_runs_the_dag_then_takes_each_step_from_the_cache(pr
     assert "archcomplete-pipeline/pipeline" in stack.deploy("pipeline")
     out = tmp_path / "pipeline"
     params = {"out": str(out), "procedural": 3, "augment": 1, "houses_per_shard": 2, "workers": 1,
-              "steps": {m: 2 for m in MODELS}, "designs": 2, "detail_to": 0, "parallel": 2,
+              "steps": {m: 2 for m in MODELS}, "designs": 1, "detail_to": 0, "parallel": 2,
               "evaluation": {"samples": 3, "refs": 3, "points": 128, "completion_inputs": 1, "completions": 2,
                              "upsampler_patches": 4, "heldout_houses": 1}}
 
@@ -447,11 +447,10 @@ def test_pipeline_deployment_runs_the_dag_then_takes_each_step_from_the_cache(pr
     tables = json.loads((out / "evaluation" / "tables.json").read_text())
     assert tables["reconstruction"]["heldout_houses"] == 1 and len(tables["upsamplers"]) == 3
     samples = json.loads((out / "designs" / "samples.json").read_text())
-    assert len(samples["results"]) == 2
-    for i in range(2):
-        if i not in samples["empty_results"]:
-            for suffix in (".glb", ".vox", ".png", ".npz"):
-                assert (out / "designs" / f"sample_{i:03d}{suffix}").stat().st_size > 0
+    assert len(samples["results"]) == 1      # one design: a noisy 2-step one costs ~7 s to write and show
+    if 0 not in samples["empty_results"]:
+        for suffix in (".glb", ".vox", ".png", ".npz"):
+            assert (out / "designs" / f"sample_000{suffix}").stat().st_size > 0
 
     second = stack.run_deployment_and_wait("archcomplete-pipeline/pipeline", params, timeout=300)
     assert steps_of(second) == {n: "Cached" for n in names}
