@@ -145,7 +145,9 @@ def embed_gallery(page: str, cards: list[ModelCard], heading: str = "Designs in 
     head, sep, tail = page.rpartition("</body>")
     if not sep:
         raise ValueError("the page has no </body> to put the gallery before")
-    return head + gallery_section(cards, heading, intro) + viewer_scripts() + sep + tail
+    # one join, not a chain of +: a report's page with its GLBs runs to ~100 MB, and each + copied
+    # it whole (4 s against 0.7 s on a 95 MB page with a non-ASCII character in it)
+    return "".join((head, gallery_section(cards, heading, intro), viewer_scripts(), sep, tail))
 
 
 def gallery_page(cards: list[ModelCard], title: str, intro: str = "") -> str:
