@@ -32,6 +32,7 @@ from archcomplete.train.inference import load_upsampler, load_vqgan
 from archcomplete.train.upsampler import upsampler_recipe
 from archcomplete.train.vqgan import vqgan_recipe
 from archcomplete.upsample.evaluate import heldout_iou
+from archcomplete.voxels.iou import voxel_iou
 
 VQGAN_FLOOR = 0.87          # every house's reconstruction IoU after the preset's 300 steps
 LEVEL1_MARGIN = 0.1         # the model's held-out patch IoU above subdivision's, after 150 steps
@@ -40,12 +41,9 @@ LEVEL1_MARGIN = 0.1         # the model's held-out patch IoU above subdivision's
 def vqgan_overfit(store: Path, run: Path, steps: int) -> tuple[list[float], float]:
     """(reconstruction IoU of houses 0 and 1, codes used) after ``steps`` of the tiny preset."""
     metrics = train(vqgan_recipe(str(store)), preset("vqgan", "tiny").replace(max_steps=steps), run, progress=False)
-    model = load_vqgan(run)
-    x = StoreHouses(store).many([0, 1])
-    with torch.no_grad():
-        pred = model.decode(model.encode(x)) > 0.5
-    truth = x > 0.5
-    return [float((pred[i] & truth[i]).sum() / (pred[i] | truth[i]).sum()) for i in range(2)], metrics["codes_used"]
+    grids = StoreHouses(store).many([0, 1])[:, 0].numpy() > 0.5
+    rec = load_vqgan(run).reconstruct_grids(grids)
+    return [voxel_iou(r, g) for r, g in zip(rec, grids)], metrics["codes_used"]
 
 
 def level1_heldout(store: Path, run: Path, steps: int) -> dict:
