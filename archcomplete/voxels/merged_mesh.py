@@ -119,7 +119,7 @@ def _triangulate(rects: np.ndarray, M: int) -> tuple[np.ndarray, np.ndarray]:
     docstring). Each corner is placed once, by NumPy's sort, among the distinct points (its
     vertex id, points in key order) and, per axis, among the points sorted along their grid
     lines: a side's inner points are then the entries between its two ends, with no search
-    (binary searches per side and per vertex, and numba's slower sorts, took ~3 us a
+    (binary searches per side and per vertex, and numba's slower sorts, took ~4 us a
     rectangle; a noisy 64^3 design has ~200k)."""
     corners = _corners(rects)
     flat = corners.reshape(-1, 3)
@@ -130,8 +130,8 @@ def _triangulate(rects: np.ndarray, M: int) -> tuple[np.ndarray, np.ndarray]:
     # coordinates), then the position; along z that is the points' own order
     on_line = np.empty((3, flat.shape[0]), np.int64)      # corner j's place along its line, per axis
     line_vertex = np.empty((3, points.shape[0]), np.int64)  # the vertex at each place
-    for axis, keys in enumerate(((y * M + z) * M + x, (z * M + x) * M + y, None)):
-        order = np.argsort(keys) if keys is not None else np.arange(points.shape[0])
+    orders = (np.argsort((y * M + z) * M + x), np.argsort((z * M + x) * M + y), np.arange(points.shape[0]))
+    for axis, order in enumerate(orders):
         rank = np.empty_like(order)
         rank[order] = np.arange(order.shape[0])
         on_line[axis] = rank[vertex]
