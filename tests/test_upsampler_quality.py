@@ -1,7 +1,7 @@
-"""A tiny level-1 model, trained half its recipe's length (75 steps, ~35 s), beats
-nearest-neighbour subdivision in IoU on held-out patches (houses it never saw), with the
-sampler the tiny preset ships. The 150-step figure is benchmarks/bench_tiny_recipes.py's, run
-in the same code.
+"""A tiny level-1 model, trained half its recipe's length (75 steps; 49-61 s in the suite with
+its 12-house store), beats nearest-neighbour subdivision in IoU on held-out patches (houses
+it never saw), with the sampler the tiny preset ships. The 150-step figure is
+benchmarks/bench_tiny_recipes.py's, run in the same code.
 
 Measured (fp32, a CPU without AMX; the same figures on two machines): after 75 steps 0.726
 against subdivision's 0.575 (after 40: 0.600; after 150: 0.770); the floor asks for half that
