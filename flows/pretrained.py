@@ -10,6 +10,13 @@ chosen by a held-out sweep, the whole-house detail test; and every run exported 
     python -m flows.pretrained --out out/pretrained [--procedural 1500] [--package archcomplete/pretrained]
     python -m flows.pretrained --out out/pretrained --from-runs    # evaluate and export the runs there again
     python -m flows.pretrained --out out/pretrained --from-runs --levels-only   # the levels alone, cached
+    python -m flows.pretrained --out out/pretrained --from-runs --only upsampler3   # one level anew
+
+``--only`` ships the levels it names from OUT/runs and keeps the other shipped weights: the
+way to ship a level retrained with a changed recipe (``archcomplete train upsampler --level 3
+--preset cpu --holdout 100 --data OUT/dataset.zarr --out OUT/runs/upsampler3``) without
+retraining the rest. The whole-house test runs the three levels together, so its figures are
+measured again with the new level and rewritten on every level's card.
 
 A run that is stopped resumes where it stopped: run the same command again (the pipeline's
 steps are cached and each training continues from its last checkpoint).
@@ -84,8 +91,9 @@ def ensure_splits(runs: dict, store: str, heldout: int) -> None:
             print(f"{run}: recorded its split (--holdout {heldout}: {split.houses} training houses)", flush=True)
 
 
-def sweep_levels(runs: dict, store: str, limit: int) -> tuple[dict, dict]:
-    """Per level: the sampler its held-out sweep chose, and the sweep's rows."""
+def sweep_levels(runs: dict, store: str, limit: int, levels=(1, 2, 3)) -> tuple[dict, dict]:
+    """Per level of ``levels``: the sampler its held-out sweep chose, and the sweep's rows; any
+    other level keeps the sampler its run ships with (no rows)."""
     from archcomplete.models.diffusion import Sampler
     from archcomplete.train.inference import load_upsampler
     from archcomplete.train.split import positions_of, run_split, unseen_rows
@@ -95,6 +103,10 @@ def sweep_levels(runs: dict, store: str, limit: int) -> tuple[dict, dict]:
     for level in (1, 2, 3):
         name = f"upsampler{level}"
         run = load_upsampler(runs[name])
+        if level not in levels:
+            own = run.default_sampler()
+            chosen[level] = (own.steps, own.eta, own.decision)
+            continue
         held = positions_of(store, unseen_rows(store, [run_split(runs[name], name)]))
         best, table = sampler_sweep(run, store, held, [Sampler("ddim", s, e, decision=d) for s, e, d in SWEEP],
                                     limit=limit)
@@ -122,7 +134,8 @@ def real_houses(runs: dict, chosen: dict, realdata: Path | None) -> list[dict]:
                                 say=lambda m: print(m, flush=True))
 
 
-def evaluate_levels(runs: dict, store: str, limit: int, realdata: Path | None, cache: Path) -> tuple[dict, dict, list]:
+def evaluate_levels(runs: dict, store: str, limit: int, realdata: Path | None, cache: Path,
+                    levels=(1, 2, 3)) -> tuple[dict, dict, list]:
     """Each level's sampler sweep and the whole-house test of the real houses, cached in
     ``cache`` under the digests of the runs they measured (the slow half of the evaluation:
     it can run while the transformer still trains, ``--levels-only``, and is reused after)."""
@@ -130,14 +143,14 @@ def evaluate_levels(runs: dict, store: str, limit: int, realdata: Path | None, c
     from archcomplete.train.runs import checkpoint_digest
 
     key = {"runs": {m: checkpoint_digest(runs[m]) for m in MODELS if m != "transformer"},
-           "limit": limit, "sweep": [list(s) for s in SWEEP], "realdata": str(realdata)}
+           "limit": limit, "sweep": [list(s) for s in SWEEP], "realdata": str(realdata), "levels": list(levels)}
     if cache.exists():
         saved = json.loads(cache.read_text())
         if saved.get("key") == key:
             print(f"levels: the sweep and the real houses from {cache}", flush=True)
             return ({int(k): tuple(v) for k, v in saved["chosen"].items()}, {int(k): v for k, v in saved["sweep"].items()},
                     saved["real_houses"])
-    chosen, sweep = sweep_levels(runs, store, limit)
+    chosen, sweep = sweep_levels(runs, store, limit, levels)
     rows = real_houses(runs, chosen, realdata)
     cache.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(cache, json.dumps({"key": key, "chosen": chosen, "sweep": sweep, "real_houses": rows}, indent=1)
@@ -145,29 +158,40 @@ def evaluate_levels(runs: dict, store: str, limit: int, realdata: Path | None, c
     return chosen, sweep, rows
 
 
+def model_card(name: str, figures: dict, build: dict, wall_s: float | None, commit: str, heldout: int) -> dict:
+    """What a model card says beside the figures export_run reads from the run itself."""
+    return {"model": name, "description": DESCRIPTIONS[name], "preset": PRESET, "seed": 0,
+            "reproduce": "make pretrained (python -m flows.pretrained); see flows/pretrained.py",
+            "trained_at_commit": commit,
+            "data": {"store": f"procedural houses: `archcomplete data build --procedural {build.get('houses_in')}` "
+                              "(seed 0, one variant each)", "houses": build.get("houses_valid")},
+            "training_houses": (build.get("houses_valid") or 0) - heldout,
+            "heldout": f"the store's last {heldout} valid houses (whole sources), never trained on; "
+                       "real-house figures: the files in ../shared/realdata, never trained on",
+            "wall_s": wall_s, "figures": figures}
+
+
 def export_all(runs: dict, package: Path, tables: dict, sweep: dict, chosen: dict, real_rows: list[dict],
-               build: dict, wall: dict, commit: str, heldout: int = HELDOUT) -> list[Path]:
-    """Every run into ``package`` with its card."""
+               build: dict, wall: dict, commit: str, heldout: int = HELDOUT, names=MODELS) -> list[Path]:
+    """The runs of ``names`` into ``package`` with their cards. The other shipped levels keep
+    their weights and cards, but take the whole-house figures, which the three levels make together."""
     from archcomplete.evaluate.realdata import summary
-    from archcomplete.train.export import export_run
+    from archcomplete.train.export import card_markdown, export_run
 
     real = summary(real_rows) if real_rows else {}
     written = []
-    for name in MODELS:
-        card = {"model": name, "description": DESCRIPTIONS[name], "preset": PRESET, "seed": 0,
-                "reproduce": "make pretrained (python -m flows.pretrained); see flows/pretrained.py",
-                "trained_at_commit": commit,
-                "data": {"store": f"procedural houses: `archcomplete data build --procedural {build.get('houses_in')}` "
-                                  "(seed 0, one variant each)", "houses": build.get("houses_valid")},
-                "training_houses": (build.get("houses_valid") or 0) - heldout,
-                "heldout": f"the store's last {heldout} valid houses (whole sources), never trained on; "
-                           "real-house figures: the files in ../shared/realdata, never trained on",
-                "wall_s": wall.get(name),
-                "figures": model_figures(name, tables, sweep, real)}
+    for name in names:
+        card = model_card(name, model_figures(name, tables, sweep, real), build, wall.get(name), commit, heldout)
         level = int(name[-1]) if name.startswith("upsampler") else None
         written.append(export_run(runs[name], package / name, card,
                                   vqgan_ref="pretrained:vqgan" if name == "transformer" else None,
                                   sampler=chosen.get(level) if level else None))
+    for name in (n for n in MODELS if n.startswith("upsampler") and n not in names):
+        kept = json.loads((package / name / "card.json").read_text())
+        whole = {k: v for k, v in model_figures(name, tables, {}, real).items() if k.startswith("real_houses_512_")}
+        kept["figures"] = {**kept.get("figures", {}), **whole}
+        (package / name / "card.json").write_text(json.dumps(kept, indent=1, default=str) + "\n")
+        (package / name / "card.md").write_text(card_markdown(kept))
     (package / "real_houses.json").write_text(json.dumps({"rows": real_rows, "summary": real}, indent=1) + "\n")
     return written
 
@@ -185,6 +209,21 @@ def _pipeline(out: Path, procedural: int, steps: dict | None, evaluation: dict, 
                           detail_to=512, detail_designs=1, steps=steps)
         drain_prefect_clients()
     return result
+
+
+def export_levels(out: Path, only: tuple[str, ...], store: str, limit: int, realdata: Path | None, cache: Path,
+                  package: Path, commit: str, heldout: int) -> None:
+    """``--only``: the levels named from OUT/runs, beside the other shipped models."""
+    from archcomplete.pretrained import shipped_run
+    from archcomplete.store.zarr_store import open_root
+
+    runs = {m: str(out / "runs" / m) if m in only else str(shipped_run(m, package)) for m in MODELS}
+    ensure_splits({m: runs[m] for m in only}, store, heldout)
+    chosen, sweep, rows = evaluate_levels(runs, store, limit, realdata, cache, tuple(int(m[-1]) for m in only))
+    build = dict((open_root(store).attrs.get("summary") or {}))
+    wall = {m: training_seconds(runs[m]) for m in only}
+    for path in export_all(runs, package, {}, sweep, chosen, rows, build, wall, commit, heldout, names=only):
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
 
 
 def training_seconds(run: str | Path) -> float | None:
@@ -225,6 +264,8 @@ def main() -> None:
     ap.add_argument("--trained-at", help="with --from-runs: the commit the runs were trained at (default: this checkout's)")
     ap.add_argument("--levels-only", action="store_true",
                     help="with --from-runs: only the levels' sampler sweep and the real houses (cached for the next run)")
+    ap.add_argument("--only", help="with --from-runs: ship only these levels (comma-separated, e.g. upsampler3) "
+                                   "from OUT/runs; the other models stay the shipped weights")
     ap.add_argument("--smoke", action="store_true",
                     help="a check of the whole flow in minutes: 2 steps per model, 2 held-out houses, a small evaluation")
     a = ap.parse_args()
@@ -248,6 +289,14 @@ def main() -> None:
     realdata = a.realdata or default_realdata()
     realdata = Path(realdata) if realdata else None
     levels_cache = eval_dir / "levels.json"
+    if a.only:
+        only = tuple(m.strip() for m in a.only.split(",") if m.strip())
+        if not a.from_runs or a.levels_only:
+            ap.error("--only goes with --from-runs (and not --levels-only)")
+        if not only or any(m not in MODELS[2:] for m in only):
+            ap.error(f"--only names levels: {', '.join(MODELS[2:])} (the transformer's tokens are the shipped VQGAN's)")
+        export_levels(out, only, store, limit, realdata, levels_cache, a.package, commit, heldout)
+        return
     if a.levels_only:
         if not a.from_runs:
             ap.error("--levels-only goes with --from-runs")
