@@ -263,6 +263,10 @@ CPU_LEVELS = {1: dict(epochs=0.25, max_steps=6_000, cooldown_steps=2_000),
 # (6125: it gains least over subdivision), then each 2000 with the lr falling linearly to 0; that
 # cooldown raised level 3's held-out IoU from 0.835 to 0.838. A level-3 network of level 1's width
 # (base 32) ran at 0.95 steps/s beside the VQGAN, against ~3 for base 16: 2.4 h, beyond the budget
+# Longer is not the lever: 1.0 epochs + the cooldown (10750 steps) reached a held-out margin of
+# +0.0448 (decision half) / +0.0510 (iou) on 4096 patches, against the shipped 8125 steps'
+# +0.0441 / +0.0498 (95 % intervals +-0.011; benchmarks/bench_levels.py), and a real-house IoU
+# of 0.458 against 0.461 (benchmarks/bench_realdata.py): the length stays
 # DDIM-1: the held-out sweep of the shipped levels (flows/pretrained.py) found one step from noise
 # best at every level with x0 prediction (DDIM-5 / 10 / 25 lose 0.02-0.03 IoU; DESIGN.md §5)
 PRESETS[("upsampler", "cpu")] = TrainConfig("upsampler", "cpu", batch_size=8, max_steps=7_000, ckpt_every=500,
