@@ -5,7 +5,9 @@ from the first is the run-to-run noise the bf16 curve must stay within.
 
     python benchmarks/bench_precision.py [--data STORE] [--steps 10] [--curve-steps 300] [--threads 1]
 
-Also the bare networks' step rate with ``channels_last_3d`` against the default layout, both in
+Also where each step's time goes (``--split``, a profiled pass of its own): the matrix kernels
+(convolutions, matrix products, attention) against everything else, so the ratio's ceiling on
+this CPU is measured rather than guessed. Also the bare networks' step rate with ``channels_last_3d`` against the default layout, both in
 bf16 (the layout stays default unless this says it pays). Prints one table and writes it as
 JSON (``--json``). The target of the models issue: >= 2x per step, curves within the noise.
 """
@@ -57,6 +59,29 @@ def timed(model: str, precision: str, store: str, vqgan_run: Path, tmp: Path, st
     wall = time.perf_counter() - t0
     per_step = [r["seconds"] for r in read_metrics(run)[3:]]
     return len(per_step) / sum(per_step) if per_step else steps / wall
+
+
+MATRIX_OPS = ("conv", "mm", "linear", "scaled_dot_product")   # aten names of the kernels bf16 speeds up
+
+
+def kernel_split(model: str, precision: str, store: str, vqgan_run: Path, tmp: Path, steps: int) -> tuple[float, float]:
+    """Seconds per training step in the matrix kernels (their own CPU time, torch.profiler) and in
+    everything else, over ``steps`` steps after 3 of warm-up (the construction is not counted)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    run = tmp / f"split-{model}-{precision}"
+    cfg = config(model, precision)
+    train(factory(model, store, vqgan_run, run), cfg.replace(max_steps=3), run, progress=False)
+    # the resumed run builds its modules again before its first step: start the profile at the step
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        train(factory(model, store, vqgan_run, run), cfg.replace(max_steps=3 + steps), run, resume=True,
+              progress=False)
+    step_s = sum(r["seconds"] for r in read_metrics(run)[3:])
+    # ops in the construction (weight init: uniform_, normal_) are not matrix kernels, so the
+    # kernels' time is all the steps'
+    kernels = sum(e.self_cpu_time_total for e in prof.key_averages()
+                  if any(k in e.key for k in MATRIX_OPS)) / 1e6
+    return kernels / steps, max(step_s - kernels, 0.0) / steps
 
 
 def curve(model: str, precision: str, seed: int, store: str, vqgan_run: Path, tmp: Path, steps: int) -> np.ndarray:
@@ -115,6 +140,8 @@ def main() -> None:
     ap.add_argument("--curve-steps", type=int, default=300, help="Steps of each loss curve (0: no curves).")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--models", default=",".join(MODELS))
+    ap.add_argument("--split", action="store_true", help="Also time the matrix kernels against the rest "
+                                                           "(torch.profiler, a pass of its own).")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -132,6 +159,10 @@ def main() -> None:
             rate = {p: timed(model, p, store, vqgan_run, tmp, args.steps) for p in ("fp32", "bf16")}
             row = {"model": model, "fp32_steps_per_s": rate["fp32"], "bf16_steps_per_s": rate["bf16"],
                    "speedup": rate["bf16"] / rate["fp32"]}
+            if args.split:
+                split = {p: kernel_split(model, p, store, vqgan_run, tmp, args.steps) for p in ("fp32", "bf16")}
+                row |= {"kernels_gain": split["fp32"][0] / split["bf16"][0], "rest_gain": split["fp32"][1] / split["bf16"][1],
+                        "kernels_share_bf16": split["bf16"][0] / sum(split["bf16"])}
             if model != "transformer":
                 row["channels_last_3d_gain_bf16"] = channels_last_gain(model)
             if args.curve_steps:
@@ -148,6 +179,9 @@ def main() -> None:
               + ("  loss fp32 / bf16 / fp32 seed 1 (last third)   within noise" if args.curve_steps else ""))
         for r in rows:
             line = f"{r['model']:12s} {r['fp32_steps_per_s']:10.2f} {r['bf16_steps_per_s']:10.2f} {r['speedup']:8.2f}x"
+            if "kernels_gain" in r:
+                line += (f"  matrix kernels {r['kernels_gain']:.2f}x ({r['kernels_share_bf16']:.0%} of a bf16 step),"
+                         f" the rest {r['rest_gain']:.2f}x")
             if "channels_last_3d_gain_bf16" in r:
                 line += f"  channels_last_3d on bf16 {r['channels_last_3d_gain_bf16']:.2f}x"
             if args.curve_steps:
