@@ -3,13 +3,15 @@
 cards' are on 256 patches) can be trusted.
 
     python benchmarks/bench_levels.py [--data out/pretrained/dataset.zarr] [--upsamplers pretrained]
-                                      [--patches 256,4096] [--reps 1000] [--decision half,iou]
+                                      [--patches 256,4096] [--reps 1000] [--decision half,iou] [--turns]
 
 The held-out houses are those whose sources the run never trained on (its recorded split:
 for the shipped levels the store's last 100 houses); each level samples as it ships (its
 card's DDIM steps and eta) on patches spread evenly over them, as ``flows/pretrained.py``
 chooses them. ``--decision`` measures the same samples read by other decisions
-(voxels/decision.py) on the same patches, side by side.
+(voxels/decision.py) on the same patches, side by side. ``--turns`` also measures each level
+averaged over the eight quarter turns and mirrors about the vertical axis (a test-time
+ensemble at 8x the cost): how far the network is from equivariant already.
 """
 
 from __future__ import annotations
@@ -17,10 +19,40 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+import torch
+
 from archcomplete.pretrained import upsampler_folders
+from archcomplete.train.augment import turn
 from archcomplete.train.inference import load_upsampler
 from archcomplete.train.split import positions_of, run_split, unseen_rows
 from archcomplete.upsample.evaluate import heldout_margin
+
+
+def turned_back(grid: torch.Tensor, quarter_turns: int, mirror: bool) -> torch.Tensor:
+    """The inverse of ``train.augment.turn``."""
+    grid = torch.rot90(grid, -quarter_turns, dims=(-2, -1)) if quarter_turns % 4 else grid
+    return grid.flip(-1) if mirror else grid
+
+
+class OverTurns:
+    """A level run whose denoiser is averaged over the eight turns and mirrors of its inputs,
+    each output turned back; everything else is the run's."""
+
+    VIEWS = [(q, m) for m in (False, True) for q in range(4)]
+
+    def __init__(self, run):
+        self.run = run
+
+    def __getattr__(self, name: str):
+        return getattr(self.run, name)
+
+    def denoiser(self):
+        plain = self.run.denoiser()
+
+        def averaged(x_t, cond, t):
+            return sum(turned_back(plain(turn(x_t, q, m), turn(cond, q, m), t).float(), q, m)
+                       for q, m in self.VIEWS) / len(self.VIEWS)
+        return averaged
 
 
 def main() -> None:
@@ -31,6 +63,7 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=1000, help="bootstrap resamples of the houses")
     ap.add_argument("--decision", default="", help="decisions to measure, half and/or iou (comma-separated; default: "
                                                    "as each level ships)")
+    ap.add_argument("--turns", action="store_true", help="also each level averaged over the 8 turns and mirrors")
     a = ap.parse_args()
     sizes = [int(n) for n in a.patches.split(",")]
     print(f"held-out patches of {a.data}; margin = model IoU - subdivision IoU, 95 % interval over houses")
@@ -44,12 +77,15 @@ def main() -> None:
         held = positions_of(a.data, unseen_rows(a.data, [split]))
         shipped = run.default_sampler()
         decisions = a.decision.split(",") if a.decision else [shipped.decision]
-        for sampler in (dataclasses.replace(shipped, decision=d) for d in decisions):
-            for n in sizes:
-                r = heldout_margin(run, a.data, held, sampler, limit=n, reps=a.reps)
-                lo, hi = r["margin_interval"]
-                print(f"{run.level:<7}{r['sampler']:<16}{r['patches']:>8}{r['houses']:>8}{r['model_iou']:>9.4f}"
-                      f"{r['subdivision_iou']:>9.4f}{r['margin']:>+9.4f}{f'[{lo:+.4f}, {hi:+.4f}]':>20}", flush=True)
+        for turned in (False, True) if a.turns else (False,):
+            for sampler in (dataclasses.replace(shipped, decision=d) for d in decisions):
+                for n in sizes:
+                    r = heldout_margin(OverTurns(run) if turned else run, a.data, held, sampler, limit=n, reps=a.reps)
+                    lo, hi = r["margin_interval"]
+                    name = r["sampler"] + ("-turns8" if turned else "")
+                    print(f"{run.level:<7}{name:<16}{r['patches']:>8}{r['houses']:>8}{r['model_iou']:>9.4f}"
+                          f"{r['subdivision_iou']:>9.4f}{r['margin']:>+9.4f}{f'[{lo:+.4f}, {hi:+.4f}]':>20}",
+                          flush=True)
 
 
 if __name__ == "__main__":

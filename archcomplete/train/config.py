@@ -269,6 +269,10 @@ CPU_LEVELS = {1: dict(epochs=0.25, max_steps=6_000, cooldown_steps=2_000),
 # of 0.458 against 0.461 (benchmarks/bench_realdata.py): the length stays
 # DDIM-1: the held-out sweep of the shipped levels (flows/pretrained.py) found one step from noise
 # best at every level with x0 prediction (DDIM-5 / 10 / 25 lose 0.02-0.03 IoU; DESIGN.md §5)
+# No test-time ensemble: averaging the network over the eight turns and mirrors about the
+# vertical axis moved the held-out IoU by -0.001 / +0.0007 (levels 1, 2; 1024 patches) and
+# +0.0004 (level 3, decision iou, 4096) at 8x the cost: the levels are equivariant already
+# (benchmarks/bench_levels.py --turns)
 PRESETS[("upsampler", "cpu")] = TrainConfig("upsampler", "cpu", batch_size=8, max_steps=7_000, ckpt_every=500,
                                             log_every=50, ddpm=UpsamplerTrain(shape=CPU_UNETS[1], lr=5e-4,
                                                                               prediction="x0", sample_steps=1,
