@@ -4,6 +4,11 @@ the same house voxelised at 512^3) beside plain subdivision, in voxel IoU, surfa
 tau = 2 fine voxels and the share of isolated voxels (archcomplete/evaluate/realdata.py).
 
     python benchmarks/bench_realdata.py [--vqgan pretrained] [--upsamplers pretrained] [--realdata DIR] [--json OUT]
+                                        [--per-level]
+
+``--per-level`` also runs each level on its own, fed the house's true grid at its input size
+(``evaluate.realdata.level_rows``): which level, and which prior (the share of children kept),
+limits the chained figure.
 """
 
 from __future__ import annotations
@@ -12,7 +17,9 @@ import argparse
 import json
 from pathlib import Path
 
-from archcomplete.evaluate.realdata import evaluate_real_houses, real_house_grids, summary
+import numpy as np
+
+from archcomplete.evaluate.realdata import evaluate_real_houses, level_rows, real_house_grids, summary
 from archcomplete.realdata import default_realdata
 
 
@@ -27,6 +34,7 @@ def main() -> None:
                     help="How the final state reads as occupancy (default: each run's own).")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--per-level", action="store_true", help="Also each level alone, fed the true coarser grid.")
     args = ap.parse_args()
     root = args.realdata or default_realdata()
     if root is None:
@@ -42,8 +50,8 @@ def main() -> None:
         runs = load_upsamplers(args.upsamplers)
         if args.steps is not None or args.eta is not None or args.decision is not None:
             sampler = runs[0].sampler_with(steps=args.steps, eta=args.eta, decision=args.decision)
-    rows = evaluate_real_houses(real_house_grids(Path(root)), vq, runs, sampler, args.seed,
-                                say=lambda m: print(m, flush=True))
+    houses = real_house_grids(Path(root))
+    rows = evaluate_real_houses(houses, vq, runs, sampler, args.seed, say=lambda m: print(m, flush=True))
     print()
     if vq is not None:
         print("VQGAN reconstruction IoU at 64^3: " + ", ".join(f"{r['house']} {r['vqgan_iou']:.3f}" for r in rows))
@@ -54,8 +62,22 @@ def main() -> None:
             print(f"{r['house']:48s} {m['iou']:8.3f} / {s['iou']:.3f} {m['fscore']:10.3f} / {s['fscore']:.3f}"
                   f" {100 * m['isolated']:9.2f}   levels {r['levels']}")
     print("means:", json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in summary(rows).items()}))
+    levels = []
+    if args.per_level and runs is not None:
+        levels = level_rows(houses, runs, sampler, args.seed)
+        print()
+        print("each level alone, fed the true coarser grid; fill = share of the input's children that are mass")
+        print(f"{'house':48s} {'level':>5s} {'IoU model / subdiv':>19s} {'fill truth / model':>19s}")
+        for r in levels:
+            print(f"{r['house']:48s} {r['level']:5d} {r['model_iou']:8.3f} / {r['subdivision_iou']:.3f}"
+                  f" {r['fill_truth']:10.2f} / {r['fill_model']:.2f}")
+        for lv in sorted({r["level"] for r in levels}):
+            mine = [r for r in levels if r["level"] == lv]
+            print(f"{'mean':48s} {lv:5d} " + " / ".join(f"{np.mean([r[k] for r in mine]):.3f}" for k in
+                                                      ("model_iou", "subdivision_iou"))
+                  + "   " + " / ".join(f"{np.mean([r[k] for r in mine]):.2f}" for k in ("fill_truth", "fill_model")))
     if args.json:
-        args.json.write_text(json.dumps({"rows": rows, "summary": summary(rows)}, indent=1))
+        args.json.write_text(json.dumps({"rows": rows, "summary": summary(rows), "levels": levels}, indent=1))
 
 
 if __name__ == "__main__":

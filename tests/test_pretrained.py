@@ -38,10 +38,15 @@ def test_every_model_ships_weights_only_with_its_card():
 
 
 @pytest.fixture(scope="module")
-def real64(realdata):
+def real512(realdata):
     from archcomplete.evaluate.realdata import real_house_grids
 
-    return [(name, g.pooled(8).occ) for name, g in real_house_grids(realdata)]
+    return real_house_grids(realdata)
+
+
+@pytest.fixture(scope="module")
+def real64(real512):
+    return [(name, g.pooled(8).occ) for name, g in real512]
 
 
 def test_the_shipped_vqgan_reconstructs_the_real_houses(real64):
@@ -53,6 +58,31 @@ def test_the_shipped_vqgan_reconstructs_the_real_houses(real64):
     assert len(ious) >= 4 and min(ious.values()) > REAL_RECONSTRUCTION_FLOOR, ious
     measured = card("vqgan")["figures"]["real_houses_iou_mean"]
     assert np.mean(list(ious.values())) == pytest.approx(measured, abs=0.02)   # what the card says
+
+
+# each shipped level alone on the real houses, fed their true coarser grid, beats subdivision
+# by this much in mean IoU at every level. On the two smallest houses (the two meshes: the
+# IFC houses cost 20 s more) measured +0.08 / +0.07 / +0.08; on all five +0.127 / +0.112 /
+# +0.039 (benchmarks/bench_realdata.py --per-level)
+REAL_LEVEL_MARGIN_FLOOR = 0.03
+
+
+def test_each_shipped_level_beats_subdivision_on_the_real_houses(real512):
+    from archcomplete.evaluate.realdata import level_rows
+    from archcomplete.train.inference import load_upsamplers
+
+    smallest = sorted(real512, key=lambda house: int(house[1].occ.sum()))[:2]
+    rows = level_rows(smallest, load_upsamplers("pretrained"))
+    assert len(rows) == 6
+    for r in rows:
+        # the truth lies inside its subdivided OR-pool, so subdivision's IoU is the truth's share
+        # of the children, and a level never adds mass outside its input
+        assert r["subdivision_iou"] == pytest.approx(r["fill_truth"], abs=1e-9), r
+        assert 0 < r["fill_model"] <= 1, r
+    for level in (1, 2, 3):
+        mine = [r for r in rows if r["level"] == level]
+        margin = np.mean([r["model_iou"] - r["subdivision_iou"] for r in mine])
+        assert margin > REAL_LEVEL_MARGIN_FLOOR, (level, margin, mine)
 
 
 @pytest.fixture(scope="module")

@@ -67,6 +67,30 @@ def evaluate_real_houses(houses: list[tuple[str, VoxelGrid]], vqgan=None, upsamp
     return rows
 
 
+def level_rows(houses: list[tuple[str, VoxelGrid]], upsamplers: list, sampler=None, seed: int = 0) -> list[dict]:
+    """One row per house and level: the level on its own, fed the house's true grid at its input
+    size (the 512^3 grid OR-pooled), against the true grid at its output size, beside
+    subdivision; with the share of the input's children that are mass in the truth (``fill``)
+    and in the level's output. The whole-house test chains the three levels, so each takes the
+    one below's output; these rows say which level, and which prior, limits it."""
+    from archcomplete.upsample.hierarchy import LEVEL_INPUT
+    from archcomplete.upsample.level import upsample_level
+
+    rows = []
+    for name, g512 in houses:
+        for run in upsamplers:
+            size = LEVEL_INPUT[run.level]
+            coarse, truth = g512.pooled(512 // size).occ, g512.pooled(256 // size).occ
+            s = sampler or run.default_sampler()
+            fine, _ = upsample_level(coarse, run.denoiser(), run.patch, run.schedule, s, seed=seed * 1000 + run.level)
+            children = 8 * int(coarse.sum())
+            rows.append({"house": name, "level": run.level, "sampler": _name(s), "model_iou": voxel_iou(fine, truth),
+                         "subdivision_iou": voxel_iou(subdivided(coarse, 2), truth),
+                         "fill_truth": int(truth.sum()) / children if children else 0.0,
+                         "fill_model": int(fine.sum()) / children if children else 0.0})
+    return rows
+
+
 def summary(rows: list[dict]) -> dict:
     """Means over the houses of every figure the rows hold."""
     out: dict = {"houses": len(rows)}
