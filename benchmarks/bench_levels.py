@@ -4,6 +4,7 @@ cards' are on 256 patches) can be trusted.
 
     python benchmarks/bench_levels.py [--data out/pretrained/dataset.zarr] [--upsamplers pretrained]
                                       [--patches 256,4096] [--reps 1000] [--decision half,iou] [--turns]
+                                      [--chunks 80]
 
 The held-out houses are those whose sources the run never trained on (its recorded split:
 for the shipped levels the store's last 100 houses); each level samples as it ships (its
@@ -11,21 +12,29 @@ card's DDIM steps and eta) on patches spread evenly over them, as ``flows/pretra
 chooses them. ``--decision`` measures the same samples read by other decisions
 (voxels/decision.py) on the same patches, side by side. ``--turns`` also measures each level
 averaged over the eight quarter turns and mirrors about the vertical axis (a test-time
-ensemble at 8x the cost): how far the network is from equivariant already.
+ensemble at 8x the cost): how far the network is from equivariant already. ``--chunks N``
+also details N whole held-out 6 m chunks per level as a grid is detailed (unfolded into
+overlapping patches and folded back), for each overlap and fusion, in pooled IoU with the true
+fine chunk: what the fold adds (level 1's patch is its whole chunk, so it has none).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import time
 
+import numpy as np
 import torch
 
 from archcomplete.pretrained import upsampler_folders
 from archcomplete.train.augment import turn
+from archcomplete.train.data import StorePatchPairs
 from archcomplete.train.inference import load_upsampler
 from archcomplete.train.split import positions_of, run_split, unseen_rows
 from archcomplete.upsample.evaluate import heldout_margin
+from archcomplete.upsample.hierarchy import OVERLAPS
+from archcomplete.upsample.level import FUSIONS, upsample_level
 
 
 def turned_back(grid: torch.Tensor, quarter_turns: int, mirror: bool) -> torch.Tensor:
@@ -55,6 +64,25 @@ class OverTurns:
         return averaged
 
 
+def fold_rows(run, store: str, houses: list[int], chunks: int) -> list[dict]:
+    """Pooled IoU of ``chunks`` whole held-out chunks (evenly over the houses) detailed by the
+    level with each overlap and fusion, beside subdivision's."""
+    pairs = StorePatchPairs(store, run.level, houses, validate=False)
+    items = np.linspace(0, len(pairs) - 1, min(chunks, len(pairs))).round().astype(int).tolist()
+    coarse, fine = (t.numpy().astype(bool).reshape(len(items), *t.shape[-3:]) for t in pairs.many(items))
+
+    def pooled(out: np.ndarray) -> float:
+        return float((out & fine).sum() / max(int((out | fine).sum()), 1))
+    rows = [{"fold": "subdivision", "iou": pooled(coarse.repeat(2, 1).repeat(2, 2).repeat(2, 3)), "s": 0.0}]
+    for overlap, share in OVERLAPS.items():
+        for fusion in FUSIONS:
+            t0 = time.perf_counter()
+            out = np.stack([upsample_level(c, run.denoiser(), run.patch, run.schedule, run.default_sampler(), fusion,
+                                           seed=i, overlap=run.patch // share)[0] for i, c in enumerate(coarse)])
+            rows.append({"fold": f"{overlap} {fusion}", "iou": pooled(out), "s": time.perf_counter() - t0})
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="out/pretrained/dataset.zarr")
@@ -64,6 +92,8 @@ def main() -> None:
     ap.add_argument("--decision", default="", help="decisions to measure, half and/or iou (comma-separated; default: "
                                                    "as each level ships)")
     ap.add_argument("--turns", action="store_true", help="also each level averaged over the 8 turns and mirrors")
+    ap.add_argument("--chunks", type=int, default=0, help="also this many whole held-out chunks per level, folded "
+                                                          "with each overlap and fusion")
     a = ap.parse_args()
     sizes = [int(n) for n in a.patches.split(",")]
     print(f"held-out patches of {a.data}; margin = model IoU - subdivision IoU, 95 % interval over houses")
@@ -86,6 +116,10 @@ def main() -> None:
                     print(f"{run.level:<7}{name:<16}{r['patches']:>8}{r['houses']:>8}{r['model_iou']:>9.4f}"
                           f"{r['subdivision_iou']:>9.4f}{r['margin']:>+9.4f}{f'[{lo:+.4f}, {hi:+.4f}]':>20}",
                           flush=True)
+        if a.chunks and run.patch < run.train.chunk_size:
+            for row in fold_rows(run, a.data, held, a.chunks):
+                print(f"{run.level:<7}{row['fold']:<24}{a.chunks:>8} chunks  IoU {row['iou']:.4f}  ({row['s']:.0f} s)",
+                      flush=True)
 
 
 if __name__ == "__main__":

@@ -52,9 +52,11 @@ def test_detail_to_512_stays_inside_the_input_and_zarr_equals_npz(runs, tmp_path
     assert np.array_equal(fine.origin_m, coarse.origin_m)
     assert not (or_pool(fine.occ, 8) & ~coarse.occ).any()          # never leaves the input
     res = runner.invoke(app, ["detail", str(root / "house.npz"), "--upsamplers", chain, "--to", "512",
-                              "--steps", "1", "--fusion", "average", "--out", str(tmp_path / "d.zarr")])
+                              "--steps", "1", "--fusion", "average", "--overlap", "quarter",
+                              "--out", str(tmp_path / "d.zarr")])
     assert res.exit_code == 0, res.output
     group = zarr.open_group(str(tmp_path / "d.zarr"), mode="r")
+    assert group.attrs["overlap"] == "quarter"
     assert group.attrs["schema_name"] == "archcomplete.detail" and group.attrs["pitch_m"] == pytest.approx(48 / 512)
     assert group["occupancy"].chunks == (64, 64, 64)
     assert np.array_equal(group["occupancy"][:], fine.occ)          # same seed, same result
@@ -83,8 +85,10 @@ def test_detail_to_512_stays_inside_the_input_and_zarr_equals_npz(runs, tmp_path
 def test_detail_to_128_with_one_level_from_a_store_sample(runs, tmp_path):
     _, store, ups = runs
     res = runner.invoke(app, ["detail", f"{store}#1", "--upsamplers", str(ups[0]), "--to", "128", "--steps", "2",
-                              "--fusion", "gaussian", "--eta", "1", "--decision", "iou", "--out", str(tmp_path / "s.npz")])
+                              "--fusion", "gaussian", "--eta", "1", "--decision", "iou", "--overlap", "half",
+                              "--out", str(tmp_path / "s.npz")])
     assert res.exit_code == 0, res.output
+    assert "of 3375 patches" in res.output       # 15^3 at a half overlap of 8, against the quarter's 11^3
     house = zarr.open_group(str(store), mode="r")["houses"][1]
     out = load_grid(tmp_path / "s.npz").occ
     assert out.shape == (128,) * 3 and not (or_pool(out, 2) & ~house).any()
@@ -100,6 +104,9 @@ def test_refusals_name_the_problem(runs, tmp_path):
     res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--decision", "mode",
                               "--out", str(tmp_path / "x.npz")])
     assert res.exit_code != 0 and "decision must be half or iou, got 'mode'" in res.output
+    res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--overlap", "third",
+                              "--out", str(tmp_path / "x.npz")])
+    assert res.exit_code != 0 and "unknown overlap 'third' (quarter or half)" in res.output
     assert not (tmp_path / "x.npz").exists()
     vq = tmp_path / "vq"
     runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "1"])

@@ -229,6 +229,25 @@ def test_output_never_leaves_the_subdivided_input():
         assert not (out & ~mask).any()
 
 
+@pytest.mark.parametrize("fusion", ["average", "gaussian"])
+def test_a_half_overlap_unfolds_more_patches_and_folds_back_the_same_way(fusion):
+    """Half-patch overlap: its own patch positions, and the identity model still gives the
+    subdivided input; with a trained-like model skipping stays bit-identical."""
+    sched = linear_schedule()
+    coarse = _sparse_grid(32, seed=3)
+    out, stats = upsample_level(coarse, _oracle(sched), 8, sched, Sampler("ddim", 3), fusion, batch=4, overlap=4)
+    assert np.array_equal(out, subdivide(torch.from_numpy(coarse)).numpy())
+    assert stats.patches == len(patch_corners(32, 8, overlap=4)) == 7 ** 3 > len(patch_corners(32, 8)) == 5 ** 3
+    model = _random_unet()
+    skip, _ = upsample_level(coarse, model, 8, sched, Sampler("ddim", 2), fusion, batch=4, seed=7, overlap=4)
+    dense, _ = upsample_level(coarse, model, 8, sched, Sampler("ddim", 2), fusion, batch=4, seed=7, overlap=4,
+                              skip_empty=False)
+    quarter, _ = upsample_level(coarse, model, 8, sched, Sampler("ddim", 2), fusion, batch=4, seed=7)
+    assert np.array_equal(skip, dense) and not np.array_equal(skip, quarter)
+    same, _ = upsample_level(coarse, model, 8, sched, Sampler("ddim", 2), fusion, batch=4, seed=7, overlap=2)
+    assert np.array_equal(same, quarter)   # the default is the paper's quarter, spelt out
+
+
 def test_unknown_fusion_and_bad_grids_are_refused():
     sched = linear_schedule()
     with pytest.raises(ValueError, match="fusion"):
@@ -237,6 +256,8 @@ def test_unknown_fusion_and_bad_grids_are_refused():
         upsample_level(np.zeros((16, 16, 8), bool), _oracle(sched), 8, sched)
     with pytest.raises(ValueError):
         Sampler("euler")
+    with pytest.raises(ValueError, match="overlap must lie in"):
+        upsample_level(np.zeros((16,) * 3, bool), _oracle(sched), 8, sched, overlap=8)
 
 
 def _counts(houses, model, subdivision):

@@ -193,6 +193,8 @@ def detail_cmd(
     out: Annotated[Path, typer.Option("--out", help="OUT.npz or OUT.zarr.")] = Path("detailed.zarr"),
     steps: Annotated[Optional[int], typer.Option("--steps", min=1, help="DDIM steps (default: the run's).")] = None,
     fusion: Annotated[str, typer.Option("--fusion", help="average (the paper) or gaussian (per-step).")] = "average",
+    overlap: Annotated[str, typer.Option("--overlap", help="How much of a patch its neighbours share: quarter "
+                                                           "(the paper) or half (2-3x the patches).")] = "quarter",
     sampler_kind: Annotated[str, typer.Option("--sampler", help="ddim or ddpm (all T steps).")] = "ddim",
     eta: Annotated[Optional[float], typer.Option("--eta", min=0.0, help="DDIM eta, 0 deterministic (default: the run's).")] = None,
     decision: Annotated[Optional[str], typer.Option("--decision", help="half (p > 1/2) or iou (the highest expected "
@@ -225,8 +227,8 @@ def detail_cmd(
                 tasks[level] = prog.add_task(f"level {level}", total=total)
             prog.update(tasks[level], completed=done)
 
-        result, stats = detail(grid, runs, to, sampler, fusion, batch, seed, not dense, device, report)
-    meta = {"upsamplers": [str(r.path) for r in runs], "fusion": fusion, "seed": seed,
+        result, stats = detail(grid, runs, to, sampler, fusion, batch, seed, not dense, device, report, overlap)
+    meta = {"upsamplers": [str(r.path) for r in runs], "fusion": fusion, "overlap": overlap, "seed": seed,
             "sampler": sampler_kind, "steps": steps, "eta": eta, "decision": decision, "levels": stats_table(stats)}
     from archcomplete.faults import fault_context
 

@@ -19,6 +19,12 @@ from archcomplete.models.diffusion import Sampler
 from archcomplete.upsample.level import LevelStats, upsample_level
 
 LEVEL_INPUT = {1: 64, 2: 128, 3: 256}   # the grid size each level takes
+# the share of a patch its neighbours overlap: a quarter (the paper's) or a half. Measured on
+# 80 whole held-out 6 m chunks per level with the shipped levels (benchmarks/bench_levels.py
+# --chunks 80): a half with the Gaussian fusion gains +0.0024 IoU at level 3 and +0.001 at
+# level 2 over the paper's quarter with averaging, at 2-3x the patches; a half averaged
+# uniformly loses 0.004-0.005 (more predictions from near a patch's border). The default stays
+OVERLAPS = {"quarter": 4, "half": 2}
 
 
 def level_chain(runs: Sequence, start: int, to: int) -> list:
@@ -39,16 +45,21 @@ def level_chain(runs: Sequence, start: int, to: int) -> list:
 
 def detail(grid: VoxelGrid, runs: Sequence, to: int = 512, sampler: Sampler | None = None,
            fusion: str = "average", batch: int = 8, seed: int = 0, skip_empty: bool = True,
-           device: str = "cpu", progress: Callable[[int, int, int], None] | None = None) -> tuple[VoxelGrid, list[LevelStats]]:
+           device: str = "cpu", progress: Callable[[int, int, int], None] | None = None,
+           overlap: str = "quarter") -> tuple[VoxelGrid, list[LevelStats]]:
     """The grid detailed to ``to``^3 and each level's statistics. ``sampler`` defaults to
-    each run's own (DDIM with the step count and eta validated for it)."""
+    each run's own (DDIM with the step count and eta validated for it); ``overlap``: how much
+    of a patch its neighbours share at every level (``OVERLAPS``)."""
+    if overlap not in OVERLAPS:
+        raise OptionError(f"unknown overlap {overlap!r} ({' or '.join(OVERLAPS)})")
     chain = level_chain(runs, grid.resolution, to)
     occ, stats = np.asarray(grid.occ, bool), []
     for run in chain:
         s = sampler or run.default_sampler()
         report = (lambda done, total, lv=run.level: progress(lv, done, total)) if progress else None
         occ, st = upsample_level(occ, run.denoiser(), run.patch, run.schedule, s, fusion, batch,
-                                 seed * 1000 + run.level, skip_empty, report, device)
+                                 seed * 1000 + run.level, skip_empty, report, device,
+                                 overlap=run.patch // OVERLAPS[overlap])
         stats.append(st)
     factor = occ.shape[0] / grid.resolution
     return VoxelGrid(occ, np.asarray(grid.origin_m, float), grid.pitch_m / factor), stats

@@ -67,9 +67,11 @@ def _mask_tiles(coarse: np.ndarray, tiles: TileGrid) -> torch.Tensor:
 def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule: Schedule,
                    sampler: Sampler = Sampler(), fusion: str = "average", batch: int = 8, seed: int = 0,
                    skip_empty: bool = True, progress: Callable[[int, int], None] | None = None,
-                   device: str | torch.device = "cpu", keep_child: bool = True) -> tuple[np.ndarray, LevelStats]:
+                   device: str | torch.device = "cpu", keep_child: bool = True,
+                   overlap: int | None = None) -> tuple[np.ndarray, LevelStats]:
     """The fine (2R)^3 bool grid of a coarse R^3 bool grid, and what it took. ``keep_child``:
-    every coarse mass voxel keeps at least one fine child (``diffusion.keep_one_child``)."""
+    every coarse mass voxel keeps at least one fine child (``diffusion.keep_one_child``).
+    ``overlap``: coarse voxels neighbouring patches share (None: a quarter patch, the paper's)."""
     import time
 
     if fusion not in FUSIONS:
@@ -80,9 +82,11 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
         raise ValueError(f"expected a cubic grid, got {coarse.shape}")
     t0 = time.perf_counter()
     P = 2 * patch
-    corners_c = patch_corners(R, patch)
+    if overlap is not None and not 0 <= overlap < patch:
+        raise OptionError(f"overlap must lie in [0, {patch}) coarse voxels for patches of {patch}, got {overlap}")
+    corners_c = patch_corners(R, patch, overlap)
     corners = corners_c * 2                                         # fine corners
-    g = tile_size(2 * R, P)
+    g = tile_size(2 * R, P, None if overlap is None else 2 * overlap)
     n = 2 * R // g
     active = coarse.reshape(n, g // 2, n, g // 2, n, g // 2).any(axis=(1, 3, 5))
     tiles = TileGrid(active, g)
