@@ -24,6 +24,7 @@ LEVEL_INPUT = {1: 64, 2: 128, 3: 256}   # the grid size each level takes
 # --chunks 80): a half with the Gaussian fusion gains +0.0024 IoU at level 3 and +0.001 at
 # level 2 over the paper's quarter with averaging, at 2-3x the patches; a half averaged
 # uniformly loses 0.004-0.005 (more predictions from near a patch's border). The default stays
+# the paper's
 OVERLAPS = {"quarter": 4, "half": 2}
 
 
