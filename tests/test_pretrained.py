@@ -76,7 +76,7 @@ def test_each_shipped_level_beats_subdivision_on_the_real_houses(real512):
     assert len(rows) == 6
     for r in rows:
         # the truth lies inside its subdivided OR-pool, so subdivision's IoU is the truth's share
-        # of the children, and a level never adds mass outside its input
+        # of the children; a level keeps some of them and never more than all
         assert r["subdivision_iou"] == pytest.approx(r["fill_truth"], abs=1e-9), r
         assert 0 < r["fill_model"] <= 1, r
     for level in (1, 2, 3):
