@@ -82,8 +82,6 @@ def upsample_level(coarse: np.ndarray, denoiser: Denoiser, patch: int, schedule:
         raise ValueError(f"expected a cubic grid, got {coarse.shape}")
     t0 = time.perf_counter()
     P = 2 * patch
-    if overlap is not None and not 0 <= overlap < patch:
-        raise OptionError(f"overlap must lie in [0, {patch}) coarse voxels for patches of {patch}, got {overlap}")
     corners_c = patch_corners(R, patch, overlap)
     corners = corners_c * 2                                         # fine corners
     g = tile_size(2 * R, P, None if overlap is None else 2 * overlap)

@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from archcomplete.errors import OptionError
+
 
 def patch_positions(R: int, p: int, overlap: int | None = None) -> list[int]:
     """Start indices along one axis of length ``R`` for patches of ``p`` voxels."""
@@ -18,7 +20,7 @@ def patch_positions(R: int, p: int, overlap: int | None = None) -> list[int]:
     if not 0 < p <= R:
         raise ValueError(f"a patch of {p} does not fit an axis of {R}")
     if not 0 <= overlap < p:
-        raise ValueError(f"overlap {overlap} must lie in [0, {p})")
+        raise OptionError(f"overlap must lie in [0, {p}) voxels for patches of {p}, got {overlap}")
     if p == R:
         return [0]
     return list(range(0, R - p, p - overlap)) + [R - p]
