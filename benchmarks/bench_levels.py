@@ -27,6 +27,7 @@ import time
 import numpy as np
 import torch
 
+from archcomplete.models.diffusion import subdivide
 from archcomplete.pretrained import upsampler_folders
 from archcomplete.train.augment import turn
 from archcomplete.train.data import StorePatchPairs
@@ -35,6 +36,7 @@ from archcomplete.train.split import positions_of, run_split, unseen_rows
 from archcomplete.upsample.evaluate import heldout_margin
 from archcomplete.upsample.hierarchy import OVERLAPS
 from archcomplete.upsample.level import FUSIONS, upsample_level
+from archcomplete.voxels.iou import voxel_iou
 
 
 def turned_back(grid: torch.Tensor, quarter_turns: int, mirror: bool) -> torch.Tensor:
@@ -69,17 +71,15 @@ def fold_rows(run, store: str, houses: list[int], chunks: int) -> list[dict]:
     level with each overlap and fusion, beside subdivision's."""
     pairs = StorePatchPairs(store, run.level, houses, validate=False)
     items = np.linspace(0, len(pairs) - 1, min(chunks, len(pairs))).round().astype(int).tolist()
-    coarse, fine = (t.numpy().astype(bool).reshape(len(items), *t.shape[-3:]) for t in pairs.many(items))
-
-    def pooled(out: np.ndarray) -> float:
-        return float((out & fine).sum() / max(int((out | fine).sum()), 1))
-    rows = [{"fold": "subdivision", "iou": pooled(coarse.repeat(2, 1).repeat(2, 2).repeat(2, 3)), "s": 0.0}]
+    coarse, fine = (t.bool().reshape(len(items), *t.shape[-3:]) for t in pairs.many(items))
+    rows = [{"fold": "subdivision", "iou": voxel_iou(subdivide(coarse).numpy(), fine.numpy()), "s": 0.0}]
     for overlap, share in OVERLAPS.items():
         for fusion in FUSIONS:
             t0 = time.perf_counter()
             out = np.stack([upsample_level(c, run.denoiser(), run.patch, run.schedule, run.default_sampler(), fusion,
-                                           seed=i, overlap=run.patch // share)[0] for i, c in enumerate(coarse)])
-            rows.append({"fold": f"{overlap} {fusion}", "iou": pooled(out), "s": time.perf_counter() - t0})
+                                           seed=i, overlap=run.patch // share)[0] for i, c in enumerate(coarse.numpy())])
+            rows.append({"fold": f"{overlap} {fusion}", "iou": voxel_iou(out, fine.numpy()),
+                         "s": time.perf_counter() - t0})
     return rows
 
 

@@ -7,8 +7,9 @@ from the first is the run-to-run noise the bf16 curve must stay within.
 
 Also where each step's time goes (``--split``, a profiled pass of its own): the matrix kernels
 (convolutions, matrix products, attention) against everything else, so the ratio's ceiling on
-this CPU is measured rather than guessed. Also the bare networks' step rate with ``channels_last_3d`` against the default layout, both in
-bf16 (the layout stays default unless this says it pays). Prints one table and writes it as
+this CPU is measured rather than guessed. Also the bare networks' step rate with
+``channels_last_3d`` against the default layout, both in bf16 (the layout stays default unless
+this says it pays). Prints one table and writes it as
 JSON (``--json``). The target of the models issue: >= 2x per step, curves within the noise.
 """
 
@@ -19,6 +20,7 @@ import json
 import shutil
 import tempfile
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -49,15 +51,22 @@ def factory(model: str, store: str, vqgan_run: Path, run: Path):
     return upsampler_recipe(store)
 
 
-def timed(model: str, precision: str, store: str, vqgan_run: Path, tmp: Path, steps: int) -> float:
-    """Steps/s of ``steps`` training steps after 3 of warm-up, in one process."""
-    run = tmp / f"time-{model}-{precision}"
+def warm_steps(model: str, precision: str, store: str, vqgan_run: Path, run: Path, steps: int,
+               around=None) -> tuple[list[float], float]:
+    """(seconds of each of ``steps`` training steps after 3 of warm-up, wall seconds of them),
+    in one process; ``around``: a context the timed steps run in (a profiler)."""
     cfg = config(model, precision)
     train(factory(model, store, vqgan_run, run), cfg.replace(max_steps=3), run, progress=False)
     t0 = time.perf_counter()
-    train(factory(model, store, vqgan_run, run), cfg.replace(max_steps=3 + steps), run, resume=True, progress=False)
-    wall = time.perf_counter() - t0
-    per_step = [r["seconds"] for r in read_metrics(run)[3:]]
+    with around if around is not None else nullcontext():
+        train(factory(model, store, vqgan_run, run), cfg.replace(max_steps=3 + steps), run, resume=True,
+              progress=False)
+    return [r["seconds"] for r in read_metrics(run)[3:]], time.perf_counter() - t0
+
+
+def timed(model: str, precision: str, store: str, vqgan_run: Path, tmp: Path, steps: int) -> float:
+    """Steps/s of ``steps`` training steps after 3 of warm-up, in one process."""
+    per_step, wall = warm_steps(model, precision, store, vqgan_run, tmp / f"time-{model}-{precision}", steps)
     return len(per_step) / sum(per_step) if per_step else steps / wall
 
 
@@ -69,16 +78,11 @@ def kernel_split(model: str, precision: str, store: str, vqgan_run: Path, tmp: P
     everything else, over ``steps`` steps after 3 of warm-up (the construction is not counted)."""
     from torch.profiler import ProfilerActivity, profile
 
-    run = tmp / f"split-{model}-{precision}"
-    cfg = config(model, precision)
-    train(factory(model, store, vqgan_run, run), cfg.replace(max_steps=3), run, progress=False)
-    # the resumed run builds its modules again before its first step: start the profile at the step
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        train(factory(model, store, vqgan_run, run), cfg.replace(max_steps=3 + steps), run, resume=True,
-              progress=False)
-    step_s = sum(r["seconds"] for r in read_metrics(run)[3:])
-    # ops in the construction (weight init: uniform_, normal_) are not matrix kernels, so the
-    # kernels' time is all the steps'
+    prof = profile(activities=[ProfilerActivity.CPU])
+    per_step, _ = warm_steps(model, precision, store, vqgan_run, tmp / f"split-{model}-{precision}", steps, prof)
+    step_s = sum(per_step)
+    # the profile also spans the resumed run's construction, but its ops (weight init: uniform_,
+    # normal_) are not matrix kernels, so the kernels' time is all the steps'
     kernels = sum(e.self_cpu_time_total for e in prof.key_averages()
                   if any(k in e.key for k in MATRIX_OPS)) / 1e6
     return kernels / steps, max(step_s - kernels, 0.0) / steps
