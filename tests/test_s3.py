@@ -109,6 +109,20 @@ def built(s3, tmp_path_factory):
     return local, before
 
 
+def test_a_build_into_a_bucket_that_does_not_exist_is_one_line_and_creates_nothing(s3):
+    """A build creates stores, never buckets: a mistyped bucket is named in one line, before
+    any house is voxelised, and no bucket appears."""
+    import s3fs
+
+    res = runner.invoke(app, ["data", "build", "--procedural", "1", "--out", "s3://no-such-bucket/ds.zarr"])
+    assert res.exit_code == 1, res.output
+    assert [ln for ln in res.stderr.splitlines() if ln.strip()] == [
+        "error: s3://no-such-bucket/ds.zarr: its bucket no-such-bucket does not exist (create it first; a build "
+        "creates stores, not buckets)"]
+    assert "Traceback" not in res.output
+    assert not s3fs.S3FileSystem().exists("no-such-bucket") and s3fs.S3FileSystem().exists(BUCKET)
+
+
 @pytest.mark.slow
 def test_a_killed_build_in_a_bucket_resumes_validates_and_equals_the_local_build(built):
     local, before = built

@@ -296,6 +296,7 @@ def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
     loc = Location(out)
     attrs = root_attributes(jobs, cfg)
     plan = [{"index": j.index, "source": j.source, "sha256": j.sha256, "aug": asdict(j.aug)} for j in jobs]
+    loc.require_bucket()
     if loc.exists():
         if loc.is_url and _interrupted_creation(loc):
             loc.remove(first=PLAN_FILE)

@@ -27,6 +27,8 @@ from archcomplete.errors import InputError
 from archcomplete.files import write_text_atomic
 
 OPTIONS_ENV = "ARCHCOMPLETE_STORAGE_OPTIONS"
+# object stores whose URL's first path component is a bucket (container), which must exist
+BUCKETED = frozenset({"s3", "s3a", "gs", "gcs", "az", "abfs", "abfss", "oss"})
 
 
 def is_url(path: str | Path) -> bool:
@@ -127,6 +129,21 @@ class Location:
         cached: s3fs and gcsfs keep them per instance, and other processes write here."""
         if self.is_url:
             self.fs.invalidate_cache(None if rel is None else self._key(rel))
+
+    def require_bucket(self) -> None:
+        """Refuse, in one line, a store on an object store whose bucket does not exist: a build
+        creates stores, never buckets (a bucket carries its owner's permissions, region and
+        costs). A bucket whose existence cannot be asked (no right to list it) is let through."""
+        if not self.is_url or protocols(self.text)[-1] not in BUCKETED:
+            return
+        bucket = self.root.split("/", 1)[0]
+        try:
+            there = self.fs.exists(bucket)
+        except PermissionError:
+            return
+        if not there:
+            raise InputError(self.text, f"its bucket {bucket} does not exist (create it first; a build creates "
+                                        "stores, not buckets)")
 
     def exists(self) -> bool:
         """Whether anything is at the store's place (an empty local folder counts, as it
