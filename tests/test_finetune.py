@@ -118,3 +118,27 @@ def test_pretrained_names_resolve_or_are_refused_clearly(tmp_path):
     with pytest.raises(InputError, match="pretrained:upsampler1"):
         load_upsampler("pretrained")
     assert upsampler_folders(f"{tmp_path}/a, {tmp_path}/b") == [tmp_path / "a", tmp_path / "b"]
+
+
+def test_patch_on_the_command_line_wins_over_the_sources(store, tmp_path):
+    """The shipped level 3 trains on 8^3 patches; a fine-tune at 16^3 (more context) keeps its
+    weights, which fit any patch, and trains and samples at 16; without --patch the source's 8
+    stays; a patch beyond the level's chunk is one line, and no run."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    base = ["train", "upsampler", "--level", "3", "--data", store, "--preset", "finetune", "--max-steps", "1",
+            "--init-from", "pretrained"]
+    for patch, name in ((["--patch", "16"], "p16"), ([], "p8")):
+        res = CliRunner().invoke(app, [*base, *patch, "--out", str(tmp_path / name)])
+        assert res.exit_code == 0, res.output
+    shipped = load_checkpoint(run_folder("pretrained", "upsampler3") / "checkpoint.pt", "upsampler")["config"]["ddpm"]
+    runs = {n: load_checkpoint(tmp_path / n / "checkpoint.pt", "upsampler") for n in ("p16", "p8")}
+    assert shipped["patch"] == 8 and runs["p8"]["config"]["ddpm"]["patch"] == 8
+    assert runs["p16"]["config"]["ddpm"]["patch"] == 16 and load_upsampler(tmp_path / "p16").patch == 16
+    assert runs["p16"]["config"]["ddpm"]["shape"] == shipped["shape"]            # still the source's network
+    assert runs["p16"]["init_from"]["path"].endswith("upsampler3/checkpoint.pt")
+    res = CliRunner().invoke(app, [*base, "--patch", "40", "--out", str(tmp_path / "p40")])
+    assert res.exit_code == 2 and not (tmp_path / "p40").exists()
+    assert [ln for ln in res.stderr.splitlines() if ln.strip()] == ["error: patch must lie in 4..32 for level 3, got 40"]

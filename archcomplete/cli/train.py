@@ -150,6 +150,9 @@ def train_upsampler_cmd(
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     init_from: InitFromOpt = None,
+    patch: Annotated[Optional[int], typer.Option(
+        "--patch", help="Coarse patch edge it trains and samples on (4 up to the level's chunk: 8, 16, 32; default: "
+                        "the preset's, or with --init-from the source's, which this wins over).")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
     holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
 ) -> None:
@@ -161,8 +164,10 @@ def train_upsampler_cmd(
         raise OptionError(f"--level must be 1, 2 or 3, got {level}")
     cfg = _overrides(_train_config("upsampler", preset_name, config_file, level), max_steps, seed, ckpt_every,
                      log_every, precision)
+    if patch is not None:
+        cfg = cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, patch=patch))
     metrics = train(upsampler_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume,
-                    init_from=init_from)
+                    init_from=init_from, keep=("patch",) if patch is not None else ())
     _report_run(out, metrics)
 
 

@@ -267,8 +267,8 @@ CPU_LEVELS = {1: dict(epochs=0.25, max_steps=6_000, cooldown_steps=2_000),
 # +0.0448 (decision half) / +0.0510 (iou) on 4096 patches, against the shipped 8125 steps'
 # +0.0441 / +0.0498 (95 % intervals +-0.011; benchmarks/bench_levels.py), and a real-house IoU
 # of 0.458 against 0.461 (benchmarks/bench_realdata.py): the length stays. Nor is context: the
-# shipped level 3 fine-tuned 2400 steps on 16^3 patches (3 m, batch 4, lr 2e-4 falling to 0 over
-# the last 1000) detailed 80 whole held-out chunks to IoU 0.8649 (average) / 0.8672 (gaussian)
+# shipped level 3 fine-tuned 2400 steps on 16^3 patches (`train upsampler --level 3 --init-from
+# pretrained --patch 16`; 3 m, batch 4, lr 2e-4 falling to 0 over the last 1000) detailed 80 whole held-out chunks to IoU 0.8649 (average) / 0.8672 (gaussian)
 # at patch 16, against the shipped 0.8651 at patch 8 (benchmarks/bench_levels.py --chunks 80),
 # and the real houses to 0.460 against 0.461: the patch stays 8
 # DDIM-1: the held-out sweep of the shipped levels (flows/pretrained.py) found one step from noise

@@ -193,10 +193,12 @@ class Engine:
 
 
 def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resume: bool = False,
-          max_steps: int | None = None, progress: bool = True, init_from: str | Path | None = None) -> dict:
+          max_steps: int | None = None, progress: bool = True, init_from: str | Path | None = None,
+          keep: tuple[str, ...] = ()) -> dict:
     """Build the recipe, resume if asked (and a checkpoint exists), train, return the last
     metrics. ``init_from`` (a run folder or ``pretrained``): start from that run's weights, in
-    its architecture (train/init.py); a resumed run continues from its own checkpoint."""
+    its architecture (train/init.py), but for the diffusion settings named in ``keep``, which
+    stay ``cfg``'s; a resumed run continues from its own checkpoint."""
     from archcomplete.train import init
 
     rank, world, device = distributed()
@@ -209,7 +211,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
     source = None
     if init_from is not None:
         path, state = init.load_source(init_from, cfg)
-        cfg = init.adopt_architecture(cfg, state)
+        cfg = init.adopt_architecture(cfg, state, keep)
         source = (path, state)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     recipe = recipe_factory(cfg, device, world)    # bad data is refused before the run folder exists

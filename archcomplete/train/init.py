@@ -3,13 +3,15 @@
 The new run takes the source's architecture (a network cannot load weights of another
 shape) and, for a stage-2 level, the diffusion settings its weights were trained for
 (prediction, patch, schedule, validated sampler); the optimiser, learning rate and length
-come from the preset it runs. Only weights are taken: the optimisers start fresh, and the
+come from the preset it runs. A fully convolutional level's weights fit any patch, so
+``train upsampler --patch`` wins over the source's patch (fine-tuning at more context). Only weights are taken: the optimisers start fresh, and the
 run records where it started (path and sha256).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Collection
 from pathlib import Path
 
 from archcomplete.errors import InputError, OptionError
@@ -52,15 +54,19 @@ def load_source(init_from: str | Path, cfg: TrainConfig) -> tuple[Path, dict]:
     return path, state
 
 
-def adopt_architecture(cfg: TrainConfig, state: dict) -> TrainConfig:
-    """``cfg`` with the source's network shape (and a level's diffusion settings)."""
+def adopt_architecture(cfg: TrainConfig, state: dict, keep: Collection[str] = ()) -> TrainConfig:
+    """``cfg`` with the source's network shape (and a level's diffusion settings, except those
+    named in ``keep``: set on the command line, such as ``--patch``, they stay the config's)."""
     src = state["config"]
     if cfg.model == "vqgan":   # how often dead codes restart is the schedule's, not the network's
         shape = dataclasses.replace(_shape(VQGANShape, src["vqgan"]["shape"]), restart_every=cfg.vqgan.shape.restart_every)
         return cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, shape=shape, disc_channels=src["vqgan"]["disc_channels"]))
     if cfg.model == "transformer":
         return cfg.replace(gpt=dataclasses.replace(cfg.gpt, shape=_shape(GPTShape, src["gpt"]["shape"])))
-    kept = {k: src["ddpm"][k] for k in _DIFFUSION_KEYS if k in src["ddpm"]}
+    unknown = set(keep) - set(_DIFFUSION_KEYS)
+    if unknown:
+        raise ValueError(f"not diffusion settings of a source: {sorted(unknown)}")
+    kept = {k: src["ddpm"][k] for k in _DIFFUSION_KEYS if k in src["ddpm"] and k not in keep}
     return cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, shape=_shape(UNetShape, src["ddpm"]["shape"]), **kept))
 
 
