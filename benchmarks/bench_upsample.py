@@ -127,10 +127,11 @@ def main() -> None:
 
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_parts
-    from archcomplete.models.diffusion import Sampler, subdivide
+    from archcomplete.models.diffusion import Sampler
     from archcomplete.train.inference import load_upsampler
     from archcomplete.upsample.evaluate import heldout_iou
     from archcomplete.voxels.npz import load_grid, save_grid
+    from archcomplete.voxels.subdivision import subdivided
 
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_upsample_"))
     out.mkdir(parents=True, exist_ok=True)
@@ -180,9 +181,7 @@ def main() -> None:
     report |= {"house": str(HOUSE), "timed": timed, "skip": skip, "dense": dense, "identical": same}
 
     print("\nseams: flip rate across patch borders / inside patches, at 512^3 (1.0 = no seams)")
-    import torch
-
-    mask512 = subdivide(torch.from_numpy(grid.occ), 8).numpy()
+    mask512 = subdivided(grid.occ, 8)
     for fusion in ("average", "gaussian"):
         occ = load_grid(out / f"fzk512_{fusion}.npz").occ
         r = seam_ratio(occ, mask512, 2 * load_upsampler(runs[-1]).patch)   # level 3's fine patch edge

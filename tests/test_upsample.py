@@ -23,6 +23,7 @@ from archcomplete.models.unet3d import UNet3D, UNetShape
 from archcomplete.upsample.level import upsample_level
 from archcomplete.upsample.patches import fold, gaussian_window, patch_corners, patch_positions, tile_size, unfold
 from archcomplete.upsample.tiles import TileGrid
+from archcomplete.voxels.subdivision import subdivided
 
 LEVELS = [(64, 8), (128, 16), (256, 32)]          # (grid, input patch) of levels 1-3
 SIZES = LEVELS + [(40, 8), (20, 8), (96, 16), (16, 16), (50, 12)]
@@ -292,3 +293,18 @@ def test_the_margins_interval_resamples_houses_and_holds_the_estimate():
     estimate = pooled_iou(mixed, "model") - pooled_iou(mixed, "subdivision")
     assert lo < estimate < hi and lo < 0 < hi
     assert margin_interval(mixed, reps=500) == (lo, hi)   # seeded
+
+
+def test_numpy_and_torch_subdivision_agree_and_make_blocks():
+    """voxels.subdivision (evaluation, validation, the applications) and models.diffusion's
+    torch form (training, sampling) are the same map, over the last three axes of a batch."""
+    rng = np.random.default_rng(3)
+    occ = rng.random((2, 3, 4, 5)) > 0.5
+    for factor in (1, 2, 3):
+        out = subdivided(occ, factor)
+        assert out.shape == (2, 3 * factor, 4 * factor, 5 * factor) and out.dtype == bool
+        assert np.array_equal(out, subdivide(torch.from_numpy(occ), factor).numpy())
+        assert np.array_equal(out[:, ::factor, ::factor, ::factor], occ)           # each block is its voxel
+        assert out.sum() == occ.sum() * factor ** 3
+    with pytest.raises(ValueError, match="factor must be >= 1"):
+        subdivided(occ, 0)

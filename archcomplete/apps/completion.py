@@ -19,6 +19,7 @@ import torch
 
 from archcomplete.errors import OptionError
 from archcomplete.voxels.regularise import CLEANUP_PASSES
+from archcomplete.voxels.subdivision import subdivided
 
 LATENT = 8          # tokens per axis
 BLOCK = 8           # voxels per token per axis at 64^3
@@ -55,8 +56,7 @@ def is_prefix(cells: np.ndarray) -> bool:
 
 def observed_voxels(occ: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """The partial input: the grid's voxels inside the observed cells."""
-    block = np.kron(cells, np.ones((BLOCK, BLOCK, BLOCK), bool))
-    return np.asarray(occ, bool) & block
+    return np.asarray(occ, bool) & subdivided(np.asarray(cells, bool), BLOCK)
 
 
 @torch.no_grad()

@@ -15,9 +15,10 @@ import numpy as np
 import torch
 
 from archcomplete.errors import InputError
-from archcomplete.evaluate.whole_house import compare, subdivided
+from archcomplete.evaluate.whole_house import compare
 from archcomplete.geometry.voxelize import VoxelGrid
 from archcomplete.voxels.iou import voxel_iou
+from archcomplete.voxels.subdivision import subdivided
 
 
 def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, VoxelGrid]]:

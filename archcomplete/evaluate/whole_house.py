@@ -65,11 +65,3 @@ def compare(pred: np.ndarray, truth: np.ndarray, tau: float = 2.0) -> dict:
     pred, truth = np.asarray(pred, bool), np.asarray(truth, bool)
     return {"iou": voxel_iou(pred, truth), **surface_fscore(pred, truth, tau), "isolated": isolated_fraction(pred),
             "mass": int(pred.sum()), "truth_mass": int(truth.sum())}
-
-
-def subdivided(occ: np.ndarray, factor: int) -> np.ndarray:
-    """Nearest-neighbour subdivision: every voxel becomes a factor^3 block."""
-    out = np.asarray(occ, bool)
-    for axis in range(3):
-        out = out.repeat(factor, axis=axis)
-    return out

@@ -68,7 +68,8 @@ def to_signed(occ: torch.Tensor) -> torch.Tensor:
 
 
 def subdivide(coarse: torch.Tensor, factor: int = 2) -> torch.Tensor:
-    """Nearest-neighbour subdivision of (..., S, S, S) to (..., fS, fS, fS)."""
+    """Nearest-neighbour subdivision of (..., S, S, S) to (..., fS, fS, fS) (the torch form of
+    ``voxels.subdivision.subdivided``)."""
     for dim in (-3, -2, -1):
         coarse = coarse.repeat_interleave(factor, dim=dim)
     return coarse

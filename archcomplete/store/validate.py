@@ -17,6 +17,7 @@ import numpy as np
 from archcomplete.errors import InputError
 from archcomplete.store.layout import CHUNKS_PER_HOUSE, LEVEL_SIZES, array_specs, leading, shard_rows
 from archcomplete.store.location import Location
+from archcomplete.voxels.subdivision import subdivided
 
 SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "dataset.v1.json"   # storage_schemas/ links here
 
@@ -110,8 +111,7 @@ def _check_containment(path: str | Path, sample: int, seed: int) -> list[str]:
     origins = read("chunk_origin_zyx")
     valid = root["house_valid"][:]
     for fine, coarse in ((64, 32), (32, 16), (16, 8)):
-        up = levels[coarse].repeat(2, axis=1).repeat(2, axis=2).repeat(2, axis=3)
-        bad = np.nonzero((levels[fine] & ~up).any(axis=(1, 2, 3)))[0]
+        bad = np.nonzero((levels[fine] & ~subdivided(levels[coarse])).any(axis=(1, 2, 3)))[0]
         if len(bad):
             problems.append(f"l{fine}: chunk {int(picks[bad[0]])} (and {len(bad) - 1} more sampled) has mass "
                             f"outside its subdivided l{coarse} patch")
