@@ -24,7 +24,8 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(BIN)/python -m flows.demo --out $(OUT)
 
-# the shipped weights (archcomplete/pretrained/), trained from nothing: ~2.5 h on 2 idle cores
+# the shipped weights (archcomplete/pretrained/), trained from nothing: ~3 h on 2 idle cores
+# (VQGAN 2.3 h then GPT 0.6 h beside the three levels' 2.6 h; wall times on the model cards)
 pretrained: $(STAMP)
 	$(BIN)/python -m flows.pretrained --out out/pretrained
 

@@ -1,6 +1,7 @@
 """Typed training configs with presets per model: ``paper`` (the paper's numbers, §4.4),
-``cpu`` (the best this 2-core machine buys in bf16 within 2.5 hours for all five models: the
-shipped weights), ``finetune`` (from a trained run, for a few houses) and ``tiny`` (2 CPU
+``cpu`` (sized for a 2-core machine in bf16, the shipped weights: about 3 hours for all five
+models, the VQGAN then the GPT in one lane, the levels in the other; the 2.5 hours it was
+sized for are exceeded by the cooldowns added after), ``finetune`` (from a trained run, for a few houses) and ``tiny`` (2 CPU
 cores, minutes: tests and ``make demo --from-scratch``). The paper and cpu presets state their
 length in epochs over the training set, as the paper does; ``max_steps`` caps it."""
 
