@@ -263,7 +263,10 @@ CPU_LEVELS = {1: dict(epochs=0.25, max_steps=6_000, cooldown_steps=2_000),
 # steps on 1400 houses: levels 1 and 2 4000 at a constant lr (the cap), level 3 its whole 0.7 epochs
 # (6125: it gains least over subdivision), then each 2000 with the lr falling linearly to 0; that
 # cooldown raised level 3's held-out IoU from 0.835 to 0.838. A level-3 network of level 1's width
-# (base 32) ran at 0.95 steps/s beside the VQGAN, against ~3 for base 16: 2.4 h, beyond the budget
+# (base 32) ran at 0.95 steps/s beside the VQGAN, against ~3 for base 16: 2.4 h, beyond the budget.
+# Nor does width learn more per step: 1500 steps each from scratch (the last 500 a cooldown; same
+# data, seed, patches) reached held-out margins (4096 patches) of +0.0295 (decision half) /
+# +0.0333 (iou) at base 32, against +0.0332 / +0.0335 at base 16 (benchmarks/bench_levels.py)
 # Longer is not the lever: 1.0 epochs + the cooldown (10750 steps) reached a held-out margin of
 # +0.0448 (decision half) / +0.0510 (iou) on 4096 patches, against the shipped 8125 steps'
 # +0.0441 / +0.0498 (95 % intervals +-0.011; benchmarks/bench_levels.py), and a real-house IoU
