@@ -142,3 +142,22 @@ def test_patch_on_the_command_line_wins_over_the_sources(store, tmp_path):
     res = CliRunner().invoke(app, [*base, "--patch", "40", "--out", str(tmp_path / "p40")])
     assert res.exit_code == 2 and not (tmp_path / "p40").exists()
     assert [ln for ln in res.stderr.splitlines() if ln.strip()] == ["error: patch must lie in 4..32 for level 3, got 40"]
+
+
+def test_a_resume_is_refused_only_for_another_network(tmp_path):
+    """What a resumed run may change is its schedule (a cooldown, more steps, how often codes
+    restart); what shapes its weights it may not, for every model."""
+    from archcomplete.train.config import preset
+    from archcomplete.train.init import check_resumable
+
+    path = tmp_path / "run" / "checkpoint.pt"
+    state = {"config": dataclasses.asdict(SOURCE)}
+    schedule = dataclasses.replace(SOURCE.vqgan, lr=1.0, shape=dataclasses.replace(SOURCE.vqgan.shape, restart_every=0))
+    check_resumable(SOURCE.replace(max_steps=99, cooldown_steps=5, vqgan=schedule), state, path)   # allowed
+    wider = dataclasses.replace(SOURCE.vqgan, disc_channels=8)
+    with pytest.raises(InputError, match=r"vqgan.disc_channels 4 in the run, 8 in this config"):
+        check_resumable(SOURCE.replace(vqgan=wider), state, path)
+    gpt = preset("transformer", "tiny")
+    deeper = dataclasses.replace(gpt.gpt, shape=dataclasses.replace(gpt.gpt.shape, n_layer=gpt.gpt.shape.n_layer + 1))
+    with pytest.raises(InputError, match=r"gpt.shape.n_layer \d+ in the run, \d+ in this config.*--config "):
+        check_resumable(gpt.replace(gpt=deeper), {"config": dataclasses.asdict(gpt)}, path)

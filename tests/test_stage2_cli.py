@@ -144,6 +144,21 @@ def test_upsampler_resume_equals_an_uninterrupted_run(runs, tmp_path):
     last = lambda run: json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])  # noqa: E731
     assert last(whole)["step"] == last(parts)["step"] == 4 and last(whole)["loss"] == last(parts)["loss"]
 
+    # a resume with another network (a wrong --preset or --level) is one line, and the run is kept
+    before = (parts / "checkpoint.pt").read_bytes()
+    for wrong, said in ((["--level", "1", "--preset", "cpu"], "ddpm.shape.base 16 in the run, 32 in this config"),
+                        (["--level", "2"], "ddpm.level 1 in the run, 2 in this config")):
+        res = runner.invoke(app, ["train", "upsampler", *wrong, "--data", str(store), "--out", str(parts),
+                                  "--max-steps", "5", "--resume"])
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert res.exit_code == 1 and len(lines) == 1 and "Traceback" not in res.output, res.output
+        assert lines[0].startswith(f"error: {parts / 'checkpoint.pt'}: holds a run of another network (") and \
+            said in lines[0] and f"--config {parts / 'config.json'}" in lines[0], lines
+    assert (parts / "checkpoint.pt").read_bytes() == before
+    res = runner.invoke(app, ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(parts),
+                              "--max-steps", "5", "--resume", "--config", str(parts / "config.json")])
+    assert res.exit_code == 0 and load_checkpoint(parts / "checkpoint.pt", "upsampler")["step"] == 5, res.output
+
 
 def test_cooldown_lengthens_the_run_and_decays_its_lr_to_near_zero():
     from archcomplete.errors import OptionError

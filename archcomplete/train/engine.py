@@ -206,13 +206,16 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
     ckpt = run / CHECKPOINT
     if ckpt.exists() and not resume:
         raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
-    if not (resume and ckpt.exists()):   # a resumed run starts from its own checkpoint
+    resumed = load_checkpoint(ckpt, kind=cfg.model) if resume and ckpt.exists() else None
+    if resumed is None:   # a resumed run starts from its own checkpoint
         init.check_start(cfg, init_from)
     source = None
     if init_from is not None:
         path, state = init.load_source(init_from, cfg)
         cfg = init.adopt_architecture(cfg, state, keep)
         source = (path, state)
+    if resumed is not None:   # in the network it was started in (the source's, when it had one)
+        init.check_resumable(cfg, resumed, ckpt)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     recipe = recipe_factory(cfg, device, world)    # bad data is refused before the run folder exists
     engine = Engine(recipe, cfg, run, rank, world, device)
@@ -222,8 +225,8 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
     with fault_context(f"run {run}", lambda: engine.doing, lambda: resume_advice(ckpt)):
         if rank == 0:
             run.mkdir(parents=True, exist_ok=True)
-        if resume and ckpt.exists():
-            engine.restore(load_checkpoint(ckpt, kind=recipe.kind))
+        if resumed is not None:
+            engine.restore(resumed)
         elif source is not None:
             from archcomplete.files import sha256_of
 

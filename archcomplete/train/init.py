@@ -70,6 +70,36 @@ def adopt_architecture(cfg: TrainConfig, state: dict, keep: Collection[str] = ()
     return cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, shape=_shape(UNetShape, src["ddpm"]["shape"]), **kept))
 
 
+def _network(model: str, config: dict) -> dict:
+    """The settings a run's weights are shaped by, flat (``ddpm.shape.base``): what a resumed run
+    cannot change, unlike its schedule (a cooldown added on resume is the run that had it)."""
+    if model == "vqgan":
+        tree = {"vqgan.shape": {k: v for k, v in config["vqgan"]["shape"].items() if k != "restart_every"},
+                "vqgan.disc_channels": config["vqgan"]["disc_channels"]}
+    elif model == "transformer":
+        tree = {"gpt.shape": config["gpt"]["shape"]}
+    else:
+        tree = {"ddpm.level": config["ddpm"]["level"], "ddpm.shape": config["ddpm"]["shape"]}
+    flat: dict = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            flat[key] = value
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in flat.items()}
+
+
+def check_resumable(cfg: TrainConfig, state: dict, path: Path) -> None:
+    """Refuse, in one line, to resume a run with a config of another network (a wrong --preset
+    or --level): its weights would not load, or would train on another level's patches."""
+    had, wants = _network(cfg.model, state["config"]), _network(cfg.model, dataclasses.asdict(cfg))
+    differ = [k for k in wants if had.get(k) != wants[k]]
+    if differ:
+        said = "; ".join(f"{k} {had.get(k)} in the run, {wants[k]} in this config" for k in differ)
+        raise InputError(path, f"holds a run of another network ({said}); resume it with the settings it was "
+                               f"started with (--config {path.parent / 'config.json'})")
+
+
 def load_weights(modules: dict, state: dict, path: Path) -> None:
     """The source's weights into the recipe's modules; a module the source lacks starts from
     the one it has instead (a shipped level keeps only its EMA: the network starts from it)."""
