@@ -68,6 +68,14 @@ def test_refusals_name_the_file(runs, tmp_path):
     assert res.exit_code == 2 and "--resume" in res.stderr
     res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(tmp_path / "r"), "--preset", "huge"])
     assert res.exit_code == 2 and "no preset 'huge'" in res.stderr
+    # the transformer's --vqgan: a folder without a checkpoint, or a run of another kind, is one line
+    for vqgan, said in ((tmp_path / "none", f"{tmp_path / 'none' / 'checkpoint.pt'}: no such checkpoint"),
+                        (gpt, "a transformer checkpoint, expected vqgan")):
+        res = runner.invoke(app, ["train", "transformer", "--data", str(store), "--vqgan", str(vqgan),
+                                  "--out", str(tmp_path / "t"), "--max-steps", "1"])
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert res.exit_code == 1 and len(lines) == 1 and said in lines[0], res.output
+        assert not (tmp_path / "t").exists()
 
 
 def test_holdout_keeps_the_last_valid_houses_out_of_training(runs, tmp_path):

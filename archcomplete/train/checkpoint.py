@@ -41,7 +41,9 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise InputError(path, "not an archcomplete checkpoint")
     if kind is not None and state.get("kind") != kind:
-        raise InputError(path, f"a {state.get('kind')} checkpoint, expected {kind}")
+        found = str(state.get("kind"))
+        raise InputError(path, f"{'an' if found[:1] in ('a', 'e', 'i', 'o', 'u') else 'a'} {found} checkpoint, "
+                               f"expected {kind}")
     return state
 
 

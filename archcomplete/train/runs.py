@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from archcomplete.errors import InputError
 from archcomplete.files import replacing, sha256_of
 from archcomplete.train.engine import CHECKPOINT
 from archcomplete.train.inference import load_upsampler as load_upsampler  # re-exported: tests/test_pretrained.py
@@ -17,7 +18,10 @@ from archcomplete.train.inference import load_vqgan
 
 def checkpoint_digest(run: str | Path) -> str:
     """The sha256 of the run's checkpoint: what downstream stamps and cache keys name it by."""
-    return sha256_of(Path(run) / CHECKPOINT)
+    path = Path(run) / CHECKPOINT
+    if not path.is_file():
+        raise InputError(path, "no such checkpoint")
+    return sha256_of(path)
 
 
 def tokens_source(store: str | Path, vqgan_run: str | Path) -> str:
