@@ -161,6 +161,19 @@ def test_cli_build_records_a_bad_source_and_carries_on(tmp_path):
                          text=True, timeout=120)
     assert res.returncode == 0 and "valid" in res.stdout
 
+    # every source failed: the store records why, and the command does not call that a success
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    only_bad = tmp_path / "bad.zarr"
+    res = CliRunner().invoke(app, ["data", "build", str(bad), "--workers", "1", "--out", str(only_bad)])
+    assert res.exit_code == 1, res.output
+    assert res.stderr.splitlines()[-1] == (f"error: {only_bad}: no house was written: every source failed (above); "
+                                           "fix them and build again with --replace-changed (the store records each "
+                                           "failure)")
+    assert zarr.open_group(str(only_bad), mode="r").attrs["summary"]["failures"][0]["source"] == str(bad)
+
 
 def test_build_on_an_existing_scheduler_by_address(clean, tmp_path):
     from archcomplete.dataset.build import local_cluster
