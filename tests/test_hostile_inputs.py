@@ -437,6 +437,8 @@ CASES = [
     ("store-incomplete", STORE_TRAIN, _store_incomplete),
     ("store-not-a-store", STORE_TRAIN, _not_a_store),
     ("store-newer-schema-house", STORE_HOUSE, _store_newer_schema),
+    ("grid-zarr-corrupt-metadata", VOXELS, _store_bad_json),       # a .zarr given as a grid
+    ("grid-zarr-without-metadata", VOXELS, _not_a_store),
     # checkpoints
     ("checkpoint-pickled-object", CKPT, _run(_ckpt_pickled)),
     ("checkpoint-truncated", CKPT, _run(_ckpt_truncated)),
@@ -481,6 +483,9 @@ def test_a_hostile_input_is_one_line_exit_nonzero_nothing_written(tmp_path, name
     assert lines[0].startswith(f"error: {bad}: ") and len(lines[0]) < 400, (name, lines[0])
     if name.startswith("store-newer-schema"):
         assert "newer than this code" in lines[0]
+    said = {"grid-zarr-corrupt-metadata": "not a readable Zarr store (its zarr.json: JSONDecodeError)",
+            "grid-zarr-without-metadata": "not a Zarr store (no zarr.json)"}
+    assert said.get(name, "") in lines[0], (name, lines[0])
     assert not any(out.iterdir()), (name, list(out.rglob("*")))                       # nothing written
     assert sorted(p.relative_to(inp) for p in inp.rglob("*")) == before, name          # nor beside the input
 

@@ -29,15 +29,20 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None)
     if path.is_dir() and suffix == ".zarr":
         import json
 
+        from archcomplete.store.detail import DETAIL_SCHEMA, read_detail
+        from archcomplete.store.layout import SCHEMA_NAME
+
         try:
             name = json.loads((path / "zarr.json").read_text()).get("attributes", {}).get("schema_name")
-        except (OSError, ValueError, AttributeError):
-            name = None
-        if name == "archcomplete.detail":
-            from archcomplete.store.detail import read_detail
-
+        except FileNotFoundError:
+            raise InputError(path, "not a Zarr store (no zarr.json)") from None
+        except (OSError, ValueError, AttributeError) as exc:
+            raise InputError(path, f"not a readable Zarr store (its zarr.json: {exc.__class__.__name__})") from None
+        if name == DETAIL_SCHEMA:
             return read_detail(path)
-        raise InputError(path, "a dataset store: name one house as STORE.zarr#N")
+        if name == SCHEMA_NAME:
+            raise InputError(path, "a dataset store: name one house as STORE.zarr#N")
+        raise InputError(path, f"neither a detailed grid nor a dataset store (schema_name {name!r})")
     if suffix == ".npz":
         from archcomplete.voxels.npz import load_grid
 
