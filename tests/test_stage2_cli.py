@@ -99,6 +99,10 @@ def test_refusals_name_the_problem(runs, tmp_path):
     house = str(root / "house.npz")
     res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "512", "--out", str(tmp_path / "x.npz")])
     assert res.exit_code != 0 and "needs upsampler level(s) 2, 3" in res.output
+    res = runner.invoke(app, ["detail", house, "--upsamplers", f"{ups[0]},{ups[1]},{ups[0]}", "--to", "256",
+                              "--out", str(tmp_path / "x.npz")])
+    assert res.exit_code == 2 and not (tmp_path / "x.npz").exists()
+    assert f"two runs for level 1 ({ups[0]} and {ups[0]}): give one per level" in res.stderr, res.output
     res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--out", str(tmp_path / "x.vtk")])
     assert res.exit_code != 0 and "must end in .npz or .zarr" in res.output
     res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--decision", "mode",

@@ -36,7 +36,11 @@ def level_chain(runs: Sequence, start: int, to: int) -> list:
     if first is None:
         raise OptionError(f"a {start}^3 input cannot be detailed: inputs are 64^3, 128^3 or 256^3")
     needed = list(range(first, first + int(np.log2(to // start))))
-    by_level = {r.level: r for r in runs}
+    by_level: dict = {}
+    for r in runs:
+        if r.level in by_level:
+            raise OptionError(f"two runs for level {r.level} ({by_level[r.level].path} and {r.path}): give one per level")
+        by_level[r.level] = r
     missing = [lv for lv in needed if lv not in by_level]
     if missing:
         have = ", ".join(f"level {r.level} ({r.path})" for r in runs) or "none"
