@@ -4,8 +4,10 @@ The new run takes the source's architecture (a network cannot load weights of an
 shape) and, for a stage-2 level, the diffusion settings its weights were trained for
 (prediction, patch, schedule, validated sampler); the optimiser, learning rate and length
 come from the preset it runs. A fully convolutional level's weights fit any patch, so
-``train upsampler --patch`` wins over the source's patch (fine-tuning at more context). Only weights are taken: the optimisers start fresh, and the
-run records where it started (path and sha256).
+``train upsampler --patch`` wins over the source's patch (fine-tuning at more context).
+Only weights are taken: the optimisers start fresh, and the run records where it started
+(path and sha256). A resumed run, likewise, keeps the network it was started in
+(``check_resumable``).
 """
 
 from __future__ import annotations
