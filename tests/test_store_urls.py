@@ -182,3 +182,39 @@ def test_an_interrupted_creation_at_a_url_is_redone_and_a_foreign_group_refused(
         with pytest.raises(InputError, match="not an archcomplete.dataset store"):
             prepare_store(other, jobs, CFG, overwrite)
     assert prepare_store(other, jobs, CFG, True) == other and open_root(other).attrs["n_houses"] == 1
+
+
+def test_only_a_bucket_the_store_says_is_missing_is_refused(monkeypatch):
+    """require_bucket asks for the bucket's info: 'not found' is a missing bucket (one line); no
+    right to ask lets the build go on; an unreachable store stays that fault, not 'missing'
+    (s3fs's exists() answers False to all three)."""
+    from archcomplete.faults import cause_of
+
+    class Asked:
+        def __init__(self, error):
+            self.error, self.asked = error, []
+
+        def info(self, path):
+            self.asked.append(path)
+            if self.error:
+                raise self.error
+
+    loc = Location("memory://bucket/ds.zarr")
+    loc.text, loc.root = "s3://my-bucket/ds.zarr", "my-bucket/ds.zarr"     # a bucketed URL, no server
+    for error, outcome in ((FileNotFoundError("Not Found"), "missing"), (PermissionError("Forbidden"), "passes"),
+                           (None, "passes"), (ConnectionRefusedError(111, "refused"), "unreachable")):
+        loc.fs = Asked(error)
+        if outcome == "missing":
+            with pytest.raises(InputError, match="its bucket my-bucket does not exist"):
+                loc.require_bucket()
+        elif outcome == "unreachable":
+            with pytest.raises(ConnectionRefusedError) as exc:
+                loc.require_bucket()
+            assert "unreachable" in cause_of(exc.value)
+        else:
+            loc.require_bucket()
+        assert loc.fs.asked == ["my-bucket"]
+    local = Location("memory://bucket/ds.zarr")    # memory:// has no buckets: nothing is asked
+    local.fs = Asked(FileNotFoundError("x"))
+    local.require_bucket()
+    assert local.fs.asked == []

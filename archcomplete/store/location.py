@@ -133,17 +133,18 @@ class Location:
     def require_bucket(self) -> None:
         """Refuse, in one line, a store on an object store whose bucket does not exist: a build
         creates stores, never buckets (a bucket carries its owner's permissions, region and
-        costs). A bucket whose existence cannot be asked (no right to list it) is let through."""
+        costs). A bucket one may not ask about is let through, and any other failure to ask (an
+        unreachable store) propagates as itself: ``exists`` would read both as "missing"."""
         if not self.is_url or protocols(self.text)[-1] not in BUCKETED:
             return
         bucket = self.root.split("/", 1)[0]
         try:
-            there = self.fs.exists(bucket)
+            self.fs.info(bucket)
         except PermissionError:
             return
-        if not there:
+        except FileNotFoundError:
             raise InputError(self.text, f"its bucket {bucket} does not exist (create it first; a build creates "
-                                        "stores, not buckets)")
+                                        "stores, not buckets)") from None
 
     def exists(self) -> bool:
         """Whether anything is at the store's place (an empty local folder counts, as it
