@@ -25,11 +25,17 @@ def save_checkpoint(path: str | Path, state: dict) -> Path:
     return path
 
 
-def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
-    """The checkpoint's state; refuses a corrupt file or one of another model kind."""
+def existing_checkpoint(path: str | Path) -> Path:
+    """``path``, refused in one line when no checkpoint file is there."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "no such checkpoint")
+    return path
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
+    """The checkpoint's state; refuses a corrupt file or one of another model kind."""
+    path = existing_checkpoint(path)
     if not zipfile.is_zipfile(path):      # torch.save writes a zip: one without its directory is cut short
         raise InputError(path, "not a readable checkpoint (not a torch zip archive, or truncated)")
     try:

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from archcomplete.errors import InputError
 from archcomplete.files import replacing, sha256_of
+from archcomplete.train.checkpoint import existing_checkpoint
 from archcomplete.train.engine import CHECKPOINT
 from archcomplete.train.inference import load_upsampler as load_upsampler  # re-exported: tests/test_pretrained.py
 from archcomplete.train.inference import load_vqgan
@@ -18,10 +18,7 @@ from archcomplete.train.inference import load_vqgan
 
 def checkpoint_digest(run: str | Path) -> str:
     """The sha256 of the run's checkpoint: what downstream stamps and cache keys name it by."""
-    path = Path(run) / CHECKPOINT
-    if not path.is_file():
-        raise InputError(path, "no such checkpoint")
-    return sha256_of(path)
+    return sha256_of(existing_checkpoint(Path(run) / CHECKPOINT))
 
 
 def tokens_source(store: str | Path, vqgan_run: str | Path) -> str:
