@@ -184,7 +184,7 @@ def test_an_interrupted_creation_at_a_url_is_redone_and_a_foreign_group_refused(
     assert prepare_store(other, jobs, CFG, True) == other and open_root(other).attrs["n_houses"] == 1
 
 
-def test_only_a_bucket_the_store_says_is_missing_is_refused(monkeypatch):
+def test_only_a_bucket_the_store_says_is_missing_is_refused():
     """require_bucket asks for the bucket's info: 'not found' is a missing bucket (one line); no
     right to ask lets the build go on; an unreachable store stays that fault, not 'missing'
     (s3fs's exists() answers False to all three)."""

@@ -60,7 +60,8 @@ def evaluate_real_houses(houses: list[tuple[str, VoxelGrid]], vqgan=None, upsamp
             fine, stats = detail(g64, upsamplers, 512, sampler, seed=seed)
             row["detail_s"] = round(time.perf_counter() - t0, 1)
             row["levels"] = [{"level": r.level, "denoised": s.denoised, "skipped": s.skipped, "s": round(s.seconds, 1),
-                              "sampler": sampler_label(sampler or r.default_sampler())} for s, r in zip(stats, upsamplers)]
+                              "sampler": sampler_label(sampler or r.default_sampler())}
+                             for s, r in zip(stats, upsamplers)]
             row["model"] = compare(fine.occ, g512.occ)
             row["subdivision"] = compare(subdivided(g64.occ, 8), g512.occ)
         rows.append(row)
@@ -86,7 +87,8 @@ def level_rows(houses: list[tuple[str, VoxelGrid]], upsamplers: list, sampler=No
             s = sampler or run.default_sampler()
             fine, _ = upsample_level(coarse, run.denoiser(), run.patch, run.schedule, s, seed=seed * 1000 + run.level)
             children = 8 * int(coarse.sum())
-            rows.append({"house": name, "level": run.level, "sampler": sampler_label(s), "model_iou": voxel_iou(fine, truth),
+            rows.append({"house": name, "level": run.level, "sampler": sampler_label(s),
+                         "model_iou": voxel_iou(fine, truth),
                          "subdivision_iou": voxel_iou(subdivided(coarse, 2), truth),
                          "fill_truth": int(truth.sum()) / children if children else 0.0,
                          "fill_model": int(fine.sum()) / children if children else 0.0})

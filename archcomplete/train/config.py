@@ -1,9 +1,10 @@
 """Typed training configs with presets per model: ``paper`` (the paper's numbers, §4.4),
 ``cpu`` (sized for a 2-core machine in bf16, the shipped weights: about 3 hours for all five
 models, the VQGAN then the GPT in one lane, the levels in the other; the 2.5 hours it was
-sized for are exceeded by the cooldowns added after), ``finetune`` (from a trained run, for a few houses) and ``tiny`` (2 CPU
-cores, minutes: tests and ``make demo --from-scratch``). The paper and cpu presets state their
-length in epochs over the training set, as the paper does; ``max_steps`` caps it."""
+sized for are exceeded by the cooldowns added after), ``finetune`` (from a trained run, for a
+few houses) and ``tiny`` (2 CPU cores, minutes: tests and ``make demo --from-scratch``). The
+paper and cpu presets state their length in epochs over the training set, as the paper does;
+``max_steps`` caps it."""
 
 from __future__ import annotations
 
@@ -272,9 +273,10 @@ CPU_LEVELS = {1: dict(epochs=0.25, max_steps=6_000, cooldown_steps=2_000),
 # +0.0441 / +0.0498 (95 % intervals +-0.011; benchmarks/bench_levels.py), and a real-house IoU
 # of 0.458 against 0.461 (benchmarks/bench_realdata.py): the length stays. Nor is context: the
 # shipped level 3 fine-tuned 2400 steps on 16^3 patches (`train upsampler --level 3 --init-from
-# pretrained --patch 16`; 3 m, batch 4, lr 2e-4 falling to 0 over the last 1000) detailed 80 whole held-out chunks to IoU 0.8649 (average) / 0.8672 (gaussian)
-# at patch 16, against the shipped 0.8651 at patch 8 (benchmarks/bench_levels.py --chunks 80),
-# and the real houses to 0.460 against 0.461: the patch stays 8
+# pretrained --patch 16`; 3 m, batch 4, lr 2e-4 falling to 0 over the last 1000) detailed 80
+# whole held-out chunks to IoU 0.8649 (average) / 0.8672 (gaussian) at patch 16, against the
+# shipped 0.8651 at patch 8 (benchmarks/bench_levels.py --chunks 80), and the real houses to
+# 0.460 against 0.461: the patch stays 8
 # DDIM-1: the held-out sweep of the shipped levels (flows/pretrained.py) found one step from noise
 # best at every level with x0 prediction (DDIM-5 / 10 / 25 lose 0.02-0.03 IoU; DESIGN.md §5)
 # No test-time ensemble: averaging the network over the eight turns and mirrors about the

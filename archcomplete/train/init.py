@@ -75,20 +75,14 @@ def adopt_architecture(cfg: TrainConfig, state: dict, keep: Collection[str] = ()
 def _network(model: str, config: dict) -> dict:
     """The settings a run's weights are shaped by, flat (``ddpm.shape.base``): what a resumed run
     cannot change, unlike its schedule (a cooldown added on resume is the run that had it)."""
+    part = {"vqgan": "vqgan", "transformer": "gpt"}.get(model, "ddpm")
+    flat = {f"{part}.shape.{k}": list(v) if isinstance(v, tuple) else v
+            for k, v in config[part]["shape"].items() if k != "restart_every"}   # restarts: the schedule's
     if model == "vqgan":
-        tree = {"vqgan.shape": {k: v for k, v in config["vqgan"]["shape"].items() if k != "restart_every"},
-                "vqgan.disc_channels": config["vqgan"]["disc_channels"]}
-    elif model == "transformer":
-        tree = {"gpt.shape": config["gpt"]["shape"]}
-    else:
-        tree = {"ddpm.level": config["ddpm"]["level"], "ddpm.shape": config["ddpm"]["shape"]}
-    flat: dict = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            flat.update({f"{key}.{k}": v for k, v in value.items()})
-        else:
-            flat[key] = value
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in flat.items()}
+        flat["vqgan.disc_channels"] = config["vqgan"]["disc_channels"]
+    if model == "upsampler":
+        flat["ddpm.level"] = config["ddpm"]["level"]
+    return flat
 
 
 def check_resumable(cfg: TrainConfig, state: dict, path: Path) -> None:

@@ -39,7 +39,8 @@ def level_chain(runs: Sequence, start: int, to: int) -> list:
     by_level: dict = {}
     for r in runs:
         if r.level in by_level:
-            raise OptionError(f"two runs for level {r.level} ({by_level[r.level].path} and {r.path}): give one per level")
+            raise OptionError(f"two runs for level {r.level} ({by_level[r.level].path} and {r.path}): "
+                              "give one per level")
         by_level[r.level] = r
     missing = [lv for lv in needed if lv not in by_level]
     if missing:
