@@ -2,7 +2,9 @@
 
 Every writer in the project writes to a temporary name beside its target and renames it into
 place (one atomic step on a file system): a reader, or a run killed in the middle, never sees
-half a file, and a failed write leaves nothing behind.
+half a file, and a failed write leaves nothing behind. An output place that cannot be written
+(a file where a folder must go, a folder where a file must go) is refused in one line, and
+``check_output_place`` lets a long job refuse it before it starts.
 """
 
 from __future__ import annotations
@@ -16,14 +18,69 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from archcomplete.errors import InputError
+
+
+def make_folder(folder: str | Path) -> Path:
+    """``folder`` and its parents, made where missing. An output place that cannot be a
+    folder (it, or a folder above it, is a file; a parent the system will not make) is the
+    user's to fix, so it is one line (``InputError``) instead of mkdir's traceback. Faults
+    with a cause of their own (permission denied, no space) keep propagating as themselves,
+    for ``faults`` to report."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError, FileNotFoundError) as exc:
+        _refuse_a_file_in_the_way(folder)
+        made = Path(exc.filename) if exc.filename else folder
+        what = "" if made == folder else f"{made} "
+        raise InputError(folder, f"cannot be made a folder: {what}cannot be created ({exc.strerror}); "
+                                 "choose another output place") from None
+    return folder
+
+
+def check_output_place(target: str | Path, folder: bool) -> Path:
+    """Refuse, before any work, an output ``target`` (a folder when ``folder``, else a file)
+    that could not be written: a long job (detailing to 512^3) should not fail at its end
+    over the name it was given. Creates nothing."""
+    target = require_folder_place(target) if folder else require_file_place(target)
+    _refuse_a_file_in_the_way(target.parent)
+    return target
+
+
+def _refuse_a_file_in_the_way(folder: Path) -> None:
+    """Refuse ``folder`` when it, or the nearest of its parents that exists, is a file."""
+    blocker = next((p for p in (folder, *folder.parents) if p.exists() or p.is_symlink()), None)
+    if blocker is not None and not blocker.is_dir():
+        what = "is a file" if blocker == folder else f"lies under {blocker}, which is a file"
+        raise InputError(folder, f"cannot be made a folder: it {what}; choose another output place")
+
+
+def require_file_place(target: str | Path) -> Path:
+    """Refuse, in one line, a file output whose place holds a folder."""
+    target = Path(target)
+    if target.is_dir():
+        raise InputError(target, "is a folder; name a file to write (a folder is never replaced by a file)")
+    return target
+
+
+def require_folder_place(target: str | Path) -> Path:
+    """Refuse, in one line, a folder output (a store, a detail result) whose place holds a
+    file: replacing a folder is what ``--overwrite`` means, replacing someone's file is not."""
+    target = Path(target)
+    if (target.exists() or target.is_symlink()) and not target.is_dir():
+        raise InputError(target, "is a file, not a folder; choose another output place (a file is never "
+                                 "replaced by a folder)")
+    return target
+
 
 @contextmanager
 def replacing(target: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     """A temporary file beside ``target`` for the block to write; renamed onto ``target``
     when the block ends, removed when it raises. ``suffix`` ends the temporary name (some
     writers choose a format by it, or append their own when it is missing: ``.npy``)."""
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    target = require_file_place(target)
+    make_folder(target.parent)
     # a name no other writer picks (not mkstemp's: its files are private to the user, and the
     # renamed file would stay so, unlike every other output)
     tmp = target.with_name(f"{target.name}.{os.getpid()}-{secrets.token_hex(4)}{suffix}")
@@ -41,8 +98,8 @@ def replacing_folder(target: str | Path, tmp_name: str | None = None) -> Iterato
     Zarr store); moved onto ``target`` (replacing a folder there) when the block ends, removed
     when it raises. ``tmp_name`` names it (default: ``TARGET.tmpPID``); a leftover of that name
     is removed first."""
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    target = require_folder_place(target)
+    make_folder(target.parent)
     tmp = target.with_name(tmp_name or f"{target.name}.tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     try:

@@ -90,3 +90,26 @@ def test_config_file_extends_label_rules(tmp_path):
     res = runner.invoke(app, ["parts", str(glb), "--config", str(bad)])
     assert res.exit_code != 0
     assert f"{bad}: bad config: up must be auto, y or z" in res.stderr
+
+
+def test_an_output_under_a_file_is_one_line_and_writes_nothing(house_dir, tmp_path):
+    """Every kind of output place (a folder of files, a store, one file) under a file."""
+    grid = tmp_path / "g.npz"
+    assert runner.invoke(app, ["voxelize", str(house_dir / "house_0003_0000.glb"), "--out", str(grid)]).exit_code == 0
+    blocker = tmp_path / "notes"
+    blocker.write_text("keep me")
+    commands = {
+        "houses": ["houses", "generate", "--n", "1", "--out", str(blocker / "h")],
+        "voxelize": ["voxelize", str(house_dir / "house_0003_0000.glb"), "--out", str(blocker / "v")],
+        "data build": ["data", "build", "--procedural", "1", "--out", str(blocker / "ds.zarr")],
+        "convert": ["convert", str(grid), "--out", str(blocker / "g.vox")],
+        "cleanup": ["cleanup", str(grid), "--out", str(blocker / "c.npz")],
+    }
+    for name, args in commands.items():
+        res = runner.invoke(app, args)
+        assert res.exit_code == 1, (name, res.output)
+        assert res.stdout == "", (name, res.stdout)   # convert said "->" before it failed
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and "cannot be made a folder: it " in lines[0], (name, res.stderr)
+        assert str(blocker) in lines[0] and "Traceback" not in res.output, (name, res.output)
+    assert blocker.read_text() == "keep me" and sorted(p.name for p in tmp_path.iterdir()) == ["g.npz", "notes"]

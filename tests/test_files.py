@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
-from archcomplete.files import replacing, replacing_folder, sha256_of, write_bytes_atomic, write_text_atomic
+from archcomplete.errors import InputError
+from archcomplete.files import (
+    make_folder,
+    replacing,
+    replacing_folder,
+    sha256_of,
+    write_bytes_atomic,
+    write_text_atomic,
+)
 
 
 def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
@@ -46,3 +56,24 @@ def test_sha256_of_a_file():
 
     path = Path(__file__)
     assert sha256_of(path) == hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_an_output_place_that_cannot_be_a_folder_is_one_line(tmp_path):
+    (tmp_path / "notes").write_text("keep me")
+    assert make_folder(tmp_path / "a" / "b") == tmp_path / "a" / "b" and (tmp_path / "a" / "b").is_dir()
+    with pytest.raises(InputError, match=r"notes: cannot be made a folder: it is a file; choose another"):
+        make_folder(tmp_path / "notes")
+    with pytest.raises(InputError, match=r"notes/x/y: cannot be made a folder: it lies under .*notes, which is a"):
+        make_folder(tmp_path / "notes" / "x" / "y")
+    with pytest.raises(InputError, match=r"notes: cannot be made a folder: it is a file"), \
+            write_text_atomic(tmp_path / "notes" / "out.txt", "x"):
+        pass
+    assert (tmp_path / "notes").read_text() == "keep me"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "notes"]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc")
+def test_a_parent_the_system_will_not_make_is_one_line():
+    expected = r"^/proc/archcomplete-x/out: cannot be made a folder: /proc/archcomplete-x cannot be created \("
+    with pytest.raises(InputError, match=expected):
+        make_folder("/proc/archcomplete-x/out")

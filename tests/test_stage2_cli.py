@@ -112,6 +112,19 @@ def test_refusals_name_the_problem(runs, tmp_path):
                               "--out", str(tmp_path / "x.npz")])
     assert res.exit_code != 0 and "unknown overlap 'third' (quarter or half)" in res.output
     assert not (tmp_path / "x.npz").exists()
+    # an output place that cannot be written is refused before any detailing, and kept as it was
+    (tmp_path / "taken.zarr").write_text("a file")
+    (tmp_path / "taken.npz").mkdir()
+    for out, extra, said in [("taken.zarr", [], "taken.zarr: is a file, not a folder"),
+                             ("taken.npz", [], "taken.npz: is a folder; name a file to write"),
+                             ("taken.zarr/d.npz", [], "taken.zarr: cannot be made a folder: it is a file"),
+                             ("x.npz", ["--preview", str(tmp_path / "taken.npz")], "taken.npz: is a folder")]:
+        res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128",
+                                  "--out", str(tmp_path / out), *extra])
+        assert res.exit_code == 1 and said in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.output
+    # refused before the work: the result is not written before its preview fails
+    assert not (tmp_path / "x.npz").exists()
+    assert (tmp_path / "taken.zarr").read_text() == "a file" and not any((tmp_path / "taken.npz").iterdir())
     vq = tmp_path / "vq"
     runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "1"])
     res = runner.invoke(app, ["detail", house, "--upsamplers", str(vq), "--to", "128", "--out", str(tmp_path / "x.npz")])

@@ -26,7 +26,7 @@ from archcomplete.apps.decoding import CLEANUP_PASSES, decode_designs
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
 from archcomplete.errors import OptionError
-from archcomplete.files import sha256_of
+from archcomplete.files import make_folder, sha256_of
 from archcomplete.formats.tokens import write_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -74,7 +74,7 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
     from archcomplete.voxels.npz import save_grid
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     paths, details = [], []
     for i, occ in enumerate(grids):
         grid = VoxelGrid.design(occ)

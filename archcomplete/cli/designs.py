@@ -12,6 +12,7 @@ from rich.progress import TaskID
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
 from archcomplete.cli.common import guard, out_console, progress_bar
 from archcomplete.errors import OptionError
+from archcomplete.files import check_output_place
 from archcomplete.voxels.regularise import CLEANUP_PASSES
 
 commands = typer.Typer()
@@ -90,6 +91,8 @@ def sample_cmd(
     """Unconditional synthesis: sample tokens, decode, clean up; npz grids, .vox, .glb and previews."""
     from archcomplete.apps import designs
 
+    check_output_place(out, folder=True)
+
     ups = _detail_runs(upsamplers, detail)
     models = designs.Models(run)
     grids, ids = designs.sample(models, n, top_k, seed, cleanup_iterations)
@@ -111,6 +114,8 @@ def complete_cmd(
 ) -> None:
     """Shape completion: the observed part's tokens kept, the rest sampled."""
     from archcomplete.apps import designs
+
+    check_output_place(out, folder=True)
 
     designs.keep_cells(keep)
     ups = _detail_runs(upsamplers, detail)
@@ -136,6 +141,8 @@ def plan_cmd(
     """Plan-drawing completion: a plan on the floor of the design space, completed to houses."""
     from archcomplete.apps import designs
 
+    check_output_place(out, folder=True)
+
     ups = _detail_runs(upsamplers, detail)
     plan_grid = designs.load_plan(input_spec, scale, height)
     models = designs.Models(run)
@@ -156,6 +163,8 @@ def interpolate_cmd(
     """Genetic interpolation: uniform crossover (p = 0.5) of two designs' tokens."""
     from archcomplete.apps import designs
 
+    check_output_place(out, folder=True)
+
     ups = _detail_runs(upsamplers, detail)
     occ_a, occ_b = _design_input(a), _design_input(b)
     models = designs.Models(run)
@@ -174,6 +183,8 @@ def vary_cmd(
 ) -> None:
     """Genetic variation: swap mutation of token pairs."""
     from archcomplete.apps import designs
+
+    check_output_place(out, folder=True)
 
     ups = _detail_runs(upsamplers, detail)
     occ = _design_input(a)
@@ -214,6 +225,9 @@ def detail_cmd(
 
     if out.suffix.lower() not in (".npz", ".zarr"):
         raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
+    check_output_place(out, folder=out.suffix.lower() == ".zarr")
+    for extra in ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else []):
+        check_output_place(extra, folder=False)
     grid = load_voxel_input(input_spec, 64)
     runs = load_upsamplers(upsamplers, device)
     sampler = None   # each level's own default, unless the options say otherwise

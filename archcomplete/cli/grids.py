@@ -202,13 +202,16 @@ def convert_cmd(
     if resolution is not None and resolution not in RESOLUTIONS:
         raise OptionError("--resolution must be 64, 128, 256 or 512")
     grid = load_voxel_input(input_spec, resolution)
-    out_console.print(f"{input_spec} -> {out}: {grid.resolution}^3 at {grid.pitch_m:g} m, "
-                      f"{int(grid.occ.sum())} mass voxels", markup=False, highlight=False)
+    written = None
     if out.suffix.lower() == ".ifc":
         from archcomplete.apps.provenance import provenance_of
         from archcomplete.formats.ifc_export import write_ifc
 
-        out_console.print(write_ifc(grid, out, provenance_of(input_spec)).line(), markup=False, highlight=False,
-                          soft_wrap=True)
-        return
-    export_grid(grid, out, source=str(input_spec), smooth=smooth, title=f"{input_spec}")
+        written = write_ifc(grid, out, provenance_of(input_spec))
+    else:
+        export_grid(grid, out, source=str(input_spec), smooth=smooth, title=f"{input_spec}")
+    # said once the file is there: a refused output place or format prints only its error
+    out_console.print(f"{input_spec} -> {out}: {grid.resolution}^3 at {grid.pitch_m:g} m, "
+                      f"{int(grid.occ.sum())} mass voxels", markup=False, highlight=False)
+    if written is not None:
+        out_console.print(written.line(), markup=False, highlight=False, soft_wrap=True)

@@ -25,7 +25,7 @@ from archcomplete.dataset.augment import Augmentation, apply_to_grid, apply_to_p
 from archcomplete.dataset.pyramid import chunk_origins, crop_pyramid, sample_surface_points
 from archcomplete.design_space import DESIGN_RESOLUTION, DESIGN_SPACE_M, FINE_PITCH_M, pitch_m
 from archcomplete.errors import InputError, OptionError
-from archcomplete.files import replacing_folder, sha256_of
+from archcomplete.files import replacing_folder, require_folder_place, sha256_of
 from archcomplete.geometry.ingest import IngestConfig, house_files
 from archcomplete.geometry.part import DEFAULT_DROP
 from archcomplete.geometry.raster import or_pool
@@ -297,6 +297,8 @@ def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
     attrs = root_attributes(jobs, cfg)
     plan = [{"index": j.index, "source": j.source, "sha256": j.sha256, "aug": asdict(j.aug)} for j in jobs]
     loc.require_bucket()
+    if not loc.is_url:
+        require_folder_place(loc.path)
     if loc.exists():
         if loc.is_url and _interrupted_creation(loc):
             loc.remove(first=PLAN_FILE)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.evaluate.metrics import pairwise_chamfer
+from archcomplete.files import make_folder
 
 
 def nearest_training(generated: list[np.ndarray], training: list[np.ndarray], k: int = 5) -> tuple[np.ndarray, np.ndarray]:
@@ -61,7 +62,7 @@ def plot_distribution(cds: np.ndarray, path: str | Path, title: str = "") -> Pat
     ax.legend(frameon=False)
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(path.parent)
     fig.savefig(path)
     plt.close(fig)
     return path
@@ -96,6 +97,6 @@ def render_pairs(generated_grids: list, training_grids: list, idx: np.ndarray, c
             draw.text((pad + 2 * c * (PANEL_PX + pad), y), f"{name}" + (f"  CD {cds[g, 0]:.2e}" if c == 0 else ""),
                       fill=(0, 0, 0))
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(path.parent)
     img.save(path)
     return path

@@ -12,6 +12,8 @@ import html
 import json
 from pathlib import Path
 
+from archcomplete.files import make_folder
+
 
 def _fmt(v, digits: int = 4) -> str:
     if v is None:
@@ -235,7 +237,7 @@ def write_report(tables: dict, out: str | Path, designs: str | Path | None = Non
     from archcomplete.viewer import design_cards, embed_gallery
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     md = markdown(tables)
     paths = {"markdown": out / "report.md", "html": out / "report.html", "tables": out / "tables.json"}
     cards = design_cards(out / VIEWS_DIR) + (design_cards(designs) if designs and Path(designs).is_dir() else [])

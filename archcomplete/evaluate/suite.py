@@ -15,6 +15,7 @@ import torch
 
 from archcomplete.errors import OptionError
 from archcomplete.evaluate.config import EvalConfig
+from archcomplete.files import make_folder
 from archcomplete.models.transformer import MiniGPT
 from archcomplete.models.vqgan import VQGAN
 from archcomplete.train.split import Split
@@ -80,7 +81,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     from archcomplete.train.split import describe, run_split, unseen_rows
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     gpt, meta = load_gpt(transformer_run)
     vq = load_vqgan(meta["vqgan_run"])
     gpt_split, vq_split = run_split(transformer_run, "transformer"), run_split(meta["vqgan_run"], "vqgan")

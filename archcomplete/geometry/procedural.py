@@ -26,7 +26,7 @@ import shapely.geometry as sg
 import shapely.ops
 import trimesh
 
-from archcomplete.files import write_bytes_atomic
+from archcomplete.files import make_folder, write_bytes_atomic
 from archcomplete.geometry.part import Part
 from archcomplete.geometry.units import Z_UP_TO_Y_UP
 
@@ -527,7 +527,7 @@ def parts_to_glb(parts: list[Part]) -> bytes:
 def generate_houses(n: int, seed: int, out: Path, progress=None) -> list[Path]:
     """Write ``n`` houses as ``house_SSSS_IIII.glb`` and a ``houses.json`` manifest."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     paths, specs = [], []
     for i in range(n):
         parts, spec = generate_house(seed, i)

@@ -16,6 +16,7 @@ import typing
 from pathlib import Path
 
 from archcomplete.errors import InputError
+from archcomplete.files import make_folder
 from archcomplete.train.config import TrainConfig
 
 FILE_NAME = "train-config.json"
@@ -28,7 +29,7 @@ def config_dict(cfg: TrainConfig) -> dict:
 
 def write_train_config(cfg: TrainConfig, path: str | Path) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(path.parent)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(config_dict(cfg), indent=1, sort_keys=True) + "\n")
     tmp.replace(path)

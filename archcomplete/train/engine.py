@@ -25,7 +25,7 @@ import torch
 import torch.distributed as dist
 
 from archcomplete.errors import OptionError
-from archcomplete.files import write_text_atomic
+from archcomplete.files import make_folder, write_text_atomic
 from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 from archcomplete.train.config import TrainConfig
@@ -224,7 +224,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
     # a full disk, a read-only folder: one line naming the run, the step and the checkpoint kept
     with fault_context(f"run {run}", lambda: engine.doing, lambda: resume_advice(ckpt)):
         if rank == 0:
-            run.mkdir(parents=True, exist_ok=True)
+            make_folder(run)
         if resumed is not None:
             engine.restore(resumed)
         elif source is not None:
