@@ -124,6 +124,12 @@ def test_refusals_name_the_problem(runs, tmp_path):
         assert res.exit_code == 1 and said in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.output
     # refused before the work: the result is not written before its preview fails
     assert not (tmp_path / "x.npz").exists()
+    # a slip of --out onto the training store (or any folder that is not a result) deletes nothing
+    stamp = sorted(p.relative_to(store) for p in store.rglob("*"))
+    res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--out", str(store)])
+    assert res.exit_code == 1 and "holds a Zarr store of another kind (archcomplete.dataset); detail replaces only" \
+        in res.stderr, res.output
+    assert sorted(p.relative_to(store) for p in store.rglob("*")) == stamp
     assert (tmp_path / "taken.zarr").read_text() == "a file" and not any((tmp_path / "taken.npz").iterdir())
     vq = tmp_path / "vq"
     runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "1"])

@@ -105,6 +105,30 @@ def test_a_store_of_other_inputs_is_not_overwritten(clean):
         run_build([], clean, N_PROCEDURAL + 1, CFG, workers=1)
 
 
+def test_overwrite_replaces_a_store_never_a_folder_of_other_files(clean, tmp_path):
+    """--out naming the sources' own folder (or any folder of files) with --overwrite once
+    deleted it; a build replaces only a store, and builds into an empty folder."""
+    from archcomplete.errors import InputError
+
+    sources = tmp_path / "houses"
+    sources.mkdir()
+    (sources / "house.glb").write_bytes(b"the user's only copy")
+    for mode in (False, True, "changed"):
+        with pytest.raises(InputError, match=r"houses: holds files that are not a Zarr store; a build replaces only"):
+            run_build([sources], sources, 1, CFG, workers=1, overwrite=mode)
+    assert [p.name for p in sources.iterdir()] == ["house.glb"] and (sources / "house.glb").read_bytes() == b"the user's only copy"
+    (tmp_path / "afile").write_text("keep")
+    with pytest.raises(InputError, match=r"afile: is a file, not a folder"):
+        run_build([], tmp_path / "afile", 1, CFG, workers=1, overwrite=True)
+    assert (tmp_path / "afile").read_text() == "keep"
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert run_build([], empty, 1, CFG, workers=1)["houses_valid"] == 2
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(clean, copy)
+    assert run_build([], copy, 1, CFG, workers=1, overwrite=True)["houses_valid"] == 2   # a store is replaced
+
+
 @pytest.fixture()
 def tampered(clean, tmp_path):
     out = tmp_path / "t.zarr"

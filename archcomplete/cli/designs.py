@@ -219,13 +219,15 @@ def detail_cmd(
 ) -> None:
     """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
     from archcomplete.apps.inputs import load_voxel_input
-    from archcomplete.store.detail import write_detail
+    from archcomplete.store.detail import check_detail_out, write_detail
     from archcomplete.train.inference import load_upsamplers
     from archcomplete.upsample.hierarchy import detail, stats_table
 
     if out.suffix.lower() not in (".npz", ".zarr"):
         raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
     check_output_place(out, folder=out.suffix.lower() == ".zarr")
+    if out.suffix.lower() == ".zarr":
+        check_detail_out(out)
     for extra in ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else []):
         check_output_place(extra, folder=False)
     grid = load_voxel_input(input_spec, 64)

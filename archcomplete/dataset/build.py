@@ -283,8 +283,9 @@ def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
                   overwrite: bool | str = False) -> str:
     """Create the store for this plan, or reopen it to resume the same plan.
 
-    A store of another plan is refused, unless ``overwrite`` is True (replace whatever is
-    there) or "changed" (replace it; the same plan is resumed, not rebuilt). A local store
+    A store of another plan is refused, unless ``overwrite`` is True (replace whatever store
+    is there) or "changed" (replace it; the same plan is resumed, not rebuilt); a place that
+    holds files but no store is never replaced. A local store
     is created in a temporary folder renamed into place, so a store that exists was
     created whole. Object stores have no rename: a URL is created in place and its plan
     (``_build/plan.json``) written last, so a group without a plan is an interrupted
@@ -299,7 +300,13 @@ def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
     loc.require_bucket()
     if not loc.is_url:
         require_folder_place(loc.path)
-    if loc.exists():
+    an_empty_folder = not loc.is_url and loc.path.is_dir() and not any(loc.path.iterdir())
+    if loc.exists() and not an_empty_folder and not loc.has("zarr.json"):
+        # not a store at all: --overwrite replaces a store, never a folder of other files (the
+        # sources themselves, when --out names their folder)
+        raise InputError(loc.path or loc.text, "holds files that are not a Zarr store; a build replaces only a "
+                                               "store (with --overwrite): choose another --out, or empty it yourself")
+    if loc.exists() and not an_empty_folder:
         if loc.is_url and _interrupted_creation(loc):
             loc.remove(first=PLAN_FILE)
         elif mode == "always":

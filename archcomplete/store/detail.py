@@ -24,9 +24,28 @@ ZARR_CHUNK = 64
 MAX_RESOLUTION = 1024
 
 
+def check_detail_out(out: str | Path) -> Path:
+    """Refuse an OUT.zarr whose place holds anything but an earlier detail result (or an empty
+    folder): replacing it deletes the folder, and a slip of ``--out`` must not delete a
+    dataset store or someone's files."""
+    out = Path(out)
+    if not out.is_dir() or not any(out.iterdir()):
+        return out
+    from archcomplete.store.zarr_store import root_attributes_raw
+
+    attrs = root_attributes_raw(out)
+    if attrs is None or attrs.get("schema_name") != DETAIL_SCHEMA:
+        what = ("files that are not a Zarr store" if attrs is None
+                else f"a Zarr store of another kind ({attrs.get('schema_name') or 'no schema_name'})")
+        raise InputError(out, f"holds {what}; detail replaces only an earlier detail result: choose another "
+                              "--out, or remove it yourself")
+    return out
+
+
 def write_detail(grid: VoxelGrid, out: str | Path, source: str, meta: dict) -> Path:
     """Write ``grid`` to OUT.npz (the voxel-grid npz) or OUT.zarr (a group with a chunked
-    bool array ``occupancy`` [z, y, x]); atomically: nothing is left half-written."""
+    bool array ``occupancy`` [z, y, x]); atomically: nothing is left half-written. An OUT.zarr
+    replaces only an earlier result (``check_detail_out``)."""
     out = Path(out)
     suffix = out.suffix.lower()
     if suffix == ".npz":
@@ -35,6 +54,7 @@ def write_detail(grid: VoxelGrid, out: str | Path, source: str, meta: dict) -> P
         raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
     import zarr
 
+    check_detail_out(out)
     with replacing_folder(out) as tmp:
         root = zarr.open_group(str(tmp), mode="w")
         R = grid.resolution
