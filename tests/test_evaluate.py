@@ -59,6 +59,39 @@ def test_evaluate_writes_the_report_with_the_papers_tables(runs, tmp_path):
     assert base64.b64decode(embedded[1][1]) == (tmp_path / "novelty.png").read_bytes()
 
 
+def test_novelty_searches_the_store_the_transformer_trained_on(runs, store2, tmp_path):
+    """Runs of the 3-house store evaluated on the 2-house one: their split's rows (0, 1, 2) are
+    rows of the other store (indexing this one with them once failed with a zarr
+    BoundsCheckError); novelty searches that store while it is at hand, and says why not
+    when it is not."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from archcomplete.evaluate.suite import _training_houses
+    from archcomplete.store.zarr_store import store_fingerprint
+    from archcomplete.train.split import run_split
+
+    _, store, vq, gpt = runs
+    res = runner.invoke(app, ["evaluate", "--runs", f"{gpt},{vq}", "--data", str(store2), "--out", str(tmp_path),
+                              "--samples", "2", "--refs", "2", "--points", "64", "--completion-inputs", "1",
+                              "--completions", "2"])
+    assert res.exit_code == 0, res.output
+    novelty = json.loads((tmp_path / "tables.json").read_text())["novelty"]
+    assert novelty["training_houses"] == 3 and set(novelty["nearest_row"]) <= {0, 1, 2}
+    assert novelty["training_set"] == f"the transformer's training houses (in {store})"
+    assert "UHD –, TMD – on 0 unseen houses" in res.stdout     # houses 0 and 1 are the runs' own sources
+
+    split = run_split(gpt)
+    ev = SimpleNamespace(gpt_split=dataclasses.replace(split, store=str(tmp_path / "moved.zarr")), store=store2,
+                         fingerprint=store_fingerprint(store2), valid=[0, 1])
+    said = _training_houses(ev)
+    assert isinstance(said, str) and said.startswith(f"not measured: the transformer trained on another store "
+                                                     f"({tmp_path / 'moved.zarr'}), which is not at hand")
+    ev.gpt_split = split
+    ev.store, ev.fingerprint = store, store_fingerprint(store)
+    assert _training_houses(ev) == (store, [0, 1, 2], "the transformer's training houses")
+
+
 def test_evaluate_refuses_bad_runs_and_keep(runs, tmp_path):
     _, store, vq, _ = runs
     res = runner.invoke(app, ["evaluate", "--runs", str(vq), "--data", str(store), "--out", str(tmp_path)])

@@ -54,9 +54,13 @@ def evaluate_cmd(
     paths = write_report(tables, out)
     u = tables.get("unconditional") or {}
     c = tables["completion"]
-    mmd = u.get("mmd")
-    out_console.print(f"COV {100 * u.get('cov', float('nan')):.1f} %, MMD {'–' if mmd is None else f'{mmd:.4g}'}, "
+
+    def g(v) -> str:     # a figure, or a dash where there was nothing to measure it on
+        return "–" if v is None else f"{v:.4g}"
+
+    out_console.print(f"COV {100 * u.get('cov', float('nan')):.1f} %, MMD {g(u.get('mmd'))}, "
                       f"1-NNA {100 * u.get('nna', float('nan')):.1f} % (ideal {100 * u.get('nna_ideal', float('nan')):.1f} %; "
                       f"{u.get('empty', 0)} of {u.get('samples', 0)} "
-                      f"samples empty); UHD {c['uhd']}, TMD {c['tmd']} on {c['inputs']} unseen houses", markup=False)
-    out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False)
+                      f"samples empty); UHD {g(c['uhd'])}, TMD {g(c['tmd'])} on {c['inputs']} unseen houses", markup=False,
+                      soft_wrap=True)
+    out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False, soft_wrap=True)

@@ -37,7 +37,9 @@ def markdown(tables: dict) -> str:
                   "below are computed only on houses these runs never saw (by row and by source).", ""]
     lines += _unconditional_md(tables) + _completion_md(tables.get("completion", {}))
     n = tables.get("novelty")
-    if n:
+    if n and n.get("not_measured"):
+        lines += ["", "## Novelty (paper Figure 9)", "", f"Novelty {n['not_measured']}."]
+    elif n:
         lines += ["", "## Novelty (paper Figure 9)", "",
                   f"Searched: {n.get('training_set', 'the training houses')}, {_fmt(n.get('training_houses'))} houses.",
                   "",

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from archcomplete.errors import OptionError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.evaluate.config import EvalConfig
 from archcomplete.files import make_folder
 from archcomplete.models.transformer import MiniGPT
@@ -123,7 +123,6 @@ def _unconditional(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int])
     against the transformer's training houses, with their figures."""
     from archcomplete.apps.decoding import decode_designs
     from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer
-    from archcomplete.evaluate.novelty import nearest_in_blocks
     from archcomplete.evaluate.points import sample_points
     from archcomplete.evaluate.report import save_views
 
@@ -151,26 +150,56 @@ def _unconditional(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int])
     if not gen_pts:
         return
     tables["unconditional_nonempty"] = mmd_cov_1nna_from(sr, ss, rr)   # the drop-empties variant
-    train_rows = list(ev.gpt_split.rows) if ev.gpt_split is not None else ev.valid
-    ev.say(f"novelty against the {len(train_rows)} training houses")
-    rows_k, cds = nearest_in_blocks(gen_pts, _training_clouds(ev.store, train_rows, cfg), k=5)
-    tables["novelty"] = {"nearest_cd": cds[:, 0].tolist(), "top5_cd": cds.tolist(),
-                         "nearest_row": rows_k[:, 0].tolist(), "training_houses": len(train_rows),
-                         "training_set": "the transformer's training houses" if ev.gpt_split is not None else
-                         "every valid house of the store (the run records no split)",
-                         "median_nearest_cd": float(np.median(cds[:, 0])),
-                         "training_self_cd_median": _median_nn_within(rr)}
-    np.save(out / "novelty_top5_cd.npy", cds)
-    from archcomplete.evaluate.novelty import plot_distribution, render_pairs
+    training = _training_houses(ev)
+    if isinstance(training, str):
+        tables["novelty"] = {"not_measured": training}
+        ev.say(f"novelty: {training}")
+    else:
+        _novelty(ev, kept, gen_pts, rr, *training)
+    _sample_sheet(kept[:8], out / "samples.png")
+    save_views(out, "sample", kept[:8])                # the report shows them in 3D
 
+
+def _training_houses(ev: _Evaluation) -> tuple[str | Path, list[int], str] | str:
+    """(store, rows, what they are) of the transformer's training houses, for novelty; or why
+    they are not at hand. A run trained on another store is searched in that store (its split
+    names it) when it is there with the same content: its row numbers mean nothing here."""
+    from archcomplete.store.zarr_store import store_fingerprint
+
+    split = ev.gpt_split
+    if split is None:
+        return ev.store, ev.valid, "every valid house of the store (the run records no split)"
+    if split.fingerprint == ev.fingerprint:
+        return ev.store, list(split.rows), "the transformer's training houses"
+    try:
+        here = store_fingerprint(split.store) == split.fingerprint
+    except (InputError, OSError):
+        here = False
+    if not here:
+        return (f"not measured: the transformer trained on another store ({split.store}), which is not at hand "
+                "with the content it trained on; evaluate beside that store to search its training houses")
+    return split.store, list(split.rows), f"the transformer's training houses (in {split.store})"
+
+
+def _novelty(ev: _Evaluation, kept: list[np.ndarray], gen_pts: list, rr: np.ndarray, store: str | Path,
+             train_rows: list[int], training_set: str) -> None:
+    """Each sample's nearest training houses by CD (paper Figure 9), with the figures."""
+    from archcomplete.evaluate.novelty import nearest_in_blocks, plot_distribution, render_pairs
+
+    cfg, out = ev.cfg, ev.out
+    ev.say(f"novelty against the {len(train_rows)} training houses")
+    rows_k, cds = nearest_in_blocks(gen_pts, _training_clouds(store, train_rows, cfg), k=5)
+    ev.tables["novelty"] = {"nearest_cd": cds[:, 0].tolist(), "top5_cd": cds.tolist(),
+                            "nearest_row": rows_k[:, 0].tolist(), "training_houses": len(train_rows),
+                            "training_set": training_set, "median_nearest_cd": float(np.median(cds[:, 0])),
+                            "training_self_cd_median": _median_nn_within(rr)}
+    np.save(out / "novelty_top5_cd.npy", cds)
     order = np.argsort(cds[:, 0])[:4]
     shown = sorted({int(rows_k[g, 0]) for g in order})
-    by_row = dict(zip(shown, _grids(ev.store, shown)))
+    by_row = dict(zip(shown, _grids(store, shown)))
     plot_distribution(cds, out / "novelty.png",
                       title=f"{len(kept)} generated shapes vs {len(train_rows)} training houses")
     render_pairs(kept, by_row, rows_k, cds, out / "novelty_pairs.png")
-    _sample_sheet(kept[:8], out / "samples.png")
-    save_views(out, "sample", kept[:8])                # the report shows them in 3D
 
 
 def _completion(ev: _Evaluation) -> None:
