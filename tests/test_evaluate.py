@@ -93,7 +93,7 @@ def test_novelty_searches_the_store_the_transformer_trained_on(runs, store2, tmp
 
 
 def test_evaluate_refuses_bad_runs_and_keep(runs, tmp_path):
-    _, store, vq, _ = runs
+    _, store, vq, gpt = runs
     res = runner.invoke(app, ["evaluate", "--runs", str(vq), "--data", str(store), "--out", str(tmp_path)])
     assert res.exit_code != 0 and "must include a transformer run" in res.output
     res = runner.invoke(app, ["evaluate", "--runs", str(vq), "--data", str(store), "--out", str(tmp_path),
@@ -101,6 +101,12 @@ def test_evaluate_refuses_bad_runs_and_keep(runs, tmp_path):
     assert res.exit_code != 0 and "--keep must be" in res.output
     res = runner.invoke(app, ["evaluate", "--runs", str(tmp_path / "nothing"), "--data", str(store)])
     assert res.exit_code != 0 and "no such checkpoint" in res.output
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "a.txt").write_text("not a store")
+    res = runner.invoke(app, ["evaluate", "--runs", f"{gpt},{vq}", "--data", str(tmp_path / "notes"),
+                              "--out", str(tmp_path / "report")])
+    assert res.exit_code == 1 and "notes: not a Zarr store" in res.stderr, res.output
+    assert not (tmp_path / "report").exists()          # no empty report folder left behind
 
 
 @pytest.mark.parametrize("keep", ["half-x", "half-y", "half-z", "0:2,3:8,1:4"])

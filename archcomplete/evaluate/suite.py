@@ -15,7 +15,7 @@ import torch
 
 from archcomplete.errors import InputError, OptionError
 from archcomplete.evaluate.config import EvalConfig
-from archcomplete.files import make_folder
+from archcomplete.files import check_output_place, make_folder
 from archcomplete.models.transformer import MiniGPT
 from archcomplete.models.vqgan import VQGAN
 from archcomplete.train.split import Split
@@ -80,8 +80,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     from archcomplete.train.inference import load_gpt, load_vqgan
     from archcomplete.train.split import describe, run_split, unseen_rows
 
-    out = Path(out)
-    make_folder(out)
+    out = check_output_place(out, folder=True)      # refused before the work; made once the inputs are read
     gpt, meta = load_gpt(transformer_run)
     vq = load_vqgan(meta["vqgan_run"])
     gpt_split, vq_split = run_split(transformer_run, "transformer"), run_split(meta["vqgan_run"], "vqgan")
@@ -94,6 +93,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     refs = _grids(store, ref_rows)
     if len(refs) < 2:
         raise OptionError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
+    make_folder(out)
     ev.tables = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
                  "store": str(store), "splits": {"transformer": describe(gpt_split, ev.fingerprint),
                                                  "vqgan": describe(vq_split, ev.fingerprint)},
