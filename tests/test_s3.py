@@ -123,6 +123,21 @@ def test_a_build_into_a_bucket_that_does_not_exist_is_one_line_and_creates_nothi
     assert not s3fs.S3FileSystem().exists("no-such-bucket") and s3fs.S3FileSystem().exists(BUCKET)
 
 
+def test_overwrite_never_removes_objects_that_are_not_a_store(s3):
+    """The bucket's other data under --out's prefix is not a store: --overwrite keeps it."""
+    import s3fs
+
+    fs = s3fs.S3FileSystem()
+    fs.pipe(f"{BUCKET}/reports/summary.csv", b"someone's data")
+    res = runner.invoke(app, ["data", "build", "--procedural", "1", "--overwrite", "--out", f"s3://{BUCKET}/reports"])
+    assert res.exit_code == 1, res.output
+    assert [ln for ln in res.stderr.splitlines() if ln.strip()] == [
+        f"error: s3://{BUCKET}/reports: holds files that are not a Zarr store; a build replaces only a store (with "
+        "--overwrite): choose another --out, or empty it yourself"]
+    assert fs.cat(f"{BUCKET}/reports/summary.csv") == b"someone's data" and fs.ls(f"{BUCKET}/reports") == [
+        f"{BUCKET}/reports/summary.csv"]
+
+
 @pytest.mark.slow
 def test_a_killed_build_in_a_bucket_resumes_validates_and_equals_the_local_build(built):
     local, before = built
