@@ -182,6 +182,29 @@ def test_plan_from_a_png_drawing(tmp_path):
         plan_from_png(tmp_path / "p.png", scale_m=5.0)
 
 
+def test_a_fine_png_drawing_keeps_its_thin_lines(tmp_path):
+    """A 36 x 28 m outline drawn 2 px wide at 4 cm per pixel (19 pixels to a voxel): each
+    wall is one whole row or column of cells. Nearest-pixel sampling kept 0 of them."""
+    from PIL import Image
+
+    from archcomplete.errors import InputError
+
+    img = np.full((800, 1000), 255, np.uint8)            # 40 x 32 m
+    img[50:52, 50:950] = img[748:750, 50:950] = 0          # north and south walls
+    img[50:750, 50:52] = img[50:750, 948:950] = 0          # west and east walls
+    Image.fromarray(img).save(tmp_path / "fine.png")
+    floor = plan_from_png(tmp_path / "fine.png", scale_m=0.04)[0]
+    ys, xs = np.nonzero(floor)
+    assert floor.any(axis=1).sum() == ys.max() - ys.min() + 1 and floor.any(axis=0).sum() == xs.max() - xs.min() + 1
+    rows, cols = ys.max() - ys.min() + 1, xs.max() - xs.min() + 1
+    assert (rows, cols) == (39, 49)     # px 50..749 of 800 in 43 rows of cells, px 50..949 of 1000 in 53 columns
+    assert floor.sum() == 2 * rows + 2 * cols - 4          # a closed one-cell outline, nothing inside
+    assert not floor[ys.min() + 1:ys.max(), xs.min() + 1:xs.max()].any()
+    Image.fromarray(np.full((800, 1000), 255, np.uint8)).save(tmp_path / "blank.png")
+    with pytest.raises(InputError, match=r"blank.png: the plan is empty: no pixel is darker than 128"):
+        plan_from_png(tmp_path / "blank.png", scale_m=0.04)
+
+
 def test_results_chain_into_detail(setup, tmp_path):
     _, gpt, up1 = setup
     from archcomplete.apps.designs import write_results

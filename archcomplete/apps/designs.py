@@ -182,10 +182,12 @@ def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1
     if suffix == ".npz" and "#" not in str(spec):
         return plan_from_npz(spec)
     grid = load_voxel_input(spec, 64)
-    if grid.resolution != 64:
-        from archcomplete.errors import InputError
+    from archcomplete.errors import InputError
 
+    if grid.resolution != 64:
         raise InputError(spec, f"a {grid.resolution}^3 grid; a plan takes a 64^3 design or a drawing")
+    if not grid.occ.any():
+        raise InputError(spec, "the plan is empty: it has no mass voxels")
     return grid.occ
 
 
@@ -218,6 +220,7 @@ def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int
     64^3 grid: ``height`` voxel layers on the floor, centred in x and y."""
     from PIL import Image
 
+    from archcomplete.apps.inputs import resample_any
     from archcomplete.errors import InputError
 
     try:
@@ -238,7 +241,12 @@ def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int
         raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m} m per pixel; the design space is "
                                f"{DESIGN_SPACE_M:g} m")
     nx, ny = max(1, round(w_m / DESIGN_PITCH_M)), max(1, round(h_m / DESIGN_PITCH_M))
-    dark = np.asarray(img.convert("L").resize((nx, ny), Image.NEAREST)) < threshold
+    # a cell is wall when any pixel it covers is dark, as for the npz plans: nearest-pixel
+    # sampling dropped the thin lines of a drawing finer than the grid (most of a 3 px outline
+    # at 4 cm per pixel)
+    dark = resample_any((np.asarray(img.convert("L")) < threshold)[None], (1, ny, nx))[0]
+    if not dark.any():
+        raise InputError(path, f"the plan is empty: no pixel is darker than {threshold} of 255")
     grid = np.zeros((64, 64, 64), bool)
     y0, x0 = (64 - ny) // 2, (64 - nx) // 2
     grid[:height, y0:y0 + ny, x0:x0 + nx] = dark[::-1]       # image rows run north to south
