@@ -292,3 +292,30 @@ def test_binvox_reads_with_its_axis_order(tmp_path):
     from archcomplete.apps.inputs import load_voxel_input
 
     assert load_voxel_input(tmp_path / "a.binvox").occ.sum() == 6
+
+
+# -- token files ------------------------------------------------------------------------
+def _npy(path: Path, array) -> Path:
+    np.save(path, array)
+    return path
+
+
+@pytest.mark.parametrize("make, said", [
+    (lambda d: d / "missing.npy", "no such file"),
+    (lambda d: (d / "text.npy").write_text("hi") and d / "text.npy", r"not a \.npy file \(no NumPy header\)"),
+    (lambda d: (np.savez(d / "grid.npz", occ=np.zeros((4, 4, 4), bool)), d / "grid.npz")[1],
+     "an npz archive, not a token file"),
+    (lambda d: _npy(d / "pickled.npy", np.array([{"a": 1}], dtype=object)), r"not a readable \.npy \(ValueError"),
+    (lambda d: _npy(d / "float.npy", np.zeros(512, np.float32)), "holds float32 values; token ids are integers"),
+    (lambda d: _npy(d / "short.npy", np.zeros(511, np.int16)), r"expected 512 ids, got shape \(511,\)"),
+    (lambda d: _npy(d / "range.npy", np.full(512, 512, np.int16)), r"ids range 512\.\.512; the codebook holds 0\.\.511"),
+])
+def test_a_bad_token_file_is_one_line_naming_it(tmp_path, make, said):
+    """decode once said "pickled (object) data" of a text file and raised AttributeError on an npz."""
+    from archcomplete.formats.tokens import read_tokens, write_tokens
+
+    path = make(tmp_path)
+    with pytest.raises(InputError, match=rf"^{re.escape(str(path))}: {said}"):
+        read_tokens(path, 512)
+    ids = np.arange(512) % 512
+    assert np.array_equal(read_tokens(write_tokens(tmp_path / "ok", ids), 512), ids)   # and a good one reads back

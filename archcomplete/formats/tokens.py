@@ -25,11 +25,30 @@ def write_tokens(path: str | Path, ids) -> Path:
 
 
 def read_tokens(path: str | Path, codebook_size: int) -> np.ndarray:
-    """The 512 ids of a token file, refusing anything else (shape, range, not an .npy)."""
+    """The 512 ids of a token file, refusing anything else (not an .npy, an npz archive, not
+    integers, another shape, ids outside the codebook) in one line."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(6)
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except OSError as exc:
+        raise InputError(path, f"cannot be read ({exc.strerror or exc.__class__.__name__})") from None
+    if magic[:2] == b"PK":
+        raise InputError(path, "an npz archive, not a token file: decode takes the .npy of 512 ids that encode "
+                               "and the applications write")
+    if magic != b"\x93NUMPY":
+        raise InputError(path, "not a .npy file (no NumPy header)")
     try:
         ids = np.load(path, allow_pickle=False)
     except Exception as exc:
-        raise InputError(path, f"not a readable .npy ({exc})") from None
-    if ids.shape != (TOKENS,) or ids.min() < 0 or ids.max() >= codebook_size:
-        raise InputError(path, f"expected {TOKENS} ids below {codebook_size}, got shape {ids.shape}")
+        why = (str(exc).splitlines() or [""])[0][:120]
+        raise InputError(path, f"not a readable .npy ({exc.__class__.__name__}: {why})") from None
+    if not np.issubdtype(ids.dtype, np.integer):
+        raise InputError(path, f"holds {ids.dtype} values; token ids are integers")
+    if ids.shape != (TOKENS,):
+        raise InputError(path, f"expected {TOKENS} ids, got shape {ids.shape}")
+    if ids.min() < 0 or ids.max() >= codebook_size:
+        raise InputError(path, f"ids range {int(ids.min())}..{int(ids.max())}; the codebook holds 0..{codebook_size - 1}")
     return ids
