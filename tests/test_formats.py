@@ -261,6 +261,36 @@ def test_convert_command_round_trips_through_vox(tmp_path):
     assert res.exit_code != 0 and "missing.vox" in res.output and not (tmp_path / "x.npz").exists()
 
 
+def test_a_vox_keeps_the_scale_of_the_grid_it_was_written_from(tmp_path):
+    """MagicaVoxel has no unit: a 512^3 detail of a small house (under 256 voxels a side) came
+    back from its .vox as a 256^3 grid, every voxel twice its size. The file now records its
+    voxel size; files from elsewhere have none and keep the smallest-grid rule."""
+    from archcomplete.apps.export import export_grid
+    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.formats.vox import PITCH_KEY
+    from archcomplete.geometry.voxelize import VoxelGrid
+
+    occ = np.zeros((512, 512, 512), bool)
+    occ[0:40, 100:300, 150:250] = True
+    occ[40:60, 100:120, 150:160] = True                  # not symmetric: the orientation is checked too
+    export_grid(VoxelGrid.design(occ), tmp_path / "fine.vox")
+    vf = read_vox(tmp_path / "fine.vox")
+    assert vf.pitch_m == 48 / 512 and len(vf.models) == 1 and vf.models[0].size == (100, 200, 60)
+    back = load_voxel_input(tmp_path / "fine.vox", None)
+    assert back.resolution == 512 and back.pitch_m == 48 / 512 and back.occ.sum() == occ.sum()
+    nz = np.argwhere(back.occ)
+    lo = nz.min(axis=0)
+    assert np.array_equal(back.occ[lo[0]:lo[0] + 60, lo[1]:lo[1] + 200, lo[2]:lo[2] + 100], occ[:60, 100:300, 150:250])
+    with pytest.raises(InputError, match=r"fine.vox: its voxels are 0.09375 m \(written from a 512\^3 grid\); "
+                                         r"this takes a 64\^3 grid of 0.75 m voxels"):
+        load_voxel_input(tmp_path / "fine.vox", 64)
+    assert read_vox(REAL / "vox" / "maze2D.vox").pitch_m is None      # MagicaVoxel's own files record none
+    with_nan = (tmp_path / "fine.vox").read_bytes().replace(repr(48 / 512).encode(), b"nan    ")
+    (tmp_path / "nan.vox").write_bytes(with_nan)
+    assert read_vox(tmp_path / "nan.vox").pitch_m is None and PITCH_KEY.encode() in with_nan   # a bad hint is none
+    assert load_voxel_input(tmp_path / "nan.vox", None).resolution == 256      # the old rule: smallest that holds it
+
+
 def _binvox(path, occ_xyz: np.ndarray, runs_extra: bytes = b"") -> None:
     dx, dy, dz = occ_xyz.shape
     flat = occ_xyz.transpose(0, 2, 1).reshape(-1)             # x slowest, then z, then y

@@ -42,7 +42,7 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
         if max(box.shape) > MAX_SIZE:
             raise OptionError(f"the mass spans {box.shape[::-1]} voxels; a .vox model holds at most {MAX_SIZE} per "
                              "axis (write .npz or .zarr, or pool the grid)")
-        return write_vox(box, out)
+        return write_vox(box, out, pitch_m=grid.pitch_m)    # the scale, which .vox has no field for
     if suffix in (".glb", ".obj", ".ply"):
         from archcomplete.voxels.surface import smooth_mesh, voxel_mesh
 

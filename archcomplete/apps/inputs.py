@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.design_space import smallest_resolution_holding
+from archcomplete.design_space import DESIGN_SPACE_M, RESOLUTIONS, smallest_resolution_holding
 from archcomplete.errors import InputError
 from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -65,12 +65,22 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None)
 
 def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
     """A MagicaVoxel or Goxel model as a design: one file voxel = one grid voxel (at 64^3,
-    0.75 m), placed as every design is (centred in x and y, resting on the floor)."""
+    0.75 m), placed as every design is (centred in x and y, resting on the floor). A .vox
+    written here records its grid's voxel size: that grid is the default, and another one
+    is refused (reading it at another size would scale the house)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".vox":
-        from archcomplete.formats.vox import vox_occupancy as read
-    elif suffix == ".gox":
+        from archcomplete.formats.vox import vox_design
+
+        occ, _, pitch = vox_design(path)
+        recorded = _recorded_resolution(pitch)
+        if recorded is not None and resolution not in (None, recorded):
+            raise InputError(path, f"its voxels are {pitch:g} m (written from a {recorded}^3 grid); this takes a "
+                                   f"{resolution}^3 grid of {DESIGN_SPACE_M / resolution:g} m voxels")
+        return VoxelGrid.design(place_on_floor(occ, resolution or recorded
+                                               or smallest_resolution_holding(max(occ.shape)), path))
+    if suffix == ".gox":
         from archcomplete.formats.gox import gox_occupancy as read
     else:
         from archcomplete.formats.binvox import read_binvox
@@ -86,6 +96,13 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
     if resolution is None:
         resolution = smallest_resolution_holding(max(occ.shape))
     return VoxelGrid.design(place_on_floor(occ, resolution, path))
+
+
+def _recorded_resolution(pitch_m: float | None) -> int | None:
+    """The design-space grid whose voxels are ``pitch_m`` (None: none recorded, or none is)."""
+    if pitch_m is None:
+        return None
+    return next((r for r in RESOLUTIONS if abs(DESIGN_SPACE_M / r - pitch_m) < 1e-9), None)
 
 
 def place_on_floor(occ: np.ndarray, resolution: int, path: str | Path) -> np.ndarray:

@@ -2,6 +2,11 @@
 the scene graph (nTRN / nGRP / nSHP: every model placed by its transforms, several models
 unioned), the palette or the default one; write one model per file.
 
+MagicaVoxel has no unit, so a grid's voxel size is lost in a .vox unless recorded: ``write_vox``
+records it under ``PITCH_KEY`` in the root node's attributes (editors keep or drop unknown
+keys; none reads them), and ``VoxFile.pitch_m`` gives it back, so a detailed design keeps
+its scale through a .vox. Files from elsewhere have none.
+
 Written by hand: no maintained Python library reads the scene-graph chunks. Hostile input
 is refused with one line naming the file: a truncated chunk, a chunk running past its
 parent, more than ``MAX_MODELS`` models, a model over 256 on an axis or with more voxels
@@ -28,6 +33,7 @@ MAX_MODELS = 4096
 MAX_SIZE = 256
 MAX_NODES = 1 << 16
 MAX_EXTENT = 2048          # the union of placed models, per axis
+PITCH_KEY = "_archcomplete_pitch_m"   # the voxel size (m) of the grid a file was written from
 
 
 def _default_palette() -> np.ndarray:
@@ -62,6 +68,7 @@ class VoxFile:
     models: list[VoxModel]
     palette: np.ndarray                   # (256, 4) RGBA by colour index
     placements: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # (model, R 3x3, t)
+    pitch_m: float | None = None          # the voxel size written under PITCH_KEY, if any
 
 
 class _Reader:
@@ -114,6 +121,7 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
     models: list[VoxModel] = []
     palette = None
     nodes: dict[int, tuple] = {}
+    root_attrs: dict[str, str] = {}
     pending_size = None
     while r.pos < end:
         cid = r.take(4, end)
@@ -149,7 +157,9 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
             if len(nodes) >= MAX_NODES:
                 r.fail(f"more than {MAX_NODES} scene-graph nodes")
             nid = r.i32(body_end)
-            r.dict(body_end)
+            node_attrs = r.dict(body_end)
+            if nid == 0:
+                root_attrs = node_attrs
             if cid == b"nTRN":
                 child = r.i32(body_end)
                 r.i32(body_end), r.i32(body_end)   # reserved id, layer id: unused
@@ -179,10 +189,21 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
         r.fail("a SIZE chunk without its XYZI chunk")
     if not models:
         r.fail("no models")
-    vf = VoxFile(version, models, DEFAULT_PALETTE.copy() if palette is None else palette)
+    vf = VoxFile(version, models, DEFAULT_PALETTE.copy() if palette is None else palette,
+                 pitch_m=_pitch(root_attrs.get(PITCH_KEY)))
     vf.placements = _place(nodes, models, r) if nodes else [(0, np.eye(3, dtype=int), np.zeros(3, int))] \
         if len(models) == 1 else [(i, np.eye(3, dtype=int), np.zeros(3, int)) for i in range(len(models))]
     return vf
+
+
+def _pitch(text: str | None) -> float | None:
+    """The recorded voxel size; a value that is not a positive number counts as none (it is a
+    hint beside the model, not the model)."""
+    try:
+        v = float(text) if text is not None else None
+    except ValueError:
+        return None
+    return v if v is not None and np.isfinite(v) and v > 0 else None
 
 
 def _rotation(code: str | None, r: _Reader) -> np.ndarray:
@@ -258,12 +279,22 @@ def placed_voxels(vf: VoxFile) -> tuple[np.ndarray, np.ndarray]:
 
 def vox_occupancy(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(occupancy [z, y, x] bool of the union's bounding box, its min corner x, y, z)."""
-    pts, _ = placed_voxels(read_vox(path))
-    return occupancy_box(pts, path, "placed models", MAX_EXTENT)
+    occ, corner, _ = vox_design(path)
+    return occ, corner
 
 
-def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121) -> Path:
-    """One model (each axis at most 256) with the default palette stored, atomically."""
+def vox_design(path: str | Path) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """``vox_occupancy`` and the voxel size the file records (None for most files)."""
+    vf = read_vox(path)
+    pts, _ = placed_voxels(vf)
+    occ, corner = occupancy_box(pts, path, "placed models", MAX_EXTENT)
+    return occ, corner, vf.pitch_m
+
+
+def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121, pitch_m: float | None = None) -> Path:
+    """One model (each axis at most 256) with the default palette stored, atomically;
+    ``pitch_m`` is recorded in a scene graph (transform, group, transform, shape: the form
+    MagicaVoxel writes) for ``read_vox`` to give back."""
     occ = np.asarray(occ, bool)
     if occ.ndim != 3 or any(s > MAX_SIZE or s < 1 for s in occ.shape):
         raise OptionError(f"a .vox model holds at most {MAX_SIZE} voxels per axis, got {occ.shape}")
@@ -273,11 +304,36 @@ def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121) -> Pat
     xyzi = np.concatenate([zyx[:, ::-1], np.full((len(zyx), 1), colour_index)], axis=1).astype(np.uint8)
     sz, sy, sx = occ.shape
 
-    def chunk(cid: bytes, content: bytes, children: bytes = b"") -> bytes:
-        return cid + struct.pack("<ii", len(content), len(children)) + content + children
-
     palette = DEFAULT_PALETTE[1:].tobytes() + b"\x00\x00\x00\x00"   # chunk entry i = colour index i + 1
-    body = chunk(b"SIZE", struct.pack("<iii", sx, sy, sz)) + \
-        chunk(b"XYZI", struct.pack("<i", len(xyzi)) + xyzi.tobytes()) + chunk(b"RGBA", palette)
-    data = b"VOX " + struct.pack("<i", 150) + chunk(b"MAIN", b"", body)
+    body = _chunk(b"SIZE", struct.pack("<iii", sx, sy, sz)) + \
+        _chunk(b"XYZI", struct.pack("<i", len(xyzi)) + xyzi.tobytes())
+    if pitch_m is not None:
+        if not (np.isfinite(pitch_m) and pitch_m > 0):
+            raise OptionError(f"pitch_m must be a positive number of metres, got {pitch_m}")
+        body += _scene_graph({PITCH_KEY: repr(float(pitch_m))})
+    body += _chunk(b"RGBA", palette)
+    data = b"VOX " + struct.pack("<i", 150) + _chunk(b"MAIN", b"", body)
     return write_bytes_atomic(path, data)
+
+
+def _chunk(cid: bytes, content: bytes, children: bytes = b"") -> bytes:
+    return cid + struct.pack("<ii", len(content), len(children)) + content + children
+
+
+def _scene_graph(root_attrs: dict[str, str]) -> bytes:
+    """nTRN 0 -> nGRP 1 -> nTRN 2 -> nSHP 3 -> model 0, no rotation or translation."""
+    def string(text: str) -> bytes:
+        raw = text.encode()
+        return struct.pack("<i", len(raw)) + raw
+
+    def attrs(d: dict[str, str]) -> bytes:
+        return struct.pack("<i", len(d)) + b"".join(string(k) + string(v) for k, v in d.items())
+
+    def transform(nid: int, child: int, layer: int, node_attrs: dict[str, str]) -> bytes:
+        # child, reserved (-1), layer, one frame (its attributes empty: no rotation, no translation)
+        return _chunk(b"nTRN", struct.pack("<i", nid) + attrs(node_attrs) + struct.pack("<iiii", child, -1, layer, 1)
+                      + attrs({}))
+
+    group = _chunk(b"nGRP", struct.pack("<i", 1) + attrs({}) + struct.pack("<ii", 1, 2))
+    shape = _chunk(b"nSHP", struct.pack("<i", 3) + attrs({}) + struct.pack("<ii", 1, 0) + attrs({}))
+    return transform(0, 1, -1, root_attrs) + group + transform(2, 3, 0, {}) + shape
