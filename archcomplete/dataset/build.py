@@ -298,9 +298,10 @@ def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
     attrs = root_attributes(jobs, cfg)
     plan = [{"index": j.index, "source": j.source, "sha256": j.sha256, "aug": asdict(j.aug)} for j in jobs]
     loc.require_bucket()
-    if not loc.is_url:
-        require_folder_place(loc.path)
-    an_empty_folder = not loc.is_url and loc.path.is_dir() and not any(loc.path.iterdir())
+    local = loc.path          # None for a URL
+    if local is not None:
+        require_folder_place(local)
+    an_empty_folder = local is not None and local.is_dir() and not any(local.iterdir())
     if loc.exists() and not an_empty_folder and not loc.has("zarr.json"):
         # not a store at all: --overwrite replaces a store, never a folder of other files (the
         # sources themselves, when --out names their folder)
