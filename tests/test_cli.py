@@ -113,3 +113,19 @@ def test_an_output_under_a_file_is_one_line_and_writes_nothing(house_dir, tmp_pa
         assert len(lines) == 1 and "cannot be made a folder: it " in lines[0], (name, res.stderr)
         assert str(blocker) in lines[0] and "Traceback" not in res.output, (name, res.output)
     assert blocker.read_text() == "keep me" and sorted(p.name for p in tmp_path.iterdir()) == ["g.npz", "notes"]
+
+
+def test_voxelize_refuses_two_inputs_that_would_share_an_output(house_dir, tmp_path):
+    """a/house.glb and b/house.glb both made OUT/house.npz: the first result was overwritten."""
+    import shutil
+
+    for folder, name in (("a", "house_0003_0000.glb"), ("b", "house_0003_0001.glb")):
+        (tmp_path / folder).mkdir()
+        shutil.copy(house_dir / name, tmp_path / folder / "house.glb")
+    a, b, out = tmp_path / "a" / "house.glb", tmp_path / "b" / "house.glb", tmp_path / "v"
+    res = runner.invoke(app, ["voxelize", str(a), str(b), "--out", str(out)])
+    assert res.exit_code == 2 and not out.exists(), res.output
+    assert res.stderr.strip() == (f"error: {a} and {b} would both be written to {out / 'house.npz'}: voxelise them "
+                                  "into separate --out folders, or rename one")
+    res = runner.invoke(app, ["voxelize", str(a), str(a), "--out", str(out)])     # the same file twice: once
+    assert res.exit_code == 0 and res.stdout.count(" -> ") == 1 and sorted(p.name for p in out.iterdir()) == ["house.npz"]

@@ -115,11 +115,19 @@ def voxelize_cmd(
     single_file = len(inputs) == 1 and out.suffix.lower() == ".npz"
     if len(inputs) > 1 and out.suffix.lower() == ".npz":
         raise OptionError("--out must be a folder when voxelising several inputs")
+    inputs = list(dict.fromkeys(inputs))         # a file named twice is voxelised once
+    targets = {path: out if single_file else out / f"{path.stem}.npz" for path in inputs}
+    seen: dict[Path, Path] = {}
+    for path, target in targets.items():         # before any work: a batch must not overwrite its own results
+        if target in seen:
+            raise OptionError(f"{seen[target]} and {path} would both be written to {target}: voxelise them into "
+                              "separate --out folders, or rename one")
+        seen[target] = path
     failures = 0
     with progress_bar() as prog:
         task = prog.add_task(f"voxelising at {resolution}^3", total=len(inputs))
         for path in inputs:
-            target = out if single_file else out / f"{path.stem}.npz"
+            target = targets[path]
             try:
                 house = load_house(path, ing)
                 grid = voxelize_house(house, resolution, drop=dropped)
