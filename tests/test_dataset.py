@@ -115,3 +115,18 @@ def test_pyramid_chunks_are_inside_aligned_and_nested(house):
         assert np.array_equal(up, pyr.levels[fine].reshape(100, coarse, 2, coarse, 2, coarse, 2)
                               .any(axis=(2, 4, 6)).repeat(2, 1).repeat(2, 2).repeat(2, 3))
     assert all(pyr.levels[64][c].any() for c in range(100))  # every chunk sits on the surface
+
+
+def test_a_source_named_twice_is_planned_once(tmp_path):
+    """A folder and a file in it (or one path twice, or through ../) once made the store hold
+    that house twice, every augmented variant included."""
+    from archcomplete.dataset.build import BuildConfig, plan_build
+
+    (tmp_path / "houses").mkdir()
+    for name in ("a.glb", "b.obj"):
+        (tmp_path / "houses" / name).write_bytes(name.encode())
+    a = tmp_path / "houses" / "a.glb"
+    cfg = BuildConfig(augment=3)
+    jobs = plan_build([tmp_path / "houses", a, a, tmp_path / "houses" / ".." / "houses" / "a.glb"], 1, cfg)
+    assert [j.source for j in jobs[::3]] == [str(a), str(tmp_path / "houses" / "b.obj"), "procedural:0:0"]
+    assert len(jobs) == 3 * 3 and [j.index for j in jobs] == list(range(9))

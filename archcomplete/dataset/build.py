@@ -74,13 +74,17 @@ class HouseJob:
 
 
 def expand_sources(sources: Sequence[str | Path]) -> list[Path]:
-    """Files as given, folders expanded to their supported house files (sorted)."""
+    """Files as given, folders expanded to their supported house files (sorted); a file named
+    twice (a folder and a file in it, or the same path twice) is one source, not a house
+    the store holds twice as often."""
     out: list[Path] = []
+    seen: set[Path] = set()
     for s in map(Path, sources):
-        if s.is_dir():
-            out += house_files(s)
-        else:
-            out.append(s)
+        for path in house_files(s) if s.is_dir() else [s]:
+            key = path.resolve()
+            if key not in seen:
+                seen.add(key)
+                out.append(path)
     return out
 
 
