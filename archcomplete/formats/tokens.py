@@ -50,5 +50,6 @@ def read_tokens(path: str | Path, codebook_size: int) -> np.ndarray:
     if ids.shape != (TOKENS,):
         raise InputError(path, f"expected {TOKENS} ids, got shape {ids.shape}")
     if ids.min() < 0 or ids.max() >= codebook_size:
-        raise InputError(path, f"ids range {int(ids.min())}..{int(ids.max())}; the codebook holds 0..{codebook_size - 1}")
+        raise InputError(path, f"ids range {int(ids.min())}..{int(ids.max())}; the codebook holds "
+                               f"0..{codebook_size - 1}")
     return ids
