@@ -129,3 +129,22 @@ def test_voxelize_refuses_two_inputs_that_would_share_an_output(house_dir, tmp_p
                                   "into separate --out folders, or rename one")
     res = runner.invoke(app, ["voxelize", str(a), str(a), "--out", str(out)])     # the same file twice: once
     assert res.exit_code == 0 and res.stdout.count(" -> ") == 1 and sorted(p.name for p in out.iterdir()) == ["house.npz"]
+
+
+def test_an_empty_grid_is_refused_by_name_where_a_format_needs_mass(tmp_path):
+    """convert said "an empty grid has no surface to export" without naming the input, and
+    `detail --ifc` of an empty design wrote its npz before the IFC failed."""
+    from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.voxels.npz import save_grid
+
+    empty = tmp_path / "empty.npz"
+    save_grid(VoxelGrid.design(np.zeros((64, 64, 64), bool)), empty)
+    for suffix in (".glb", ".obj", ".ply", ".ifc", ".vox"):
+        res = runner.invoke(app, ["convert", str(empty), "--out", str(tmp_path / f"out{suffix}")])
+        assert res.exit_code == 1 and res.stderr.strip() == (
+            f"error: {empty}: has no mass voxels: there is nothing to write as {suffix} (a grid file, .npz or .zarr, "
+            "or a .png preview can hold an empty grid)"), res.output
+    assert runner.invoke(app, ["convert", str(empty), "--out", str(tmp_path / "out.png")]).exit_code == 0
+    res = runner.invoke(app, ["detail", str(empty), "--to", "128", "--ifc", "--out", str(tmp_path / "d.npz")])
+    assert res.exit_code == 1 and f"{empty}: has no mass voxels: there is nothing to write as .ifc" in res.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.npz", "out.png"]

@@ -186,7 +186,8 @@ def test_an_empty_design_is_refused_in_one_line(tmp_path):
     save_grid(VoxelGrid(np.zeros((64,) * 3, bool), np.zeros(3), 0.75), tmp_path / "empty.npz")
     res = runner.invoke(app, ["convert", str(tmp_path / "empty.npz"), "--out", str(tmp_path / "e.ifc")])
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert res.exit_code == 2 and len(lines) == 1 and "empty grid has no mass" in lines[0], res.output
+    assert res.exit_code == 1 and len(lines) == 1, res.output     # the input's fault: it is named
+    assert lines[0].startswith(f"error: {tmp_path / 'empty.npz'}: has no mass voxels: there is nothing to write as .ifc")
     assert not list(tmp_path.glob("e.ifc*"))
 
 

@@ -9,11 +9,22 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.errors import OptionError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.files import write_bytes_atomic
 from archcomplete.geometry.voxelize import VoxelGrid
 
 SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".ifc", ".png")
+
+
+NEEDS_MASS = (".vox", ".glb", ".obj", ".ply", ".ifc")   # a model or a surface: nothing to write for an empty grid
+
+
+def require_mass(grid: VoxelGrid, source: str | Path, suffix: str) -> None:
+    """Refuse, naming the input, an empty grid for a format that cannot hold one, before any
+    other output is written (a command writing several files must not stop halfway)."""
+    if suffix.lower() in NEEDS_MASS and not np.asarray(grid.occ).any():
+        raise InputError(source, f"has no mass voxels: there is nothing to write as {suffix.lower()} (a grid file, "
+                                 ".npz or .zarr, or a .png preview can hold an empty grid)")
 
 
 def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool = False, title: str = "",

@@ -231,6 +231,10 @@ def detail_cmd(
     for extra in ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else []):
         check_output_place(extra, folder=False)
     grid = load_voxel_input(input_spec, 64)
+    if ifc:   # an empty design details to an empty grid, which IFC cannot hold: refused before the work
+        from archcomplete.apps.export import require_mass
+
+        require_mass(grid, input_spec, ".ifc")
     runs = load_upsamplers(upsamplers, device)
     sampler = None   # each level's own default, unless the options say otherwise
     if steps is not None or eta is not None or decision is not None or sampler_kind != "ddim":

@@ -203,15 +203,17 @@ def convert_cmd(
                                                                            "models (default: the smallest that fits).")] = None,
 ) -> None:
     """Convert between voxel grids, voxel-editor files, meshes and previews."""
-    from archcomplete.apps.export import export_grid
+    from archcomplete.apps.export import export_grid, require_mass
     from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.design_space import RESOLUTIONS
 
     if resolution is not None and resolution not in RESOLUTIONS:
         raise OptionError("--resolution must be 64, 128, 256 or 512")
     grid = load_voxel_input(input_spec, resolution)
+    suffix = out.suffix.lower()
+    require_mass(grid, input_spec, suffix)
     written = None
-    if out.suffix.lower() == ".ifc":
+    if suffix == ".ifc":
         from archcomplete.apps.provenance import provenance_of
         from archcomplete.formats.ifc_export import write_ifc
 
