@@ -112,3 +112,26 @@ def test_a_fresh_install_samples_houses_with_no_run_given(tmp_path):
     assert res.exit_code == 0, res.output
     grids = [np.load(tmp_path / f"sample_{i:03d}.npz")["occ"] for i in range(4)]
     assert all(g.shape == (64, 64, 64) and g.sum() > 50 for g in grids), [int(g.sum()) for g in grids]
+
+
+def test_a_fresh_install_encodes_and_reconstructs_a_house_file_with_no_run_given(tmp_path):
+    """encode, decode and reconstruct required --run and an npz: a fresh install could not
+    reconstruct the house file it had. They now default to the shipped VQGAN and take any
+    voxel input, as the applications do; preview and cleanup take any voxel input too."""
+    from archcomplete.voxels.npz import load_grid
+
+    runner = CliRunner()
+    assert runner.invoke(app, ["houses", "generate", "--n", "1", "--seed", "7", "--out", str(tmp_path)]).exit_code == 0
+    house = str(tmp_path / "house_0007_0000.glb")
+    res = runner.invoke(app, ["reconstruct", house, "--out", str(tmp_path / "rec.npz")])
+    assert res.exit_code == 0, res.output
+    iou = float(res.stdout.split("IoU ")[1])
+    assert iou > 0.7, res.stdout                       # the card's held-out mean is 0.857
+    assert runner.invoke(app, ["encode", house, "--out", str(tmp_path / "t.npy")]).exit_code == 0
+    assert runner.invoke(app, ["decode", str(tmp_path / "t.npy"), "--out", str(tmp_path / "dec.npz")]).exit_code == 0
+    assert np.array_equal(load_grid(tmp_path / "rec.npz").occ, load_grid(tmp_path / "dec.npz").occ)
+    assert runner.invoke(app, ["convert", str(tmp_path / "rec.npz"), "--out", str(tmp_path / "rec.zarr")]).exit_code == 0
+    res = runner.invoke(app, ["preview", str(tmp_path / "rec.zarr"), "--out", str(tmp_path / "rec.png")])
+    assert res.exit_code == 0 and (tmp_path / "rec.png").stat().st_size > 1000, res.output
+    res = runner.invoke(app, ["cleanup", str(tmp_path / "rec.zarr"), "--out", str(tmp_path / "clean.npz")])
+    assert res.exit_code == 0 and load_grid(tmp_path / "clean.npz").occ.sum() <= load_grid(tmp_path / "rec.npz").occ.sum()

@@ -38,11 +38,12 @@ def reconstruct(vqgan, grid: VoxelGrid) -> tuple[VoxelGrid, float]:
 
 
 def vqgan_grid(path: str | Path) -> VoxelGrid:
-    """The 64^3 grid of an npz file, refusing other sizes (the VQGAN's input)."""
+    """The 64^3 grid of any voxel input (``apps.inputs``: npz, .vox/.gox, STORE.zarr#N, a
+    house file voxelised at 64^3), refusing other sizes (the VQGAN's input)."""
+    from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.errors import InputError
-    from archcomplete.voxels.npz import load_grid
 
-    grid = load_grid(path)
+    grid = load_voxel_input(path, 64)
     if grid.resolution != DESIGN_RESOLUTION:
         raise InputError(path, f"a {grid.resolution}^3 grid; the VQGAN takes {DESIGN_RESOLUTION}^3")
     return grid

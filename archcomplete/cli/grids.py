@@ -29,6 +29,9 @@ from archcomplete.errors import InputError, OptionError
 from archcomplete.voxels.regularise import CLEANUP_PASSES
 
 commands = typer.Typer()
+
+GRID_INPUT_HELP = "A voxel grid: npz, OUT.zarr, .vox, .gox, STORE.zarr#N or a house file (voxelised at 64^3)."
+
 houses_app = typer.Typer(no_args_is_help=True, help="Procedural houses (the embedded default data).")
 
 
@@ -163,30 +166,31 @@ def voxelize_cmd(
 @commands.command("preview")
 @guard
 def preview_cmd(
-    grid_path: Annotated[Path, typer.Argument(help="A voxel-grid .npz.")],
+    grid_path: Annotated[str, typer.Argument(metavar="INPUT", help=GRID_INPUT_HELP)],
     out: Annotated[Path, typer.Option("--out", help="Output PNG.")] = Path("preview.png"),
 ) -> None:
     """Draw the three axis projections and two section cuts of a grid as a PNG."""
-    from archcomplete.voxels.npz import load_grid
+    from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.voxels.preview import write_preview
 
-    grid = load_grid(grid_path)
-    write_preview(grid, out, title=f"{grid_path.name}: {grid.resolution}^3, {grid.pitch_m:.4g} m voxels")
+    grid = load_voxel_input(grid_path, None)
+    write_preview(grid, out, title=f"{Path(grid_path).name}: {grid.resolution}^3, {grid.pitch_m:.4g} m voxels")
     out_console.print(f"wrote {out}")
 
 
 @commands.command("cleanup")
 @guard
 def cleanup_cmd(
-    grid_path: Annotated[Path, typer.Argument(help="A voxel-grid .npz.")],
+    grid_path: Annotated[str, typer.Argument(metavar="INPUT", help=GRID_INPUT_HELP)],
     out: Annotated[Path, typer.Option("--out", help="Output .npz.")] = Path("clean.npz"),
     iterations: Annotated[int, typer.Option("--iterations", "-n", min=0, help="Clean-up passes (paper: 32).")] = CLEANUP_PASSES,
 ) -> None:
     """Remove floating and sticking voxels, keeping one-voxel columns (paper Algorithm 1)."""
+    from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.voxels import cleanup
-    from archcomplete.voxels.npz import load_grid, save_grid
+    from archcomplete.voxels.npz import save_grid
 
-    grid = load_grid(grid_path)
+    grid = load_voxel_input(grid_path, None)
     clean = cleanup(grid.occ, iterations=iterations)
     save_grid(type(grid)(clean, grid.origin_m, grid.pitch_m), out, source=str(grid_path))
     out_console.print(f"{grid_path} -> {out}: removed {int(grid.occ.sum() - clean.sum())} of "

@@ -12,11 +12,15 @@ from archcomplete.cli.common import guard, out_console
 commands = typer.Typer()
 
 
+RunOpt = Annotated[str, typer.Option("--run", help="A VQGAN run; pretrained: the shipped one.")]
+
+
 @commands.command("encode")
 @guard
 def encode_cmd(
-    grid_path: Annotated[Path, typer.Argument(help="A 64^3 voxel-grid .npz.")],
-    run: Annotated[Path, typer.Option("--run", help="A VQGAN run.")],
+    grid_path: Annotated[str, typer.Argument(metavar="INPUT", help="A 64^3 design: npz, .vox, .gox, STORE.zarr#N "
+                                                                   "or a house file.")],
+    run: RunOpt = "pretrained",
     out: Annotated[Path, typer.Option("--out", help="Output .npy of 512 token ids.")] = Path("tokens.npy"),
 ) -> None:
     """Encode a 64^3 grid to its 512 tokens (z, y, x raster order)."""
@@ -35,7 +39,7 @@ def encode_cmd(
 @guard
 def decode_cmd(
     tokens: Annotated[Path, typer.Argument(help="A .npy of 512 token ids.")],
-    run: Annotated[Path, typer.Option("--run", help="A VQGAN run.")],
+    run: RunOpt = "pretrained",
     out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("decoded.npz"),
 ) -> None:
     """Decode 512 tokens to a 64^3 grid (threshold 0.5)."""
@@ -51,8 +55,9 @@ def decode_cmd(
 @commands.command("reconstruct")
 @guard
 def reconstruct_cmd(
-    grid_path: Annotated[Path, typer.Argument(help="A 64^3 voxel-grid .npz.")],
-    run: Annotated[Path, typer.Option("--run", help="A VQGAN run.")],
+    grid_path: Annotated[str, typer.Argument(metavar="INPUT", help="A 64^3 design: npz, .vox, .gox, STORE.zarr#N "
+                                                                   "or a house file.")],
+    run: RunOpt = "pretrained",
     out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("reconstruction.npz"),
 ) -> None:
     """Encode, decode and threshold a grid; print the IoU with the input."""
