@@ -224,3 +224,29 @@ def test_two_build_clusters_at_once_listen_on_loopback_only_and_not_on_8787():
     assert not [w for w in caught if "already in use" in str(w.message)], [str(w.message) for w in caught]
     assert len(listening) >= 4                       # two schedulers: their comms and their HTTP
     assert {a.ip for a in listening} == {"127.0.0.1"} and 8787 not in {a.port for a in listening}
+
+
+def test_validate_checks_a_detail_result_against_its_own_schema(tmp_path):
+    """`validate OUT.zarr` on a detail result said "attributes: 'voxel_size_m' is a required
+    property": it was held to the dataset store's schema."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+    from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.store.detail import validate_detail, write_detail
+
+    occ = np.zeros((128, 128, 128), bool)
+    occ[0:10, 20:90, 30:60] = True
+    meta = {"upsamplers": ["a", "b"], "fusion": "average", "seed": 0, "levels": []}
+    out = write_detail(VoxelGrid.design(occ), tmp_path / "d.zarr", "house.npz", meta)
+    res = CliRunner().invoke(app, ["validate", str(out)])
+    assert res.exit_code == 0 and res.stdout.strip() == f"{out}: valid", res.output
+    root = zarr.open_group(str(out), mode="r+")
+    root.attrs.update({"mass_voxels": int(occ.sum()) + 1, "pitch_m": 0.75})
+    del root.attrs["fusion"]
+    assert validate_detail(out) == [
+        "attributes: 'fusion' is a required property",
+        "attributes: pitch_m 0.75, but a 128^3 grid over 48 m has 0.375 m voxels",
+        f"attributes: mass_voxels {int(occ.sum()) + 1}, but occupancy holds {int(occ.sum())}"]
+    res = CliRunner().invoke(app, ["validate", str(out)])
+    assert res.exit_code == 1 and res.stderr.splitlines()[0] == "invalid: attributes: 'fusion' is a required property"

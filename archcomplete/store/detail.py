@@ -95,3 +95,48 @@ def read_detail(path: str | Path) -> VoxelGrid:
     except (KeyError, TypeError, ValueError):
         raise InputError(path, "no valid origin_m and pitch_m attributes") from None
     return VoxelGrid(np.asarray(arr[:], bool), origin, pitch)
+
+
+SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "detail.v1.json"   # storage_schemas/ links here
+
+
+def validate_detail(path: str | Path) -> list[str]:
+    """Every problem of a detail result, one line each (empty if it is good): its attributes
+    against ``detail.v1.json``, then the ``occupancy`` array (a bool cube of a design-space
+    grid, chunked, z/y/x), ``pitch_m`` = 48 / R, and ``mass_voxels`` against the data, read
+    slab by slab (a 512^3 result is never held whole)."""
+    import jsonschema
+    import zarr
+
+    from archcomplete.design_space import DESIGN_SPACE_M, RESOLUTIONS
+
+    root = zarr.open_group(str(path), mode="r")
+    attrs = dict(root.attrs)
+    schema = json.loads(SCHEMA_PATH.read_text())
+    problems = [f"attributes{''.join(f'/{p}' for p in e.absolute_path)}: {e.message}"
+                for e in sorted(jsonschema.Draft202012Validator(schema).iter_errors(attrs), key=str)]
+    if "occupancy" not in root:
+        return problems + ["occupancy: no such array"]
+    arr = root["occupancy"]
+    if not isinstance(arr, zarr.Array):
+        return problems + ["occupancy: a group, not an array"]
+    R = arr.shape[0]
+    if arr.dtype != bool or arr.ndim != 3 or len(set(arr.shape)) != 1 or R not in RESOLUTIONS:
+        return problems + [f"occupancy: {arr.dtype} {list(arr.shape)}, expected a bool cube of "
+                           f"{', '.join(map(str, RESOLUTIONS))}"]
+    names = [str(n) for n in (getattr(arr.metadata, "dimension_names", None) or ())]
+    if names != ["z", "y", "x"]:
+        problems.append(f"occupancy: dimension names {names}, expected ['z', 'y', 'x']")
+    if max(arr.chunks) > ZARR_CHUNK:
+        problems.append(f"occupancy: chunks {list(arr.chunks)}, at most {ZARR_CHUNK} per axis (readers go slab by slab)")
+    pitch = attrs.get("pitch_m")
+    if isinstance(pitch, (int, float)) and abs(pitch - DESIGN_SPACE_M / R) > 1e-9:
+        problems.append(f"attributes: pitch_m {pitch}, but a {R}^3 grid over {DESIGN_SPACE_M:g} m has "
+                        f"{DESIGN_SPACE_M / R:g} m voxels")
+    mass = 0
+    for z in range(0, R, ZARR_CHUNK):
+        mass += int(np.count_nonzero(np.asarray(arr[z:z + ZARR_CHUNK])))
+    if isinstance(attrs.get("mass_voxels"), int) and attrs["mass_voxels"] != mass:
+        problems.append(f"attributes: mass_voxels {attrs['mass_voxels']}, but occupancy holds {mass}")
+    return problems
+

@@ -1,5 +1,6 @@
 """``archcomplete validate STORE``: metadata, shapes, dtypes, chunking, codecs, completeness
-and the containment invariant (on a sample), each problem named in one line.
+and the containment invariant (on a sample), each problem named in one line. A detail result
+(OUT.zarr) is checked against its own schema (``store.detail.validate_detail``).
 
 The JSON Schema (``storage_schemas/dataset.v1.json``) checks the store's description (root
 attributes and per-array metadata, as ``describe_store`` reads them); the rest needs the
@@ -59,6 +60,10 @@ def validate_store(path: str | Path, sample: int = 256, seed: int = 0) -> list[s
         desc = describe_store(path)
     except InputError as exc:
         return [str(exc)]
+    from archcomplete.store.detail import DETAIL_SCHEMA, validate_detail
+
+    if desc["attributes"].get("schema_name") == DETAIL_SCHEMA:   # a detail result has a schema of its own
+        return validate_detail(path) if not loc.is_url else [f"{path}: a detail result; validate it on local disk"]
     schema = json.loads(SCHEMA_PATH.read_text())
     problems = [f"{'/'.join(map(str, e.absolute_path)) or 'store'}: {e.message}"
                 for e in sorted(jsonschema.Draft202012Validator(schema).iter_errors(desc), key=str)]
