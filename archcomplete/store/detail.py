@@ -128,7 +128,8 @@ def validate_detail(path: str | Path) -> list[str]:
     if names != ["z", "y", "x"]:
         problems.append(f"occupancy: dimension names {names}, expected ['z', 'y', 'x']")
     if max(arr.chunks) > ZARR_CHUNK:
-        problems.append(f"occupancy: chunks {list(arr.chunks)}, at most {ZARR_CHUNK} per axis (readers go slab by slab)")
+        problems.append(f"occupancy: chunks {list(arr.chunks)}, at most {ZARR_CHUNK} per axis "
+                        "(readers go slab by slab)")
     pitch = attrs.get("pitch_m")
     if isinstance(pitch, (int, float)) and abs(pitch - DESIGN_SPACE_M / R) > 1e-9:
         problems.append(f"attributes: pitch_m {pitch}, but a {R}^3 grid over {DESIGN_SPACE_M:g} m has "
