@@ -16,7 +16,9 @@ from archcomplete.config import load_config, parse_labels
 from archcomplete.errors import InputError, OptionError
 from archcomplete.geometry.ingest_config import IngestConfig
 
-out_console = Console()
+# soft_wrap: a line of output stays one line, whatever its length (a long path in it, a
+# terminal of 80 columns or a pipe): scripts read these lines
+out_console = Console(soft_wrap=True)
 
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)

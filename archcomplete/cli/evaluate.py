@@ -62,5 +62,5 @@ def evaluate_cmd(
                       f"1-NNA {100 * u.get('nna', float('nan')):.1f} % (ideal {100 * u.get('nna_ideal', float('nan')):.1f} %; "
                       f"{u.get('empty', 0)} of {u.get('samples', 0)} "
                       f"samples empty); UHD {g(c['uhd'])}, TMD {g(c['tmd'])} on {c['inputs']} unseen houses",
-                      markup=False, soft_wrap=True)
-    out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False, soft_wrap=True)
+                      markup=False)
+    out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False)
