@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.design_space import DESIGN_SPACE_M, RESOLUTIONS, smallest_resolution_holding
+from archcomplete.design_space import RESOLUTIONS, pitch_m, smallest_resolution_holding
 from archcomplete.errors import InputError
 from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -77,7 +77,7 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
         recorded = _recorded_resolution(pitch)
         if recorded is not None and resolution not in (None, recorded):
             raise InputError(path, f"its voxels are {pitch:g} m (written from a {recorded}^3 grid); this takes a "
-                                   f"{resolution}^3 grid of {DESIGN_SPACE_M / resolution:g} m voxels")
+                                   f"{resolution}^3 grid of {pitch_m(resolution):g} m voxels")
         return VoxelGrid.design(place_on_floor(occ, resolution or recorded
                                                or smallest_resolution_holding(max(occ.shape)), path))
     if suffix == ".gox":
@@ -98,11 +98,11 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
     return VoxelGrid.design(place_on_floor(occ, resolution, path))
 
 
-def _recorded_resolution(pitch_m: float | None) -> int | None:
-    """The design-space grid whose voxels are ``pitch_m`` (None: none recorded, or none is)."""
-    if pitch_m is None:
+def _recorded_resolution(pitch: float | None) -> int | None:
+    """The design-space grid whose voxels are ``pitch`` metres (None: none recorded, or none is)."""
+    if pitch is None:
         return None
-    return next((r for r in RESOLUTIONS if abs(DESIGN_SPACE_M / r - pitch_m) < 1e-9), None)
+    return next((r for r in RESOLUTIONS if abs(pitch_m(r) - pitch) < 1e-9), None)
 
 
 def place_on_floor(occ: np.ndarray, resolution: int, path: str | Path) -> np.ndarray:

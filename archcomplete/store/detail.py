@@ -108,7 +108,7 @@ def validate_detail(path: str | Path) -> list[str]:
     import jsonschema
     import zarr
 
-    from archcomplete.design_space import DESIGN_SPACE_M, RESOLUTIONS
+    from archcomplete.design_space import DESIGN_SPACE_M, RESOLUTIONS, pitch_m
 
     root = zarr.open_group(str(path), mode="r")
     attrs = dict(root.attrs)
@@ -131,9 +131,9 @@ def validate_detail(path: str | Path) -> list[str]:
         problems.append(f"occupancy: chunks {list(arr.chunks)}, at most {ZARR_CHUNK} per axis "
                         "(readers go slab by slab)")
     pitch = attrs.get("pitch_m")
-    if isinstance(pitch, (int, float)) and abs(pitch - DESIGN_SPACE_M / R) > 1e-9:
+    if isinstance(pitch, (int, float)) and abs(pitch - pitch_m(R)) > 1e-9:
         problems.append(f"attributes: pitch_m {pitch}, but a {R}^3 grid over {DESIGN_SPACE_M:g} m has "
-                        f"{DESIGN_SPACE_M / R:g} m voxels")
+                        f"{pitch_m(R):g} m voxels")
     mass = 0
     for z in range(0, R, ZARR_CHUNK):
         mass += int(np.count_nonzero(np.asarray(arr[z:z + ZARR_CHUNK])))
