@@ -305,13 +305,15 @@ def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
     local = loc.path          # None for a URL
     if local is not None:
         require_folder_place(local)
-    an_empty_folder = local is not None and local.is_dir() and not any(local.iterdir())
-    if loc.exists() and not an_empty_folder and not loc.has("zarr.json"):
+    # something is there (an empty local folder counts as nothing); asked once: on an object
+    # store each asking is several requests
+    occupied = loc.exists() and not (local is not None and local.is_dir() and not any(local.iterdir()))
+    if occupied and not loc.has("zarr.json"):
         # not a store at all: --overwrite replaces a store, never a folder of other files (the
         # sources themselves, when --out names their folder)
         raise InputError(loc.path or loc.text, "holds files that are not a Zarr store; a build replaces only a "
                                                "store (with --overwrite): choose another --out, or empty it yourself")
-    if loc.exists() and not an_empty_folder:
+    if occupied:
         if loc.is_url and _interrupted_creation(loc):
             loc.remove(first=PLAN_FILE)
         elif mode == "always":
