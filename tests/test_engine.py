@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 
 import pytest
@@ -64,6 +65,35 @@ def test_resume_continues_exactly(store, tmp_path):
     # (restarted every 2 steps from encoder outputs) stays fp32 under the autocast
     assert sa["precision"] == resolve("auto", "cpu") == sb["precision"]
     assert wa["quantizer.codebook.weight"].dtype == torch.float32
+
+
+def test_a_run_resumes_only_on_the_houses_it_trained_on(store, store2, tmp_path):
+    """Resumed on another store or split, a checkpoint would record only the new houses, and
+    evaluation would count the ones it trained on first as held out."""
+    from archcomplete.train.init import check_same_data
+    from archcomplete.train.split import make_split
+
+    run = tmp_path / "run"
+    train(vqgan_recipe(store), MICRO, run, max_steps=3, progress=False)
+    before = (run / "checkpoint.pt").read_bytes()
+    with pytest.raises(InputError, match=r"checkpoint.pt: holds a run of other training data \(it trained on the "
+                                         r"store .*store3.*, and .*store2.* holds other houses\)"):
+        train(vqgan_recipe(str(store2)), MICRO, run, resume=True, progress=False)
+    with pytest.raises(InputError, match=r"it trained on 3 of the store's houses \(--holdout 0\), this split has "
+                                         r"2 \(--holdout 1\)"):
+        train(vqgan_recipe(store, make_split(store, 1)), MICRO, run, resume=True, progress=False)
+    assert (run / "checkpoint.pt").read_bytes() == before
+    copy = shutil.copytree(store, tmp_path / "copy.zarr")     # the same houses at another place: allowed
+    train(vqgan_recipe(str(copy)), MICRO, run, resume=True, progress=False)
+    assert load_checkpoint(run / "checkpoint.pt", "vqgan")["step"] == 6
+    # a transformer resumed on another VQGAN's tokens, or on its own VQGAN trained further
+    gpt = {"metadata": {"vqgan_run": "/r/vq", "vqgan_sha256": "a"}}
+    with pytest.raises(InputError, match=r"the VQGAN run /r/vq has changed since it trained on its tokens"):
+        check_same_data(gpt, {"vqgan_run": "/r/vq", "vqgan_sha256": "b"}, run / "checkpoint.pt")
+    with pytest.raises(InputError, match=r"trained on the tokens of the VQGAN run /r/vq, not of /r/other"):
+        check_same_data(gpt, {"vqgan_run": "/r/other", "vqgan_sha256": "b"}, run / "checkpoint.pt")
+    check_same_data(gpt, {"vqgan_run": "/elsewhere/vq", "vqgan_sha256": "a"}, run / "checkpoint.pt")  # a copy
+    check_same_data({"metadata": {}}, {"split": {"fingerprint": "x", "rows": [1]}}, run / "checkpoint.pt")  # no split
 
 
 def _ddp_worker(rank: int, world: int, port: int, store: str, run: str) -> None:

@@ -218,6 +218,8 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
         init.check_resumable(cfg, resumed, ckpt)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     recipe = recipe_factory(cfg, device, world)    # bad data is refused before the run folder exists
+    if resumed is not None:   # on the houses (and tokens) it trained on
+        init.check_same_data(resumed, recipe.metadata(), ckpt)
     engine = Engine(recipe, cfg, run, rank, world, device)
     from archcomplete.faults import fault_context
 

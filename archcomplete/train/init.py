@@ -23,6 +23,7 @@ from archcomplete.models.vqgan import VQGANShape
 from archcomplete.pretrained import run_folder
 from archcomplete.train.checkpoint import load_checkpoint
 from archcomplete.train.config import TrainConfig
+from archcomplete.train.split import METADATA_KEY
 
 CHECKPOINT = "checkpoint.pt"
 # stage-2 settings that belong to the weights, not to the fine-tuning schedule
@@ -94,6 +95,30 @@ def check_resumable(cfg: TrainConfig, state: dict, path: Path) -> None:
         said = "; ".join(f"{k} {had.get(k)} in the run, {wants[k]} in this config" for k in differ)
         raise InputError(path, f"holds a run of another network ({said}); resume it with the settings it was "
                                f"started with (--config {path.parent / 'config.json'})")
+
+
+def check_same_data(state: dict, metadata: dict, path: Path) -> None:
+    """Refuse, in one line, to resume a run on other houses than it trained on: another store,
+    the same store rebuilt or grown, another --holdout, or (a transformer) another VQGAN's
+    tokens. The resumed checkpoint would record only the new split, so evaluation would count
+    the houses it trained on first as held out. (A run from before splits were recorded is
+    not checked.)"""
+    had = state.get("metadata") or {}
+    old, new = had.get(METADATA_KEY), metadata.get(METADATA_KEY)
+    said = []
+    if old and new and old["fingerprint"] != new["fingerprint"]:
+        said.append(f"the store {new['store']} has changed since it trained on it" if old["store"] == new["store"]
+                    else f"it trained on the store {old['store']}, and {new['store']} holds other houses")
+    elif old and new and list(old["rows"]) != list(new["rows"]):
+        said.append(f"it trained on {len(old['rows'])} of the store's houses (--holdout {old['holdout']}), "
+                    f"this split has {len(new['rows'])} (--holdout {new['holdout']})")
+    if had.get("vqgan_sha256") and metadata.get("vqgan_sha256") and had["vqgan_sha256"] != metadata["vqgan_sha256"]:
+        said.append(f"the VQGAN run {had['vqgan_run']} has changed since it trained on its tokens"
+                    if had.get("vqgan_run") == metadata.get("vqgan_run") else
+                    f"it trained on the tokens of the VQGAN run {had.get('vqgan_run')}, not of {metadata.get('vqgan_run')}")
+    if said:
+        raise InputError(path, f"holds a run of other training data ({'; '.join(said)}); resume it on what it "
+                               "trained on, or start a new run from its weights with --init-from")
 
 
 def load_weights(modules: dict, state: dict, path: Path) -> None:
