@@ -25,6 +25,9 @@ from pathlib import Path
 FINETUNE_STEPS = {"vqgan": 150, "transformer": 100, "upsampler1": 60, "upsampler2": 60, "upsampler3": 60}
 # --from-scratch: tiny-preset step counts that keep the demo within its time on 2 CPU cores
 DEMO_STEPS = {"vqgan": 200, "transformer": 150, "upsampler1": 150, "upsampler2": 120, "upsampler3": 60}
+# the procedural houses' seed: the shipped weights trained on seed 0's houses, so a fine-tuned
+# run has seen those too and none of them could be held out (train/split.py); seed 1's are new
+DEMO_SEED = 1
 DEMO_EVALUATION = {"samples": 32, "refs": 32, "points": 2048, "completion_inputs": 4, "completions": 4,
                    "upsampler_patches": 32, "heldout_houses": 4}
 
@@ -72,8 +75,8 @@ def main() -> None:
         print(f"Prefect UI: {api.removesuffix('/api')} — the DAG runs there while this lasts", flush=True)
         from flows.pipeline import pipeline  # prefect reads PREFECT_API_URL on import
 
-        result = pipeline(out=str(out), procedural=a.procedural, augment=2, houses_per_shard=4, workers=2,
-                          realdata=str(realdata) if realdata else None,
+        result = pipeline(out=str(out), procedural=a.procedural, augment=2, seed=DEMO_SEED, houses_per_shard=4,
+                          workers=2, realdata=str(realdata) if realdata else None,
                           preset="tiny" if a.from_scratch else "finetune",
                           steps=DEMO_STEPS if a.from_scratch else FINETUNE_STEPS,
                           init_from=None if a.from_scratch else "pretrained",

@@ -47,6 +47,37 @@ def test_init_from_takes_the_weights_and_shape_and_records_the_source(store, tmp
               init_from=tmp_path / "src")
 
 
+def test_a_finetuned_run_has_seen_what_its_source_saw(store3, tmp_path):
+    """Held out means never seen by the weights: a house the source trained on is not held out
+    for a run fine-tuned from it, though the fine-tuning left it out (--holdout)."""
+    from archcomplete.train.checkpoint import save_checkpoint
+    from archcomplete.train.split import describe, make_split, run_split, unseen_rows
+
+    data = str(store3)
+    train(vqgan_recipe(data), SOURCE, tmp_path / "all", progress=False)                       # saw houses 0-2
+    train(vqgan_recipe(data, make_split(data, 1)), SOURCE, tmp_path / "two", progress=False)  # saw 0 and 1
+    last = unseen_rows(data, [make_split(data, 1)])
+    assert len(last) >= 1                                                   # house 2's rows
+    for source, unseen in (("all", []), ("two", last)):
+        ft = tmp_path / f"ft-{source}"
+        train(vqgan_recipe(data, make_split(data, 1)), SOURCE.replace(max_steps=1), ft, progress=False,
+              init_from=tmp_path / source)
+        split = run_split(ft, "vqgan")
+        assert split is not None and unseen_rows(data, [split]) == unseen
+        train(vqgan_recipe(data, make_split(data, 1)), SOURCE.replace(max_steps=2), ft, progress=False, resume=True)
+        assert run_split(ft, "vqgan") == split                              # a resume keeps what it inherited
+    assert "fine-tuned from weights that had seen 3 sources" in describe(run_split(tmp_path / "ft-all", "vqgan"), "")
+    # a source that records no split: what it saw is unknown, so nothing counts as held out
+    state = load_checkpoint(tmp_path / "two" / "checkpoint.pt", "vqgan")
+    state["metadata"].pop("split")
+    save_checkpoint(tmp_path / "two" / "checkpoint.pt", {k: v for k, v in state.items() if k != "format"})
+    train(vqgan_recipe(data, make_split(data, 1)), SOURCE.replace(max_steps=1), tmp_path / "ft-old", progress=False,
+          init_from=tmp_path / "two")
+    split = run_split(tmp_path / "ft-old", "vqgan")
+    assert split is not None and split.inherited is None and unseen_rows(data, [split]) == []
+    assert "record no split: nothing counts as held out" in describe(split, "")
+
+
 def test_a_decoder_only_finetune_keeps_every_houses_tokens(store, tmp_path):
     """trains=decoder: the encoder and codebook end bit for bit as they started, so the tokens a
     transformer was trained on still mean what they meant; the decoder does learn."""

@@ -29,6 +29,7 @@ from archcomplete.files import make_folder, write_text_atomic
 from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 from archcomplete.train.config import TrainConfig
+from archcomplete.train.split import METADATA_KEY, Split, inherited_from
 from archcomplete.train.threads import ThreadShare
 
 CHECKPOINT = "checkpoint.pt"
@@ -93,6 +94,7 @@ class Engine:
         self.step = 0
         self.precision = numerics.resolve(cfg.precision, device)   # what this run computes in
         self.init_from: dict | None = None                           # the run it started from, if any
+        self.inherited: tuple[str, ...] | None = ()   # the sources those weights had seen (split.py)
         self.doing = "starting"       # what a fault interrupted, for its one-line report
 
     # -- state -------------------------------------------------------------------------
@@ -103,13 +105,22 @@ class Engine:
             "config": json.loads(json.dumps(asdict(self.cfg), default=str)),
             "precision": self.precision,
             "init_from": self.init_from,
-            "metadata": self.recipe.metadata(),
+            "metadata": self.metadata(),
             "modules": {k: _unwrap(m).state_dict() for k, m in self.recipe.modules.items()},
             "optimizers": {k: o.state_dict() for k, o in self.recipe.optimizers.items()},
             "schedulers": {k: s.state_dict() for k, s in self.recipe.schedulers.items()},
             "rng": {"torch": torch.get_rng_state(),
                     "cuda": torch.cuda.get_rng_state() if self.device.type == "cuda" else torch.zeros(0, dtype=torch.uint8)},
         }
+
+    def metadata(self) -> dict:
+        """The recipe's metadata, its split carrying the sources the weights it started from
+        had seen: a fine-tuned run has seen them too."""
+        meta = self.recipe.metadata()
+        if self.inherited == () or METADATA_KEY not in meta:
+            return meta
+        inherited = None if self.inherited is None else list(self.inherited)
+        return {**meta, METADATA_KEY: {**meta[METADATA_KEY], "inherited": inherited}}
 
     def restore(self, state: dict) -> None:
         for k, m in self.recipe.modules.items():
@@ -123,6 +134,8 @@ class Engine:
             torch.cuda.set_rng_state(state["rng"]["cuda"])
         self.step = int(state["step"])
         self.init_from = state.get("init_from")
+        recorded = (state.get("metadata") or {}).get(METADATA_KEY)
+        self.inherited = Split.from_dict(recorded).inherited if recorded else ()
 
     def checkpoint(self) -> None:
         if self.rank == 0:
@@ -233,6 +246,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
             from archcomplete.files import sha256_of
 
             init.load_weights(recipe.modules, source[1], source[0])
+            engine.inherited = inherited_from(source[1])
             engine.init_from = {"spec": str(init_from), "path": str(source[0]), "sha256": sha256_of(source[0])}
         if rank == 0:
             (run / "config.json").write_text(json.dumps(asdict(cfg), indent=1, default=str))

@@ -3,8 +3,10 @@ checkpoint so that evaluation can tell the houses the run saw from the ones it n
 
 A house counts as seen when its row is one the run trained on (in the same store, by
 fingerprint) or when its source — the source file's sha256, so every augmented variant and
-every copy of the file — is one the run trained on. Every "held-out" figure of the
-evaluation is computed on houses unseen by the runs it uses, never on "the store's last K".
+every copy of the file — is one the run trained on, or one the weights it was fine-tuned
+from (``--init-from``) had seen: a fine-tuned run inherits its source's sources. Every
+"held-out" figure of the evaluation is computed on houses unseen by the runs it uses, never
+on "the store's last K".
 """
 
 from __future__ import annotations
@@ -26,19 +28,37 @@ class Split:
     positions: tuple[int, ...]       # positions among the store's valid houses (what the datasets take)
     rows: tuple[int, ...]            # the same houses as store rows
     sources: tuple[str, ...]         # their source ids (sha256 of the source), sorted, unique
+    # the source ids the weights it started from had seen (--init-from: the source run's own and
+    # what it inherited), sorted; None when that run recorded no split, so they are unknown
+    inherited: tuple[str, ...] | None = ()
 
     @property
     def houses(self) -> int:
         return len(self.rows)
 
+    def seen_sources(self) -> set[str] | None:
+        """Every source the run's weights have seen, its own and inherited; None: unknown."""
+        return None if self.inherited is None else set(self.sources) | set(self.inherited)
+
     def to_dict(self) -> dict:
         return {"store": self.store, "fingerprint": self.fingerprint, "holdout": self.holdout,
-                "positions": list(self.positions), "rows": list(self.rows), "sources": list(self.sources)}
+                "positions": list(self.positions), "rows": list(self.rows), "sources": list(self.sources),
+                "inherited": None if self.inherited is None else list(self.inherited)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Split":
+        inherited = d.get("inherited", [])   # a run from before inheritance was recorded: none
         return cls(str(d["store"]), str(d["fingerprint"]), int(d["holdout"]), tuple(int(p) for p in d["positions"]),
-                   tuple(int(r) for r in d["rows"]), tuple(str(s) for s in d["sources"]))
+                   tuple(int(r) for r in d["rows"]), tuple(str(s) for s in d["sources"]),
+                   None if inherited is None else tuple(str(s) for s in inherited))
+
+
+def inherited_from(source_state: dict) -> tuple[str, ...] | None:
+    """What a run fine-tuned from ``source_state`` (a checkpoint) inherits: every source the
+    source's weights had seen; None when it records no split (what it saw is unknown)."""
+    recorded = (source_state.get("metadata") or {}).get(METADATA_KEY)
+    seen = Split.from_dict(recorded).seen_sources() if recorded else None
+    return None if seen is None else tuple(sorted(seen))
 
 
 def source_ids(store: str | Path, rows: Sequence[int] | None = None) -> list[str]:
@@ -91,14 +111,18 @@ def run_split(run: str | Path, model: str = "transformer") -> Split | None:
 
 def unseen_rows(store: str | Path, splits: Sequence[Split]) -> list[int]:
     """The valid house rows of ``store`` that none of ``splits`` trained on: neither the row
-    (when the split is of this very store) nor any house of the same source."""
+    (when the split is of this very store) nor any house of a source its weights have seen
+    (inherited ones included). None when a split's inheritance is unknown: nothing is unseen."""
     from archcomplete.store.zarr_store import store_fingerprint
     from archcomplete.train.data import valid_houses
 
+    seen = [s.seen_sources() for s in splits]
+    if any(x is None for x in seen):
+        return []
     _, valid = valid_houses(store, validate=False)
     fingerprint = store_fingerprint(store)
     seen_rows = {r for s in splits if s.fingerprint == fingerprint for r in s.rows}
-    seen_sources = {src for s in splits for src in s.sources}
+    seen_sources = set().union(*[x for x in seen if x is not None])
     ids = source_ids(store)
     return [int(r) for r in valid if int(r) not in seen_rows and ids[int(r)] not in seen_sources]
 
@@ -118,6 +142,10 @@ def describe(split: Split | None, store_fingerprint: str) -> str:
         return "no split recorded (a run from before splits were recorded): nothing counts as held out"
     where = "this store" if split.fingerprint == store_fingerprint else f"another store ({split.store})"
     held = f"--holdout {split.holdout}" if split.holdout else "no held-out houses"
+    if split.inherited is None:
+        held += ", fine-tuned from weights that record no split: nothing counts as held out"
+    elif split.inherited:
+        held += f", fine-tuned from weights that had seen {len(split.inherited)} sources (not held out either)"
     return f"{split.houses} houses of {where}, {len(split.sources)} sources, {held}"
 
 
