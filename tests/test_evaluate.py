@@ -90,6 +90,9 @@ def test_novelty_searches_the_store_the_transformer_trained_on(runs, store2, tmp
     ev.gpt_split = split
     ev.store, ev.fingerprint = store, store_fingerprint(store)
     assert _training_houses(ev) == (store, [0, 1, 2], "the transformer's training houses")
+    ev.gpt_split = dataclasses.replace(split, inherited=("a", "b"))   # fine-tuned: only its own houses searched
+    assert _training_houses(ev)[2] == ("the transformer's own training houses (not the 2 sources the weights it "
+                                       "was fine-tuned from had seen)")
 
 
 def test_evaluate_refuses_bad_runs_and_keep(runs, tmp_path):

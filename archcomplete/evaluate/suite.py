@@ -169,8 +169,15 @@ def _training_houses(ev: _Evaluation) -> tuple[str | Path, list[int], str] | str
     split = ev.gpt_split
     if split is None:
         return ev.store, ev.valid, "every valid house of the store (the run records no split)"
+    if split.inherited is None:
+        own = "the transformer's own training houses (not those of the weights it was fine-tuned from, unrecorded)"
+    elif split.inherited:
+        own = (f"the transformer's own training houses (not the {len(split.inherited)} sources the weights it "
+               "was fine-tuned from had seen)")
+    else:
+        own = "the transformer's training houses"
     if split.fingerprint == ev.fingerprint:
-        return ev.store, list(split.rows), "the transformer's training houses"
+        return ev.store, list(split.rows), own
     try:
         here = store_fingerprint(split.store) == split.fingerprint
     except (InputError, OSError):
@@ -178,7 +185,7 @@ def _training_houses(ev: _Evaluation) -> tuple[str | Path, list[int], str] | str
     if not here:
         return (f"not measured: the transformer trained on another store ({split.store}), which is not at hand "
                 "with the content it trained on; evaluate beside that store to search its training houses")
-    return split.store, list(split.rows), f"the transformer's training houses (in {split.store})"
+    return split.store, list(split.rows), f"{own} (in {split.store})"
 
 
 def _novelty(ev: _Evaluation, kept: list[np.ndarray], gen_pts: list, rr: np.ndarray, store: str | Path,
