@@ -86,6 +86,12 @@ def test_a_run_resumes_only_on_the_houses_it_trained_on(store, store2, tmp_path)
     copy = shutil.copytree(store, tmp_path / "copy.zarr")     # the same houses at another place: allowed
     train(vqgan_recipe(str(copy)), MICRO, run, resume=True, progress=False)
     assert load_checkpoint(run / "checkpoint.pt", "vqgan")["step"] == 6
+    from archcomplete.folder_lock import folder_lock
+
+    with folder_lock(run, "another training"):   # the same command running elsewhere
+        with pytest.raises(InputError, match=r"run: is in use by another training \(process \d+\)"):
+            train(vqgan_recipe(store), MICRO, run, resume=True, progress=False)
+    assert load_checkpoint(run / "checkpoint.pt", "vqgan")["step"] == 6
     # a transformer resumed on another VQGAN's tokens, or on its own VQGAN trained further
     gpt = {"metadata": {"vqgan_run": "/r/vq", "vqgan_sha256": "a"}}
     with pytest.raises(InputError, match=r"the VQGAN run /r/vq has changed since it trained on its tokens"):

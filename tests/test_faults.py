@@ -146,7 +146,8 @@ def test_a_checkpoint_that_cannot_be_written_keeps_the_last_good_one(mounts, sto
     _one_line(res, rf"^error: run {re.escape(str(run))}: writing the step-2 checkpoint: no space left on device",
               r"the last good checkpoint \(step 1\) is kept", "--resume")
     assert load_checkpoint(run / "checkpoint.pt", "upsampler")["step"] == 1
-    assert sorted(p.name for p in run.iterdir()) == ["checkpoint.pt", "config.json", "metrics.jsonl"]   # no .tmp
+    assert sorted(p.name for p in run.iterdir()) == [".archcomplete.lock", "checkpoint.pt", "config.json",
+                                                     "metrics.jsonl"]   # no .tmp
     mounts.remount(small, "size=40m")
     res = runner.invoke(app, args + ["--resume"])
     assert res.exit_code == 0, res.output

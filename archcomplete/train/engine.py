@@ -16,7 +16,7 @@ import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import nullcontext
+from contextlib import ExitStack, nullcontext
 from dataclasses import asdict
 from pathlib import Path
 from typing import Protocol
@@ -26,6 +26,7 @@ import torch.distributed as dist
 
 from archcomplete.errors import OptionError
 from archcomplete.files import make_folder, write_text_atomic
+from archcomplete.folder_lock import folder_lock
 from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 from archcomplete.train.config import TrainConfig
@@ -216,43 +217,53 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
 
     rank, world, device = distributed()
     run = Path(run_dir)
-    ckpt = run / CHECKPOINT
-    if ckpt.exists() and not resume:
-        raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
-    resumed = load_checkpoint(ckpt, kind=cfg.model) if resume and ckpt.exists() else None
-    if resumed is None:   # a resumed run starts from its own checkpoint
-        init.check_start(cfg, init_from)
-    source = None
-    if init_from is not None:
-        path, state = init.load_source(init_from, cfg)
-        cfg = init.adopt_architecture(cfg, state, keep)
-        source = (path, state)
-    if resumed is not None:   # in the network it was started in (the source's, when it had one)
-        init.check_resumable(cfg, resumed, ckpt)
-    torch.manual_seed(cfg.seed)  # identical initial weights on every rank
-    recipe = recipe_factory(cfg, device, world)    # bad data is refused before the run folder exists
-    if resumed is not None:   # on the houses (and tokens) it trained on
-        init.check_same_data(resumed, recipe.metadata(), ckpt)
-    engine = Engine(recipe, cfg, run, rank, world, device)
-    from archcomplete.faults import fault_context
+    # one training per run folder (folder_lock.py), held from when the folder exists
+    with ExitStack() as held:
+        locked = rank == 0 and run.is_dir()
+        if locked:
+            held.enter_context(folder_lock(run, "another training"))
+        ckpt = run / CHECKPOINT
+        if ckpt.exists() and not resume:
+            raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+        resumed = load_checkpoint(ckpt, kind=cfg.model) if resume and ckpt.exists() else None
+        if resumed is None:   # a resumed run starts from its own checkpoint
+            init.check_start(cfg, init_from)
+        source = None
+        if init_from is not None:
+            path, state = init.load_source(init_from, cfg)
+            cfg = init.adopt_architecture(cfg, state, keep)
+            source = (path, state)
+        if resumed is not None:   # in the network it was started in (the source's, when it had one)
+            init.check_resumable(cfg, resumed, ckpt)
+        torch.manual_seed(cfg.seed)  # identical initial weights on every rank
+        recipe = recipe_factory(cfg, device, world)    # bad data is refused before the run folder exists
+        if resumed is not None:   # on the houses (and tokens) it trained on
+            init.check_same_data(resumed, recipe.metadata(), ckpt)
+        engine = Engine(recipe, cfg, run, rank, world, device)
+        from archcomplete.faults import fault_context
 
-    # a full disk, a read-only folder: one line naming the run, the step and the checkpoint kept
-    with fault_context(f"run {run}", lambda: engine.doing, lambda: resume_advice(ckpt)):
-        if rank == 0:
-            make_folder(run)
-        if resumed is not None:
-            engine.restore(resumed)
-        elif source is not None:
-            from archcomplete.files import sha256_of
+        # a full disk, a read-only folder: one line naming the run, the step and the checkpoint kept
+        with fault_context(f"run {run}", lambda: engine.doing, lambda: resume_advice(ckpt)):
+            if rank == 0:
+                make_folder(run)
+                if not locked:
+                    held.enter_context(folder_lock(run, "another training"))
+                    if ckpt.exists() and resumed is None:   # one that started and ended meanwhile
+                        raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose "
+                                          "another --out")
+            if resumed is not None:
+                engine.restore(resumed)
+            elif source is not None:
+                from archcomplete.files import sha256_of
 
-            init.load_weights(recipe.modules, source[1], source[0])
-            engine.inherited = inherited_from(source[1])
-            engine.init_from = {"spec": str(init_from), "path": str(source[0]), "sha256": sha256_of(source[0])}
-        if rank == 0:
-            (run / "config.json").write_text(json.dumps(asdict(cfg), indent=1, default=str))
-        if world > 1:
-            recipe.wrap_ddp(device)
-        return engine.fit(max_steps, progress)
+                init.load_weights(recipe.modules, source[1], source[0])
+                engine.inherited = inherited_from(source[1])
+                engine.init_from = {"spec": str(init_from), "path": str(source[0]), "sha256": sha256_of(source[0])}
+            if rank == 0:
+                (run / "config.json").write_text(json.dumps(asdict(cfg), indent=1, default=str))
+            if world > 1:
+                recipe.wrap_ddp(device)
+            return engine.fit(max_steps, progress)
 
 
 def resume_advice(ckpt: Path) -> str:
