@@ -18,7 +18,7 @@ from archcomplete.errors import InputError
 from archcomplete.geometry.ingest import load_house
 from archcomplete.geometry.procedural import generate_houses
 from archcomplete.geometry.voxelize import voxelize_parts
-from archcomplete.realdata import default_realdata, real_house_files
+from archcomplete.realdata import real_house_files, realdata_folder
 from archcomplete.voxels.npz import save_grid
 from archcomplete.voxels.preview import write_preview
 
@@ -26,12 +26,12 @@ from archcomplete.voxels.preview import write_preview
 def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
              progress: Callable[[int, int, str], None] | None = None) -> dict:
     out = Path(out)
+    root = realdata_folder(realdata)     # a folder given by mistake is refused before anything is written
+    real = real_house_files(root)
     step = progress or (lambda done, total, what: None)
     step(0, n, "generating procedural houses")
     procedural = generate_houses(n, seed, out / "houses",
                                  progress=lambda k: step(k, n, "generating procedural houses"))
-    root = realdata if realdata is not None else default_realdata()
-    real = real_house_files(root)
     todo = [(p, "procedural") for p in procedural] + [(p, "real") for p in real]
     rows, failures = [], []
     for k, (path, kind) in enumerate(todo):
@@ -42,8 +42,7 @@ def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
         except InputError as exc:
             failures.append(str(exc))
             continue
-        rel = path.relative_to(root) if root is not None else path   # real files lie under root
-        name = path.stem if kind == "procedural" else "real_" + "_".join(rel.with_suffix("").parts[-2:])
+        name = path.stem if kind == "procedural" else real_name(path, root)
         g256 = voxelize_parts(house.parts, 256)
         g64 = g256.pooled(4)
         save_grid(g64, out / "voxels" / f"{name}_64.npz", source=str(path), source_sha256=house.sha256)
@@ -61,6 +60,13 @@ def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
     summary = {"out": str(out), "houses": rows, "failures": failures, "dataset": dataset}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def real_name(path: Path, root: Path | None) -> str:
+    """A real house's name in the tour's outputs: ``real_`` and its last folder and stem under
+    ``root`` (real files lie under it), so two files of one name in two folders stay apart."""
+    rel = path.relative_to(root) if root is not None else path
+    return "real_" + "_".join(rel.with_suffix("").parts[-2:])
 
 
 def build_tour_store(store: Path, n: int, seed: int, real: list[Path], workers: int = 2) -> dict:

@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from archcomplete.errors import InputError
 from archcomplete.evaluate.realdata import evaluate_real_houses, level_rows, real_house_grids, summary
-from archcomplete.realdata import default_realdata
+from archcomplete.realdata import realdata_folder
 
 
 def main() -> None:
@@ -36,7 +37,10 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--per-level", action="store_true", help="Also each level alone, fed the true coarser grid.")
     args = ap.parse_args()
-    root = args.realdata or default_realdata()
+    try:
+        root = realdata_folder(args.realdata)
+    except InputError as exc:
+        raise SystemExit(f"error: {exc}") from None
     if root is None:
         raise SystemExit("no real data folder: pass --realdata DIR")
     vq = runs = sampler = None

@@ -51,7 +51,8 @@ def listing(out: Path, depth: int = 2) -> list[str]:
 
 
 def main() -> None:
-    from archcomplete.realdata import default_realdata
+    from archcomplete.errors import InputError
+    from archcomplete.realdata import realdata_folder
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/demo")
@@ -61,9 +62,12 @@ def main() -> None:
     ap.add_argument("--from-scratch", action="store_true",
                     help="train the tiny preset from nothing instead of fine-tuning the shipped weights")
     a = ap.parse_args()
+    try:
+        realdata = realdata_folder(a.realdata)
+    except InputError as exc:   # a mistyped folder would leave every real house out
+        ap.error(str(exc))
     out = Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    realdata = a.realdata or default_realdata()
 
     from flows.server import drain_prefect_clients, local_server, server_env
 

@@ -455,6 +455,10 @@ def main(
     common = dict(preset=preset, levels=parse_levels(levels), steps=parse_steps(steps), nproc_per_node=nproc_per_node,
                   parallel=parallel, designs=designs, detail_to=detail_to or None)
     check_parameters(common["preset"], common["levels"], common["steps"], common["detail_to"])
+    if realdata:   # a mistyped folder is one line before the flow starts
+        from archcomplete.realdata import realdata_folder
+
+        realdata_folder(realdata)
     if data:
         result = retrain(data, out, **common)
     else:

@@ -251,7 +251,8 @@ def _commit() -> str:
 
 
 def main() -> None:
-    from archcomplete.realdata import default_realdata
+    from archcomplete.errors import InputError
+    from archcomplete.realdata import realdata_folder
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/pretrained", help="where the store, runs and report go")
@@ -286,8 +287,10 @@ def main() -> None:
     from archcomplete.store.zarr_store import open_root
 
     eval_dir = out / "evaluation"
-    realdata = a.realdata or default_realdata()
-    realdata = Path(realdata) if realdata else None
+    try:
+        realdata = realdata_folder(a.realdata)
+    except InputError as exc:
+        ap.error(str(exc))
     levels_cache = eval_dir / "levels.json"
     if a.only:
         only = tuple(m.strip() for m in a.only.split(",") if m.strip())

@@ -49,6 +49,14 @@ def test_the_pipeline_refuses_a_bad_value_in_one_line_before_it_starts(args, rea
     assert reason in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
+def test_a_mistyped_realdata_folder_is_one_line_before_the_flow_starts(monkeypatch, tmp_path):
+    monkeypatch.setattr(pipeline, "pipeline", lambda *a, **k: pytest.fail("a flow started"))
+    res = runner.invoke(command(pipeline.main, "pipeline"), ["--out", str(tmp_path / "o"), "--realdata",
+                                                             str(tmp_path / "realdta")])
+    assert res.exit_code == 1 and res.stderr.strip() == (f"error: {tmp_path / 'realdta'}: does not exist; expected a "
+                                                        "folder of real house files")
+
+
 def test_the_parsers():
     assert parse_steps("vqgan=300, upsampler3=2") == {"vqgan": 300, "upsampler3": 2} and parse_steps(None) == {}
     assert parse_levels("3,1") == [3, 1]
