@@ -98,3 +98,27 @@ def test_holdout_also_keeps_out_the_other_variants_of_a_held_out_source(tmp_path
     build_store(store, 2, BuildConfig(houses_per_shard=4, augment=2))   # rows: s0 v0, s0 v1, s1 v0, s1 v1
     assert training_positions(store, 1) == [0, 1]      # row 2 shares its source with the held-out row 3
     assert training_positions(store, 2) == [0, 1]
+
+
+def test_cached_tokens_of_a_store_rebuilt_in_place_are_encoded_again(runs, store3, tmp_path):
+    """A transformer run stopped before its first checkpoint keeps its tokens; were the store
+    rebuilt in the same place meanwhile, reusing them would train on the old store's houses."""
+    import shutil
+
+    from archcomplete.train.runs import tokens_source
+
+    _, store, vq, _ = runs
+    place = tmp_path / "ds.zarr"
+    shutil.copytree(store, place)
+    before = tokens_source(place, vq)
+    shutil.rmtree(place)
+    shutil.copytree(store3, place)                     # three houses now, where there were two
+    assert tokens_source(place, vq) != before
+    run = tmp_path / "gpt"
+    run.mkdir()
+    np.save(run / "tokens.npy", np.zeros((2, 512), np.int16))   # the old store's tokens, stamped as such
+    (run / "tokens.source").write_text(before)
+    res = runner.invoke(app, ["train", "transformer", "--data", str(place), "--vqgan", str(vq), "--out", str(run),
+                              "--max-steps", "1"])
+    assert res.exit_code == 0, res.output
+    assert np.load(run / "tokens.npy").shape == (3, 512)      # encoded again: the rebuilt store has 3 houses
