@@ -1,4 +1,5 @@
-"""The models on the real houses in ../shared/realdata, which no model trained on: VQGAN
+"""The models on the real houses in ../shared/realdata that none of the runs given trained on
+(a house one saw, as the demo's runs saw them all, is left out and named): VQGAN
 reconstruction IoU at 64^3, and the whole-house detail test of stage 2 (64^3 -> 512^3 against
 the same house voxelised at 512^3) beside plain subdivision, in voxel IoU, surface F-score at
 tau = 2 fine voxels and the share of isolated voxels (archcomplete/evaluate/realdata.py).
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
-from archcomplete.evaluate.realdata import evaluate_real_houses, level_rows, real_house_grids, summary
+from archcomplete.evaluate.realdata import evaluate_real_houses, houses_seen_by, level_rows, real_house_grids, summary
 from archcomplete.realdata import realdata_folder
 
 
@@ -43,18 +44,29 @@ def main() -> None:
         raise SystemExit(f"error: {exc}") from None
     if root is None:
         raise SystemExit("no real data folder: pass --realdata DIR")
+    from archcomplete.pretrained import run_folder, upsampler_folders
+    from archcomplete.train.split import run_split
+
     vq = runs = sampler = None
+    splits = []
     if args.vqgan:
         from archcomplete.train.inference import load_vqgan
 
         vq = load_vqgan(args.vqgan)
+        splits.append(run_split(run_folder(args.vqgan, "vqgan"), "vqgan"))
     if args.upsamplers:
         from archcomplete.train.inference import load_upsamplers
 
         runs = load_upsamplers(args.upsamplers)
+        splits += [run_split(folder, "upsampler1") for folder in upsampler_folders(args.upsamplers)]
         if args.steps is not None or args.eta is not None or args.decision is not None:
             sampler = runs[0].sampler_with(steps=args.steps, eta=args.eta, decision=args.decision)
-    houses = real_house_grids(Path(root))
+    seen = houses_seen_by(Path(root), splits)   # never-seen houses only: the demo's runs trained on them
+    if seen:
+        print(f"left out, seen in training by the runs given: {', '.join(seen)}")
+    houses = real_house_grids(Path(root), skip=set(seen))
+    if not houses:
+        raise SystemExit("no real house that the runs never saw is left to measure")
     rows = evaluate_real_houses(houses, vq, runs, sampler, args.seed, say=lambda m: print(m, flush=True))
     print()
     if vq is not None:

@@ -119,8 +119,9 @@ def sweep_levels(runs: dict, store: str, limit: int, levels=(1, 2, 3)) -> tuple[
 
 
 def real_houses(runs: dict, chosen: dict, realdata: Path | None) -> list[dict]:
-    from archcomplete.evaluate.realdata import evaluate_real_houses, real_house_grids
+    from archcomplete.evaluate.realdata import evaluate_real_houses, houses_seen_by, real_house_grids
     from archcomplete.train.inference import load_upsampler, load_vqgan
+    from archcomplete.train.split import run_split
 
     if realdata is None:
         return []
@@ -130,7 +131,11 @@ def real_houses(runs: dict, chosen: dict, realdata: Path | None) -> list[dict]:
         steps, eta, decision = chosen[level]
         ups.append(dataclasses.replace(run, train=dataclasses.replace(run.train, sample_steps=steps, sample_eta=eta,
                                                                       sample_decision=decision)))
-    return evaluate_real_houses(real_house_grids(realdata), load_vqgan(runs["vqgan"]), ups,
+    seen = houses_seen_by(realdata, [run_split(runs[m], m) for m in ("vqgan", "upsampler1", "upsampler2",
+                                                                    "upsampler3")])
+    if seen:   # the cards' real-house figures are of houses no model saw
+        print(f"real houses left out, seen in training: {', '.join(seen)}", flush=True)
+    return evaluate_real_houses(real_house_grids(realdata, skip=set(seen)), load_vqgan(runs["vqgan"]), ups,
                                 say=lambda m: print(m, flush=True))
 
 

@@ -8,7 +8,7 @@ the models see, so the 512^3 grid is the truth the detailed house is held agains
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,24 +17,47 @@ import torch
 from archcomplete.errors import InputError
 from archcomplete.evaluate.whole_house import compare
 from archcomplete.geometry.voxelize import VoxelGrid
+from archcomplete.train.split import Split
 from archcomplete.upsample.evaluate import sampler_label
 from archcomplete.voxels.iou import voxel_iou
 from archcomplete.voxels.subdivision import subdivided
 
 
-def real_house_grids(root: Path, say: Callable[[str], None] = print) -> list[tuple[str, VoxelGrid]]:
-    """(name, 512^3 VoxelGrid) of every readable house file under ``root``; a bad file is said and skipped."""
+def real_house_grids(root: Path, say: Callable[[str], None] = print,
+                     skip: Collection[str] = ()) -> list[tuple[str, VoxelGrid]]:
+    """(name, 512^3 VoxelGrid) of every readable house file under ``root`` but those named in
+    ``skip``; a bad file is said and skipped."""
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_parts
     from archcomplete.realdata import real_house_files
 
     out = []
     for path in real_house_files(root):
+        if str(path.relative_to(root)) in skip:
+            continue
         try:
             out.append((str(path.relative_to(root)), voxelize_parts(load_house(path).parts, 512)))
         except (InputError, ValueError) as exc:
             say(f"skipped {path}: {exc}")
     return out
+
+
+def houses_seen_by(root: Path, splits: Sequence[Split | None]) -> list[str]:
+    """The real houses under ``root`` (named as ``real_house_grids`` names them) that the
+    weights of a run of ``splits`` have seen: the file's sha256 is among its split's sources,
+    its own or inherited. A run with no split recorded, or whose inheritance is unknown, may
+    have seen any of them. (The demo's runs, for one, train on the real houses.)"""
+    from archcomplete.files import sha256_of
+    from archcomplete.realdata import real_house_files
+
+    files = real_house_files(root)
+    seen: set[str] = set()
+    for split in splits:
+        known = split.seen_sources() if split is not None else None
+        if known is None:
+            return [str(p.relative_to(root)) for p in files]
+        seen |= known
+    return [str(p.relative_to(root)) for p in files if sha256_of(p) in seen]
 
 
 @torch.no_grad()
