@@ -53,6 +53,11 @@ class Fault(Exception):
         super().__init__(f"{where}: {step}: {cause}; {advice}")
 
 
+class Stopped(Fault):
+    """A run that stopped on request (a signal) once its state was saved: one line, and no
+    traceback worth keeping."""
+
+
 def cause_of(exc: BaseException) -> str | None:
     """The one-phrase cause when ``exc`` (or an exception it was raised from) is a fault the
     user can act on; None otherwise."""
@@ -112,6 +117,8 @@ def write_log(exc: BaseException, command: str) -> Path | None:
 
 def report(exc: Fault, command: str) -> str:
     """The one line for a Fault, its traceback saved to a log file the line names."""
+    if isinstance(exc, Stopped):
+        return str(exc)
     log = write_log(exc, command)
     where = f"the traceback is in {log}" if log else "the traceback could not be saved either"
     return f"{exc}; {where}"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import socket
 
 import pytest
@@ -65,6 +66,40 @@ def test_resume_continues_exactly(store, tmp_path):
     # (restarted every 2 steps from encoder outputs) stays fp32 under the autocast
     assert sa["precision"] == resolve("auto", "cpu") == sb["precision"]
     assert wa["quantizer.codebook.weight"].dtype == torch.float32
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_run_at_a_checkpoint_that_resumes_exactly(store, tmp_path, signum):
+    """SIGTERM (a scheduler, a cancellation) or Ctrl-C during step 2 of 6, with checkpoints every
+    3 steps: the run ends after step 2 with its checkpoint there, not at step 0's state, and
+    resumes to the run that was never stopped."""
+    from archcomplete.faults import Stopped
+
+    def signalled_at_step_2(cfg, device, world):
+        recipe = vqgan_recipe(store)(cfg, device, world)
+        step = recipe.step
+
+        def step_then_signal(micro, k, sync):
+            out = step(micro, k, sync)
+            if k == 1:
+                signal.raise_signal(signum)   # arrives mid-run, as from outside
+            return out
+        recipe.step = step_then_signal
+        return recipe
+
+    before = signal.getsignal(signum)
+    run = tmp_path / "run"
+    with pytest.raises(Stopped, match=rf"run .*run: step 2: stopped by {signum.name}; the step-2 checkpoint is "
+                                      "saved: run the same command with --resume to continue"):
+        train(signalled_at_step_2, MICRO, run, progress=False)
+    assert signal.getsignal(signum) is before                 # the handler it found is back
+    assert load_checkpoint(run / "checkpoint.pt", "vqgan")["step"] == 2
+    assert [r["step"] for r in _losses(run)] == [1, 2] and "stop_requested" not in _losses(run)[0]
+    train(vqgan_recipe(store), MICRO, run, resume=True, progress=False)
+    full = tmp_path / "full"
+    train(vqgan_recipe(store), MICRO, full, progress=False)
+    for ra, rb in zip(_losses(full), _losses(run), strict=True):
+        assert ra["loss"] == pytest.approx(rb["loss"], rel=1e-6, abs=1e-7), (ra, rb)
 
 
 def test_a_run_resumes_only_on_the_houses_it_trained_on(store, store2, tmp_path):

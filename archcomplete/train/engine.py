@@ -31,6 +31,7 @@ from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.split import METADATA_KEY, Split, inherited_from
+from archcomplete.train.stopping import stop_on_signal
 from archcomplete.train.threads import ThreadShare
 
 CHECKPOINT = "checkpoint.pt"
@@ -156,25 +157,35 @@ class Engine:
         upcoming = None
         try:
             share.__enter__()
-            while self.step < last:
-                self.doing = f"step {self.step + 1}"
-                if self.step % 20 == 0:
-                    share.adjust()   # alone on the machine's cores now? then take them (train/threads.py)
-                t0 = time.perf_counter()
-                micro = upcoming.result() if upcoming is not None else self._load(self.step)
-                # the next step's batch is read while this one computes (a batch is a function of its step)
-                upcoming = loader.submit(self._load, self.step + 1) if self.step + 1 < last else None
-                with numerics.autocast(self.precision, self.device):
-                    metrics = self.recipe.step(micro, self.step, self._no_sync)
-                metrics = self._mean_over_ranks(metrics)
-                self.step += 1
-                metrics |= {"step": self.step, "seconds": time.perf_counter() - t0, "world_size": self.world}
-                if self.step % self.cfg.log_every == 0 or self.step == last:
-                    log.write(metrics)
-                if self.step % self.cfg.ckpt_every == 0 or self.step == last:
-                    self.doing = f"writing the step-{self.step} checkpoint"
-                    self.checkpoint()
-                bar.update(self.step, metrics)
+            with stop_on_signal() as asked:   # SIGTERM, Ctrl-C: stop at a checkpoint (stopping.py)
+                while self.step < last:
+                    self.doing = f"step {self.step + 1}"
+                    if self.step % 20 == 0:
+                        share.adjust()   # alone on the machine's cores now? then take them (train/threads.py)
+                    t0 = time.perf_counter()
+                    micro = upcoming.result() if upcoming is not None else self._load(self.step)
+                    # the next step's batch is read while this one computes (a batch is a function of its step)
+                    upcoming = loader.submit(self._load, self.step + 1) if self.step + 1 < last else None
+                    with numerics.autocast(self.precision, self.device):
+                        metrics = self.recipe.step(micro, self.step, self._no_sync)
+                    metrics["stop_requested"] = float(asked.signal is not None)
+                    metrics = self._mean_over_ranks(metrics)     # every process stops at the same step
+                    stopping = metrics.pop("stop_requested") > 0
+                    self.step += 1
+                    metrics |= {"step": self.step, "seconds": time.perf_counter() - t0, "world_size": self.world}
+                    if self.step % self.cfg.log_every == 0 or self.step == last or stopping:
+                        log.write(metrics)
+                    if self.step % self.cfg.ckpt_every == 0 or self.step == last or stopping:
+                        self.doing = f"writing the step-{self.step} checkpoint"
+                        self.checkpoint()
+                    bar.update(self.step, metrics)
+                    if stopping and self.step < last:
+                        from archcomplete.faults import Stopped
+
+                        raise Stopped(f"run {self.run}", f"step {self.step}",
+                                      f"stopped by {asked.signal or 'a signal to another process of the run'}",
+                                      f"the step-{self.step} checkpoint is saved: run the same command with --resume "
+                                      "to continue")
         finally:
             loader.shutdown(wait=True, cancel_futures=True)
             share.__exit__()
