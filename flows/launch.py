@@ -73,17 +73,18 @@ def launch(args: list[str], nproc_per_node: int = 1, devices: str | None = None,
 
 
 def killed_by(returncode: int, output) -> str | None:
-    """The signal that ended a trainer: its own negative status, or the one torchrun reports
-    for a killed worker ("Signal 9 (SIGKILL) received by PID ...")."""
+    """The signal that ended a trainer: its own negative status, the one torchrun reports
+    for a killed worker ("Signal 9 (SIGKILL) received by PID ..."), or the one a trainer
+    stopped on at a checkpoint (train/stopping.py: "... stopped by SIGTERM; ...")."""
     if returncode < 0:
         try:
             return signal.Signals(-returncode).name
         except ValueError:
             return f"signal {-returncode}"
     for line in reversed(list(output)):
-        m = re.search(r"Signal (\d+) \((SIG\w+)\)", line)
+        m = re.search(r"Signal \d+ \((SIG\w+)\)", line) or re.search(r": stopped by (SIG\w+); ", line)
         if m:
-            return m.group(2)
+            return m.group(1)
     return None
 
 

@@ -199,6 +199,8 @@ def test_a_killed_trainer_is_one_line_naming_its_run_and_checkpoint(tmp_path, mo
     # torchrun reports a killed worker in its output, exiting 1
     assert launch_mod.killed_by(1, ["...", "Signal 9 (SIGKILL) received by PID 4242"]) == "SIGKILL"
     assert launch_mod.killed_by(1, ["ValueError: bad"]) is None and launch_mod.killed_by(-15, []) == "SIGTERM"
+    stopped = "error: run r: step 31: stopped by SIGINT; the step-31 checkpoint is saved: run the same command ..."
+    assert launch_mod.killed_by(1, [stopped, ""]) == "SIGINT"   # a trainer that stopped at a checkpoint
 
 
 def test_causes_are_found_through_the_exception_chain():
