@@ -257,8 +257,13 @@ def publish(out: str, evaluation: dict, steps: list[dict]) -> str:
 
 # -- the flows --------------------------------------------------------------------------
 def check_parameters(preset: str, levels: list[int], steps: dict | None, detail_to: int | None,
-                     devices: dict | None = None) -> None:
+                     devices: dict | None = None, init_from: str | None = None) -> None:
     """Refuse a bad parameter before anything runs, with one line naming it."""
+    from archcomplete.train.init import check_finetune
+
+    check_finetune(preset, init_from)
+    if init_from not in (None, "pretrained"):   # one folder cannot be every model's source
+        raise OptionError(f"init_from takes pretrained (each model starts from its shipped run), got {init_from!r}")
     if not set(levels) <= {1, 2, 3}:
         raise OptionError(f"levels must be among 1, 2, 3, got {levels}")
     for name, table in (("steps", steps or {}), ("devices", devices or {})):
@@ -374,7 +379,7 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] | None 
     from archcomplete.evaluate.suite import EvalConfig
 
     levels = sorted(set(int(x) for x in (levels if levels is not None else ALL_LEVELS)))
-    check_parameters(preset, levels, steps, detail_to, devices)
+    check_parameters(preset, levels, steps, detail_to, devices, init_from)
     # the store's last valid houses (and every other variant of their sources) stay out of
     # every model's training; each run records its split, and the report's held-out figures
     # (reconstruction, completion of unseen shapes, upsampler IoU) are measured on them
@@ -416,7 +421,7 @@ def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, proced
     from archcomplete.realdata import real_house_files
     from flows.data import data_build
 
-    check_parameters(preset, levels if levels is not None else ALL_LEVELS, steps, detail_to)
+    check_parameters(preset, levels if levels is not None else ALL_LEVELS, steps, detail_to, init_from=init_from)
     files = [str(p) for p in real_house_files(Path(realdata))] if realdata else []
     store = str(Path(out) / "dataset.zarr")
     summary = data_build(list(sources or []) + files, store, procedural, augment, seed, houses_per_shard, workers,
@@ -449,12 +454,16 @@ def main(
     detail_to: Annotated[int, typer.Option("--detail-to", help="Detail the first design to 128, 256 or 512 through "
                                                                "stage 2 (0: no detailing).")] = 256,
     workers: WorkersOpt = 2, dask_address: DaskOpt = None,
+    init_from: Annotated[Optional[str], typer.Option("--init-from", help="pretrained: start every model from the "
+                                                                        "shipped weights and fine-tune it (the "
+                                                                        "finetune preset).")] = None,
 ) -> None:
     """The whole DAG: data build, both stages' training, evaluation, designs and the report,
     every step cached on its key (--data: everything after the data build)."""
     common = dict(preset=preset, levels=parse_levels(levels), steps=parse_steps(steps), nproc_per_node=nproc_per_node,
-                  parallel=parallel, designs=designs, detail_to=detail_to or None)
-    check_parameters(common["preset"], common["levels"], common["steps"], common["detail_to"])
+                  parallel=parallel, designs=designs, detail_to=detail_to or None, init_from=init_from)
+    check_parameters(common["preset"], common["levels"], common["steps"], common["detail_to"],
+                     init_from=init_from)
     if realdata:   # a mistyped folder is one line before the flow starts
         from archcomplete.realdata import realdata_folder
 

@@ -109,6 +109,10 @@ def main(
     """Train stage 1, stage 2 or both as Prefect flows; prints the runs."""
     if stage not in ("1", "2", "all"):
         raise OptionError(f"--stage must be 1, 2 or all, got {stage!r}")
+    if preset == "finetune":   # it takes no --init-from: nothing to fine-tune
+        raise OptionError("the finetune preset continues a trained run, and this flow starts runs from nothing: "
+                          "use python -m flows.pipeline --preset finetune --init-from pretrained, or archcomplete "
+                          "train ... --init-from")
     if stage in ("1", "all"):
         print(train_stage1(data, out, preset, vqgan_steps, transformer_steps, gpus, resume))
     if stage in ("2", "all"):

@@ -173,6 +173,11 @@ def test_patch_on_the_command_line_wins_over_the_sources(store, tmp_path):
     res = CliRunner().invoke(app, [*base, "--patch", "40", "--out", str(tmp_path / "p40")])
     assert res.exit_code == 2 and not (tmp_path / "p40").exists()
     assert [ln for ln in res.stderr.splitlines() if ln.strip()] == ["error: patch must lie in 4..32 for level 3, got 40"]
+    # the finetune preset with nothing to fine-tune would train random weights at its low rates
+    res = CliRunner().invoke(app, [*base[:-2], "--out", str(tmp_path / "none")])
+    assert res.exit_code == 2 and not (tmp_path / "none").exists()
+    assert res.stderr.strip() == ("error: the finetune preset continues a trained run: give --init-from "
+                                  "RUN|pretrained, or another --preset to train from nothing")
 
 
 def test_a_resume_is_refused_only_for_another_network(tmp_path):

@@ -14,7 +14,8 @@ runner = CliRunner()
 
 
 @pytest.mark.parametrize("module,options", [
-    (pipeline, ["--steps", "--levels", "--parallel", "--nproc-per-node", "--detail-to", "--data", "--preset"]),
+    (pipeline, ["--steps", "--levels", "--parallel", "--nproc-per-node", "--detail-to", "--data", "--preset",
+                "--init-from"]),
     (data, ["--procedural", "--houses-per-shard", "--workers", "--dask-address", "--retrain-deployment"]),
     (train, ["--stage", "--gpus", "--vqgan-steps", "--upsampler-steps", "--resume", "--preset"]),
     (evaluate, ["--transformer", "--upsamplers", "--samples", "--refs"]),
@@ -37,6 +38,8 @@ def test_every_option_has_help(module, options):
     (["--detail-to", "300"], "detail_to must be 128, 256 or 512"),
     (["--detail-to", "512", "--levels", "1"], "needs upsampler levels 1 to 3"),
     (["--preset", "huge"], "no preset 'huge'"),
+    (["--preset", "finetune"], "the finetune preset continues a trained run: give --init-from"),
+    (["--preset", "finetune", "--init-from", "runs/vqgan"], "init_from takes pretrained"),
 ])
 def test_the_pipeline_refuses_a_bad_value_in_one_line_before_it_starts(args, reason, monkeypatch, tmp_path):
     def must_not_run(*a, **k):
@@ -62,3 +65,5 @@ def test_the_parsers():
     assert parse_levels("3,1") == [3, 1]
     with pytest.raises(ValueError, match="--stage must be"):
         train.main(data="x", out="y", stage="3")
+    with pytest.raises(ValueError, match="the finetune preset continues a trained run, and this flow starts"):
+        train.main(data="x", out="y", preset="finetune")

@@ -40,9 +40,18 @@ def source_name(cfg: TrainConfig) -> str:
     return f"upsampler{cfg.ddpm.level}" if cfg.model == "upsampler" else cfg.model
 
 
+def check_finetune(preset: str, init_from: str | Path | None) -> None:
+    """Refuse the ``finetune`` preset with nothing to fine-tune: its low rates and short length
+    would quietly train a network from random weights into a useless model."""
+    if preset == "finetune" and init_from is None:
+        raise OptionError("the finetune preset continues a trained run: give --init-from RUN|pretrained, or "
+                          "another --preset to train from nothing")
+
+
 def check_start(cfg: TrainConfig, init_from: str | Path | None) -> None:
     """Refuse a new run whose config keeps weights it would not be given: a VQGAN that trains
-    its decoder only keeps the encoder and codebook it starts from."""
+    its decoder only keeps the encoder and codebook it starts from; the finetune preset."""
+    check_finetune(cfg.preset, init_from)
     if init_from is None and cfg.model == "vqgan" and cfg.vqgan.trains == "decoder":
         raise OptionError("a VQGAN that trains its decoder only keeps the encoder and codebook it starts from: "
                           "give --init-from RUN|pretrained")
