@@ -178,4 +178,6 @@ def _report_run(run: Path, metrics: dict) -> None:
     if os.environ.get("RANK", "0") != "0":
         return
     shown = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k in ("loss", "rec", "iou", "codes_used", "lr"))
+    if "loss" not in metrics:   # resumed at or past its end: no step ran
+        shown = "nothing left to train (the run is at its --max-steps or the preset's length)"
     out_console.print(f"{run}: step {int(metrics.get('step', 0))}, {shown}", markup=False, highlight=False)

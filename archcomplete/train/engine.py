@@ -151,7 +151,7 @@ class Engine:
         last = max_steps if max_steps is not None else total
         log = _MetricsLog(self.run, self.rank == 0, self.step)
         bar = _Progress(last, self.step, enabled=progress and self.rank == 0)
-        metrics: dict = {}
+        metrics: dict = {"step": self.step}   # what a run already at its end reports
         share = ThreadShare(enabled=self.world == 1 and self.device.type == "cpu")
         loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="batch-prefetch")
         upcoming = None
