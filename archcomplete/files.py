@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import secrets
 import shutil
 import time
@@ -110,6 +111,19 @@ def replacing_folder(target: str | Path, tmp_name: str | None = None) -> Iterato
     except BaseException:
         _remove_tree(tmp)
         raise
+
+
+_TEMPORARY = re.compile(r".+\.\d+-[0-9a-f]{8}\.tmp")   # replacing()'s names, with its default suffix
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Remove the temporary files ``replacing`` left in ``folder`` when its writer was killed
+    (SIGKILL, the OOM killer: no clean-up runs), a checkpoint's full size each. Call it only
+    while holding the folder (``folder_lock``): then no writer of them is alive."""
+    stale = [p for p in Path(folder).iterdir() if p.is_file() and _TEMPORARY.fullmatch(p.name)]
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
 
 
 def _remove_tree(path: Path, attempts: int = 20, settle_s: float = 0.05) -> None:

@@ -53,11 +53,13 @@ def test_resume_continues_exactly(store, tmp_path):
         train(vqgan_recipe(store), MICRO, part, progress=False)
     with open(part / "metrics.jsonl", "a") as fh:   # what a kill -9 after the step-3 checkpoint leaves
         fh.write(json.dumps({"step": 4, "loss": -1.0}) + "\n" + '{"step": 5, "lo')
+    (part / "checkpoint.pt.4242-0badcafe.tmp").write_bytes(b"half a checkpoint")   # killed while saving step 6
     train(vqgan_recipe(store), MICRO, part, resume=True, progress=False)
     a, b = _losses(full), _losses(part)
     assert train(vqgan_recipe(store), MICRO, part, resume=True, progress=False) == {"step": 6}   # at its end
     assert _losses(part) == b
     assert [r["step"] for r in b] == [1, 2, 3, 4, 5, 6]
+    assert not list(part.glob("*.tmp"))
     for ra, rb in zip(a, b):  # the loss curve continues as if never stopped (disc joins at 4)
         assert ra["loss"] == pytest.approx(rb["loss"], rel=1e-6, abs=1e-7), (ra, rb)
         assert ra["disc"] == pytest.approx(rb["disc"], rel=1e-6, abs=1e-7)

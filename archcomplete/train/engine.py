@@ -25,7 +25,7 @@ import torch
 import torch.distributed as dist
 
 from archcomplete.errors import OptionError
-from archcomplete.files import make_folder, write_text_atomic
+from archcomplete.files import make_folder, remove_stale_temporaries, write_text_atomic
 from archcomplete.folder_lock import folder_lock
 from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
@@ -233,6 +233,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
         locked = rank == 0 and run.is_dir()
         if locked:
             held.enter_context(folder_lock(run, "another training"))
+            remove_stale_temporaries(run)   # a killed predecessor's half-written checkpoint
         ckpt = run / CHECKPOINT
         if ckpt.exists() and not resume:
             raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
