@@ -80,6 +80,8 @@ def test_novelty_searches_the_store_the_transformer_trained_on(runs, store2, tmp
     assert novelty["training_houses"] == 3 and set(novelty["nearest_row"]) <= {0, 1, 2}
     assert novelty["training_set"] == f"the transformer's training houses (in {store})"
     assert "UHD –, TMD – on 0 unseen houses" in res.stdout     # houses 0 and 1 are the runs' own sources
+    reconstruction = json.loads((tmp_path / "tables.json").read_text())["reconstruction"]
+    assert reconstruction["references_seen_in_training"] == 2  # by source, though the rows are another store's
 
     split = run_split(gpt)
     ev = SimpleNamespace(gpt_split=dataclasses.replace(split, store=str(tmp_path / "moved.zarr")), store=store2,

@@ -263,10 +263,11 @@ def _reconstruction(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int]
         return ious
     ious = reconstruction_ious(refs)
     vq_split = ev.vq_split
-    vq_seen = set(vq_split.rows) if vq_split is not None and vq_split.fingerprint == ev.fingerprint else set()
-    table: dict = {"houses": len(ious), "iou_mean": float(np.mean(ious)), "iou_min": float(np.min(ious)),
-             "references_seen_in_training": sum(r in vq_seen for r in ref_rows)}
     vq_unseen = unseen_rows(ev.store, [vq_split]) if vq_split is not None else []
+    unseen = set(vq_unseen)   # by row or by source, own or inherited (train/split.py)
+    table: dict = {"houses": len(ious), "iou_mean": float(np.mean(ious)), "iou_min": float(np.min(ious)),
+                   "references_seen_in_training": None if vq_split is None else   # unknown without a split
+                   sum(r not in unseen for r in ref_rows)}
     if vq_unseen:   # the houses the VQGAN run never saw
         held = reconstruction_ious(_grids(ev.store, vq_unseen), count_codes=True)
         table |= {"heldout_houses": len(held), "heldout_iou_mean": float(np.mean(held)),
