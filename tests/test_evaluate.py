@@ -82,6 +82,7 @@ def test_novelty_searches_the_store_the_transformer_trained_on(runs, store2, tmp
     assert "UHD –, TMD – on 0 unseen houses" in res.stdout     # houses 0 and 1 are the runs' own sources
     reconstruction = json.loads((tmp_path / "tables.json").read_text())["reconstruction"]
     assert reconstruction["references_seen_in_training"] == 2  # by source, though the rows are another store's
+    assert reconstruction["heldout_note"].startswith("no house of this store is unseen by the VQGAN run: it, or ")
 
     split = run_split(gpt)
     ev = SimpleNamespace(gpt_split=dataclasses.replace(split, store=str(tmp_path / "moved.zarr")), store=store2,

@@ -274,8 +274,9 @@ def _reconstruction(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int]
                   "heldout_iou_min": float(np.min(held)), "heldout_codes_used": len(codes),
                   "codebook_size": int(ev.vq.quantizer.k)}
     else:
-        table["heldout_note"] = ("the VQGAN run has no held-out houses in this store "
-                                 "(trained without --holdout, or no split recorded)")
+        table["heldout_note"] = ("no house of this store is unseen by the VQGAN run: it, or the weights it was "
+                                 "fine-tuned from, trained on every one (train with --holdout K), or it records no "
+                                 "split")
     ev.tables["reconstruction"] = table
 
 
@@ -292,7 +293,9 @@ def _upsamplers(ev: _Evaluation, upsamplers: Sequence[str | Path]) -> None:
         held = unseen_rows(ev.store, [split]) if split is not None else []
         if not held:
             rows.append({"level": run.level, "run": str(run_path), "patches": 0,
-                         "note": "no held-out houses (trained without --holdout, or no split recorded)"})
+                         "note": "no house of this store is unseen by this run: it, or the weights it was "
+                                 "fine-tuned from, trained on every one (train with --holdout K), or it records no "
+                                 "split"})
             continue
         ev.say(f"upsampler level {run.level}")
         rows.append(heldout_iou(run, ev.store, positions_of(ev.store, held), run.default_sampler(),
