@@ -40,13 +40,28 @@ def make_folder(folder: str | Path) -> Path:
     return folder
 
 
-def check_output_place(target: str | Path, folder: bool) -> Path:
-    """Refuse, before any work, an output ``target`` (a folder when ``folder``, else a file)
-    that could not be written: a long job (detailing to 512^3) should not fail at its end
-    over the name it was given. Creates nothing."""
+def check_output_place(target: str | Path, folder: bool, store: bool = False) -> Path:
+    """Refuse, before any work, an output ``target`` (a folder when ``folder``, else a file;
+    ``store``: a Zarr store of its own) that could not be written, or would be written into a
+    Zarr store: a long job (detailing to 512^3) should not fail at its end over the name it
+    was given. Creates nothing."""
     target = require_folder_place(target) if folder else require_file_place(target)
     _refuse_a_file_in_the_way(target.parent)
+    refuse_inside_store(target, itself=folder and not store)
     return target
+
+
+def refuse_inside_store(target: str | Path, itself: bool = True) -> None:
+    """Refuse an output that lies inside a Zarr store (a folder holding ``zarr.json``), or,
+    with ``itself``, is one: a run, report or batch of designs written there (``--out`` given
+    the store that ``--data`` names) would mix its files into the store's. A store output
+    (``itself=False``) may replace a store, never go inside one."""
+    target = Path(target)
+    store = next((p for p in ((target,) if itself else ()) + tuple(target.parents) if (p / "zarr.json").is_file()),
+                 None)
+    if store is not None:
+        where = "is a Zarr store" if store == target else f"lies inside the Zarr store {store}"
+        raise InputError(target, f"{where}; this output goes outside it: choose another output place")
 
 
 def _refuse_a_file_in_the_way(folder: Path) -> None:

@@ -8,7 +8,9 @@ import pytest
 
 from archcomplete.errors import InputError
 from archcomplete.files import (
+    check_output_place,
     make_folder,
+    refuse_inside_store,
     replacing,
     replacing_folder,
     sha256_of,
@@ -77,3 +79,20 @@ def test_a_parent_the_system_will_not_make_is_one_line():
     expected = r"^/proc/archcomplete-x/out: cannot be made a folder: /proc/archcomplete-x cannot be created \("
     with pytest.raises(InputError, match=expected):
         make_folder("/proc/archcomplete-x/out")
+
+
+def test_an_output_in_a_zarr_store_is_refused_and_a_store_output_may_replace_one(tmp_path):
+    """--out given the store that --data names would mix a run's, report's or designs' files
+    into the store's; a store output (a detail result) may replace a store, not go inside one."""
+    store = tmp_path / "ds.zarr"
+    (store / "houses").mkdir(parents=True)
+    (store / "zarr.json").write_text("{}")
+    with pytest.raises(InputError, match=r"ds.zarr: is a Zarr store; this output goes outside it"):
+        check_output_place(store, folder=True)
+    with pytest.raises(InputError, match=r"ds.zarr/runs/vq: lies inside the Zarr store .*ds.zarr; this output goes"):
+        refuse_inside_store(store / "runs" / "vq")
+    with pytest.raises(InputError, match=r"d.zarr: lies inside the Zarr store"):
+        check_output_place(store / "d.zarr", folder=True, store=True)
+    assert check_output_place(store, folder=True, store=True) == store     # replacing it is the caller's to allow
+    assert check_output_place(tmp_path / "beside" / "vq", folder=True) == tmp_path / "beside" / "vq"
+    assert sorted(p.name for p in store.iterdir()) == ["houses", "zarr.json"]

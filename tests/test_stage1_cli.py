@@ -122,3 +122,18 @@ def test_cached_tokens_of_a_store_rebuilt_in_place_are_encoded_again(runs, store
                               "--max-steps", "1"])
     assert res.exit_code == 0, res.output
     assert np.load(run / "tokens.npy").shape == (3, 512)      # encoded again: the rebuilt store has 3 houses
+
+
+def test_a_run_or_designs_given_the_store_as_out_are_refused(runs, tmp_path):
+    import shutil
+
+    _, store, _, gpt = runs
+    data = shutil.copytree(store, tmp_path / "ds.zarr")
+    before = sorted(p.name for p in data.iterdir())
+    for args in (["train", "vqgan", "--data", str(data), "--out", str(data), "--max-steps", "1"],
+                 ["train", "vqgan", "--data", str(data), "--out", str(data / "runs" / "vq"), "--max-steps", "1"],
+                 ["sample", "--run", str(gpt), "--n", "1", "--out", str(data)]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 1 and "this output goes outside it: choose another output place" in res.stderr, args
+        assert len(res.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in data.iterdir()) == before

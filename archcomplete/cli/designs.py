@@ -225,7 +225,7 @@ def detail_cmd(
 
     if out.suffix.lower() not in (".npz", ".zarr"):
         raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
-    check_output_place(out, folder=out.suffix.lower() == ".zarr")
+    check_output_place(out, folder=out.suffix.lower() == ".zarr", store=True)
     if out.suffix.lower() == ".zarr":
         check_detail_out(out)
     for extra in ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else []):

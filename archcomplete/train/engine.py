@@ -25,7 +25,7 @@ import torch
 import torch.distributed as dist
 
 from archcomplete.errors import OptionError
-from archcomplete.files import make_folder, remove_stale_temporaries, write_text_atomic
+from archcomplete.files import make_folder, refuse_inside_store, remove_stale_temporaries, write_text_atomic
 from archcomplete.folder_lock import folder_lock
 from archcomplete.models import precision as numerics
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
@@ -228,6 +228,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
 
     rank, world, device = distributed()
     run = Path(run_dir)
+    refuse_inside_store(run)   # --out given the store --data names: a run's files would mix into it
     # one training per run folder (folder_lock.py), held from when the folder exists
     with ExitStack() as held:
         locked = rank == 0 and run.is_dir()
