@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from archcomplete.errors import InputError
+from archcomplete.files import check_output_place
 from archcomplete.geometry.ingest import load_house
 from archcomplete.geometry.procedural import generate_houses
 from archcomplete.geometry.voxelize import voxelize_parts
@@ -25,7 +26,7 @@ from archcomplete.voxels.preview import write_preview
 
 def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
              progress: Callable[[int, int, str], None] | None = None) -> dict:
-    out = Path(out)
+    out = check_output_place(out, folder=True)   # never inside a store; nothing written yet
     root = realdata_folder(realdata)     # a folder given by mistake is refused before anything is written
     real = real_house_files(root)
     step = progress or (lambda done, total, what: None)

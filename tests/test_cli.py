@@ -148,3 +148,17 @@ def test_an_empty_grid_is_refused_by_name_where_a_format_needs_mass(tmp_path):
     res = runner.invoke(app, ["detail", str(empty), "--to", "128", "--ifc", "--out", str(tmp_path / "d.npz")])
     assert res.exit_code == 1 and f"{empty}: has no mass voxels: there is nothing to write as .ifc" in res.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.npz", "out.png"]
+
+
+def test_folder_outputs_inside_a_zarr_store_are_refused_before_any_work(realdata, tmp_path):
+    store = tmp_path / "ds.zarr"
+    store.mkdir()
+    (store / "zarr.json").write_text("{}")
+    house = str(realdata / "mesh" / "kvkh_house.obj")
+    for args in (["voxelize", house, "--out", str(store / "v")], ["voxelize", house, "--out", str(store / "v.npz")],
+                 ["houses", "generate", "--n", "1", "--out", str(store)],
+                 ["tour", "--n", "1", "--realdata", str(realdata / "mesh"), "--out", str(store / "tour")]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 1 and res.stderr.strip().endswith("this output goes outside it: choose another "
+                                                                  "output place"), (args, res.output)
+    assert [p.name for p in store.iterdir()] == ["zarr.json"]

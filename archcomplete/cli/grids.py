@@ -43,8 +43,10 @@ def houses_generate(
     out: Annotated[Path, typer.Option("--out", help="Output folder for house_SSSS_IIII.glb and houses.json.")] = Path("houses"),
 ) -> None:
     """Write N varied procedural houses as GLB files with named parts."""
+    from archcomplete.files import check_output_place
     from archcomplete.geometry.procedural import generate_houses
 
+    check_output_place(out, folder=True)
     with progress_bar() as prog:
         task = prog.add_task("generating houses", total=n)
         paths = generate_houses(n, seed, out, progress=lambda k: prog.update(task, completed=k))
@@ -106,6 +108,7 @@ def voxelize_cmd(
 ) -> None:
     """Voxelise house files solid (rooms void) and write npz grids with occ, origin_m, pitch_m."""
     from archcomplete.design_space import RESOLUTIONS
+    from archcomplete.files import check_output_place
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_house
     from archcomplete.voxels.npz import save_grid
@@ -119,6 +122,7 @@ def voxelize_cmd(
     if len(inputs) > 1 and out.suffix.lower() == ".npz":
         raise OptionError("--out must be a folder when voxelising several inputs")
     inputs = list(dict.fromkeys(inputs))         # a file named twice is voxelised once
+    check_output_place(out, folder=not single_file)
     targets = {path: out if single_file else out / f"{path.stem}.npz" for path in inputs}
     seen: dict[Path, Path] = {}
     for path, target in targets.items():         # before any work: a batch must not overwrite its own results
