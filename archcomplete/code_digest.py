@@ -20,6 +20,7 @@ import ast
 import hashlib
 import json
 import re
+import threading
 from collections.abc import Iterable
 from importlib import metadata
 from pathlib import Path
@@ -65,6 +66,21 @@ def _module_file(name: str, root: Path) -> Path | None:
 
 
 _PARSED: dict[tuple[str, int, int], tuple[str, frozenset[str]]] = {}
+# one ast.parse of ours at a time, and again if it fails spuriously: CPython 3.11's AST
+# construction keeps its recursion depth per interpreter, so a parse while another thread
+# parses (a flow's tasks computing their keys) can fail with "SystemError: AST constructor
+# recursion depth mismatch" (python/cpython#106905); each parse starts the count afresh
+_PARSING = threading.Lock()
+
+
+def _ast_of(data: bytes, path: Path) -> ast.Module:
+    with _PARSING:
+        try:
+            return ast.parse(data, filename=str(path))
+        except SystemError as exc:   # once more: the next parse counts afresh
+            if "recursion depth mismatch" not in str(exc):
+                raise
+            return ast.parse(data, filename=str(path))
 
 
 def _parse(path: Path) -> tuple[str, frozenset[str]]:
@@ -74,7 +90,7 @@ def _parse(path: Path) -> tuple[str, frozenset[str]]:
     if key not in _PARSED:
         data = path.read_bytes()
         names: set[str] = set()
-        for node in ast.walk(ast.parse(data, filename=str(path))):
+        for node in ast.walk(_ast_of(data, path)):
             if isinstance(node, ast.Import):
                 names.update(a.name for a in node.names)
             elif isinstance(node, ast.ImportFrom) and node.module and not node.level:

@@ -149,3 +149,27 @@ def test_a_bad_config_file_is_one_line(tmp_path, change, message):
     with pytest.raises(InputError, match=message) as info:
         read_train_config(path, "upsampler")
     assert str(info.value).startswith(f"{path}: ") and "\n" not in str(info.value)
+
+
+def test_a_spurious_ast_recursion_error_is_parsed_again(tmp_path, monkeypatch):
+    """CPython 3.11 can fail a parse made while another thread parses (python/cpython#106905):
+    a flow's step keys must not fail with it."""
+    import ast
+
+    real, calls = ast.parse, []
+
+    def flaky(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise SystemError("AST constructor recursion depth mismatch (before=177, after=74)")
+        return real(*args, **kwargs)
+
+    module = tmp_path / "m.py"
+    module.write_text("import archcomplete.files\n")
+    monkeypatch.setattr(code_digest.ast, "parse", flaky)
+    assert code_digest._parse(module)[1] == frozenset({"archcomplete.files"}) and len(calls) == 2
+    monkeypatch.setattr(code_digest.ast, "parse", lambda *a, **k: (_ for _ in ()).throw(SystemError("other")))
+    other = tmp_path / "n.py"
+    other.write_text("x = 1\n")
+    with pytest.raises(SystemError, match="other"):   # any other SystemError is a bug, and stays one
+        code_digest._parse(other)
