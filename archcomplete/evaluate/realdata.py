@@ -17,7 +17,7 @@ import torch
 from archcomplete.errors import InputError
 from archcomplete.evaluate.whole_house import compare
 from archcomplete.geometry.voxelize import VoxelGrid
-from archcomplete.train.split import Split
+from archcomplete.train.split import Split, seen_by
 from archcomplete.upsample.evaluate import sampler_label
 from archcomplete.voxels.iou import voxel_iou
 from archcomplete.voxels.subdivision import subdivided
@@ -33,10 +33,11 @@ def real_house_grids(root: Path, say: Callable[[str], None] = print,
 
     out = []
     for path in real_house_files(root):
-        if str(path.relative_to(root)) in skip:
+        name = _name(path, root)
+        if name in skip:
             continue
         try:
-            out.append((str(path.relative_to(root)), voxelize_parts(load_house(path).parts, 512)))
+            out.append((name, voxelize_parts(load_house(path).parts, 512)))
         except (InputError, ValueError) as exc:
             say(f"skipped {path}: {exc}")
     return out
@@ -51,13 +52,13 @@ def houses_seen_by(root: Path, splits: Sequence[Split | None]) -> list[str]:
     from archcomplete.realdata import real_house_files
 
     files = real_house_files(root)
-    seen: set[str] = set()
-    for split in splits:
-        known = split.seen_sources() if split is not None else None
-        if known is None:
-            return [str(p.relative_to(root)) for p in files]
-        seen |= known
-    return [str(p.relative_to(root)) for p in files if sha256_of(p) in seen]
+    seen = seen_by(splits)
+    return [_name(p, root) for p in files if seen is None or sha256_of(p) in seen]
+
+
+def _name(path: Path, root: Path) -> str:
+    """A real house's name in every table: its path under the real-data folder."""
+    return str(path.relative_to(root))
 
 
 @torch.no_grad()

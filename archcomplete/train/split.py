@@ -109,6 +109,18 @@ def run_split(run: str | Path, model: str = "transformer") -> Split | None:
     return Split.from_dict(meta[METADATA_KEY]) if METADATA_KEY in meta else None
 
 
+def seen_by(splits: Sequence[Split | None]) -> set[str] | None:
+    """Every source the weights of ``splits``' runs have seen, own and inherited; None when
+    that is unknown for one of them (no split recorded, or unknown inheritance)."""
+    seen: set[str] = set()
+    for split in splits:
+        known = split.seen_sources() if split is not None else None
+        if known is None:
+            return None
+        seen |= known
+    return seen
+
+
 def unseen_rows(store: str | Path, splits: Sequence[Split]) -> list[int]:
     """The valid house rows of ``store`` that none of ``splits`` trained on: neither the row
     (when the split is of this very store) nor any house of a source its weights have seen
@@ -116,13 +128,12 @@ def unseen_rows(store: str | Path, splits: Sequence[Split]) -> list[int]:
     from archcomplete.store.zarr_store import store_fingerprint
     from archcomplete.train.data import valid_houses
 
-    seen = [s.seen_sources() for s in splits]
-    if any(x is None for x in seen):
+    seen_sources = seen_by(splits)
+    if seen_sources is None:
         return []
     _, valid = valid_houses(store, validate=False)
     fingerprint = store_fingerprint(store)
     seen_rows = {r for s in splits if s.fingerprint == fingerprint for r in s.rows}
-    seen_sources = set().union(*[x for x in seen if x is not None])
     ids = source_ids(store)
     return [int(r) for r in valid if int(r) not in seen_rows and ids[int(r)] not in seen_sources]
 
