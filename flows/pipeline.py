@@ -257,10 +257,13 @@ def publish(out: str, evaluation: dict, steps: list[dict]) -> str:
 
 # -- the flows --------------------------------------------------------------------------
 def check_parameters(preset: str, levels: list[int], steps: dict | None, detail_to: int | None,
-                     devices: dict | None = None, init_from: str | None = None) -> None:
+                     devices: dict | None = None, init_from: str | None = None, realdata: str | None = None) -> None:
     """Refuse a bad parameter before anything runs, with one line naming it."""
+    from archcomplete.realdata import realdata_folder
     from archcomplete.train.init import check_finetune
 
+    if realdata:   # a mistyped folder would leave every real house out
+        realdata_folder(realdata)
     check_finetune(preset, init_from)
     if init_from not in (None, "pretrained"):   # one folder cannot be every model's source
         raise OptionError(f"init_from takes pretrained (each model starts from its shipped run), got {init_from!r}")
@@ -421,7 +424,8 @@ def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, proced
     from archcomplete.realdata import real_house_files
     from flows.data import data_build
 
-    check_parameters(preset, levels if levels is not None else ALL_LEVELS, steps, detail_to, init_from=init_from)
+    check_parameters(preset, levels if levels is not None else ALL_LEVELS, steps, detail_to, init_from=init_from,
+                     realdata=realdata)
     files = [str(p) for p in real_house_files(Path(realdata))] if realdata else []
     store = str(Path(out) / "dataset.zarr")
     summary = data_build(list(sources or []) + files, store, procedural, augment, seed, houses_per_shard, workers,
@@ -463,11 +467,7 @@ def main(
     common = dict(preset=preset, levels=parse_levels(levels), steps=parse_steps(steps), nproc_per_node=nproc_per_node,
                   parallel=parallel, designs=designs, detail_to=detail_to or None, init_from=init_from)
     check_parameters(common["preset"], common["levels"], common["steps"], common["detail_to"],
-                     init_from=init_from)
-    if realdata:   # a mistyped folder is one line before the flow starts
-        from archcomplete.realdata import realdata_folder
-
-        realdata_folder(realdata)
+                     init_from=init_from, realdata=realdata)
     if data:
         result = retrain(data, out, **common)
     else:
