@@ -237,7 +237,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
             remove_stale_temporaries(run)   # a killed predecessor's half-written checkpoint
         ckpt = run / CHECKPOINT
         if ckpt.exists() and not resume:
-            raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+            raise _holds_a_run(run)
         resumed = load_checkpoint(ckpt, kind=cfg.model) if resume and ckpt.exists() else None
         if resumed is None:   # a resumed run starts from its own checkpoint
             init.check_start(cfg, init_from)
@@ -262,8 +262,7 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
                 if not locked:
                     held.enter_context(folder_lock(run, "another training"))
                     if ckpt.exists() and resumed is None:   # one that started and ended meanwhile
-                        raise OptionError(f"{run} already holds a run; pass --resume to continue it or choose "
-                                          "another --out")
+                        raise _holds_a_run(run)
             if resumed is not None:
                 engine.restore(resumed)
             elif source is not None:
@@ -277,6 +276,10 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
             if world > 1:
                 recipe.wrap_ddp(device)
             return engine.fit(max_steps, progress)
+
+
+def _holds_a_run(run: Path) -> OptionError:
+    return OptionError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
 
 
 def resume_advice(ckpt: Path) -> str:
