@@ -274,10 +274,14 @@ def _reconstruction(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int]
                   "heldout_iou_min": float(np.min(held)), "heldout_codes_used": len(codes),
                   "codebook_size": int(ev.vq.quantizer.k)}
     else:
-        table["heldout_note"] = ("no house of this store is unseen by the VQGAN run: it, or the weights it was "
-                                 "fine-tuned from, trained on every one (train with --holdout K), or it records no "
-                                 "split")
+        table["heldout_note"] = _none_unseen("the VQGAN run")
     ev.tables["reconstruction"] = table
+
+
+def _none_unseen(run: str) -> str:
+    """Why a run has no held-out row: the cases ``split.unseen_rows`` finds nothing in."""
+    return (f"no house of this store is unseen by {run}: it, or the weights it was fine-tuned from, trained on "
+            "every one (train with --holdout K), or it records no split")
 
 
 def _upsamplers(ev: _Evaluation, upsamplers: Sequence[str | Path]) -> None:
@@ -293,9 +297,7 @@ def _upsamplers(ev: _Evaluation, upsamplers: Sequence[str | Path]) -> None:
         held = unseen_rows(ev.store, [split]) if split is not None else []
         if not held:
             rows.append({"level": run.level, "run": str(run_path), "patches": 0,
-                         "note": "no house of this store is unseen by this run: it, or the weights it was "
-                                 "fine-tuned from, trained on every one (train with --holdout K), or it records no "
-                                 "split"})
+                         "note": _none_unseen("this run")})
             continue
         ev.say(f"upsampler level {run.level}")
         rows.append(heldout_iou(run, ev.store, positions_of(ev.store, held), run.default_sampler(),
