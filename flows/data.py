@@ -26,6 +26,7 @@ from prefect.artifacts import create_table_artifact
 from archcomplete.cli.common import StoreHelp
 from archcomplete.dataset import build as lib
 from archcomplete.errors import OptionError
+from archcomplete.folder_lock import StoreHold
 from flows.command import DaskOpt, WorkersOpt, run
 
 
@@ -103,7 +104,17 @@ def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", proc
     replaces a store of other inputs and resumes one of the same. With ``retrain_deployment``
     (e.g. ``archcomplete-retrain/retrain``) a valid store then triggers that deployment."""
     cfg = lib.BuildConfig(augment=augment, seed=seed, houses_per_shard=houses_per_shard)
-    store, shards = plan_store(list(sources or []), out, procedural, cfg, overwrite)
+    with StoreHold(out, exclusive=True) as hold:   # one writer, and no reader, while it is built
+        store, shards = plan_store(list(sources or []), out, procedural, cfg, overwrite)
+        lib.hold_prepared(hold, store, [job for shard in shards for job in shard], cfg)
+        summary = _build_and_finalise(store, shards, cfg, workers, dask_address)
+    validate(store)
+    if retrain_deployment:
+        summary["retrain_flow_run"] = trigger_retrain(retrain_deployment, store, dict(retrain_parameters or {}))
+    return summary
+
+
+def _build_and_finalise(store: str, shards, cfg: lib.BuildConfig, workers: int, dask_address: str | None) -> dict:
     cluster = None
     if dask_address is None and workers > 1:
         cluster = lib.local_cluster(workers)
@@ -114,11 +125,7 @@ def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", proc
     finally:
         if cluster is not None:
             cluster.close()
-    summary = finalise(store, stats)
-    validate(store)
-    if retrain_deployment:
-        summary["retrain_flow_run"] = trigger_retrain(retrain_deployment, store, dict(retrain_parameters or {}))
-    return summary
+    return finalise(store, stats)
 
 
 def main(

@@ -129,6 +129,68 @@ def test_overwrite_replaces_a_store_never_a_folder_of_other_files(clean, tmp_pat
     assert run_build([], copy, 1, CFG, workers=1, overwrite=True)["houses_valid"] == 2   # a store is replaced
 
 
+HOLD_STORE = """
+import sys, time
+from archcomplete.folder_lock import StoreHold
+with StoreHold(sys.argv[1], exclusive=sys.argv[2] == "build"):
+    print("held", flush=True)
+    time.sleep(60)
+"""
+
+
+def _holder(store, what):
+    child = subprocess.Popen([sys.executable, "-c", HOLD_STORE, str(store), what], stdout=subprocess.PIPE, text=True)
+    assert child.stdout is not None and child.stdout.readline().strip() == "held"
+    return child
+
+
+def test_a_store_in_use_is_never_replaced_under_its_user(clean, tmp_path):
+    """An --overwrite beside a running build, or beside a training reading the store, deleted
+    the store under it (a training then read another build's houses as the split it
+    recorded); a training could read a store a build was writing. The store's folder is held:
+    exclusively by a build, shared by trainings (archcomplete/folder_lock.py: StoreHold)."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+    from archcomplete.dataset.build import hold_prepared, plan_build, prepare_store
+    from archcomplete.errors import InputError
+    from archcomplete.folder_lock import StoreHold
+
+    out = tmp_path / "ds.zarr"
+    shutil.copytree(clean, out)
+    for holder, refusal in (("train", "is in use by a training that reads it; wait for it to end, or build to "
+                                      "another --out"),
+                            ("build", "is in use by another data build; wait for it to end")):
+        child = _holder(out, holder)
+        try:
+            for mode in (True, "changed", False):
+                with pytest.raises(InputError, match=rf"ds.zarr: {refusal}"):
+                    run_build([], out, N_PROCEDURAL + 1, CFG, workers=1, overwrite=mode)
+            if holder == "build":
+                with pytest.raises(InputError, match=r"ds.zarr: is being written by a data build; wait for it to end"):
+                    with StoreHold(out, exclusive=False):
+                        pass
+                for model in (["vqgan"], ["upsampler", "--level", "1"]):   # the training commands hold it
+                    res = CliRunner().invoke(app, ["train", *model, "--data", str(out), "--out", str(tmp_path / "run")])
+                    assert res.exit_code == 1 and "is being written by a data build" in res.output, res.output
+                    assert not (tmp_path / "run").exists()
+            else:
+                with StoreHold(out, exclusive=False):   # trainings read it side by side
+                    pass
+        finally:
+            child.kill()
+            child.wait()
+        _assert_same(clean, out)   # untouched
+    # the lock died with its holder: the store is replaced now
+    assert run_build([], out, 1, CFG, workers=1, overwrite=True)["houses_valid"] == 2
+    # a store another build put in place between this one's preparing and holding it is refused
+    jobs_a, jobs_b = plan_build([], 1, CFG), plan_build([], 2, CFG)
+    with StoreHold(tmp_path / "new.zarr", exclusive=True) as hold:
+        store = prepare_store(tmp_path / "new.zarr", jobs_b, CFG)
+        with pytest.raises(InputError, match="new.zarr: was replaced by another data build as this one began"):
+            hold_prepared(hold, store, jobs_a, CFG)
+
+
 @pytest.fixture()
 def tampered(clean, tmp_path):
     out = tmp_path / "t.zarr"

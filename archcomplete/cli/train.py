@@ -11,6 +11,7 @@ import typer
 
 from archcomplete.cli.common import DataOpt, guard, out_console
 from archcomplete.errors import InputError, OptionError
+from archcomplete.folder_lock import StoreHold
 
 train_app = typer.Typer(no_args_is_help=True, help="Train the models (one process, or torchrun -m archcomplete.train).")
 
@@ -114,7 +115,8 @@ def train_vqgan_cmd(
     if trains is not None:   # a codebook that is kept cannot restart its dead codes
         shape = cfg.vqgan.shape if trains != "decoder" else dataclasses.replace(cfg.vqgan.shape, restart_every=0)
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, shape=shape, trains=trains))
-    metrics = train(vqgan_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume, init_from=init_from)
+    with StoreHold(data, exclusive=False):   # no data build replaces the store under the run
+        metrics = train(vqgan_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume, init_from=init_from)
     _report_run(out, metrics)
 
 
@@ -136,8 +138,9 @@ def train_transformer_cmd(
 
     cfg = _overrides(_train_config("transformer", preset_name, config_file), max_steps, seed, ckpt_every, log_every,
                      precision)
-    metrics = train(transformer_recipe(str(data), str(vqgan), str(out), _split(data, holdout)), cfg, out,
-                    resume=resume, init_from=init_from)
+    with StoreHold(data, exclusive=False):   # no data build replaces the store under the run
+        metrics = train(transformer_recipe(str(data), str(vqgan), str(out), _split(data, holdout)), cfg, out,
+                        resume=resume, init_from=init_from)
     _report_run(out, metrics)
 
 
@@ -166,8 +169,9 @@ def train_upsampler_cmd(
                      log_every, precision)
     if patch is not None:
         cfg = cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, patch=patch))
-    metrics = train(upsampler_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume,
-                    init_from=init_from, keep=("patch",) if patch is not None else ())
+    with StoreHold(data, exclusive=False):   # no data build replaces the store under the run
+        metrics = train(upsampler_recipe(str(data), _split(data, holdout)), cfg, out, resume=resume,
+                        init_from=init_from, keep=("patch",) if patch is not None else ())
     _report_run(out, metrics)
 
 

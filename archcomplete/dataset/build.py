@@ -26,6 +26,7 @@ from archcomplete.dataset.pyramid import chunk_origins, crop_pyramid, sample_sur
 from archcomplete.design_space import DESIGN_RESOLUTION, DESIGN_SPACE_M, FINE_PITCH_M, pitch_m
 from archcomplete.errors import InputError, OptionError
 from archcomplete.files import replacing_folder, require_folder_place, sha256_of
+from archcomplete.folder_lock import StoreHold
 from archcomplete.geometry.ingest import IngestConfig, house_files
 from archcomplete.geometry.part import DEFAULT_DROP
 from archcomplete.geometry.raster import or_pool
@@ -336,6 +337,18 @@ def prepare_store(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
     return str(out)
 
 
+def hold_prepared(hold: StoreHold, store: str, jobs: Sequence[HouseJob], cfg: BuildConfig) -> None:
+    """Hold the store ``prepare_store`` created or replaced (``hold``, exclusive, held the one
+    there before it, from before ``prepare_store`` until the build ends), and refuse it if
+    another build replaced it in between."""
+    from archcomplete.store.location import Location
+
+    hold.hold()
+    if hold.fd is not None and _held_plan(Location(store), "never") != plan_hash(jobs, cfg):
+        raise InputError(store, "was replaced by another data build as this one began; run the command again "
+                                "when that one has ended")
+
+
 def _interrupted_creation(loc) -> bool:
     """A URL holding our group (or a bare one: its attributes come after its arrays) but no
     plan: a creation or a removal that was cut short."""
@@ -408,12 +421,14 @@ def run_build(sources: Sequence[str | Path], out: str | Path, procedural: int = 
     if not jobs:
         raise OptionError("nothing to build: give SOURCE files or folders, or --procedural N")
     where = f"store {out}"
-    with fault_context(where, "creating the store", RESUME_ADVICE):
-        store = prepare_store(out, jobs, cfg, overwrite)
-    shards = shards_of(jobs, cfg.houses_per_shard)
-    stats = run_shards(store, shards, cfg, workers, dask_address, progress)
-    with fault_context(where, "finalising the store", RESUME_ADVICE):
-        return finalize_store(store, stats)
+    with StoreHold(out, exclusive=True) as hold:   # one writer, and no reader, while it is built
+        with fault_context(where, "creating the store", RESUME_ADVICE):
+            store = prepare_store(out, jobs, cfg, overwrite)
+            hold_prepared(hold, store, jobs, cfg)
+        shards = shards_of(jobs, cfg.houses_per_shard)
+        stats = run_shards(store, shards, cfg, workers, dask_address, progress)
+        with fault_context(where, "finalising the store", RESUME_ADVICE):
+            return finalize_store(store, stats)
 
 
 RESUME_ADVICE = ("fix that (free space, permissions, the connection) and run the same command again: the build "
