@@ -113,11 +113,13 @@ def replacing_folder(target: str | Path, tmp_name: str | None = None) -> Iterato
     """A temporary folder path beside ``target`` (not yet created: the block makes it, e.g. as a
     Zarr store); moved onto ``target`` (replacing a folder there) when the block ends, removed
     when it raises. ``tmp_name`` names it (default: ``TARGET.tmpPID``); a leftover of that name
-    is removed first."""
+    is removed first, and with the default, those of killed writers."""
     target = require_folder_place(target)
     make_folder(target.parent)
     tmp = target.with_name(tmp_name or f"{target.name}.tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
+    if tmp_name is None:
+        _remove_dead_writers_folders(target)
     try:
         yield tmp
         if target.exists():
@@ -126,6 +128,27 @@ def replacing_folder(target: str | Path, tmp_name: str | None = None) -> Iterato
     except BaseException:
         _remove_tree(tmp)
         raise
+
+
+def _remove_dead_writers_folders(target: Path) -> None:
+    """Remove the ``TARGET.tmpPID`` folders of writers that no longer run (a detail result at
+    512^3 killed with SIGKILL or by the OOM killer: no clean-up ran, and the next writer's
+    PID differs). A folder whose PID is alive is left: it may be another writer's."""
+    pattern = re.compile(re.escape(target.name) + r"\.tmp(\d+)")
+    for p in target.parent.iterdir():
+        m = pattern.fullmatch(p.name)
+        if m and p.is_dir() and not _alive(int(m.group(1))):
+            _remove_tree(p)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:   # another user's process
+        return True
+    return True
 
 
 _TEMPORARY = re.compile(r".+\.\d+-[0-9a-f]{8}\.tmp")   # replacing()'s names, with its default suffix

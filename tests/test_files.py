@@ -52,6 +52,28 @@ def test_a_folder_replaces_the_old_one_or_leaves_it(tmp_path):
     assert [p.name for p in target.iterdir()] == ["b"]
 
 
+def test_a_killed_writers_folder_is_removed_a_running_ones_kept(tmp_path):
+    """A detail killed with SIGKILL left OUT.zarr.tmpPID (a 512^3 store's size) beside its
+    output, and the next run, another PID, never removed it."""
+    import subprocess
+    import sys
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    running = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        for pid in (dead.pid, running.pid):
+            (tmp_path / f"out.zarr.tmp{pid}").mkdir()
+            (tmp_path / f"out.zarr.tmp{pid}" / "c").write_text("half")
+        (tmp_path / "other.zarr.tmp1").mkdir()   # not this output's
+        with replacing_folder(tmp_path / "out.zarr") as tmp:
+            tmp.mkdir()
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["other.zarr.tmp1", "out.zarr", f"out.zarr.tmp{running.pid}"]
+    finally:
+        running.kill()
+        running.wait()
+
+
 def test_sha256_of_a_file():
     import hashlib
     from pathlib import Path
