@@ -89,10 +89,21 @@ def expand_sources(sources: Sequence[str | Path]) -> list[Path]:
     return out
 
 
+MAX_HOUSES = 200_000   # about 13 GB of store: 130 times the paper's 1500 houses
+
+
 def plan_build(sources: Sequence[str | Path], procedural: int, cfg: BuildConfig) -> list[HouseJob]:
-    """Every house sample of the build, in store order."""
+    """Every house sample of the build, in store order; a build of more than ``MAX_HOUSES``
+    is refused before any file is read (a slip of ``--procedural`` or ``--augment`` planned
+    without end, then ran out of memory)."""
+    files = expand_sources(sources)
+    planned = (len(files) + procedural) * cfg.augment
+    if planned > MAX_HOUSES:
+        raise OptionError(f"a build of {planned:,} houses ({len(files) + procedural:,} sources x {cfg.augment} "
+                          f"variants) is more than one store holds ({MAX_HOUSES:,}; the paper's dataset is 1,500): "
+                          "lower --procedural or --augment, or split the sources over several stores")
     entries: list[tuple[str, str]] = []
-    for path in expand_sources(sources):
+    for path in files:
         try:
             digest = sha256_of(path)
         except OSError:
