@@ -118,3 +118,33 @@ def test_an_output_in_a_zarr_store_is_refused_and_a_store_output_may_replace_one
     assert check_output_place(store, folder=True, store=True) == store     # replacing it is the caller's to allow
     assert check_output_place(tmp_path / "beside" / "vq", folder=True) == tmp_path / "beside" / "vq"
     assert sorted(p.name for p in store.iterdir()) == ["houses", "zarr.json"]
+
+
+def test_the_single_file_commands_never_write_into_a_store(tmp_path):
+    """preview, cleanup, convert, encode, decode and reconstruct wrote their file (or, convert,
+    a .zarr result) inside the dataset store --out named, which a later --overwrite deletes
+    with the store."""
+    import numpy as np
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+    from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.voxels.npz import save_grid
+
+    store = tmp_path / "ds.zarr"
+    store.mkdir()
+    (store / "zarr.json").write_text("{}")
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:4, 20:30, 20:30] = True
+    grid = save_grid(VoxelGrid(occ, np.zeros(3), 0.75), tmp_path / "g.npz", source="test")
+    np.save(tmp_path / "t.npy", np.zeros(512, np.int64))
+    for command in (["preview", grid, "--out", store / "p.png"], ["cleanup", grid, "--out", store / "c.npz"],
+                    ["convert", grid, "--out", store / "c.vox"], ["convert", grid, "--out", store / "g.zarr"],
+                    ["encode", grid, "--out", store / "t.npy"], ["decode", tmp_path / "t.npy", "--out", store / "d.npz"],
+                    ["reconstruct", grid, "--out", store / "r.npz"]):
+        res = CliRunner().invoke(app, list(map(str, command)))
+        assert res.exit_code == 1 and f"{command[-1]}: lies inside the Zarr store {store}; this output goes " \
+                                      "outside it" in " ".join(res.output.split()), (command, res.output)
+    assert sorted(p.name for p in store.iterdir()) == ["zarr.json"]
+    res = CliRunner().invoke(app, ["convert", str(grid), "--out", str(tmp_path / "g.zarr")])   # beside it: written
+    assert res.exit_code == 0 and (tmp_path / "g.zarr" / "zarr.json").is_file(), res.output

@@ -26,6 +26,7 @@ from archcomplete.cli.common import (
     progress_bar,
 )
 from archcomplete.errors import InputError, OptionError
+from archcomplete.files import check_output_place
 from archcomplete.voxels.regularise import CLEANUP_PASSES
 
 commands = typer.Typer()
@@ -43,7 +44,6 @@ def houses_generate(
     out: Annotated[Path, typer.Option("--out", help="Output folder for house_SSSS_IIII.glb and houses.json.")] = Path("houses"),
 ) -> None:
     """Write N varied procedural houses as GLB files with named parts."""
-    from archcomplete.files import check_output_place
     from archcomplete.geometry.procedural import generate_houses
 
     check_output_place(out, folder=True)
@@ -108,7 +108,6 @@ def voxelize_cmd(
 ) -> None:
     """Voxelise house files solid (rooms void) and write npz grids with occ, origin_m, pitch_m."""
     from archcomplete.design_space import RESOLUTIONS
-    from archcomplete.files import check_output_place
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_house
     from archcomplete.voxels.npz import save_grid
@@ -177,6 +176,7 @@ def preview_cmd(
     from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.voxels.preview import write_preview
 
+    check_output_place(out, folder=False)   # never into a store; refused before the input is read
     grid = load_voxel_input(grid_path, None)
     write_preview(grid, out, title=f"{Path(grid_path).name}: {grid.resolution}^3, {grid.pitch_m:.4g} m voxels")
     out_console.print(f"wrote {out}")
@@ -194,6 +194,7 @@ def cleanup_cmd(
     from archcomplete.voxels import cleanup
     from archcomplete.voxels.npz import save_grid
 
+    check_output_place(out, folder=False)
     grid = load_voxel_input(grid_path, None)
     clean = cleanup(grid.occ, iterations=iterations)
     save_grid(type(grid)(clean, grid.origin_m, grid.pitch_m), out, source=str(grid_path))
@@ -217,6 +218,8 @@ def convert_cmd(
 
     if resolution is not None and resolution not in RESOLUTIONS:
         raise OptionError("--resolution must be 64, 128, 256 or 512")
+    # never into a store (a .zarr result may replace an earlier one, as detail's may)
+    check_output_place(out, folder=out.suffix.lower() == ".zarr", store=True)
     grid = load_voxel_input(input_spec, resolution)
     suffix = out.suffix.lower()
     require_mass(grid, input_spec, suffix)

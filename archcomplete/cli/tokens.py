@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from archcomplete.cli.common import guard, out_console
+from archcomplete.files import check_output_place
 
 commands = typer.Typer()
 
@@ -30,6 +31,7 @@ def encode_cmd(
     from archcomplete.formats.tokens import write_tokens
     from archcomplete.train.inference import load_vqgan
 
+    check_output_place(out, folder=False)   # never into a store; refused before the work
     ids = encode_design(load_vqgan(run), vqgan_grid(grid_path))
     out = write_tokens(out, ids)
     out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens")
@@ -47,6 +49,7 @@ def decode_cmd(
     from archcomplete.train.inference import load_vqgan
     from archcomplete.voxels.npz import save_grid
 
+    check_output_place(out, folder=False)
     grid = decode_token_file(load_vqgan(run), tokens)
     save_grid(grid, out, source=str(tokens))
     out_console.print(f"{tokens} -> {out}: {int(grid.occ.sum())} mass voxels")
@@ -65,6 +68,7 @@ def reconstruct_cmd(
     from archcomplete.train.inference import load_vqgan
     from archcomplete.voxels.npz import save_grid
 
+    check_output_place(out, folder=False)
     rec, iou = reconstruct(load_vqgan(run), vqgan_grid(grid_path))
     save_grid(rec, out, source=str(grid_path))
     out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")
