@@ -264,3 +264,27 @@ def test_ifc_results_carry_their_provenance_and_voxelise_back(setup, tmp_path):
         assert res.exit_code == 0 and "elements (" in res.stdout, res.output
         props = design_pset(tmp_path / "c.ifc")
         assert props["Application"] == app_name and props["Run"] == str(gpt) and props["Seed"] == 3
+
+
+def test_a_second_run_replaces_the_first_runs_results(tmp_path):
+    """sample --n 3 then sample --n 1 into one folder left results 1 and 2 of the first run,
+    and result 0's detail, beside the new result 0, all in one gallery as one run's."""
+    from archcomplete.apps.designs import write_results
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:3, 20:30, 20:22] = True
+    tokens = torch.zeros((3, 512), dtype=torch.long)
+    write_results([occ] * 3, tokens, tmp_path, "sample", {"seed": 0}, sidecar_name="samples.json")
+    (tmp_path / "sample_000_128.zarr").mkdir()          # an earlier detail of result 0
+    (tmp_path / "sample_000_128.png").write_bytes(b"")
+    write_results([occ], tokens, tmp_path, "complete", {"seed": 0})   # another app's results stay
+    (tmp_path / "notes.txt").write_text("mine")
+    (tmp_path / "sample_plan.npz").write_bytes(b"")     # not a result name: stays
+    write_results([occ], tokens[:1], tmp_path, "sample", {"seed": 5}, sidecar_name="samples.json")
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["complete.json", "complete_000.glb", "complete_000.npz", "complete_000.png",
+                     "complete_000.tokens.npy", "complete_000.vox", "index.html", "notes.txt", "sample_000.glb",
+                     "sample_000.npz", "sample_000.png", "sample_000.tokens.npy", "sample_000.vox", "sample_plan.npz",
+                     "samples.json"]
+    gallery = (tmp_path / "index.html").read_text()
+    assert "sample_001" not in gallery and "sample_000.npz" in gallery and "complete_000.npz" in gallery

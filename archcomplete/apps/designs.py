@@ -61,11 +61,30 @@ def _sha(path: str | Path) -> str:
     return sha256_of(p) if p.is_file() else ""
 
 
+_RESULT_SUFFIXES = (".npz", ".tokens.npy", ".vox", ".glb", ".obj", ".ply", ".png", ".ifc", ".zarr")
+
+
+def remove_earlier_results(out: Path, app: str) -> list[Path]:
+    """Remove what an earlier run of ``app`` wrote into ``out`` (``{app}_NNN`` results, their
+    exports and detail results): a second run of fewer results, or without --detail, left
+    the first run's beside its own, shown in one gallery as one run's, and result 0's old
+    detail beside a new result 0 it was not made from. Other files stay."""
+    import re
+    import shutil
+
+    pattern = re.compile(re.escape(app) + r"_\d{3,}(_\d+)?(" + "|".join(map(re.escape, _RESULT_SUFFIXES)) + ")")
+    earlier = [p for p in out.iterdir() if pattern.fullmatch(p.name)]
+    for p in earlier:
+        shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+    return earlier
+
+
 def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path, app: str, params: dict,
                   upsamplers: list | None = None, detail: int | None = None, exports=EXPORTS,
                   sidecar_name: str | None = None, detail_only: list[int] | None = None, ifc: bool = False) -> list[Path]:
     """``{app}_{i:03d}.npz`` (+ exports, + ``_{detail}.zarr`` when detailing) per result and
-    ``{app}.json`` (or ``sidecar_name``) with the parameters; returns the npz paths. With
+    ``{app}.json`` (or ``sidecar_name``) with the parameters, in place of an earlier run's of
+    the same app; returns the npz paths. With
     ``detail_only`` only the results at those positions are detailed (detailing dominates).
     ``ifc``: each result (and each detailed result) also as IFC4, its provenance (app, run,
     seed, result) in the file's property set."""
@@ -75,6 +94,7 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
 
     out = Path(out)
     make_folder(out)
+    remove_earlier_results(out, app)
     paths, details = [], []
     for i, occ in enumerate(grids):
         grid = VoxelGrid.design(occ)
