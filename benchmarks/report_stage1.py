@@ -32,11 +32,14 @@ from archcomplete.train.vqgan import vqgan_recipe
 
 def split_by_source(store: Path, holdout: int) -> tuple[list[int], list[int]]:
     """(train, held-out) positions among the store's valid houses; the last ``holdout``
-    sources are held out with all their augmentations."""
+    sources are held out with all their augmentations (a source is its content: copies of a
+    file are one source, as the evaluation counts them)."""
+    from archcomplete.train.split import source_ids
+
     root = zarr.open_group(str(store), mode="r")
     valid = np.nonzero(root["house_valid"][:])[0]
-    sources = root["house_source"][:][valid]
-    names = list(dict.fromkeys(sources.tolist()))
+    sources = source_ids(store, valid.tolist())
+    names = list(dict.fromkeys(sources))
     held = set(names[-holdout:]) if holdout else set()
     train_pos = [i for i, s in enumerate(sources) if s not in held]
     held_pos = [i for i, s in enumerate(sources) if s in held]

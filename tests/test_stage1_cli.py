@@ -100,6 +100,21 @@ def test_holdout_also_keeps_out_the_other_variants_of_a_held_out_source(tmp_path
     assert training_positions(store, 2) == [0, 1]
 
 
+def test_holdout_also_keeps_out_a_copy_of_a_held_out_file_under_another_name(tmp_path):
+    """Sources were told apart by name: a held-out file's copy under another name trained, so
+    evaluation (which knows a source by its content) found the held-out house seen."""
+    import shutil
+
+    from archcomplete.train.data import training_positions
+
+    houses = tmp_path / "houses"
+    assert runner.invoke(app, ["houses", "generate", "--n", "2", "--out", str(houses)]).exit_code == 0
+    shutil.copy(houses / "house_0000_0000.glb", houses / "zz_copy.glb")    # planned last: the held-out one
+    store = tmp_path / "copies.zarr"
+    build_store(store, 0, BuildConfig(houses_per_shard=4), sources=[houses])
+    assert training_positions(store, 1) == [1]      # house 0 is the held-out file's content
+
+
 def test_cached_tokens_of_a_store_rebuilt_in_place_are_encoded_again(runs, store3, tmp_path):
     """A transformer run stopped before its first checkpoint keeps its tokens; were the store
     rebuilt in the same place meanwhile, reusing them would train on the old store's houses."""

@@ -49,15 +49,19 @@ def valid_houses(store: str | Path, positions: list[int] | None = None, validate
 def training_positions(store: str | Path, holdout: int) -> list[int] | None:
     """Positions among the store's valid houses that train when the last ``holdout`` valid
     houses (the evaluation's held-out houses) are kept out, and with them every other
-    augmented variant of their sources, so nothing of a held-out house is seen; None for all."""
+    augmented variant of their sources, so nothing of a held-out house is seen; None for all.
+    A source is its content (``split.source_ids``: the file's sha256), so a copy of a held-out
+    file under another name is kept out too: evaluation counts it as the same house."""
+    from archcomplete.train.split import source_ids
+
     if not holdout:
         return None
     path, rows = valid_houses(store, validate=False)
     if holdout >= len(rows):
         raise InputError(store, f"--holdout {holdout} leaves no house to train on ({len(rows)} valid houses)")
-    sources = _open_group(path)["house_source"][:]
-    held = {str(sources[r]) for r in rows[len(rows) - holdout:]}
-    keep = [i for i, r in enumerate(rows[:len(rows) - holdout]) if str(sources[r]) not in held]
+    sources = source_ids(path, rows.tolist())
+    held = set(sources[len(rows) - holdout:])
+    keep = [i for i in range(len(rows) - holdout) if sources[i] not in held]
     if not keep:
         raise InputError(store, f"--holdout {holdout} leaves no house to train on (every source has a held-out variant)")
     return keep
