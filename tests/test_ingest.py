@@ -83,6 +83,37 @@ def test_labels_of_the_real_obj_come_from_its_materials(realdata):
     assert house.up == "y"  # Blender's OBJ header
 
 
+def test_an_obj_without_its_mtl_keeps_its_material_names(realdata, tmp_path):
+    """Sent without its .mtl (or with no mtllib line at all), an OBJ's every material read as
+    material_0: its doors, windows and ground went unrecognised and were voxelised with the
+    house. The names are the OBJ's own usemtl lines."""
+    import shutil
+
+    with_mtl = {p.name: p.label for p in load_house(realdata / "mesh" / "kvkh_house.obj").parts}
+    alone = tmp_path / "kvkh_house.obj"
+    shutil.copy(realdata / "mesh" / "kvkh_house.obj", alone)          # house.mtl not beside it
+    assert {p.name: p.label for p in load_house(alone).parts} == with_mtl
+    no_lib = tmp_path / "nolib.obj"
+    no_lib.write_text("\n".join(line for line in alone.read_text().splitlines() if not line.startswith("mtllib")))
+    assert {p.name: p.label for p in load_house(no_lib).parts} == with_mtl
+    assert Counter(with_mtl.values())["door"] == 2
+
+
+def test_what_trimesh_recovers_from_prints_no_traceback(tmp_path):
+    """An ASCII STL with an unreadable normal read well, under a screen of trimesh traceback
+    (Python's last-resort log handler: a process of its own, as pytest installs handlers)."""
+    import subprocess
+    import sys
+
+    text = trimesh.exchange.stl.export_stl_ascii(box(0, 0, 0, 8, 6, 3))
+    bad = tmp_path / "bad.stl"
+    bad.write_text(text.replace("facet normal", "facet normal x!z", 1))
+    code = ("import sys; from archcomplete.geometry.ingest import load_parts; "
+            "print(sum(len(p.mesh.faces) for p in load_parts(sys.argv[1])))")
+    res = subprocess.run([sys.executable, "-c", code, str(bad)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "12" and res.stderr == "", res.stderr
+
+
 def test_real_obj_turns_y_up_to_z_up(realdata):
     parts = load_parts(realdata / "mesh" / "kvkh_house.obj")
     ext = _extent(parts)

@@ -3,11 +3,20 @@ STL and OFF. Returns raw named meshes in the file's own frame; ingest does units
 
 from __future__ import annotations
 
+import io
+import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import trimesh
+import trimesh.resolvers
+
+# trimesh logs what it recovers from (a face normal it could not read, a texture not found) as
+# warnings with tracebacks; with no handler configured Python printed them on the console, a
+# screen of traceback above a house that read well. A handler the user sets up still gets them.
+logging.getLogger("trimesh").addHandler(logging.NullHandler())
 
 MESH_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off")
 Y_UP_FORMATS = (".gltf", ".glb")  # Y-up by the glTF specification
@@ -49,7 +58,7 @@ def read_mesh_file(path: Path) -> list[RawMesh]:
     kwargs = {"process": False}
     if suffix == ".obj":
         kwargs.update(split_object=True, group_material=False)
-    scene = trimesh.load_scene(str(path), **kwargs)
+    scene = _load_obj_scene(path, kwargs) if suffix == ".obj" else trimesh.load_scene(str(path), **kwargs)
     out: list[RawMesh] = []
     for node in scene.graph.nodes_geometry:
         transform, gname = scene.graph[node]
@@ -63,3 +72,43 @@ def read_mesh_file(path: Path) -> list[RawMesh]:
         material = getattr(getattr(geom.visual, "material", None), "name", None) or ""
         out.append(RawMesh(vertices, faces, str(node), str(gname), str(material)))
     return out
+
+
+_USEMTL = re.compile(r"^usemtl[ \t]+(\S.*?)[ \t]*\r?$", re.MULTILINE)
+_NEWMTL = re.compile(r"^newmtl[ \t]+(\S.*?)[ \t]*\r?$", re.MULTILINE)
+_NAMES_MTL = "archcomplete-usemtl-names.mtl"
+
+
+def _load_obj_scene(path: Path, kwargs: dict) -> trimesh.Scene:
+    """An OBJ's parts keep the material names its ``usemtl`` lines give them, with or without
+    its .mtl file. Without one (a user sends only the .obj, very often) trimesh named every
+    material ``material_0``, so doors, windows and the ground went unrecognised and were
+    voxelised with the house. The names are in the OBJ itself: a material its .mtl lacks (or
+    every one, when there is no .mtl) is given to trimesh as a plain one of that name."""
+    text = path.read_bytes().decode("utf-8", errors="replace")
+    used = list(dict.fromkeys(_USEMTL.findall(text)))
+    if not used:
+        return trimesh.load_scene(str(path), **kwargs)
+    if not re.search(r"^mtllib[ \t]", text, re.MULTILINE):
+        text = f"mtllib {_NAMES_MTL}\n" + text
+    return trimesh.load_scene(io.BytesIO(text.encode()), file_type="obj", resolver=_NamedMaterials(path, used),
+                              **kwargs)
+
+
+class _NamedMaterials(trimesh.resolvers.FilePathResolver):
+    """The files beside an OBJ, its .mtl completed by a plain material of every name it uses."""
+
+    def __init__(self, path: Path, used: list[str]):
+        super().__init__(str(path))
+        self.used = used
+
+    def get(self, name: str) -> bytes:
+        if not name.lower().endswith(".mtl"):
+            return super().get(name)
+        try:
+            mtl = super().get(name).decode("utf-8", errors="replace")
+        except Exception:   # missing or unreadable: the names alone
+            mtl = ""
+        defined = set(_NEWMTL.findall(mtl))
+        plain = "".join(f"\nnewmtl {m}\nKd 0.8 0.8 0.8\n" for m in self.used if m not in defined)
+        return (mtl + plain).encode()
