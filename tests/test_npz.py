@@ -55,6 +55,44 @@ def test_refuses_what_is_not_a_grid(tmp_path, case, reason):
     assert str(info.value).startswith(str(path))
 
 
+@pytest.mark.parametrize("damage", ["deflate", "header"])
+def test_a_damaged_member_is_one_line(tmp_path, damage):
+    """A bit flip inside a compressed member failed in zlib (zlib.error) and a damaged .npy
+    header in NumPy's parser (SyntaxError, tokenize.TokenError): raw tracebacks, not one line."""
+    import io
+    import zipfile
+
+    path = tmp_path / f"{damage}.npz"
+    occ = np.random.default_rng(0).random((32, 32, 32)) < 0.3
+    if damage == "deflate":
+        np.savez_compressed(path, occ=occ, origin_m=np.zeros(3), pitch_m=1.0)
+        with zipfile.ZipFile(path) as zf:
+            info = zf.getinfo("occ.npy")
+        raw = bytearray(path.read_bytes())
+        start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+        raw[start + 40:start + 48] = b"\xff" * 8                        # inside the deflate stream
+        path.write_bytes(bytes(raw))
+    else:
+        buf = io.BytesIO()
+        np.save(buf, occ)
+        member = buf.getvalue().replace(b"'shape': (32, 32, 32)", b"'shape': ((32, 32, 32", 1)
+        with zipfile.ZipFile(path, "w") as zf:
+            zf.writestr("occ.npy", member)
+            zf.writestr("origin_m.npy", _npy(np.zeros(3)))
+            zf.writestr("pitch_m.npy", _npy(np.float64(1.0)))
+    with pytest.raises(InputError, match=r"not a readable npz \(") as info:
+        load_grid(path)
+    assert str(info.value).startswith(str(path)) and "\n" not in str(info.value)
+
+
+def _npy(a):
+    import io
+
+    buf = io.BytesIO()
+    np.save(buf, a)
+    return buf.getvalue()
+
+
 def _patch_shape(path, shape):
     """Rewrite occ.npy's header to claim ``shape`` (a hostile file)."""
     import io

@@ -69,7 +69,7 @@ def _design_file(path: Path) -> dict:
         with np.load(path, allow_pickle=False) as z:
             if "source" in z.files and str(z["source"]):
                 props["Origin"] = str(z["source"])
-    except (OSError, ValueError):
+    except Exception:   # an unreadable source member (zlib, NumPy's header): no origin to record
         pass
     return props
 

@@ -55,8 +55,9 @@ def load_grid(path: str | Path, cube: bool = True) -> VoxelGrid:
             occ, origin, pitch = z["occ"], z["origin_m"], z["pitch_m"]
     except InputError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-        raise InputError(path, f"not a readable npz ({exc.__class__.__name__}: {exc})") from None
+    except Exception as exc:   # a damaged member fails in zlib, zipfile or NumPy's header parser
+        why = (str(exc).splitlines() or [""])[0][:120]
+        raise InputError(path, f"not a readable npz ({exc.__class__.__name__}: {why})") from None
     if occ.dtype != np.bool_:
         raise InputError(path, f"occ must be bool, not {occ.dtype}")
     if occ.ndim != 3 or min(occ.shape) < 1 or (cube and len(set(occ.shape)) != 1):
