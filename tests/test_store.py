@@ -328,3 +328,41 @@ def test_a_build_beyond_one_store_is_refused_before_it_plans(tmp_path):
                                   "than one store holds (200,000" in " ".join(res.output.split()), res.output
     assert time.monotonic() - start < 30 and not (tmp_path / "big.zarr").exists()
     assert len(plan_build([], MAX_HOUSES // 2, BuildConfig(augment=2))) == MAX_HOUSES   # the limit itself is built
+
+
+def test_a_store_copied_in_part_or_damaged_fails_validation(clean, tmp_path):
+    """Zarr reads a missing chunk as fill values: a store copied in part (an interrupted rsync)
+    validated and trained on houses without mass. A chunk that does not decode raised a raw
+    codec error from validation, and so from every training's check."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+    from archcomplete.errors import InputError
+
+    part = tmp_path / "part.zarr"
+    shutil.copytree(clean, part)
+    (part / "houses" / "c" / "2" / "0" / "0" / "0").unlink()      # shard 2's houses
+    (part / "l32" / "c" / "4" / "0" / "0" / "0").unlink()
+    assert validate_store(part) == [
+        "houses: the stored data of shard(s) [2] is missing although the shard holds valid houses: the store was "
+        "copied or written in part; copy it again, or build it again (data build --overwrite)",
+        "l32: the stored data of shard(s) [4] is missing although the shard holds valid houses: the store was "
+        "copied or written in part; copy it again, or build it again (data build --overwrite)"]
+    damaged = tmp_path / "damaged.zarr"
+    shutil.copytree(clean, damaged)
+    shard = damaged / "houses" / "c" / "4" / "0" / "0" / "0"        # houses 8 and 9
+    raw = bytearray(shard.read_bytes())
+    raw[: len(raw) // 2] = b"\xff" * (len(raw) // 2)
+    shard.write_bytes(bytes(raw))
+    problems = validate_store(damaged, sample=1000)
+    assert len(problems) == 1 and problems[0].startswith(f"{damaged}: a sampled chunk cannot be decoded ("), problems
+    assert problems[0].endswith("the store is damaged; build it again (data build --overwrite) or restore a copy")
+    from archcomplete.train.data import StoreHouses
+
+    houses = StoreHouses(damaged, validate=False)      # what a training reads, past the sampled check
+    assert houses[0].sum() > 0
+    with pytest.raises(InputError, match=r"damaged.zarr: house row 8 cannot be decoded \(.*\): the store is damaged"):
+        houses[8]
+    res = CliRunner().invoke(app, ["convert", f"{part}#4", "--out", str(tmp_path / "h.npz")])
+    assert res.exit_code == 1 and "part.zarr#4: a valid house without mass: its stored data is missing" in \
+        " ".join(res.output.split()), res.output

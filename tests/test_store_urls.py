@@ -63,6 +63,21 @@ def test_a_build_at_a_file_url_validates_and_equals_the_local_build(built):
     assert res.exit_code == 0 and f"{url}: valid" in res.stdout, res.output
 
 
+def test_a_url_store_missing_an_object_fails_validation(built, tmp_path):
+    """A store uploaded in part: the listing of a URL store finds the missing object too."""
+    import shutil
+    from pathlib import Path
+    from urllib.parse import urlparse
+
+    _, url = built
+    copy = tmp_path / "part.zarr"
+    shutil.copytree(Path(urlparse(url).path), copy)
+    (copy / "house_source" / "c" / "1").unlink()
+    assert validate_store(copy.as_uri()) == [
+        "house_source: the stored data of shard(s) [1] is missing although the shard holds valid houses: the store "
+        "was copied or written in part; copy it again, or build it again (data build --overwrite)"]
+
+
 def test_readers_take_the_url(built):
     path, url = built
     ds = open_dataset(url)

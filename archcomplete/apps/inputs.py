@@ -135,7 +135,7 @@ def resample_any(occ: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
 
 def store_house(store: str | Path, row: str | int) -> VoxelGrid:
     """House ``row`` of a dataset store as a 64^3 grid at the design cube's frame."""
-    from archcomplete.store.zarr_store import open_root
+    from archcomplete.store.zarr_store import decoding, open_root
 
     root = open_root(store)
     name = f"{store}#{row}"
@@ -148,7 +148,11 @@ def store_house(store: str | Path, row: str | int) -> VoxelGrid:
         raise InputError(name, f"no house {i}: the store holds {n}")
     if not bool(root["house_valid"][i]):
         raise InputError(name, "that house failed to build (house_valid is false)")
-    occ = np.asarray(root["houses"][i], dtype=bool)
+    with decoding(store, f"house row {i}"):
+        occ = np.asarray(root["houses"][i], dtype=bool)
+    if not occ.any():   # a valid house has mass: its chunk is missing (Zarr reads it as void)
+        raise InputError(name, "a valid house without mass: its stored data is missing (a store copied in part?); "
+                               "run archcomplete validate on the store")
     # as modelled: the cube in the source's frame; augmented: the design cube's own frame
     origin = np.asarray(root["house_origin_m"][i], float) if int(root["house_aug_id"][i]) == 0 else np.zeros(3)
     return VoxelGrid.design(occ, origin)

@@ -25,10 +25,11 @@ __all__ = ["EvalConfig", "evaluate_models"]   # EvalConfig: where the flows have
 
 
 def _grids(store: str | Path, rows: list[int]) -> list[np.ndarray]:
-    from archcomplete.store.zarr_store import open_root
+    from archcomplete.store.zarr_store import decoding, open_root
 
     houses = open_root(store)["houses"]
-    return [np.asarray(houses[int(r)], bool) for r in rows]
+    with decoding(store, f"the reference houses' rows {list(rows)[:8]}"):
+        return [np.asarray(houses[int(r)], bool) for r in rows]
 
 
 def reference_seed(cfg: EvalConfig, row: int) -> int:
@@ -40,12 +41,13 @@ def reference_seed(cfg: EvalConfig, row: int) -> int:
 def _training_clouds(store: str | Path, rows: list[int], cfg: EvalConfig, slab: int = 64):
     """(rows, clouds) of the given store houses, ``slab`` houses at a time (bounded memory)."""
     from archcomplete.evaluate.points import sample_points
-    from archcomplete.store.zarr_store import open_root
+    from archcomplete.store.zarr_store import decoding, open_root
 
     houses = open_root(store)["houses"]
     for s in range(0, len(rows), slab):
         block = [int(r) for r in rows[s:s + slab]]
-        grids = np.asarray(houses.get_orthogonal_selection((block,)), bool)
+        with decoding(store, f"house rows {block[0]}..{block[-1]}"):
+            grids = np.asarray(houses.get_orthogonal_selection((block,)), bool)
         kept = [(r, g) for r, g in zip(block, grids) if g.any()]
         yield [r for r, _ in kept], [sample_points(g, cfg.points, seed=reference_seed(cfg, r)) for r, g in kept]
 

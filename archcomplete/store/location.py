@@ -190,6 +190,20 @@ class Location:
             return []
         return sorted(n for n in names if rx.fullmatch(n))
 
+    def files(self, rel: str) -> set[str]:
+        """Every file under folder ``rel`` (at any depth), as paths relative to it."""
+        if self.path is not None:
+            folder = self.path / rel
+            return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()} if folder.is_dir() else set()
+        self.refresh(None)
+        prefix = self._key(rel).rstrip("/") + "/"
+        try:
+            found = self.fs.find(prefix)
+        except FileNotFoundError:
+            return set()
+        root = prefix.split("://", 1)[-1]
+        return {f.split("://", 1)[-1][len(root):] for f in found if f.split("://", 1)[-1].startswith(root)}
+
     def remove(self, first: str | None = None) -> None:
         """Remove the whole store. On a URL, ``first`` (the plan) goes first and the root's
         ``zarr.json`` last, so a removal cut short leaves what reads as an interrupted

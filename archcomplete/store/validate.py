@@ -91,7 +91,43 @@ def validate_store(path: str | Path, sample: int = 256, seed: int = 0) -> list[s
         problems.append("attributes: complete is false although every shard is written")
     if problems:
         return problems
-    return problems + _check_containment(path, sample, seed)
+    problems = _check_stored(loc, n, hps)
+    if problems:
+        return problems
+    from archcomplete.store.zarr_store import decoding
+
+    try:
+        with decoding(path, "a sampled chunk"):
+            return _check_containment(path, sample, seed)
+    except InputError as exc:
+        return [str(exc)]
+
+
+# arrays every shard that holds a valid house has stored: mass, True, a name, a digest (others
+# may be all fill values, which Zarr does not store)
+STORED_WHEN_VALID = ("houses", "house_valid", "house_source", "house_sha256", "l8", "l16", "l32", "l64")
+
+
+def _check_stored(loc: Location, n: int, hps: int) -> list[str]:
+    """Every stored object a complete shard with a valid house must have is there: Zarr reads
+    a missing one as fill values, so a store copied in part (an interrupted rsync or upload)
+    read as houses without mass, and trained on them."""
+    from archcomplete.store.zarr_store import read_marker
+
+    holding = [s for s in range(-(-n // hps)) if int((read_marker(loc.store_like(), s) or {}).get("valid", 0)) > 0]
+    if not holding:
+        return []
+    problems = []
+    for spec in array_specs():
+        if spec.name not in STORED_WHEN_VALID:
+            continue
+        present = loc.files(f"{spec.name}/c")
+        missing = [s for s in holding if "/".join([str(s), *["0"] * len(spec.tail)]) not in present]
+        if missing:
+            problems.append(f"{spec.name}: the stored data of shard(s) {missing[:10]}{' ...' if len(missing) > 10 else ''}"
+                            " is missing although the shard holds valid houses: the store was copied or written in "
+                            "part; copy it again, or build it again (data build --overwrite)")
+    return problems
 
 
 def _check_containment(path: str | Path, sample: int, seed: int) -> list[str]:
@@ -125,7 +161,8 @@ def _check_containment(path: str | Path, sample: int, seed: int) -> list[str]:
     if (origins < 0).any() or (origins > 512 - 64).any():
         problems.append("chunk_origin_zyx: chunks outside the 512^3 cube")
     houses = root["houses"]
-    for k, (c, h, (z, y, x)) in enumerate(zip(picks[:64], houses_idx[:64], origins[:64])):
+    spread = np.unique(np.linspace(0, len(picks) - 1, min(64, len(picks))).round().astype(int))   # across houses
+    for k, c, h, (z, y, x) in zip(spread, picks[spread], houses_idx[spread], origins[spread]):
         if not valid[h]:
             continue
         window = houses[int(h), z // 8:z // 8 + 8, y // 8:y // 8 + 8, x // 8:x // 8 + 8]

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -151,6 +153,24 @@ def open_root(path: str | Path, mode: str = "r") -> zarr.Group:
                                                                  "(update archcomplete)" if newer else
                                                                  f"this code reads {SCHEMA_VERSION}"))
     return root
+
+
+DAMAGED_ADVICE = "the store is damaged; build it again (data build --overwrite) or restore a copy"
+
+
+@contextmanager
+def decoding(store: str | Path, what: str) -> Iterator[None]:
+    """Reads of ``what`` in the block: a chunk that does not decode (a damaged file; Zarr's
+    codecs raise RuntimeError, ValueError and others) is one line naming the store and what
+    was read. An OSError (a full disk, a lost connection) and an InputError pass as they are."""
+    try:
+        yield
+    except (OSError, InputError):
+        raise
+    except Exception as exc:
+        why = (str(exc).splitlines() or [""])[0][:120]
+        raise InputError(store, f"{what} cannot be decoded ({exc.__class__.__name__}: {why}): {DAMAGED_ADVICE}") \
+            from None
 
 
 def store_fingerprint(path: str | Path) -> str:

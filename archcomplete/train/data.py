@@ -16,6 +16,7 @@ import torch
 from torch.utils.data import Dataset
 
 from archcomplete.errors import InputError, OptionError
+from archcomplete.store.zarr_store import decoding
 
 
 def checked_store(path: str | Path, sample: int = 64) -> Path | str:
@@ -87,7 +88,8 @@ class StoreHouses(Dataset):
         return self._houses
 
     def __getitem__(self, i: int) -> torch.Tensor:
-        return torch.from_numpy(self._array()[self.indices[i]].astype(np.float32))[None]
+        with decoding(self.path, f"house row {self.indices[i]}"):
+            return torch.from_numpy(self._array()[self.indices[i]].astype(np.float32))[None]
 
     def many(self, items: list[int]) -> torch.Tensor:
         """A batch (B, 1, 64, 64, 64), read in index order."""
@@ -101,7 +103,7 @@ class StoreHouses(Dataset):
         array = self._array()
         out = np.empty((len(self.indices), 6), np.int64)
         for s in range(0, len(self.indices), slab):
-            block = np.asarray(array.get_orthogonal_selection((self.indices[s:s + slab],)))
+            block = self._block(array, s, slab)
             out[s:s + len(block)] = [occupied_bounds(h) for h in block]
         return out
 
@@ -110,8 +112,13 @@ class StoreHouses(Dataset):
         array = self._array()
         union = np.zeros(array.shape[1:], dtype=bool)
         for s in range(0, len(self.indices), slab):
-            union |= np.asarray(array.get_orthogonal_selection((self.indices[s:s + slab],))).any(axis=0)
+            union |= self._block(array, s, slab).any(axis=0)
         return union
+
+    def _block(self, array, start: int, slab: int) -> np.ndarray:
+        rows = self.indices[start:start + slab]
+        with decoding(self.path, f"house rows {rows[0]}..{rows[-1]}"):
+            return np.asarray(array.get_orthogonal_selection((rows,)))
 
 
 class StorePatchPairs(Dataset):
@@ -145,7 +152,8 @@ class StorePatchPairs(Dataset):
     def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
         coarse, fine = self._open()
         r = int(self.rows[i])
-        return torch.from_numpy(coarse[r]), torch.from_numpy(fine[r])
+        with decoding(self.path, f"chunk row {r} of {self.coarse_name}/{self.fine_name}"):
+            return torch.from_numpy(coarse[r]), torch.from_numpy(fine[r])
 
     def many(self, items: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
         """A batch ((B, s, s, s), (B, 2s, 2s, 2s)) of bools."""
