@@ -42,7 +42,7 @@ PrecisionOpt = Annotated[Optional[str], typer.Option(
     "--precision", help="auto (bf16 where the CPU or GPU runs it natively, else fp32), fp32 or bf16 (default: the preset's).")]
 
 
-def _overrides(cfg, max_steps: int | None, seed: int | None, ckpt_every: int | None = None,
+def _with_options(cfg, max_steps: int | None, seed: int | None, ckpt_every: int | None = None,
                log_every: int | None = None, precision: str | None = None):
     """A preset with the command line's --max-steps, --seed, --ckpt-every, --log-every and
     --precision applied."""
@@ -51,22 +51,28 @@ def _overrides(cfg, max_steps: int | None, seed: int | None, ckpt_every: int | N
     return cfg.replace(**{k: v for k, v in given.items() if v is not None})
 
 
-def _train_config(model: str, preset_name: str, config_file: Path | None, level: int | None = None):
+def _train_config(model: str, preset_name: str, config_file: Path | None, level: int | None = None,
+                  overrides: Path | None = None):
     """The run's config: the resolved config file when given (what the pipeline launches
-    with: the config its cache key was made of), else the named preset."""
+    with: the config its cache key was made of), else the named preset; then the settings
+    of ``overrides`` (a partial YAML/TOML/JSON config) changed on top."""
+    from archcomplete.train.config_file import apply_overrides, read_overrides, read_train_config
+
     if config_file is not None:
-        from archcomplete.train.config_file import read_train_config
-
         cfg = read_train_config(config_file, model)
-        if level is not None and cfg.ddpm.level != level:
-            raise InputError(config_file, f"a level-{cfg.ddpm.level} config, but --level {level}")
-        return cfg
-    from archcomplete.train.config import preset, upsampler_preset
+    else:
+        from archcomplete.train.config import preset, upsampler_preset
 
-    if model == "upsampler":
-        assert level is not None, "an upsampler config needs its level"
-        return upsampler_preset(preset_name, level)
-    return preset(model, preset_name)
+        if model == "upsampler":
+            assert level is not None, "an upsampler config needs its level"
+            cfg = upsampler_preset(preset_name, level)
+        else:
+            cfg = preset(model, preset_name)
+    if overrides is not None:
+        cfg = apply_overrides(cfg, read_overrides(overrides), overrides)
+    if level is not None and cfg.ddpm.level != level:
+        raise InputError(overrides or config_file or "", f"a level-{cfg.ddpm.level} config, but --level {level}")
+    return cfg
 
 
 def _split(data: str, holdout: int):
@@ -81,6 +87,11 @@ def _split(data: str, holdout: int):
 
 TrainConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="A resolved training config (JSON, as "
                                                         "RUN/train-config.json holds it) instead of --preset.")]
+
+
+OverridesOpt = Annotated[Optional[Path], typer.Option(
+    "--overrides", help="Settings to change on top of --preset (or --config): a YAML, TOML or JSON file nested "
+                        "as RUN/config.json is, e.g. 'vqgan: {lr: 2.0e-4}'; the run's config.json records the result.")]
 
 
 HoldoutOpt = Annotated[int, typer.Option("--holdout", min=0, help="Keep the store's last K valid houses (and the other "
@@ -102,14 +113,14 @@ def train_vqgan_cmd(
                          "stay as they start, so every house keeps its tokens (default: the preset's; finetune's "
                          "is decoder).")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
-    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
+    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None, overrides: OverridesOpt = None,
 ) -> None:
     """Train the 3D Voxel VQGAN on the store's houses."""
     from archcomplete.train.engine import train
     from archcomplete.train.vqgan import vqgan_recipe
 
-    cfg = _overrides(_train_config("vqgan", preset_name, config_file), max_steps, seed, ckpt_every, log_every,
-                     precision)
+    cfg = _with_options(_train_config("vqgan", preset_name, config_file, overrides=overrides), max_steps, seed,
+                        ckpt_every, log_every, precision)
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
     if trains is not None:   # a codebook that is kept cannot restart its dead codes
@@ -130,14 +141,14 @@ def train_transformer_cmd(
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     init_from: InitFromOpt = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
-    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
+    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None, overrides: OverridesOpt = None,
 ) -> None:
     """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
     from archcomplete.train.engine import train
     from archcomplete.train.transformer import transformer_recipe
 
-    cfg = _overrides(_train_config("transformer", preset_name, config_file), max_steps, seed, ckpt_every, log_every,
-                     precision)
+    cfg = _with_options(_train_config("transformer", preset_name, config_file, overrides=overrides), max_steps, seed,
+                        ckpt_every, log_every, precision)
     with StoreHold(data, exclusive=False):   # no data build replaces the store under the run
         metrics = train(transformer_recipe(str(data), str(vqgan), str(out), _split(data, holdout)), cfg, out,
                         resume=resume, init_from=init_from)
@@ -157,7 +168,7 @@ def train_upsampler_cmd(
         "--patch", help="Coarse patch edge it trains and samples on (4 up to the level's chunk: 8, 16, 32; default: "
                         "the preset's, or with --init-from the source's, which this wins over).")] = None,
     seed: Annotated[Optional[int], typer.Option("--seed")] = None,
-    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None,
+    holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None, overrides: OverridesOpt = None,
 ) -> None:
     """Train one stage-2 level (a 3D conditional DDPM) on the store's chunk pyramids."""
     from archcomplete.train.engine import train
@@ -165,8 +176,8 @@ def train_upsampler_cmd(
 
     if level not in (1, 2, 3):
         raise OptionError(f"--level must be 1, 2 or 3, got {level}")
-    cfg = _overrides(_train_config("upsampler", preset_name, config_file, level), max_steps, seed, ckpt_every,
-                     log_every, precision)
+    cfg = _with_options(_train_config("upsampler", preset_name, config_file, level, overrides), max_steps, seed,
+                        ckpt_every, log_every, precision)
     if patch is not None:
         cfg = cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, patch=patch))
     with StoreHold(data, exclusive=False):   # no data build replaces the store under the run

@@ -56,6 +56,65 @@ def read_train_config(path: str | Path, model: str | None = None) -> TrainConfig
     return cfg
 
 
+def read_overrides(path: str | Path) -> dict:
+    """A partial training config, YAML, TOML or JSON by its suffix: the settings to change on
+    top of a preset, nested as the resolved config nests them (``vqgan: {lr: 2e-4}``)."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"cannot read the overrides ({exc.__class__.__name__}: {exc})") from None
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text) or {}
+        elif suffix == ".toml":
+            data = tomllib.loads(text)
+        elif suffix == ".json":
+            data = json.loads(text)
+        else:
+            raise InputError(path, "overrides are a .yaml, .yml, .toml or .json file")
+    except InputError:
+        raise
+    except Exception as exc:   # the parsers' errors
+        why = (str(exc).splitlines() or [""])[0]
+        raise InputError(path, f"not valid {suffix.lstrip('.').upper()} ({why})") from None
+    if not isinstance(data, dict):
+        raise InputError(path, "overrides must be a table of settings, e.g. vqgan: {lr: 2.0e-4}")
+    return data
+
+
+def apply_overrides(cfg: TrainConfig, overrides: dict, path: str | Path) -> TrainConfig:
+    """``cfg`` with the settings of ``overrides`` (``read_overrides``) changed, each checked as
+    a config file's are: an unknown setting or a value of the wrong kind is one line naming
+    ``path`` and the setting. The model and the preset it started from stay."""
+    for fixed in ("model", "preset"):
+        if fixed in overrides:
+            raise InputError(path, f"{fixed} is not overridden (choose it with the command and --preset)")
+    try:
+        return config_from_dict(_merged(config_dict(cfg), overrides, ""))
+    except ValueError as exc:   # also the configs' own OptionErrors
+        raise InputError(path, str(exc)) from None
+
+
+def _merged(base: dict, changes: dict, where: str) -> dict:
+    out = dict(base)
+    for key, value in changes.items():
+        if key not in base:
+            raise ValueError(f"unknown setting {where}{key}")
+        if isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise ValueError(f"{where}{key} is a table of settings, got {value!r}")
+            out[key] = _merged(base[key], value, f"{where}{key}.")
+        else:
+            out[key] = value
+    return out
+
+
 def config_from_dict(data: dict) -> TrainConfig:
     """The TrainConfig of ``config_dict``'s data; ValueError naming a bad or unknown setting."""
     return _build(TrainConfig, data, "")
