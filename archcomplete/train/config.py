@@ -22,6 +22,15 @@ from archcomplete.voxels.decision import DECISIONS
 VQGAN_TRAINS = ("all", "decoder")
 
 
+def _at_least(settings, least: float, *names: str) -> None:
+    """Refuse a setting below ``least`` (a negative learning rate trains uphill, silently; 0
+    holds weights still, which tests use)."""
+    for name in names:
+        value = getattr(settings, name)
+        if not value >= least:
+            raise OptionError(f"{name} must be >= {least:g}, got {value}")
+
+
 @dataclass(frozen=True)
 class VQGANTrain:
     shape: VQGANShape = VQGANShape()
@@ -50,6 +59,7 @@ class VQGANTrain:
                                       # preset's choice, measured there)
 
     def __post_init__(self) -> None:
+        _at_least(self, 0, "lr", "disc_lr", "alpha", "beta", "gamma", "delta", "pos_weight")
         if self.trains not in VQGAN_TRAINS:
             raise OptionError(f"trains must be {' or '.join(VQGAN_TRAINS)}, got {self.trains!r}")
         if self.trains == "decoder" and self.shape.restart_every:
@@ -63,6 +73,11 @@ class GPTTrain:
     lr: float = 2.5e-4
     min_lr: float = 1e-5
     weight_decay: float = 0.01
+
+    def __post_init__(self) -> None:
+        _at_least(self, 0, "lr", "min_lr", "weight_decay")
+        if not 0.0 < self.pkeep <= 1.0:
+            raise OptionError(f"pkeep must lie in (0, 1], got {self.pkeep}")
 
 
 @dataclass(frozen=True)
@@ -92,6 +107,10 @@ class UpsamplerTrain:
                                       # of the gain is the steps themselves, so the presets keep 0
 
     def __post_init__(self) -> None:
+        _at_least(self, 0, "lr")
+        _at_least(self, 1, "timesteps", "sample_steps")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise OptionError(f"ema_decay must lie in [0, 1), got {self.ema_decay}")
         if self.level not in (1, 2, 3):
             raise OptionError(f"level must be 1, 2 or 3, got {self.level}")
         if self.prediction not in ("eps", "x0"):
