@@ -26,7 +26,7 @@ from prefect.artifacts import create_table_artifact
 from archcomplete.cli.common import StoreHelp
 from archcomplete.dataset import build as lib
 from archcomplete.errors import OptionError
-from archcomplete.folder_lock import StoreHold
+from archcomplete.store.hold import StoreHold
 from flows.command import DaskOpt, WorkersOpt, run
 
 

@@ -131,7 +131,7 @@ def test_overwrite_replaces_a_store_never_a_folder_of_other_files(clean, tmp_pat
 
 HOLD_STORE = """
 import sys, time
-from archcomplete.folder_lock import StoreHold
+from archcomplete.store.hold import StoreHold
 with StoreHold(sys.argv[1], exclusive=sys.argv[2] == "build"):
     print("held", flush=True)
     time.sleep(60)
@@ -148,13 +148,13 @@ def test_a_store_in_use_is_never_replaced_under_its_user(clean, tmp_path):
     """An --overwrite beside a running build, or beside a training reading the store, deleted
     the store under it (a training then read another build's houses as the split it
     recorded); a training could read a store a build was writing. The store's folder is held:
-    exclusively by a build, shared by trainings (archcomplete/folder_lock.py: StoreHold)."""
+    exclusively by a build, shared by trainings (archcomplete/store/hold.py: StoreHold)."""
     from typer.testing import CliRunner
 
     from archcomplete.cli import app
     from archcomplete.dataset.build import hold_prepared, plan_build, prepare_store
     from archcomplete.errors import InputError
-    from archcomplete.folder_lock import StoreHold
+    from archcomplete.store.hold import StoreHold
 
     out = tmp_path / "ds.zarr"
     shutil.copytree(clean, out)

@@ -11,7 +11,7 @@ import typer
 
 from archcomplete.cli.common import DataOpt, guard, out_console
 from archcomplete.errors import InputError, OptionError
-from archcomplete.folder_lock import StoreHold
+from archcomplete.store.hold import StoreHold
 
 train_app = typer.Typer(no_args_is_help=True, help="Train the models (one process, or torchrun -m archcomplete.train).")
 

@@ -26,10 +26,10 @@ from archcomplete.dataset.pyramid import chunk_origins, crop_pyramid, sample_sur
 from archcomplete.design_space import DESIGN_RESOLUTION, DESIGN_SPACE_M, FINE_PITCH_M, pitch_m
 from archcomplete.errors import InputError, OptionError
 from archcomplete.files import replacing_folder, require_folder_place, sha256_of
-from archcomplete.folder_lock import StoreHold
 from archcomplete.geometry.ingest import IngestConfig, house_files
 from archcomplete.geometry.part import DEFAULT_DROP
 from archcomplete.geometry.raster import or_pool
+from archcomplete.store.hold import StoreHold
 from archcomplete.store.layout import (
     CHUNKS_PER_HOUSE,
     LEVEL_SIZES,
