@@ -288,3 +288,29 @@ def test_a_second_run_replaces_the_first_runs_results(tmp_path):
                      "samples.json"]
     gallery = (tmp_path / "index.html").read_text()
     assert "sample_001" not in gallery and "sample_000.npz" in gallery and "complete_000.npz" in gallery
+
+
+def test_designs_are_generated_and_decoded_in_bounded_batches():
+    """sample --n 10000 generated and decoded all designs at once: ~9 MB each in flight (the
+    GPT's caches, the decoder's activations), 80 GB for the --n the command allows."""
+    from archcomplete.apps.decoding import DESIGN_BATCH, decode_designs, generate_batched
+
+    class Recorder:
+        def __init__(self):
+            self.batches = []
+
+        def generate(self, n, generator=None, top_k=None):
+            self.batches.append(n)
+            return torch.randint(0, 512, (n, 512), generator=generator)
+
+        def decode_grids(self, ids):
+            self.batches.append(len(ids))
+            return np.zeros((len(ids), 64, 64, 64), bool)
+
+    gpt, vq = Recorder(), Recorder()
+    ids = generate_batched(gpt, 2 * DESIGN_BATCH + 3, seed=4, top_k=5)
+    assert ids.shape == (2 * DESIGN_BATCH + 3, 512) and gpt.batches == [DESIGN_BATCH, DESIGN_BATCH, 3]
+    assert len(decode_designs(vq, ids, cleanup_iterations=0)) == 2 * DESIGN_BATCH + 3
+    assert vq.batches == [DESIGN_BATCH, DESIGN_BATCH, 3]
+    one = Recorder().generate(DESIGN_BATCH, generator=torch.Generator().manual_seed(4))
+    assert torch.equal(generate_batched(Recorder(), DESIGN_BATCH, seed=4), one)   # up to a batch: one call's

@@ -16,12 +16,25 @@ from archcomplete.voxels import regularise
 from archcomplete.voxels.iou import voxel_iou
 from archcomplete.voxels.regularise import CLEANUP_PASSES
 
+DESIGN_BATCH = 16   # designs generated or decoded at once: about 9 MB each of memory in flight
+
 
 @torch.no_grad()
 def decode_designs(vqgan, ids: torch.Tensor, cleanup_iterations: int = CLEANUP_PASSES) -> list[np.ndarray]:
-    """64^3 bool designs of token sequences (B, 512), each cleaned up."""
-    grids = vqgan.decode_grids(ids.reshape(-1, ids.shape[-1]).long())
+    """64^3 bool designs of token sequences (B, 512), each cleaned up; decoded ``DESIGN_BATCH``
+    at a time, so memory stays bounded for any B."""
+    flat = ids.reshape(-1, ids.shape[-1]).long()
+    grids = [g for s in range(0, len(flat), DESIGN_BATCH) for g in vqgan.decode_grids(flat[s:s + DESIGN_BATCH])]
     return [regularise.cleanup(g, iterations=cleanup_iterations) for g in grids]   # by module: tests patch it
+
+
+def generate_batched(gpt, n: int, seed: int, **kwargs) -> torch.Tensor:
+    """``gpt.generate`` of ``n`` sequences ``DESIGN_BATCH`` at a time from one seeded generator
+    (the evaluation's way): its caches grow with the batch, so --n 10000 at once needed ~80 GB.
+    Up to ``DESIGN_BATCH`` the sequences are those of one call."""
+    gen = torch.Generator().manual_seed(seed)
+    return torch.cat([gpt.generate(min(DESIGN_BATCH, n - s), generator=gen, **kwargs)
+                      for s in range(0, n, DESIGN_BATCH)])
 
 
 def decode_token_file(vqgan, path: str | Path) -> VoxelGrid:

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, observed_voxels
-from archcomplete.apps.decoding import CLEANUP_PASSES, decode_designs
+from archcomplete.apps.decoding import CLEANUP_PASSES, decode_designs, generate_batched
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
 from archcomplete.errors import OptionError
@@ -134,7 +134,7 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
 def sample(models: Models, n: int, top_k: int | None = DEFAULT_TOP_K, seed: int = 0,
            cleanup_iterations: int = CLEANUP_PASSES) -> tuple[list[np.ndarray], torch.Tensor]:
     """Unconditional synthesis: ``n`` token sequences sampled (seeded), decoded and cleaned up."""
-    ids = models.gpt.generate(n, top_k=top_k, generator=torch.Generator().manual_seed(seed))
+    ids = generate_batched(models.gpt, n, seed, top_k=top_k)
     return models.decode(ids, cleanup_iterations), ids
 
 

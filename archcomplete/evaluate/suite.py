@@ -11,7 +11,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from archcomplete.errors import InputError, OptionError
 from archcomplete.evaluate.config import EvalConfig
@@ -123,18 +122,14 @@ def _reference_rows(ev: _Evaluation) -> tuple[list[int], str]:
 def _unconditional(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int]) -> None:
     """Samples (empty ones counted), COV / MMD / 1-NNA against the references, and novelty
     against the transformer's training houses, with their figures."""
-    from archcomplete.apps.decoding import decode_designs
+    from archcomplete.apps.decoding import decode_designs, generate_batched
     from archcomplete.evaluate.metrics import mmd_cov_1nna_from, pairwise_chamfer
     from archcomplete.evaluate.points import sample_points
     from archcomplete.evaluate.report import save_views
 
     cfg, tables, out = ev.cfg, ev.tables, ev.out
     ev.say(f"sampling {cfg.samples} shapes")
-    gen = torch.Generator().manual_seed(cfg.seed)
-    samples: list[np.ndarray] = []
-    for s in range(0, cfg.samples, 16):
-        ids = ev.gpt.generate(min(16, cfg.samples - s), top_k=cfg.top_k, generator=gen)
-        samples += decode_designs(ev.vq, ids, cfg.cleanup)
+    samples = decode_designs(ev.vq, generate_batched(ev.gpt, cfg.samples, cfg.seed, top_k=cfg.top_k), cfg.cleanup)
     kept = [g for g in samples if g.any()]
     empty = len(samples) - len(kept)
     tables["samples"] = {"generated": len(samples), "empty": empty, "empty_rate": empty / max(1, len(samples))}
