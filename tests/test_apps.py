@@ -314,3 +314,18 @@ def test_designs_are_generated_and_decoded_in_bounded_batches():
     assert vq.batches == [DESIGN_BATCH, DESIGN_BATCH, 3]
     one = Recorder().generate(DESIGN_BATCH, generator=torch.Generator().manual_seed(4))
     assert torch.equal(generate_batched(Recorder(), DESIGN_BATCH, seed=4), one)   # up to a batch: one call's
+
+
+def test_the_gallery_of_a_large_run_shows_a_bounded_page(tmp_path, monkeypatch):
+    """index.html embedded every design's GLB: sample --n 10000 made a page of gigabytes."""
+    import archcomplete.viewer
+    from archcomplete.apps.designs import write_results
+
+    monkeypatch.setattr(archcomplete.viewer, "GALLERY_LIMIT", 2)
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:3, 20:30, 20:22] = True
+    write_results([occ] * 3, torch.zeros((3, 512), dtype=torch.long), tmp_path, "sample", {"seed": 0},
+                  exports=(".png",))
+    page = (tmp_path / "index.html").read_text()
+    assert page.count("<div class=\"card\">") == 2 and "sample_002" not in page
+    assert "The first 2 designs in this folder by name (it holds 3 grid files;" in page

@@ -124,10 +124,15 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
     sidecar = {"app": app, **params, "results": [p.name for p in paths], "detailed": details,
                "empty_results": [i for i, g in enumerate(grids) if not g.any()]}
     (out / (sidecar_name or f"{app}.json")).write_text(json.dumps(sidecar, indent=1, default=str))
-    from archcomplete.viewer import design_cards, write_gallery
+    from archcomplete.viewer import GALLERY_LIMIT, design_cards, write_gallery
 
-    write_gallery(design_cards(out), out / "index.html", f"Designs in {out.name}",
-                  "Every design in this folder, drawn from its voxels: drag to orbit, scroll to zoom.")
+    cards = design_cards(out, limit=GALLERY_LIMIT)
+    files = len(list(out.glob("*.npz"))) + len(list(out.glob("*.zarr")))
+    shown = ("Every design in this folder" if len(cards) < GALLERY_LIMIT else
+             f"The first {GALLERY_LIMIT} designs in this folder by name (it holds {files} grid files; each has its "
+             ".glb and .png beside this page)")
+    write_gallery(cards, out / "index.html", f"Designs in {out.name}",
+                  f"{shown}, each drawn from its voxels: drag to orbit, scroll to zoom.")
     return paths
 
 

@@ -236,13 +236,14 @@ def save_views(out: str | Path, name: str, grids: list) -> None:
 
 def write_report(tables: dict, out: str | Path, designs: str | Path | None = None) -> dict[str, Path]:
     """report.md, report.html (with the 3D views of ``views/`` and of ``designs``) and tables.json."""
-    from archcomplete.viewer import design_cards, embed_gallery
+    from archcomplete.viewer import GALLERY_LIMIT, design_cards, embed_gallery
 
     out = Path(out)
     make_folder(out)
     md = markdown(tables)
     paths = {"markdown": out / "report.md", "html": out / "report.html", "tables": out / "tables.json"}
-    cards = design_cards(out / VIEWS_DIR) + (design_cards(designs) if designs and Path(designs).is_dir() else [])
+    cards = design_cards(out / VIEWS_DIR) + (design_cards(designs, limit=GALLERY_LIMIT)
+                                             if designs and Path(designs).is_dir() else [])
     intro = ("Every design of this report, drawn from its voxels: drag to orbit, scroll to zoom. The samples are "
              "those of the sample sheet, the completions those of the first completion input"
              + (f"; the designs and detailed designs are those in {designs}" if designs else "") + ".")

@@ -165,9 +165,13 @@ def write_gallery(cards: list[ModelCard], path: str | Path, title: str, intro: s
     return write_text_atomic(path, gallery_page(cards, title, intro))
 
 
-def design_cards(folder: str | Path, max_triangles: int = MAX_TRIANGLES) -> list[ModelCard]:
+GALLERY_LIMIT = 64   # cards on one page: each carries its GLB (up to a few MB), and a browser opens ~100 MB
+
+
+def design_cards(folder: str | Path, max_triangles: int = MAX_TRIANGLES, limit: int | None = None) -> list[ModelCard]:
     """Cards of the designs in a results folder: every grid file (``NAME.npz``) and detail
-    result (``NAME.zarr``) with mass, each beside ``NAME.png`` when there is one, in name order."""
+    result (``NAME.zarr``) with mass, each beside ``NAME.png`` when there is one, in name order;
+    with ``limit``, the first ``limit`` of them."""
     from archcomplete.errors import InputError
     from archcomplete.store.detail import read_detail
     from archcomplete.voxels.npz import load_grid
@@ -185,4 +189,6 @@ def design_cards(folder: str | Path, max_triangles: int = MAX_TRIANGLES) -> list
             continue
         kind = "detailed design" if path.suffix == ".zarr" else "design"
         cards.append(card_for(grid, path.stem, path.with_suffix(".png"), f"{kind} {path.name}", max_triangles))
+        if limit is not None and len(cards) >= limit:
+            break
     return cards
