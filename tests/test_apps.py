@@ -307,11 +307,17 @@ def test_designs_are_generated_and_decoded_in_bounded_batches():
             self.batches.append(len(ids))
             return np.zeros((len(ids), 64, 64, 64), bool)
 
-    gpt, vq = Recorder(), Recorder()
-    ids = generate_batched(gpt, 2 * DESIGN_BATCH + 3, seed=4, top_k=5)
-    assert ids.shape == (2 * DESIGN_BATCH + 3, 512) and gpt.batches == [DESIGN_BATCH, DESIGN_BATCH, 3]
-    assert len(decode_designs(vq, ids, cleanup_iterations=0)) == 2 * DESIGN_BATCH + 3
+    gpt, vq, reported = Recorder(), Recorder(), []
+    n = 2 * DESIGN_BATCH + 3
+
+    def progress(what, done, total):   # a long run says how far it is (the CLI prints these lines)
+        reported.append((what, done, total))
+    ids = generate_batched(gpt, n, seed=4, progress=progress, top_k=5)
+    assert ids.shape == (n, 512) and gpt.batches == [DESIGN_BATCH, DESIGN_BATCH, 3]
+    assert len(decode_designs(vq, ids, cleanup_iterations=0, progress=progress)) == n
     assert vq.batches == [DESIGN_BATCH, DESIGN_BATCH, 3]
+    assert reported == [("sampling tokens", d, n) for d in (16, 32, n)] + \
+        [("decoding and cleaning up", d, n) for d in (16, 32, n)]
     one = Recorder().generate(DESIGN_BATCH, generator=torch.Generator().manual_seed(4))
     assert torch.equal(generate_batched(Recorder(), DESIGN_BATCH, seed=4), one)   # up to a batch: one call's
 

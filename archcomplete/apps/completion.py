@@ -61,12 +61,12 @@ def observed_voxels(occ: np.ndarray, cells: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def complete_tokens(gpt, tokens: torch.Tensor, cells: np.ndarray, n: int, top_k: int | None = None,
-                    seed: int = 0) -> torch.Tensor:
+                    seed: int = 0, progress=None) -> torch.Tensor:
     """``n`` completions (n, 512) of one token sequence (512,), observed cells kept."""
     from archcomplete.apps.decoding import generate_batched
 
     known = torch.where(torch.from_numpy(cells.reshape(-1)), tokens.long(), torch.tensor(-1))
-    return generate_batched(gpt, n, seed, top_k=top_k, known=known[None])
+    return generate_batched(gpt, n, seed, progress, top_k=top_k, known=known[None])
 
 
 @torch.no_grad()

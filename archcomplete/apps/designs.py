@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, observed_voxels
-from archcomplete.apps.decoding import CLEANUP_PASSES, decode_designs, generate_batched
+from archcomplete.apps.decoding import CLEANUP_PASSES, Progress, decode_designs, generate_batched
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
 from archcomplete.errors import OptionError
@@ -36,10 +36,10 @@ EXPORTS = (".vox", ".glb", ".png")
 class Models:
     """A transformer run and its VQGAN, loaded once."""
 
-    def __init__(self, run: str | Path):
+    def __init__(self, run: str | Path, progress: Progress | None = None):
         from archcomplete.train.inference import load_gpt, load_vqgan
 
-        self.run = str(run)
+        self.run, self.progress = str(run), progress   # progress: what the applications report on long runs
         self.gpt, meta = load_gpt(run)
         self.vqgan_run = meta["vqgan_run"]
         self.vq = load_vqgan(self.vqgan_run)
@@ -52,7 +52,7 @@ class Models:
         return self.vq.encode(torch.from_numpy(occ.astype(np.float32))[None, None])[0]
 
     def decode(self, ids: torch.Tensor, cleanup_iterations: int = CLEANUP_PASSES) -> list[np.ndarray]:
-        return decode_designs(self.vq, ids, cleanup_iterations)
+        return decode_designs(self.vq, ids, cleanup_iterations, self.progress)
 
 
 def _sha(path: str | Path) -> str:
@@ -81,7 +81,8 @@ def remove_earlier_results(out: Path, app: str) -> list[Path]:
 
 def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path, app: str, params: dict,
                   upsamplers: list | None = None, detail: int | None = None, exports=EXPORTS,
-                  sidecar_name: str | None = None, detail_only: list[int] | None = None, ifc: bool = False) -> list[Path]:
+                  sidecar_name: str | None = None, detail_only: list[int] | None = None, ifc: bool = False,
+                  progress: Progress | None = None) -> list[Path]:
     """``{app}_{i:03d}.npz`` (+ exports, + ``_{detail}.zarr`` when detailing) per result and
     ``{app}.json`` (or ``sidecar_name``) with the parameters, in place of an earlier run's of
     the same app; returns the npz paths. With
@@ -121,6 +122,8 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
             if ifc and fine.occ.any():
                 export_grid(fine, Path(f"{stem}_{detail}.ifc"), provenance=detail_properties(meta, provenance))
             details.append(str(target))
+        if progress is not None:
+            progress("writing results", i + 1, len(grids))
     sidecar = {"app": app, **params, "results": [p.name for p in paths], "detailed": details,
                "empty_results": [i for i, g in enumerate(grids) if not g.any()]}
     (out / (sidecar_name or f"{app}.json")).write_text(json.dumps(sidecar, indent=1, default=str))
@@ -139,7 +142,7 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
 def sample(models: Models, n: int, top_k: int | None = DEFAULT_TOP_K, seed: int = 0,
            cleanup_iterations: int = CLEANUP_PASSES) -> tuple[list[np.ndarray], torch.Tensor]:
     """Unconditional synthesis: ``n`` token sequences sampled (seeded), decoded and cleaned up."""
-    ids = generate_batched(models.gpt, n, seed, top_k=top_k)
+    ids = generate_batched(models.gpt, n, seed, models.progress, top_k=top_k)
     return models.decode(ids, cleanup_iterations), ids
 
 
@@ -147,7 +150,7 @@ def complete(models: Models, occ: np.ndarray, keep: str, n: int, top_k: int | No
              seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
     cells = keep_cells(keep)
     tokens = models.encode(observed_voxels(occ, cells))
-    ids = complete_tokens(models.gpt, tokens, cells, n, top_k, seed)
+    ids = complete_tokens(models.gpt, tokens, cells, n, top_k, seed, models.progress)
     return models.decode(ids), ids
 
 
@@ -164,7 +167,7 @@ def plan(models: Models, plan_grid: np.ndarray, n: int, top_k: int | None = DEFA
     """Completions of a plan lying on the floor of a 64^3 grid; the plan's cells are kept."""
     cells = plan_cells(plan_grid)
     tokens = models.encode(plan_grid)
-    ids = complete_tokens(models.gpt, tokens, cells, n, top_k, seed)
+    ids = complete_tokens(models.gpt, tokens, cells, n, top_k, seed, models.progress)
     return models.decode(ids), ids, cells
 
 

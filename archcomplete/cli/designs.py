@@ -10,7 +10,7 @@ import typer
 from rich.progress import TaskID
 
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
-from archcomplete.cli.common import guard, out_console, progress_bar
+from archcomplete.cli.common import err_console, guard, out_console, progress_bar
 from archcomplete.errors import OptionError
 from archcomplete.files import check_output_place
 from archcomplete.voxels.regularise import CLEANUP_PASSES
@@ -71,10 +71,26 @@ def _design_input(spec: str):
     return grid.occ
 
 
-def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sidecar=None, ifc: bool = False) -> None:
+def _reporter(app: str):
+    """Progress of a run longer than one batch of designs: a line on stderr per batch and stage
+    (sampling tokens, decoding and cleaning up, writing results), with the seconds so far."""
+    import time
+
+    from archcomplete.apps.decoding import DESIGN_BATCH
+
+    start = time.monotonic()
+
+    def report(what: str, done: int, total: int) -> None:
+        if total > DESIGN_BATCH and (done % DESIGN_BATCH == 0 or done == total):
+            err_console.print(f"{app}: {what} {done}/{total}, {time.monotonic() - start:.0f} s", markup=False)
+    return report
+
+
+def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sidecar=None, ifc: bool = False,
+            progress=None) -> None:
     from archcomplete.apps.designs import write_results
 
-    write_results(grids, ids, out, app_name, params, ups, detail, sidecar_name=sidecar, ifc=ifc)
+    write_results(grids, ids, out, app_name, params, ups, detail, sidecar_name=sidecar, ifc=ifc, progress=progress)
     empty = sum(1 for g in grids if not g.any())
     out_console.print(f"wrote {len(grids)} {app_name} results to {out}" + (f" ({empty} empty)" if empty else ""),
                       markup=False, highlight=False)
@@ -94,11 +110,11 @@ def sample_cmd(
     check_output_place(out, folder=True)
 
     ups = _detail_runs(upsamplers, detail)
-    models = designs.Models(run)
+    models = designs.Models(run, _reporter("sample"))
     grids, ids = designs.sample(models, n, top_k, seed, cleanup_iterations)
     _finish("sample", grids, ids, out, {"run": str(run), "n": n, "top_k": top_k, "seed": seed,
                                         "cleanup": cleanup_iterations, "vqgan_run": models.vqgan_run}, ups, detail,
-            sidecar="samples.json", ifc=ifc)
+            sidecar="samples.json", ifc=ifc, progress=models.progress)
 
 
 @commands.command("complete")
@@ -120,10 +136,11 @@ def complete_cmd(
     designs.keep_cells(keep)
     ups = _detail_runs(upsamplers, detail)
     occ = _design_input(input_spec)
-    models = designs.Models(run)
+    models = designs.Models(run, _reporter("complete"))
     grids, ids = designs.complete(models, occ, keep, n, top_k, seed)
     _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
-                                          "keep": keep, "n": n, "top_k": top_k, "seed": seed}, ups, detail, ifc=ifc)
+                                          "keep": keep, "n": n, "top_k": top_k, "seed": seed}, ups, detail, ifc=ifc,
+            progress=models.progress)
 
 
 @commands.command("plan")
@@ -145,11 +162,12 @@ def plan_cmd(
 
     ups = _detail_runs(upsamplers, detail)
     plan_grid = designs.load_plan(input_spec, scale, height)
-    models = designs.Models(run)
+    models = designs.Models(run, _reporter("plan"))
     grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
     _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
                                       "kept_cells": int(cells.sum()), "n": n, "top_k": top_k, "seed": seed,
-                                      "scale_m": scale, "height": height}, ups, detail, ifc=ifc)
+                                      "scale_m": scale, "height": height}, ups, detail, ifc=ifc,
+            progress=models.progress)
 
 
 @commands.command("interpolate")
@@ -167,10 +185,11 @@ def interpolate_cmd(
 
     ups = _detail_runs(upsamplers, detail)
     occ_a, occ_b = _design_input(a), _design_input(b)
-    models = designs.Models(run)
+    models = designs.Models(run, _reporter("interpolate"))
     grids, ids = designs.interpolate(models, occ_a, occ_b, n, seed)
     _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs._sha(a),
-                                             "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5}, ups, detail, ifc=ifc)
+                                             "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5}, ups, detail,
+            ifc=ifc, progress=models.progress)
 
 
 @commands.command("vary")
@@ -188,10 +207,10 @@ def vary_cmd(
 
     ups = _detail_runs(upsamplers, detail)
     occ = _design_input(a)
-    models = designs.Models(run)
+    models = designs.Models(run, _reporter("vary"))
     grids, ids = designs.vary(models, occ, swaps, n, seed)
     _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs._sha(a), "swaps": swaps, "n": n,
-                                      "seed": seed}, ups, detail, ifc=ifc)
+                                      "seed": seed}, ups, detail, ifc=ifc, progress=models.progress)
 
 
 @commands.command("detail")
