@@ -314,12 +314,13 @@ def test_validate_checks_a_detail_result_against_its_own_schema(tmp_path):
     assert res.exit_code == 1 and res.stderr.splitlines()[0] == "invalid: attributes: 'fusion' is a required property"
 
 
-def test_a_build_beyond_one_store_is_refused_before_it_plans(tmp_path):
+def test_a_build_beyond_one_store_is_refused_before_it_plans(tmp_path, monkeypatch):
     """--procedural 100000000 --augment 1000 planned 10^11 houses in memory, without end."""
     from typer.testing import CliRunner
 
     from archcomplete.cli import app
     from archcomplete.dataset.build import MAX_HOUSES, plan_build
+    from archcomplete.errors import OptionError
 
     start = time.monotonic()
     res = CliRunner().invoke(app, ["data", "build", "--procedural", "100000000", "--augment", "1000",
@@ -327,7 +328,11 @@ def test_a_build_beyond_one_store_is_refused_before_it_plans(tmp_path):
     assert res.exit_code == 2 and "a build of 100,000,000,000 houses (100,000,000 sources x 1000 variants) is more " \
                                   "than one store holds (200,000" in " ".join(res.output.split()), res.output
     assert time.monotonic() - start < 30 and not (tmp_path / "big.zarr").exists()
-    assert len(plan_build([], MAX_HOUSES // 2, BuildConfig(augment=2))) == MAX_HOUSES   # the limit itself is built
+    assert MAX_HOUSES == 200_000
+    monkeypatch.setattr("archcomplete.dataset.build.MAX_HOUSES", 10)
+    assert len(plan_build([], 5, BuildConfig(augment=2))) == 10    # the limit itself is planned, one more is not
+    with pytest.raises(OptionError, match="a build of 12 houses"):
+        plan_build([], 6, BuildConfig(augment=2))
 
 
 def test_a_store_copied_in_part_or_damaged_fails_validation(clean, tmp_path):
