@@ -134,6 +134,9 @@ def test_keep_cells_and_observed_voxels():
     assert keep_cells("half-z").reshape(-1)[:256].all() and not keep_cells("half-z").reshape(-1)[256:].any()
     with pytest.raises(ValueError, match="within 0:8"):
         keep_cells("0:9,0:8,0:8")
+    with pytest.raises(ValueError, match="keeps every cell, leaving nothing to complete"):
+        keep_cells("0:8,0:8,0:8")     # was accepted: every "completion" the input's reconstruction
+    assert keep_cells("0:8,0:8,0:7").sum() == 8 * 8 * 7
     occ = np.ones((64, 64, 64), bool)
     part = observed_voxels(occ, keep_cells("1:2,0:8,0:8"))
     assert part.sum() == 8 * 64 * 64 and part[8:16].all()

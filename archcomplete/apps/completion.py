@@ -44,6 +44,8 @@ def keep_cells(keep: str) -> np.ndarray:
         if not (0 <= z0 < z1 <= LATENT and 0 <= y0 < y1 <= LATENT and 0 <= x0 < x1 <= LATENT):
             raise OptionError(f"the box {keep!r} must lie within 0:{LATENT} on every axis and not be empty")
         cells[z0:z1, y0:y1, x0:x1] = True
+        if cells.all():   # every token kept: the "completion" would be the input's reconstruction
+            raise OptionError(f"the box {keep!r} keeps every cell, leaving nothing to complete: keep a part")
     return cells
 
 

@@ -92,7 +92,8 @@ def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sid
 
     write_results(grids, ids, out, app_name, params, ups, detail, sidecar_name=sidecar, ifc=ifc, progress=progress)
     empty = sum(1 for g in grids if not g.any())
-    out_console.print(f"wrote {len(grids)} {app_name} results to {out}" + (f" ({empty} empty)" if empty else ""),
+    out_console.print(f"wrote {len(grids)} {app_name} result{'' if len(grids) == 1 else 's'} to {out}"
+                      + (f" ({empty} empty)" if empty else ""),
                       markup=False, highlight=False)
 
 
