@@ -75,7 +75,10 @@ def remove_earlier_results(out: Path, app: str) -> list[Path]:
     pattern = re.compile(re.escape(app) + r"_\d{3,}(_\d+)?(" + "|".join(map(re.escape, _RESULT_SUFFIXES)) + ")")
     earlier = [p for p in out.iterdir() if pattern.fullmatch(p.name)]
     for p in earlier:
-        shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)   # a detail result
+        else:
+            p.unlink()
     return earlier
 
 
@@ -131,7 +134,7 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
 
     cards = design_cards(out, limit=GALLERY_LIMIT)
     files = len(list(out.glob("*.npz"))) + len(list(out.glob("*.zarr")))
-    shown = ("Every design in this folder" if len(cards) < GALLERY_LIMIT else
+    shown = ("Every design in this folder" if len(cards) < GALLERY_LIMIT or files <= GALLERY_LIMIT else
              f"The first {GALLERY_LIMIT} designs in this folder by name (it holds {files} grid files; each has its "
              ".glb and .png beside this page)")
     write_gallery(cards, out / "index.html", f"Designs in {out.name}",
