@@ -23,3 +23,10 @@ class OptionError(ValueError):
     """A value the user chose (a command-line option, a flow parameter, a setting in a config
     file) that cannot be used, with the reason in one line. The command line reports it as
     such; any other ``ValueError`` is a bug and keeps its traceback."""
+
+
+def first_line(exc: BaseException, limit: int | None = 120) -> str:
+    """The first line of an exception's message, cut to ``limit`` characters: what a reader's
+    one-line refusal quotes of a parser's error, which can run to pages."""
+    line = (str(exc).splitlines() or [""])[0]
+    return line if limit is None else line[:limit]

@@ -25,7 +25,7 @@ from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, obs
 from archcomplete.apps.decoding import CLEANUP_PASSES, Progress, decode_designs, generate_batched
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
-from archcomplete.errors import OptionError
+from archcomplete.errors import OptionError, first_line
 from archcomplete.files import make_folder, sha256_of
 from archcomplete.formats.tokens import write_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
@@ -265,8 +265,7 @@ def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int
     try:
         img.load()
     except Exception as exc:
-        why = (str(exc).splitlines() or [""])[0][:120]
-        raise InputError(path, f"not a readable image ({exc.__class__.__name__}: {why})") from None
+        raise InputError(path, f"not a readable image ({exc.__class__.__name__}: {first_line(exc)})") from None
     w_m, h_m = img.width * scale_m, img.height * scale_m
     if max(w_m, h_m) > DESIGN_SPACE_M:
         raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m} m per pixel; the design space is "

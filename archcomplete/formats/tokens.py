@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, first_line
 from archcomplete.files import replacing
 
 TOKENS = 512   # an 8^3 latent
@@ -43,8 +43,7 @@ def read_tokens(path: str | Path, codebook_size: int) -> np.ndarray:
     try:
         ids = np.load(path, allow_pickle=False)
     except Exception as exc:
-        why = (str(exc).splitlines() or [""])[0][:120]
-        raise InputError(path, f"not a readable .npy ({exc.__class__.__name__}: {why})") from None
+        raise InputError(path, f"not a readable .npy ({exc.__class__.__name__}: {first_line(exc)})") from None
     if not np.issubdtype(ids.dtype, np.integer):
         raise InputError(path, f"holds {ids.dtype} values; token ids are integers")
     if ids.shape != (TOKENS,):

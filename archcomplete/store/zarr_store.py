@@ -21,7 +21,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, first_line
 from archcomplete.store.layout import (
     BUILD_DIR,
     CHUNKS_PER_HOUSE,
@@ -168,9 +168,8 @@ def decoding(store: str | Path, what: str) -> Iterator[None]:
     except (OSError, InputError):
         raise
     except Exception as exc:
-        why = (str(exc).splitlines() or [""])[0][:120]
-        raise InputError(store, f"{what} cannot be decoded ({exc.__class__.__name__}: {why}): {DAMAGED_ADVICE}") \
-            from None
+        raise InputError(store, f"{what} cannot be decoded ({exc.__class__.__name__}: {first_line(exc)}): "
+                                f"{DAMAGED_ADVICE}") from None
 
 
 def store_fingerprint(path: str | Path) -> str:

@@ -15,7 +15,7 @@ import types
 import typing
 from pathlib import Path
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, first_line
 from archcomplete.files import make_folder
 from archcomplete.train.config import TrainConfig
 
@@ -81,8 +81,7 @@ def read_overrides(path: str | Path) -> dict:
     except InputError:
         raise
     except Exception as exc:   # the parsers' errors
-        why = (str(exc).splitlines() or [""])[0]
-        raise InputError(path, f"not valid {suffix.lstrip('.').upper()} ({why})") from None
+        raise InputError(path, f"not valid {suffix.lstrip('.').upper()} ({first_line(exc, limit=None)})") from None
     if not isinstance(data, dict):
         raise InputError(path, "overrides must be a table of settings, e.g. vqgan: {lr: 2.0e-4}")
     return data

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, first_line
 from archcomplete.files import replacing
 from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -56,8 +56,7 @@ def load_grid(path: str | Path, cube: bool = True) -> VoxelGrid:
     except InputError:
         raise
     except Exception as exc:   # a damaged member fails in zlib, zipfile or NumPy's header parser
-        why = (str(exc).splitlines() or [""])[0][:120]
-        raise InputError(path, f"not a readable npz ({exc.__class__.__name__}: {why})") from None
+        raise InputError(path, f"not a readable npz ({exc.__class__.__name__}: {first_line(exc)})") from None
     if occ.dtype != np.bool_:
         raise InputError(path, f"occ must be bool, not {occ.dtype}")
     if occ.ndim != 3 or min(occ.shape) < 1 or (cube and len(set(occ.shape)) != 1):
