@@ -43,4 +43,3 @@ def folder_lock(folder: str | Path, holder: str) -> Iterator[None]:
         yield
     finally:
         os.close(fd)   # releases the lock
-
