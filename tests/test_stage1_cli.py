@@ -152,3 +152,27 @@ def test_a_run_or_designs_given_the_store_as_out_are_refused(runs, tmp_path):
         assert res.exit_code == 1 and "this output goes outside it: choose another output place" in res.stderr, args
         assert len(res.stderr.strip().splitlines()) == 1
     assert sorted(p.name for p in data.iterdir()) == before
+
+
+def test_a_transformer_resumed_on_another_vqgan_is_refused_before_it_encodes(runs, tmp_path, monkeypatch):
+    """The refusal comes before the store is encoded with the other VQGAN: minutes on a
+    large store, and the run's cached tokens would have been replaced by the wrong ones."""
+    import shutil
+
+    import torch
+
+    import archcomplete.train.runs as train_runs
+
+    _, store, vq, gpt = runs
+    run = shutil.copytree(gpt, tmp_path / "gpt")
+    other = shutil.copytree(vq, tmp_path / "other-vq")
+    state = torch.load(other / "checkpoint.pt", weights_only=True)
+    state["metadata"]["retrained"] = True        # another VQGAN: another checkpoint digest
+    torch.save(state, other / "checkpoint.pt")
+    cached = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    monkeypatch.setattr(train_runs, "encode_store", lambda *a, **k: pytest.fail("encoded before the refusal"))
+    res = runner.invoke(app, ["train", "transformer", "--data", str(store), "--vqgan", str(other), "--out", str(run),
+                              "--resume", "--max-steps", "9"])
+    assert res.exit_code == 1, res.output
+    assert "trained on the tokens of the VQGAN run" in res.stderr and f"not of {other.resolve()}" in res.stderr
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == cached

@@ -248,6 +248,8 @@ def train(recipe_factory: Callable, cfg: TrainConfig, run_dir: str | Path, resum
             source = (path, state)
         if resumed is not None:   # in the network it was started in (the source's, when it had one)
             init.check_resumable(cfg, resumed, ckpt)
+        if resumed is not None and hasattr(recipe_factory, "metadata"):   # before its data work (encoding)
+            init.check_same_data(resumed, recipe_factory.metadata(), ckpt)
         torch.manual_seed(cfg.seed)  # identical initial weights on every rank
         recipe = recipe_factory(cfg, device, world)    # bad data is refused before the run folder exists
         if resumed is not None:   # on the houses (and tokens) it trained on

@@ -67,23 +67,39 @@ class TransformerRecipe:
         return {"loss": total, "lr": self.schedulers["gpt"].get_last_lr()[0]}
 
 
-def transformer_recipe(store: str, vqgan_run: str, run: str, split: Split | list[int] | None = None):
+class transformer_recipe:   # noqa: N801 (a recipe factory, called as the other recipes' functions are)
     """Encodes the store with the VQGAN run (once, cached in the run folder: every valid house),
     then trains on the tokens of ``split``'s houses (a Split, or positions among the valid
-    houses, None: all); the checkpoint records the split."""
-    def make(cfg: TrainConfig, device: torch.device, world: int) -> TransformerRecipe:
-        from archcomplete.pretrained import run_folder
-        from archcomplete.train.runs import checkpoint_digest, encode_store, tokens_source
+    houses, None: all); the checkpoint records the split. ``metadata()`` tells what it would
+    train on without encoding, so a resume on other data is refused before minutes of it
+    (and before the run's cached tokens are replaced)."""
 
-        vqgan = run_folder(vqgan_run, "vqgan")   # ``pretrained``: the shipped VQGAN
-        chosen = as_split(store, split)
-        tokens_path = Path(run) / "tokens.npy"
-        digest = checkpoint_digest(vqgan)
-        stamp = Path(run) / "tokens.source"
-        source = tokens_source(store, vqgan)
+    def __init__(self, store: str, vqgan_run: str, run: str, split: Split | list[int] | None = None):
+        self.store, self.vqgan_run, self.run, self.split = store, vqgan_run, run, split
+
+    def _chosen(self) -> tuple[Path, Split, dict]:
+        from archcomplete.pretrained import run_folder
+        from archcomplete.train.runs import checkpoint_digest
+
+        vqgan = run_folder(self.vqgan_run, "vqgan")   # ``pretrained``: the shipped VQGAN
+        chosen = as_split(self.store, self.split)
+        meta = {"vqgan_run": str(vqgan.resolve()), "vqgan_sha256": checkpoint_digest(vqgan), "store": str(self.store),
+                "houses": len(chosen.positions), METADATA_KEY: chosen.to_dict()}
+        return vqgan, chosen, meta
+
+    def metadata(self) -> dict:
+        return self._chosen()[2]
+
+    def __call__(self, cfg: TrainConfig, device: torch.device, world: int) -> TransformerRecipe:
+        from archcomplete.train.runs import encode_store, tokens_source
+
+        vqgan, chosen, meta = self._chosen()
+        tokens_path = Path(self.run) / "tokens.npy"
+        stamp = Path(self.run) / "tokens.source"
+        source = tokens_source(self.store, vqgan)
         if not tokens_path.exists() or not stamp.exists() or stamp.read_text() != source:
             if int(__import__("os").environ.get("RANK", "0")) == 0:
-                encode_store(vqgan, store, tokens_path)
+                encode_store(vqgan, self.store, tokens_path)
                 stamp.write_text(source)
             if world > 1:
                 torch.distributed.barrier()
@@ -93,7 +109,4 @@ def transformer_recipe(store: str, vqgan_run: str, run: str, split: Split | list
             raise InputError(tokens_path, f"unreadable tokens ({exc})") from None
         if tokens.ndim != 2 or (chosen.positions and max(chosen.positions) >= len(tokens)):
             raise InputError(tokens_path, f"{len(tokens)} token rows do not cover the store's valid houses")
-        meta = {"vqgan_run": str(vqgan.resolve()), "vqgan_sha256": digest, "store": str(store),
-                "houses": len(chosen.positions), METADATA_KEY: chosen.to_dict()}
         return TransformerRecipe(cfg, device, world, tokens[list(chosen.positions)], meta)
-    return make
