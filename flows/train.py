@@ -8,10 +8,17 @@ process and CUDA context, and any task can run on a GPU worker; its output strea
 flow's logs and rank 0's metrics become artifacts.
 
     python -m flows.train --data dataset.zarr --out runs/ --preset tiny [--stage 1|2|all]
+        [--init-from pretrained|RUNS] [--overrides FILE]
+
+``--init-from`` fine-tunes every model from ``pretrained`` (its shipped run) or from a folder
+of runs as this flow writes them (``RUNS/vqgan``, ``RUNS/transformer``, ``RUNS/upsamplerN``);
+``--overrides`` changes settings on top of the preset for every training (``archcomplete
+train ... --overrides``). Both are checked before anything trains.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -19,8 +26,9 @@ import typer
 from prefect import flow, task
 
 from archcomplete.cli.common import DataOpt
-from archcomplete.cli.train import PresetOpt, ResumeOpt
+from archcomplete.cli.train import OverridesOpt, PresetOpt, ResumeOpt
 from archcomplete.errors import OptionError
+from archcomplete.pretrained import PRETRAINED
 from flows.command import run
 from flows.launch import launch, publish_metrics
 
@@ -33,6 +41,37 @@ def _launch(args: list[str], gpus: int, devices: str | None = None) -> None:
     publish_metrics(run, f"{run.name}-metrics")
 
 
+@dataclass(frozen=True)
+class Start:
+    """What every training of one flow run starts from, beside its preset: the runs it
+    fine-tunes (``pretrained`` or a folder of runs by model name) and an overrides file."""
+
+    init_from: str | None = None
+    overrides: str | None = None
+
+    def args(self, name: str) -> tuple[str, ...]:
+        """The options of the training of model ``name`` (vqgan, transformer, upsamplerN)."""
+        args: list[str] = []
+        if self.init_from:
+            args += ["--init-from", self.init_from if self.init_from == PRETRAINED else str(Path(self.init_from) / name)]
+        if self.overrides:
+            args += ["--overrides", self.overrides]
+        return tuple(args)
+
+    def check(self, preset: str, models: list[str]) -> None:
+        """Refuse, in one line and before anything trains, a source run that is missing or of
+        another kind, and an overrides file that any of the trainings would refuse."""
+        from archcomplete.cli.train import run_config
+        from archcomplete.train.init import check_finetune, load_source
+
+        check_finetune(preset, self.init_from)
+        for name in models:
+            model, level = ("upsampler", int(name[-1])) if name.startswith("upsampler") else (name, None)
+            cfg = run_config(model, preset, None, level, Path(self.overrides) if self.overrides else None)
+            if self.init_from:
+                load_source(self.init_from if self.init_from == PRETRAINED else Path(self.init_from) / name, cfg)
+
+
 def _common(preset: str, max_steps: int | None, resume: bool) -> list[str]:
     args = ["--preset", preset]
     if max_steps:
@@ -43,49 +82,58 @@ def _common(preset: str, max_steps: int | None, resume: bool) -> list[str]:
 
 
 @task(name="train-vqgan", retries=1)
-def train_vqgan(data: str, run: str, preset: str, max_steps: int | None, gpus: int, resume: bool) -> str:
-    _launch(["vqgan", "--data", data, "--out", run, *_common(preset, max_steps, resume)], gpus)
+def train_vqgan(data: str, run: str, preset: str, max_steps: int | None, gpus: int, resume: bool,
+                start: tuple[str, ...] = ()) -> str:
+    _launch(["vqgan", "--data", data, "--out", run, *_common(preset, max_steps, resume), *start], gpus)
     return run
 
 
 @task(name="train-transformer", retries=1)
 def train_transformer(data: str, vqgan_run: str, run: str, preset: str, max_steps: int | None, gpus: int,
-                      resume: bool) -> str:
+                      resume: bool, start: tuple[str, ...] = ()) -> str:
     _launch(["transformer", "--data", data, "--vqgan", vqgan_run, "--out", run,
-             *_common(preset, max_steps, resume)], gpus)
+             *_common(preset, max_steps, resume), *start], gpus)
     return run
 
 
 @flow(name="train-stage1")
 def train_stage1(data: str, out: str, preset: str = "tiny", vqgan_steps: int | None = None,
-                 transformer_steps: int | None = None, gpus: int = 1, resume: bool = False) -> dict:
-    """Train the VQGAN, encode the store with it, train the transformer; returns the runs."""
+                 transformer_steps: int | None = None, gpus: int = 1, resume: bool = False,
+                 init_from: str | None = None, overrides: str | None = None) -> dict:
+    """Train the VQGAN, encode the store with it, train the transformer; returns the runs.
+    ``init_from``, ``overrides``: see the module's docstring."""
     from archcomplete.train.runs import checkpoint_digest
     from flows.pipeline import encode_dataset, step_key, store_fingerprint
 
-    vq = train_vqgan(data, str(Path(out) / "vqgan"), preset, vqgan_steps, gpus, resume)
+    start = Start(init_from, overrides)
+    start.check(preset, ["vqgan", "transformer"])
+    vq = train_vqgan(data, str(Path(out) / "vqgan"), preset, vqgan_steps, gpus, resume, start.args("vqgan"))
     gpt_run = str(Path(out) / "transformer")
     # the pipeline's encode step, into the transformer run (where its recipe looks for the tokens)
     encode_dataset(step_key("encode", store=store_fingerprint(data), vqgan=checkpoint_digest(vq)), data, vq, gpt_run)
-    gpt = train_transformer(data, vq, gpt_run, preset, transformer_steps, gpus, resume)
+    gpt = train_transformer(data, vq, gpt_run, preset, transformer_steps, gpus, resume, start.args("transformer"))
     return {"vqgan": vq, "transformer": gpt}
 
 
 @task(name="train-upsampler", retries=1, task_run_name="train-upsampler-level-{level}")
 def train_upsampler(data: str, level: int, run: str, preset: str, max_steps: int | None, gpus: int,
-                    resume: bool, devices: str | None = None) -> str:
+                    resume: bool, devices: str | None = None, start: tuple[str, ...] = ()) -> str:
     _launch(["upsampler", "--level", str(level), "--data", data, "--out", run,
-             *_common(preset, max_steps, resume)], gpus, devices)
+             *_common(preset, max_steps, resume), *start], gpus, devices)
     return run
 
 
 @flow(name="train-stage2")
 def train_stage2(data: str, out: str, preset: str = "tiny", steps: int | None = None, gpus: int = 1,
-                 resume: bool = False, devices: dict[int, str] | None = None, levels: tuple[int, ...] = (1, 2, 3)) -> dict:
+                 resume: bool = False, devices: dict[int, str] | None = None, levels: tuple[int, ...] = (1, 2, 3),
+                 init_from: str | None = None, overrides: str | None = None) -> dict:
     """Train the upsampler levels in parallel; ``devices`` maps a level to its GPUs
-    ("0", "1,2") so each level can hold its own. Returns the runs by level."""
+    ("0", "1,2") so each level can hold its own. Returns the runs by level. ``init_from``,
+    ``overrides``: see the module's docstring."""
+    start = Start(init_from, overrides)
+    start.check(preset, [f"upsampler{lv}" for lv in levels])
     futures = {lv: train_upsampler.submit(data, lv, str(Path(out) / f"upsampler{lv}"), preset, steps, gpus, resume,
-                                          (devices or {}).get(lv)) for lv in levels}
+                                          (devices or {}).get(lv), start.args(f"upsampler{lv}")) for lv in levels}
     return {lv: f.result() for lv, f in futures.items()}
 
 
@@ -105,18 +153,22 @@ def main(
     upsampler_steps: Annotated[Optional[int], typer.Option("--upsampler-steps", min=1,
                                                            help="Stop each upsampler level after this many "
                                                                 "steps.")] = None,
+    init_from: Annotated[Optional[str], typer.Option(
+        "--init-from", help="Fine-tune every model: pretrained (each from its shipped run) or a folder of runs as "
+                            "this flow writes them (RUNS/vqgan, RUNS/transformer, RUNS/upsamplerN).")] = None,
+    overrides: OverridesOpt = None,
 ) -> None:
     """Train stage 1, stage 2 or both as Prefect flows; prints the runs."""
     if stage not in ("1", "2", "all"):
         raise OptionError(f"--stage must be 1, 2 or all, got {stage!r}")
-    if preset == "finetune":   # it takes no --init-from: nothing to fine-tune
-        raise OptionError("the finetune preset continues a trained run, and this flow starts runs from nothing: "
-                          "use python -m flows.pipeline --preset finetune --init-from pretrained, or archcomplete "
-                          "train ... --init-from")
+    given = str(overrides) if overrides else None
+    models = (["vqgan", "transformer"] if stage in ("1", "all") else []) + \
+        ([f"upsampler{lv}" for lv in (1, 2, 3)] if stage in ("2", "all") else [])
+    Start(init_from, given).check(preset, models)   # before stage 1 trains, what stage 2 would refuse
     if stage in ("1", "all"):
-        print(train_stage1(data, out, preset, vqgan_steps, transformer_steps, gpus, resume))
+        print(train_stage1(data, out, preset, vqgan_steps, transformer_steps, gpus, resume, init_from, given))
     if stage in ("2", "all"):
-        print(train_stage2(data, out, preset, upsampler_steps, gpus, resume))
+        print(train_stage2(data, out, preset, upsampler_steps, gpus, resume, init_from=init_from, overrides=given))
 
 
 if __name__ == "__main__":

@@ -86,6 +86,44 @@ def test_stage2_flow_trains_the_three_levels_in_parallel(harness, store1, tmp_pa
 
 
 @pytest.mark.slow
+def test_stage2_flow_fine_tunes_from_pretrained_or_a_runs_folder_with_overrides(harness, store1, tmp_path):
+    """--init-from pretrained or a folder of the flow's own runs, and --overrides, reach every
+    training the flow launches (and the run records them)."""
+    from archcomplete.train.checkpoint import load_checkpoint
+    from flows import train as train_flow
+
+    (tmp_path / "o.yaml").write_text("ddpm: {lr: 3.0e-5}\n")
+    first = train_flow.train_stage2(str(store1), str(tmp_path / "a"), preset="finetune", steps=1, levels=(1,),
+                                    init_from="pretrained", overrides=str(tmp_path / "o.yaml"))
+    state = load_checkpoint(f"{first[1]}/checkpoint.pt", "upsampler")
+    assert state["init_from"]["spec"] == "pretrained" and state["config"]["ddpm"]["lr"] == 3.0e-5
+    second = train_flow.train_stage2(str(store1), str(tmp_path / "b"), preset="finetune", steps=1, levels=(1,),
+                                     init_from=str(tmp_path / "a"))
+    state = load_checkpoint(f"{second[1]}/checkpoint.pt", "upsampler")
+    assert state["init_from"]["path"] == str(tmp_path / "a" / "upsampler1" / "checkpoint.pt")
+    assert state["config"]["ddpm"]["lr"] != 3.0e-5     # no overrides given this time
+
+
+def test_the_train_flow_refuses_a_bad_start_before_anything_trains(tmp_path):
+    """A missing source run, a bad overrides file or the finetune preset without a source is
+    one line before the first training starts (a stage-2 fault no longer waits for stage 1)."""
+    from archcomplete.errors import InputError, OptionError
+    from flows.train import Start
+
+    assert Start("pretrained", "o.yaml").args("upsampler2") == ("--init-from", "pretrained", "--overrides", "o.yaml")
+    assert Start(str(tmp_path)).args("vqgan") == ("--init-from", str(tmp_path / "vqgan"))
+    (tmp_path / "vqgan").mkdir()
+    with pytest.raises(InputError, match=r"upsampler1"):
+        Start(str(tmp_path)).check("tiny", ["upsampler1"])
+    (tmp_path / "o.yaml").write_text("ddpm: {lrr: 1}\n")
+    with pytest.raises(InputError, match=r"o.yaml: unknown setting ddpm.lrr"):
+        Start(None, str(tmp_path / "o.yaml")).check("tiny", ["vqgan", "upsampler3"])
+    with pytest.raises(OptionError, match=r"the finetune preset continues a trained run"):
+        Start().check("finetune", ["vqgan"])
+    Start("pretrained").check("finetune", ["vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3"])
+
+
+@pytest.mark.slow
 def test_evaluate_flow_publishes_the_report(harness, store2, tmp_path):
     import asyncio
 

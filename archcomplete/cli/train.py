@@ -51,7 +51,7 @@ def _with_options(cfg, max_steps: int | None, seed: int | None, ckpt_every: int 
     return cfg.replace(**{k: v for k, v in given.items() if v is not None})
 
 
-def _train_config(model: str, preset_name: str, config_file: Path | None, level: int | None = None,
+def run_config(model: str, preset_name: str, config_file: Path | None, level: int | None = None,
                   overrides: Path | None = None):
     """The run's config: the resolved config file when given (what the pipeline launches
     with: the config its cache key was made of), else the named preset; then the settings
@@ -119,7 +119,7 @@ def train_vqgan_cmd(
     from archcomplete.train.engine import train
     from archcomplete.train.vqgan import vqgan_recipe
 
-    cfg = _with_options(_train_config("vqgan", preset_name, config_file, overrides=overrides), max_steps, seed,
+    cfg = _with_options(run_config("vqgan", preset_name, config_file, overrides=overrides), max_steps, seed,
                         ckpt_every, log_every, precision)
     if perceptual_weights is not None:
         cfg = cfg.replace(vqgan=dataclasses.replace(cfg.vqgan, perceptual_weights=perceptual_weights))
@@ -147,7 +147,7 @@ def train_transformer_cmd(
     from archcomplete.train.engine import train
     from archcomplete.train.transformer import transformer_recipe
 
-    cfg = _with_options(_train_config("transformer", preset_name, config_file, overrides=overrides), max_steps, seed,
+    cfg = _with_options(run_config("transformer", preset_name, config_file, overrides=overrides), max_steps, seed,
                         ckpt_every, log_every, precision)
     with StoreHold(data, exclusive=False):   # no data build replaces the store under the run
         metrics = train(transformer_recipe(str(data), str(vqgan), str(out), _split(data, holdout)), cfg, out,
@@ -176,7 +176,7 @@ def train_upsampler_cmd(
 
     if level not in (1, 2, 3):
         raise OptionError(f"--level must be 1, 2 or 3, got {level}")
-    cfg = _with_options(_train_config("upsampler", preset_name, config_file, level, overrides), max_steps, seed,
+    cfg = _with_options(run_config("upsampler", preset_name, config_file, level, overrides), max_steps, seed,
                         ckpt_every, log_every, precision)
     if patch is not None:
         cfg = cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, patch=patch))
