@@ -23,7 +23,7 @@ import typer
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 
-from archcomplete.cli.common import StoreHelp
+from archcomplete.cli.common import SeedOpt, StoreHelp
 from archcomplete.dataset import build as lib
 from archcomplete.errors import OptionError
 from archcomplete.store.hold import StoreHold
@@ -135,7 +135,7 @@ def main(
     procedural: Annotated[int, typer.Option("--procedural", min=0, help="Add N procedural houses.")] = 0,
     augment: Annotated[int, typer.Option("--augment", min=1, help="K variants per house (variant 0 is as "
                                                                   "modelled).")] = 1,
-    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    seed: SeedOpt = 0,
     houses_per_shard: Annotated[int, typer.Option("--houses-per-shard", min=1, help="Houses per shard (one writer "
                                                                                     "each).")] = 16,
     workers: WorkersOpt = 2, dask_address: DaskOpt = None,

@@ -257,14 +257,17 @@ def publish(out: str, evaluation: dict, steps: list[dict]) -> str:
 
 # -- the flows --------------------------------------------------------------------------
 def check_parameters(preset: str, levels: list[int], steps: dict | None, detail_to: int | None,
-                     devices: dict | None = None, init_from: str | None = None, realdata: str | None = None) -> None:
+                     devices: dict | None = None, init_from: str | None = None, realdata: str | None = None,
+                     seed: int = 0) -> None:
     """Refuse a bad parameter before anything runs, with one line naming it."""
     from archcomplete.realdata import realdata_folder
+    from archcomplete.seeds import check_seed
     from archcomplete.train.init import check_finetune
 
     if realdata:   # a mistyped folder would leave every real house out
         realdata_folder(realdata)
     check_finetune(preset, init_from)
+    check_seed(seed)
     if init_from not in (None, "pretrained"):   # one folder cannot be every model's source
         raise OptionError(f"init_from takes pretrained (each model starts from its shipped run), got {init_from!r}")
     if not set(levels) <= {1, 2, 3}:
@@ -382,7 +385,7 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] | None 
     from archcomplete.evaluate.suite import EvalConfig
 
     levels = sorted(set(int(x) for x in (levels if levels is not None else ALL_LEVELS)))
-    check_parameters(preset, levels, steps, detail_to, devices, init_from)
+    check_parameters(preset, levels, steps, detail_to, devices, init_from, seed=seed)
     # the store's last valid houses (and every other variant of their sources) stay out of
     # every model's training; each run records its split, and the report's held-out figures
     # (reconstruction, completion of unseen shapes, upsampler IoU) are measured on them
@@ -425,7 +428,7 @@ def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, proced
     from flows.data import data_build
 
     check_parameters(preset, levels if levels is not None else ALL_LEVELS, steps, detail_to, init_from=init_from,
-                     realdata=realdata)
+                     realdata=realdata, seed=seed)
     files = [str(p) for p in real_house_files(Path(realdata))] if realdata else []
     store = str(Path(out) / "dataset.zarr")
     summary = data_build(list(sources or []) + files, store, procedural, augment, seed, houses_per_shard, workers,

@@ -15,6 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from archcomplete.config import load_config, parse_labels
 from archcomplete.errors import InputError, OptionError
 from archcomplete.geometry.ingest_config import IngestConfig
+from archcomplete.seeds import SEED_MAX
 
 # soft_wrap: a line of output stays one line, whatever its length (a long path in it, a
 # terminal of 80 columns or a pipe): scripts read these lines
@@ -48,6 +49,9 @@ StoreHelp = "A dataset store: a path, or a URL (file://, s3://, gs://; see stora
 
 
 DataOpt = Annotated[str, typer.Option("--data", help=StoreHelp)]
+
+
+SeedOpt = Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX)]
 
 
 def fail(message: str) -> None:

@@ -13,6 +13,7 @@ from archcomplete.cli.common import (
     DropOpt,
     ForceOpt,
     KeepOpt,
+    SeedOpt,
     StoreHelp,
     UnitOpt,
     UpOpt,
@@ -35,7 +36,7 @@ data_app = typer.Typer(no_args_is_help=True, help="The training dataset: a schem
 def tour_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/tour"),
     n: Annotated[int, typer.Option("--n", min=1, help="Procedural houses to generate.")] = 8,
-    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    seed: SeedOpt = 0,
     realdata: Annotated[Optional[Path], typer.Option("--realdata", help="Folder of real house files (default: ../shared/realdata if present).")] = None,
 ) -> None:
     """A quick tour of the data half in 30 s (the main job is make demo).
@@ -75,7 +76,7 @@ def data_build_cmd(
     procedural: Annotated[int, typer.Option("--procedural", min=0, help="Add N procedural houses.")] = 0,
     augment: Annotated[int, typer.Option("--augment", min=1, help="K variants per house (variant 0 is as modelled).")] = 1,
     free_angle: Annotated[bool, typer.Option("--free-angle", help="Variants also turn by a free angle (re-voxelised).")] = False,
-    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    seed: SeedOpt = 0,
     workers: Annotated[int, typer.Option("--workers", min=1, help="Local Dask workers (processes).")] = 2,
     dask_address: Annotated[Optional[str], typer.Option("--dask-address", help="An existing Dask scheduler, e.g. tcp://HOST:8786.")] = None,
     houses_per_shard: Annotated[int, typer.Option("--houses-per-shard", min=1, help="Houses per shard (one writer each).")] = 16,

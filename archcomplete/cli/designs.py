@@ -10,7 +10,7 @@ import typer
 from rich.progress import TaskID
 
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
-from archcomplete.cli.common import err_console, guard, out_console, progress_bar
+from archcomplete.cli.common import SeedOpt, err_console, guard, out_console, progress_bar
 from archcomplete.errors import OptionError
 from archcomplete.files import check_output_place
 from archcomplete.voxels.regularise import CLEANUP_PASSES
@@ -29,9 +29,6 @@ OutDirOpt = Annotated[Path, typer.Option("--out", help="Output folder.")]
 
 TopKOpt = Annotated[Optional[int], typer.Option("--top-k", min=1, help="Sample among the k likeliest codes "
                                                                          "(the evaluation's default too).")]
-
-
-SeedOpt = Annotated[int, typer.Option("--seed")]
 
 
 UpsamplersOpt = Annotated[Optional[str], typer.Option("--upsamplers", help="Upsampler runs for --detail, comma-separated "
@@ -231,7 +228,7 @@ def detail_cmd(
     decision: Annotated[Optional[str], typer.Option("--decision", help="half (p > 1/2) or iou (the highest expected "
                                                                        "IoU) (default: the run's).")] = None,
     batch: Annotated[int, typer.Option("--batch", min=1, max=1024, help="Patches per network call.")] = 8,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    seed: SeedOpt = 0,
     dense: Annotated[bool, typer.Option("--dense", help="Also run patches whose input is empty.")] = False,
     preview: Annotated[Optional[Path], typer.Option("--preview", help="Also write a PNG preview.")] = None,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",

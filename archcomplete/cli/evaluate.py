@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from archcomplete.cli.common import err_console, guard, out_console
+from archcomplete.cli.common import SeedOpt, err_console, guard, out_console
 from archcomplete.cli.designs import TopKOpt
 from archcomplete.evaluate.config import DEFAULTS
 
@@ -34,7 +34,7 @@ def evaluate_cmd(
     keep: Annotated[str, typer.Option("--keep", help="Observed part: half-z (a prefix of the token order, as the "
                                                      "paper), half-x, half-y or Z0:Z1,Y0:Y1,X0:X1.")] = DEFAULTS.keep,
     top_k: TopKOpt = DEFAULTS.top_k,
-    seed: Annotated[int, typer.Option("--seed")] = DEFAULTS.seed,
+    seed: SeedOpt = DEFAULTS.seed,
     memory: Annotated[bool, typer.Option("--memory", help="Add the training-memory table (paper Table 3).")] = False,
 ) -> None:
     """The paper's metrics (COV, MMD, 1-NNA; UHD, TMD; novelty; IoU) as a Markdown + HTML report."""

@@ -27,6 +27,7 @@ from archcomplete.cli.common import (
 )
 from archcomplete.errors import InputError, OptionError
 from archcomplete.files import check_output_place
+from archcomplete.seeds import SEED_MAX
 from archcomplete.voxels.regularise import CLEANUP_PASSES
 
 commands = typer.Typer()
@@ -40,7 +41,7 @@ houses_app = typer.Typer(no_args_is_help=True, help="Procedural houses (the embe
 @guard
 def houses_generate(
     n: Annotated[int, typer.Option("--n", min=1, max=100_000, help="Number of houses.")] = 8,
-    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed; house i depends on (seed, i) only.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed; house i depends on (seed, i) only.")] = 0,
     out: Annotated[Path, typer.Option("--out", help="Output folder for house_SSSS_IIII.glb and houses.json.")] = Path("houses"),
 ) -> None:
     """Write N varied procedural houses as GLB files with named parts."""

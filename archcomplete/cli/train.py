@@ -11,6 +11,7 @@ import typer
 
 from archcomplete.cli.common import DataOpt, guard, out_console
 from archcomplete.errors import InputError, OptionError
+from archcomplete.seeds import SEED_MAX
 from archcomplete.store.hold import StoreHold
 
 train_app = typer.Typer(no_args_is_help=True, help="Train the models (one process, or torchrun -m archcomplete.train).")
@@ -112,7 +113,7 @@ def train_vqgan_cmd(
         "--trains", help="all (encoder, codebook, decoder) or decoder: with --init-from, the encoder and codebook "
                          "stay as they start, so every house keeps its tokens (default: the preset's; finetune's "
                          "is decoder).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", min=0, max=SEED_MAX)] = None,
     holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None, overrides: OverridesOpt = None,
 ) -> None:
     """Train the 3D Voxel VQGAN on the store's houses."""
@@ -140,7 +141,7 @@ def train_transformer_cmd(
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     init_from: InitFromOpt = None,
-    seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", min=0, max=SEED_MAX)] = None,
     holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None, overrides: OverridesOpt = None,
 ) -> None:
     """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
@@ -167,7 +168,7 @@ def train_upsampler_cmd(
     patch: Annotated[Optional[int], typer.Option(
         "--patch", help="Coarse patch edge it trains and samples on (4 up to the level's chunk: 8, 16, 32; default: "
                         "the preset's, or with --init-from the source's, which this wins over).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", min=0, max=SEED_MAX)] = None,
     holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None, overrides: OverridesOpt = None,
 ) -> None:
     """Train one stage-2 level (a 3D conditional DDPM) on the store's chunk pyramids."""

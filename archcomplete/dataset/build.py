@@ -29,6 +29,7 @@ from archcomplete.files import replacing_folder, require_folder_place, sha256_of
 from archcomplete.geometry.ingest import IngestConfig, house_files
 from archcomplete.geometry.part import DEFAULT_DROP
 from archcomplete.geometry.raster import or_pool
+from archcomplete.seeds import check_seed
 from archcomplete.store.hold import StoreHold
 from archcomplete.store.layout import (
     CHUNKS_PER_HOUSE,
@@ -57,6 +58,7 @@ class BuildConfig:
             raise OptionError("augment must be at least 1")
         if self.houses_per_shard < 1:
             raise OptionError("houses_per_shard must be at least 1")
+        check_seed(self.seed)
 
     def hash(self) -> str:
         blob = json.dumps(asdict(self), sort_keys=True, default=str).encode()

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
+from archcomplete.seeds import check_seed
 from archcomplete.voxels.regularise import CLEANUP_PASSES
 
 
@@ -24,6 +25,9 @@ class EvalConfig:
     heldout_houses: int = 4       # the pipeline trains every model with --holdout this many
     seed: int = 0
     cleanup: int = CLEANUP_PASSES
+
+    def __post_init__(self) -> None:
+        check_seed(self.seed)
 
 
 DEFAULTS = EvalConfig()

@@ -17,6 +17,7 @@ from archcomplete.models.precision import PRECISIONS
 from archcomplete.models.transformer import GPTShape
 from archcomplete.models.unet3d import UNetShape
 from archcomplete.models.vqgan import VQGANShape
+from archcomplete.seeds import check_seed
 from archcomplete.voxels.decision import DECISIONS
 
 VQGAN_TRAINS = ("all", "decoder")
@@ -163,6 +164,7 @@ class TrainConfig:
             raise OptionError(f"cooldown_steps must be >= 0, got {self.cooldown_steps}")
         if self.precision not in PRECISIONS:
             raise OptionError(f"unknown precision {self.precision!r} ({', '.join(PRECISIONS)})")
+        check_seed(self.seed)
 
     def replace(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, **changes)

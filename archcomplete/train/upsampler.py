@@ -16,6 +16,7 @@ import torch
 
 from archcomplete.models.diffusion import make_schedule, masked_eps_loss, masked_x0_loss, q_sample, subdivide, to_signed
 from archcomplete.models.unet3d import UNet3D
+from archcomplete.seeds import torch_seed
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.data import StorePatchPairs, crop_pairs
 from archcomplete.train.split import METADATA_KEY, Split, as_split
@@ -59,7 +60,7 @@ class UpsamplerRecipe:
         is smaller than the chunk; crops, t and eps are seeded per sample."""
         T = self.schedule.T
         # per sample, so the draw does not depend on how the batch is split
-        gens = [torch.Generator().manual_seed((self.cfg.seed * 1_000_003 + step) * 1_000_033 + i) for i in indices]
+        gens = [torch.Generator().manual_seed(torch_seed((self.cfg.seed * 1_000_003 + step) * 1_000_033 + i)) for i in indices]
         coarse, fine = crop_pairs(coarse, fine, self.d.coarse_size, gens)
         ts, eps = [], []
         for g in gens:
