@@ -201,7 +201,10 @@ def test_exported_meshes_reload_with_the_expected_faces(tmp_path):
         mesh = trimesh.load(tmp_path / f"m{suffix}", force="mesh")
         assert len(mesh.faces) == 32, suffix
         assert mesh.volume == pytest.approx(3 * 0.75 ** 3)   # outward normals, closed
-        assert np.allclose(mesh.bounds[0], [1 + 10 * 0.75, 2 + 10 * 0.75, 3.0])
+        if suffix == ".glb":   # Y up, as glTF is: x, z, -y
+            assert np.allclose(mesh.bounds[0], [1 + 10 * 0.75, 3.0, -(2 + 41 * 0.75)])
+        else:
+            assert np.allclose(mesh.bounds[0], [1 + 10 * 0.75, 2 + 10 * 0.75, 3.0])
     export_grid(grid, tmp_path / "s.glb", smooth=True)
     smooth = trimesh.load(tmp_path / "s.glb", force="mesh")
     assert smooth.is_watertight and 0 < smooth.volume < 3 * 0.75 ** 3   # marching cubes cuts the corners
@@ -211,6 +214,26 @@ def test_exported_meshes_reload_with_the_expected_faces(tmp_path):
     with pytest.raises(ValueError, match="must end in"):
         export_grid(grid, tmp_path / "g.stl")
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_an_exported_mesh_reads_back_upright_and_in_place(tmp_path):
+    """A design written as .glb (Y up, as glTF viewers and Blender read it), .obj or .ply (Z
+    up, saying so in a header comment) and read back as a house file is the same design: the
+    glb was written Z up, so Blender showed it on its side and ingest turned it over."""
+    from archcomplete.apps.export import MESH_HEADER, export_grid
+    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.geometry.voxelize import VoxelGrid
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:4, 29:35, 27:37] = True          # a 10 x 6 x 4 block, centred as a design is
+    occ[4:10, 29:31, 27:29] = True         # and a tower at one corner: no turn or mirror maps it to itself
+    grid = VoxelGrid.design(occ)
+    for suffix in (".glb", ".obj", ".ply"):
+        export_grid(grid, tmp_path / f"d{suffix}")
+        back = load_voxel_input(tmp_path / f"d{suffix}", 64).occ
+        assert np.array_equal(back, occ), suffix
+    assert MESH_HEADER in (tmp_path / "d.obj").read_text().splitlines()[0]
+    assert f"comment {MESH_HEADER}".encode() in (tmp_path / "d.ply").read_bytes()[:200]
 
 
 @needs_real

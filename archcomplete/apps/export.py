@@ -27,6 +27,28 @@ def require_mass(grid: VoxelGrid, source: str | Path, suffix: str) -> None:
                                  ".npz or .zarr, or a .png preview can hold an empty grid)")
 
 
+# what an exported OBJ or PLY says of itself: neither format has an up axis, and ingest reads
+# the writer from this header (geometry/units.py: archcomplete is a Z-up writer)
+MESH_HEADER = "written by archcomplete: metres, Z up"
+
+
+def mesh_bytes(mesh, kind: str) -> bytes:
+    """A mesh in metres, Z up, as a file of ``kind``: glb turned Y up, as the glTF
+    specification has it (Blender, three.js and every glTF viewer stand a Z-up file on its
+    side); obj and ply as they are (Z up, as CAD tools write them) with ``MESH_HEADER``."""
+    if kind == "glb":
+        from archcomplete.geometry.units import Z_UP_TO_Y_UP
+
+        return mesh.copy().apply_transform(Z_UP_TO_Y_UP).export(file_type="glb")
+    if kind == "obj":
+        from trimesh.exchange.obj import export_obj
+
+        return export_obj(mesh, header=MESH_HEADER).encode()
+    data = mesh.export(file_type="ply")
+    end = data.index(b"\n", data.index(b"\nformat ") + 1) + 1      # after the format line, as PLY wants
+    return data[:end] + f"comment {MESH_HEADER}\n".encode() + data[end:]
+
+
 def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool = False, title: str = "",
                 provenance: dict | None = None) -> Path:
     """Write ``grid`` in the format ``out``'s suffix names; ``provenance`` (IFC only) are
@@ -60,8 +82,7 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
         if not grid.occ.any():
             raise OptionError("an empty grid has no surface to export")
         mesh = (smooth_mesh if smooth else voxel_mesh)(grid.occ, grid.pitch_m, grid.origin_m)
-        data = mesh.export(file_type=suffix[1:])
-        return write_bytes_atomic(out, data if isinstance(data, bytes) else data.encode())
+        return write_bytes_atomic(out, mesh_bytes(mesh, suffix[1:]))
     if suffix == ".ifc":
         from archcomplete.formats.ifc_export import write_ifc
 

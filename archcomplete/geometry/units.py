@@ -27,9 +27,9 @@ Y_UP_TO_Z_UP = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]
 Z_UP_TO_Y_UP = np.linalg.inv(Y_UP_TO_Z_UP)
 
 # Exporters whose unit-less mesh formats are Y-up (Blender's and Maya's defaults, game tools)
-# and those that write Z-up (CAD).
+# and those that write Z-up (CAD, and this project's own OBJ and PLY exports).
 _Y_UP_WRITERS = re.compile(r"blender|maya|3ds ?max|cinema ?4d|unity|unreal|houdini|godot", re.I)
-_Z_UP_WRITERS = re.compile(r"rhino|sketchup|autocad|revit|archicad|freecad|vectorworks|solidworks", re.I)
+_Z_UP_WRITERS = re.compile(r"rhino|sketchup|autocad|revit|archicad|freecad|vectorworks|solidworks|archcomplete", re.I)
 
 
 def unit_scale(unit: str) -> float:
