@@ -131,6 +131,26 @@ def test_voxelize_refuses_two_inputs_that_would_share_an_output(house_dir, tmp_p
     assert res.exit_code == 0 and res.stdout.count(" -> ") == 1 and sorted(p.name for p in out.iterdir()) == ["house.npz"]
 
 
+def test_voxelize_and_data_build_take_folders_and_refuse_one_without_houses(house_dir, tmp_path, realdata):
+    """`houses generate --out houses/` then `voxelize houses/` is what a user types; a folder of
+    .vox models (or an empty or mistyped one) added nothing to a data build, silently."""
+    out = tmp_path / "v"
+    res = runner.invoke(app, ["voxelize", str(house_dir), str(house_dir / "house_0003_0001.glb"), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in out.iterdir()) == ["house_0003_0000.npz", "house_0003_0001.npz"]
+    res = runner.invoke(app, ["voxelize", str(house_dir), "--out", str(tmp_path / "one.npz")])
+    assert res.exit_code == 2 and "--out must be a folder" in res.stderr and not (tmp_path / "one.npz").exists()
+    (tmp_path / "empty").mkdir()
+    for folder, said in ((realdata / "vox", "the folder holds no house file (.obj, .gltf, .glb, .ply, .stl, .off, "
+                                            ".ifc), only 4 .vox"),
+                         (tmp_path / "empty", "the folder is empty: give house files or folders of them")):
+        for args in (["voxelize", str(folder), "--out", str(tmp_path / "w")],
+                     ["data", "build", str(folder), "--procedural", "1", "--out", str(tmp_path / "ds.zarr")]):
+            res = runner.invoke(app, args)
+            assert res.exit_code == 1 and res.stderr.strip() == f"error: {folder}: {said}", (args, res.output)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty", "v"]
+
+
 def test_an_empty_grid_is_refused_by_name_where_a_format_needs_mass(tmp_path):
     """convert said "an empty grid has no surface to export" without naming the input, and
     `detail --ifc` of an empty design wrote its npz before the IFC failed."""

@@ -100,7 +100,8 @@ def parts_cmd(
 @commands.command("voxelize")
 @guard
 def voxelize_cmd(
-    inputs: Annotated[list[Path], typer.Argument(help="House files to voxelise.")],
+    inputs: Annotated[list[Path], typer.Argument(help="House files to voxelise, or folders of them (searched "
+                                                      "recursively, as data build does).")],
     resolution: Annotated[int, typer.Option("--resolution", "-r", help="64, 128, 256 or 512 over the 48 m cube.")] = 64,
     out: Annotated[Path, typer.Option("--out", help="OUT.npz for one input, or a folder for several.")] = Path("voxels"),
     preview: Annotated[bool, typer.Option("--preview", help="Also write a PNG preview beside each npz.")] = False,
@@ -109,7 +110,7 @@ def voxelize_cmd(
 ) -> None:
     """Voxelise house files solid (rooms void) and write npz grids with occ, origin_m, pitch_m."""
     from archcomplete.design_space import RESOLUTIONS
-    from archcomplete.geometry.ingest import load_house
+    from archcomplete.geometry.ingest import house_sources, load_house
     from archcomplete.geometry.voxelize import voxelize_house
     from archcomplete.voxels.npz import save_grid
     from archcomplete.voxels.preview import write_preview
@@ -118,10 +119,11 @@ def voxelize_cmd(
         raise OptionError(f"--resolution must be one of {', '.join(map(str, RESOLUTIONS))}")
     ing, cfg = ingest_config(config, unit, up, force)
     dropped = drop_set(cfg, drop, keep)
-    single_file = len(inputs) == 1 and out.suffix.lower() == ".npz"
-    if len(inputs) > 1 and out.suffix.lower() == ".npz":
-        raise OptionError("--out must be a folder when voxelising several inputs")
-    inputs = list(dict.fromkeys(inputs))         # a file named twice is voxelised once
+    folders = [p for p in inputs if p.is_dir()]
+    inputs = house_sources(inputs)               # folders expanded; a file named twice is voxelised once
+    single_file = len(inputs) == 1 and not folders and out.suffix.lower() == ".npz"
+    if (len(inputs) > 1 or folders) and out.suffix.lower() == ".npz":
+        raise OptionError("--out must be a folder when voxelising several inputs or a folder")
     check_output_place(out, folder=not single_file)
     targets = {path: out if single_file else out / f"{path.stem}.npz" for path in inputs}
     seen: dict[Path, Path] = {}

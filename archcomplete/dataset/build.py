@@ -26,7 +26,7 @@ from archcomplete.dataset.pyramid import chunk_origins, crop_pyramid, sample_sur
 from archcomplete.design_space import DESIGN_RESOLUTION, DESIGN_SPACE_M, FINE_PITCH_M, pitch_m
 from archcomplete.errors import InputError, OptionError
 from archcomplete.files import replacing_folder, require_folder_place, sha256_of
-from archcomplete.geometry.ingest import IngestConfig, house_files
+from archcomplete.geometry.ingest import IngestConfig, house_sources
 from archcomplete.geometry.part import DEFAULT_DROP
 from archcomplete.geometry.raster import or_pool
 from archcomplete.seeds import check_seed
@@ -76,21 +76,6 @@ class HouseJob:
     aug: Augmentation
 
 
-def expand_sources(sources: Sequence[str | Path]) -> list[Path]:
-    """Files as given, folders expanded to their supported house files (sorted); a file named
-    twice (a folder and a file in it, or the same path twice) is one source, not a house
-    the store holds twice as often."""
-    out: list[Path] = []
-    seen: set[Path] = set()
-    for s in map(Path, sources):
-        for path in house_files(s) if s.is_dir() else [s]:
-            key = path.resolve()
-            if key not in seen:
-                seen.add(key)
-                out.append(path)
-    return out
-
-
 MAX_HOUSES = 200_000   # about 13 GB of store: 130 times the paper's 1500 houses
 
 
@@ -98,7 +83,7 @@ def plan_build(sources: Sequence[str | Path], procedural: int, cfg: BuildConfig)
     """Every house sample of the build, in store order; a build of more than ``MAX_HOUSES``
     is refused before any file is read (a slip of ``--procedural`` or ``--augment`` planned
     without end, then ran out of memory)."""
-    files = expand_sources(sources)
+    files = house_sources(sources)
     planned = (len(files) + procedural) * cfg.augment
     if planned > MAX_HOUSES:
         raise OptionError(f"a build of {planned:,} houses ({len(files) + procedural:,} sources x {cfg.augment} "

@@ -6,6 +6,8 @@ naming the file and the reason.
 
 from __future__ import annotations
 
+from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,6 +49,30 @@ class House:
 def house_files(folder: str | Path) -> list[Path]:
     """Every file under ``folder`` (recursively) in a supported format, sorted."""
     return sorted(p for p in Path(folder).rglob("*") if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES)
+
+
+def house_sources(sources: Sequence[str | Path]) -> list[Path]:
+    """Files as given, folders expanded to their house files (``house_files``); a file named
+    twice (a folder and a file in it, or the same path twice) is one source. A folder without
+    a house file is refused in one line, naming what it holds: a folder of .vox models or a
+    mistyped one would otherwise add nothing, silently."""
+    out: list[Path] = []
+    seen: set[Path] = set()
+    for s in map(Path, sources):
+        found = house_files(s) if s.is_dir() else [s]
+        if s.is_dir() and not found:
+            others = Counter(p.suffix.lower() or "(no suffix)" for p in s.rglob("*") if p.is_file())
+            if not others:
+                raise InputError(s, "the folder is empty: give house files or folders of them")
+            held = ", ".join(f"{n} {suffix}" for suffix, n in others.most_common(4)) + (" ..." if len(others) > 4
+                                                                                       else "")
+            raise InputError(s, f"the folder holds no house file ({', '.join(SUPPORTED_SUFFIXES)}), only {held}")
+        for path in found:
+            key = path.resolve()
+            if key not in seen:
+                seen.add(key)
+                out.append(path)
+    return out
 
 
 def load_parts(path: str | Path, config: IngestConfig | None = None) -> list[Part]:
