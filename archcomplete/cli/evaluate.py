@@ -61,6 +61,6 @@ def evaluate_cmd(
     out_console.print(f"COV {100 * u.get('cov', float('nan')):.1f} %, MMD {g(u.get('mmd'))}, "
                       f"1-NNA {100 * u.get('nna', float('nan')):.1f} % (ideal {100 * u.get('nna_ideal', float('nan')):.1f} %; "
                       f"{u.get('empty', 0)} of {u.get('samples', 0)} "
-                      f"samples empty); UHD {g(c['uhd'])}, TMD {g(c['tmd'])} on {c['inputs']} unseen houses",
+                      f"samples empty); UHD {g(c['uhd'])}, TMD {g(c['tmd'])} on {c['inputs']} unseen house{'' if c['inputs'] == 1 else 's'}",
                       markup=False)
     out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False)
