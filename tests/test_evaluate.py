@@ -165,6 +165,19 @@ def test_every_run_records_its_split_in_the_checkpoint(heldout_runs):
         assert split.sources == tuple(sorted(str(sha[r]) for r in (0, 1, 2)))
 
 
+def test_a_split_records_where_its_store_is_from_any_folder(store2, tmp_path, monkeypatch):
+    """A run trained with --data ds.zarr recorded "ds.zarr": evaluated from another folder, its
+    training store was "not at hand" (no novelty), or another store of that name was taken."""
+    import shutil
+
+    from archcomplete.train.split import make_split
+
+    shutil.copytree(store2, tmp_path / "ds.zarr")
+    monkeypatch.chdir(tmp_path)
+    assert make_split("ds.zarr").store == str(tmp_path.resolve() / "ds.zarr")
+    assert make_split("file://" + str(tmp_path / "ds.zarr")).store == "file://" + str(tmp_path / "ds.zarr")
+
+
 def test_heldout_figures_are_computed_on_the_houses_the_runs_never_saw(heldout_runs, tmp_path):
     _, store, vq, gpt, up = heldout_runs
     res = runner.invoke(app, ["evaluate", "--runs", f"{gpt},{up}", "--data", str(store), "--out", str(tmp_path),

@@ -42,6 +42,13 @@ def store_text(path: str | Path) -> str:
     return str(path).rstrip("/") if is_url(path) else str(path)
 
 
+def store_place(path: str | Path) -> str:
+    """Where a store is, said so that it means the same from any folder: a URL as
+    ``store_text``, a local path made absolute. What a run records of the store it trained
+    on: a relative path, read from another folder, names another store or none."""
+    return store_text(path) if is_url(path) else str(Path(path).resolve())
+
+
 def protocols(url: str) -> list[str]:
     """The URL's protocols, outermost first: ``["s3"]`` of ``s3://bucket/x``,
     ``["simplecache", "s3"]`` of ``simplecache::s3://bucket/x``."""

@@ -25,11 +25,10 @@ def tokens_source(store: str | Path, vqgan_run: str | Path) -> str:
     """What a token file was made from (the store, its content's fingerprint, and the VQGAN
     checkpoint's sha256): the stamp the transformer recipe compares before reusing cached
     tokens, so a store rebuilt in the same place is encoded again."""
-    from archcomplete.store.location import is_url, store_text
+    from archcomplete.store.location import store_place
     from archcomplete.store.zarr_store import store_fingerprint
 
-    where = store_text(store) if is_url(store) else Path(store).resolve()   # a URL has no resolve()
-    return f"{where} {store_fingerprint(store)} {checkpoint_digest(vqgan_run)}"
+    return f"{store_place(store)} {store_fingerprint(store)} {checkpoint_digest(vqgan_run)}"
 
 
 @torch.no_grad()

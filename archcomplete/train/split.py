@@ -22,7 +22,7 @@ METADATA_KEY = "split"
 class Split:
     """The houses one run trained on."""
 
-    store: str                       # the store as given (a path or a URL)
+    store: str                       # the store: a URL, or an absolute path (location.store_place)
     fingerprint: str                 # its content hash (store.zarr_store.store_fingerprint)
     holdout: int                     # the K of --holdout K (0: trained on every valid house)
     positions: tuple[int, ...]       # positions among the store's valid houses (what the datasets take)
@@ -81,14 +81,14 @@ def make_split(store: str | Path, holdout: int = 0) -> Split:
 
 def split_of_positions(store: str | Path, positions: Sequence[int] | None, holdout: int = 0) -> Split:
     """The split of a run trained on these positions among the store's valid houses (None: all)."""
-    from archcomplete.store.location import store_text
+    from archcomplete.store.location import store_place
     from archcomplete.store.zarr_store import store_fingerprint
     from archcomplete.train.data import valid_houses
 
     _, valid = valid_houses(store, validate=False)
     positions = list(range(len(valid))) if positions is None else [int(p) for p in positions]
     rows = [int(valid[p]) for p in positions]
-    return Split(store_text(store), store_fingerprint(store), int(holdout), tuple(positions), tuple(rows),
+    return Split(store_place(store), store_fingerprint(store), int(holdout), tuple(positions), tuple(rows),
                  tuple(sorted(set(source_ids(store, rows)))))
 
 
