@@ -149,6 +149,10 @@ def test_voxelize_and_data_build_take_folders_and_refuse_one_without_houses(hous
             res = runner.invoke(app, args)
             assert res.exit_code == 1 and res.stderr.strip() == f"error: {folder}: {said}", (args, res.output)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty", "v"]
+    res = runner.invoke(app, ["voxelize", str(tmp_path / "empty"), str(house_dir / "house_0003_0000.glb"),
+                              "--out", str(tmp_path / "w")])      # in a batch, the folder fails alone
+    assert res.exit_code == 1 and res.stderr.count("error: ") == 1 and "the folder is empty" in res.stderr
+    assert sorted(p.name for p in (tmp_path / "w").iterdir()) == ["house_0003_0000.npz"]
 
 
 def test_an_empty_grid_is_refused_by_name_where_a_format_needs_mass(tmp_path):

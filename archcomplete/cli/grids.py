@@ -120,10 +120,18 @@ def voxelize_cmd(
     ing, cfg = ingest_config(config, unit, up, force)
     dropped = drop_set(cfg, drop, keep)
     folders = [p for p in inputs if p.is_dir()]
-    inputs = house_sources(inputs)               # folders expanded; a file named twice is voxelised once
-    single_file = len(inputs) == 1 and not folders and out.suffix.lower() == ".npz"
     if (len(inputs) > 1 or folders) and out.suffix.lower() == ".npz":
         raise OptionError("--out must be a folder when voxelising several inputs or a folder")
+    failures = 0
+    found: list[Path] = []
+    for given in inputs:                         # folders expanded; one without a house file fails alone
+        try:
+            found += house_sources([given])
+        except InputError as exc:
+            fail(str(exc))
+            failures += 1
+    inputs = house_sources(found)                # a file named twice is voxelised once
+    single_file = len(inputs) == 1 and not folders and out.suffix.lower() == ".npz"
     check_output_place(out, folder=not single_file)
     targets = {path: out if single_file else out / f"{path.stem}.npz" for path in inputs}
     seen: dict[Path, Path] = {}
@@ -132,7 +140,6 @@ def voxelize_cmd(
             raise OptionError(f"{seen[target]} and {path} would both be written to {target}: voxelise them into "
                               "separate --out folders, or rename one")
         seen[target] = path
-    failures = 0
     with progress_bar() as prog:
         task = prog.add_task(f"voxelising at {resolution}^3", total=len(inputs))
         for path in inputs:
