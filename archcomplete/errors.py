@@ -30,3 +30,15 @@ def first_line(exc: BaseException, limit: int | None = 120) -> str:
     one-line refusal quotes of a parser's error, which can run to pages."""
     line = (str(exc).splitlines() or [""])[0]
     return line if limit is None else line[:limit]
+
+
+def parse_json(text: str | bytes):
+    """``json.loads``, with JSON nested too deeply for the parser (a damaged or hostile file:
+    ``[[[[...`` 100,000 deep) raised as the ``ValueError`` every other malformed JSON is,
+    where the parser raises ``RecursionError``, which the readers' one-line refusals missed."""
+    import json
+
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise ValueError("nested too deeply to read") from None

@@ -288,6 +288,12 @@ def _store_bad_json(d):
     return path
 
 
+def _store_deep_json(d):
+    path = _store(d)                      # JSON's parser raises RecursionError, not ValueError, on this
+    (path / "zarr.json").write_text('{"attributes": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    return path
+
+
 def _store_incomplete(d):
     return _store(d)                      # created, no shard built
 
@@ -359,6 +365,7 @@ VOXELS = "convert {f} --out {out}/x.npz"
 PLAN = "plan {f} --run {d}/no-run --out {out}/plans"
 STORE_TRAIN = "train vqgan --data {f} --out {out}/run"
 STORE_HOUSE = "convert {f}#0 --out {out}/x.npz"
+STORE_BUILD = "data build --procedural 1 --out {f}"
 CKPT = "sample --run {run} --out {out}/samples"
 GOOD_GLB = "voxelize {good} --out {out}/x.npz --config {f}"
 TRAIN_CONFIG = "train upsampler --level 1 --data {d}/none.zarr --out {out}/run --config {f}"
@@ -439,6 +446,10 @@ CASES = [
     ("store-newer-schema-house", STORE_HOUSE, _store_newer_schema),
     ("grid-zarr-corrupt-metadata", VOXELS, _store_bad_json),       # a .zarr given as a grid
     ("grid-zarr-without-metadata", VOXELS, _not_a_store),
+    ("store-deep-metadata", STORE_TRAIN, _store_deep_json),
+    ("grid-zarr-deep-metadata", VOXELS, _store_deep_json),
+    ("store-corrupt-metadata-build", STORE_BUILD, _store_bad_json),   # data build --out a damaged store
+    ("store-deep-metadata-build", STORE_BUILD, _store_deep_json),
     # checkpoints
     ("checkpoint-pickled-object", CKPT, _run(_ckpt_pickled)),
     ("checkpoint-truncated", CKPT, _run(_ckpt_truncated)),
@@ -454,11 +465,12 @@ CASES = [
     ("train-config-unknown-setting", TRAIN_CONFIG, _text("train.json", json.dumps({"model": "upsampler", "preset": "x",
                                                                                   "batch_size": 2, "colour": 3}))),
     ("train-config-not-json", TRAIN_CONFIG, _text("train2.json", "{'model': 1")),
+    ("train-config-nested-too-deep", TRAIN_CONFIG, _text("deep.json", "[" * 100_000 + "]" * 100_000)),
 ]
 
 
 def test_the_table_is_at_least_forty_inputs_across_every_reader():
-    readers = {HOUSE, VOXELS, PLAN, STORE_TRAIN, STORE_HOUSE, CKPT, GOOD_GLB, TRAIN_CONFIG}
+    readers = {HOUSE, VOXELS, PLAN, STORE_TRAIN, STORE_HOUSE, STORE_BUILD, CKPT, GOOD_GLB, TRAIN_CONFIG}
     assert len(CASES) >= 40 and len({c[0] for c in CASES}) == len(CASES)
     assert {c[1] for c in CASES} == readers
     print(f"{len(CASES)} hostile inputs")
@@ -483,7 +495,9 @@ def test_a_hostile_input_is_one_line_exit_nonzero_nothing_written(tmp_path, name
     assert lines[0].startswith(f"error: {bad}: ") and len(lines[0]) < 400, (name, lines[0])
     if name.startswith("store-newer-schema"):
         assert "newer than this code" in lines[0]
-    said = {"grid-zarr-corrupt-metadata": "not a readable Zarr store (its zarr.json: JSONDecodeError)",
+    said = {"grid-zarr-corrupt-metadata": "not a readable Zarr store (its zarr.json: JSONDecodeError: Expecting",
+            "grid-zarr-deep-metadata": "not a readable Zarr store (its zarr.json: ValueError: nested too deeply",
+            "train-config-nested-too-deep": "not a JSON config (nested too deeply to read)",
             "grid-zarr-without-metadata": "not a Zarr store (no zarr.json)"}
     assert said.get(name, "") in lines[0], (name, lines[0])
     assert not any(out.iterdir()), (name, list(out.rglob("*")))                       # nothing written

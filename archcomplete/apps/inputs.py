@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.design_space import RESOLUTIONS, pitch_m, smallest_resolution_holding
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, first_line, parse_json
 from archcomplete.geometry.voxelize import VoxelGrid
 
 HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".ifc"}
@@ -27,17 +27,16 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None)
     path = Path(text)
     suffix = path.suffix.lower()
     if path.is_dir() and suffix == ".zarr":
-        import json
 
         from archcomplete.store.detail import DETAIL_SCHEMA, read_detail
         from archcomplete.store.layout import SCHEMA_NAME
 
         try:
-            name = json.loads((path / "zarr.json").read_text()).get("attributes", {}).get("schema_name")
+            name = parse_json((path / "zarr.json").read_text()).get("attributes", {}).get("schema_name")
         except FileNotFoundError:
             raise InputError(path, "not a Zarr store (no zarr.json)") from None
         except (OSError, ValueError, AttributeError) as exc:
-            raise InputError(path, f"not a readable Zarr store (its zarr.json: {exc.__class__.__name__})") from None
+            raise InputError(path, f"not a readable Zarr store (its zarr.json: {exc.__class__.__name__}: {first_line(exc)})") from None
         if name == DETAIL_SCHEMA:
             return read_detail(path)
         if name == SCHEMA_NAME:

@@ -6,8 +6,9 @@ never guessed."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
+
+from archcomplete.errors import parse_json
 
 
 def provenance_of(spec: str | Path) -> dict:
@@ -56,7 +57,7 @@ def _design_file(path: Path) -> dict:
     grid file's own ``source``."""
     for sidecar in sorted(path.parent.glob("*.json")):
         try:
-            data = json.loads(sidecar.read_text())
+            data = parse_json(sidecar.read_text())
         except (OSError, ValueError):
             continue
         if isinstance(data, dict) and isinstance(data.get("results"), list) and path.name in data["results"]:
@@ -76,7 +77,7 @@ def _design_file(path: Path) -> dict:
 
 def _detail_result(path: Path) -> dict:
     try:
-        attrs = json.loads((path / "zarr.json").read_text()).get("attributes", {})
+        attrs = parse_json((path / "zarr.json").read_text()).get("attributes", {})
     except (OSError, ValueError, AttributeError):
         return {"Source": str(path)}
     source = attrs.get("source") or ""

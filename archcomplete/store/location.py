@@ -17,13 +17,12 @@ which is passed to every URL's filesystem and wins over the others.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
 from pathlib import Path
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, parse_json
 from archcomplete.files import write_text_atomic
 
 OPTIONS_ENV = "ARCHCOMPLETE_STORAGE_OPTIONS"
@@ -68,7 +67,7 @@ def storage_options(url: str) -> dict:
     text = os.environ.get(OPTIONS_ENV, "").strip()
     if text:
         try:
-            extra = json.loads(text)
+            extra = parse_json(text)
         except ValueError as exc:
             raise InputError(OPTIONS_ENV, f"not JSON ({exc})") from None
         if not isinstance(extra, dict):

@@ -21,7 +21,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
-from archcomplete.errors import InputError, first_line
+from archcomplete.errors import InputError, first_line, parse_json
 from archcomplete.store.layout import (
     BUILD_DIR,
     CHUNKS_PER_HOUSE,
@@ -92,7 +92,7 @@ def mark_done(path: str | Path, shard: int, stats: dict) -> None:
 def read_marker(path: str | Path, shard: int) -> dict | None:
     """A complete shard's stats; None when it is not marked (or its marker is unreadable)."""
     try:
-        return json.loads(Location(path).read_text(_marker_rel(shard)))
+        return parse_json(Location(path).read_text(_marker_rel(shard)))
     except (OSError, ValueError):
         return None
 
@@ -128,7 +128,7 @@ def root_attributes_raw(path: str | Path) -> dict | None:
     """The root group's attributes as stored, without opening the store (None when there
     is no root ``zarr.json`` or it is not JSON)."""
     try:
-        return json.loads(Location(path).read_text("zarr.json")).get("attributes") or {}
+        return parse_json(Location(path).read_text("zarr.json")).get("attributes") or {}
     except (OSError, ValueError, AttributeError):
         return None
 

@@ -15,7 +15,7 @@ import types
 import typing
 from pathlib import Path
 
-from archcomplete.errors import InputError, first_line
+from archcomplete.errors import InputError, first_line, parse_json
 from archcomplete.files import make_folder
 from archcomplete.train.config import TrainConfig
 
@@ -40,7 +40,7 @@ def read_train_config(path: str | Path, model: str | None = None) -> TrainConfig
     """The TrainConfig in ``path``; with ``model``, refuses a config of another model."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        data = parse_json(path.read_text())
     except OSError as exc:
         raise InputError(path, f"cannot read the config ({exc.strerror or exc})") from None
     except ValueError as exc:
@@ -75,7 +75,7 @@ def read_overrides(path: str | Path) -> dict:
         elif suffix == ".toml":
             data = tomllib.loads(text)
         elif suffix == ".json":
-            data = json.loads(text)
+            data = parse_json(text)
         else:
             raise InputError(path, "overrides are a .yaml, .yml, .toml or .json file")
     except InputError:
