@@ -111,6 +111,15 @@ def test_refusals_name_the_problem(runs, tmp_path):
     res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--overlap", "third",
                               "--out", str(tmp_path / "x.npz")])
     assert res.exit_code != 0 and "unknown overlap 'third' (quarter or half)" in res.output
+    # a device this machine has not: one line before the models load (was torch's AssertionError)
+    absent = [("tpu", "--device must be cpu, cuda or cuda:N, got 'tpu'")]
+    if not torch.cuda.is_available():
+        absent.append(("cuda", "--device cuda: this machine has no CUDA device (or torch was built without CUDA); "
+                               "use --device cpu"))
+    for device, said in absent:
+        res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--device", device,
+                                  "--out", str(tmp_path / "x.npz")])
+        assert res.exit_code == 2 and res.stderr.strip() == f"error: {said}", res.output
     assert not (tmp_path / "x.npz").exists()
     # an output place that cannot be written is refused before any detailing, and kept as it was
     (tmp_path / "taken.zarr").write_text("a file")

@@ -211,6 +211,25 @@ def vary_cmd(
                                       "seed": seed}, ups, detail, ifc=ifc, progress=models.progress)
 
 
+def check_device(device: str) -> None:
+    """Refuse, before any work, a --device this machine does not have: torch raised it as an
+    assertion ("Torch not compiled with CUDA enabled") once the models were loaded."""
+    import re
+
+    import torch
+
+    match = re.fullmatch(r"(cpu|cuda)(?::(\d+))?", device)
+    if match is None or (match[1] == "cpu" and match[2] is not None):
+        raise OptionError(f"--device must be cpu, cuda or cuda:N, got {device!r}")
+    if match[1] == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise OptionError("--device cuda: this machine has no CUDA device (or torch was built without CUDA); "
+                              "use --device cpu")
+        if match[2] is not None and int(match[2]) >= count:
+            raise OptionError(f"--device {device}: this machine has {count} CUDA device(s), cuda:0 to cuda:{count - 1}")
+
+
 @commands.command("detail")
 @guard
 def detail_cmd(
@@ -231,7 +250,7 @@ def detail_cmd(
     seed: SeedOpt = 0,
     dense: Annotated[bool, typer.Option("--dense", help="Also run patches whose input is empty.")] = False,
     preview: Annotated[Optional[Path], typer.Option("--preview", help="Also write a PNG preview.")] = None,
-    device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
+    device: Annotated[str, typer.Option("--device", help="cpu, cuda or cuda:N.")] = "cpu",
     ifc: Annotated[bool, typer.Option("--ifc", help="Also write the result as IFC4 beside OUT (OUT.ifc).")] = False,
 ) -> None:
     """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
@@ -242,6 +261,7 @@ def detail_cmd(
 
     if out.suffix.lower() not in (".npz", ".zarr"):
         raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
+    check_device(device)
     check_output_place(out, folder=out.suffix.lower() == ".zarr", store=True)
     if out.suffix.lower() == ".zarr":
         check_detail_out(out)
