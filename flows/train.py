@@ -26,7 +26,7 @@ import typer
 from prefect import flow, task
 
 from archcomplete.cli.common import DataOpt
-from archcomplete.cli.train import OverridesOpt, PresetOpt, ResumeOpt
+from archcomplete.cli.train import PresetOpt, ResumeOpt
 from archcomplete.errors import OptionError
 from archcomplete.pretrained import PRETRAINED
 from flows.command import run
@@ -156,7 +156,9 @@ def main(
     init_from: Annotated[Optional[str], typer.Option(
         "--init-from", help="Fine-tune every model: pretrained (each from its shipped run) or a folder of runs as "
                             "this flow writes them (RUNS/vqgan, RUNS/transformer, RUNS/upsamplerN).")] = None,
-    overrides: OverridesOpt = None,
+    overrides: Annotated[Optional[Path], typer.Option(
+        "--overrides", help="Settings to change on top of the preset in every training: a YAML, TOML or JSON file "
+                            "nested as RUN/config.json is, e.g. 'vqgan: {lr: 2.0e-4}'.")] = None,
 ) -> None:
     """Train stage 1, stage 2 or both as Prefect flows; prints the runs."""
     if stage not in ("1", "2", "all"):

@@ -17,7 +17,8 @@ runner = CliRunner()
     (pipeline, ["--steps", "--levels", "--parallel", "--nproc-per-node", "--detail-to", "--data", "--preset",
                 "--init-from"]),
     (data, ["--procedural", "--houses-per-shard", "--workers", "--dask-address", "--retrain-deployment"]),
-    (train, ["--stage", "--gpus", "--vqgan-steps", "--upsampler-steps", "--resume", "--preset"]),
+    (train, ["--stage", "--gpus", "--vqgan-steps", "--upsampler-steps", "--resume", "--preset", "--init-from",
+             "--overrides"]),
     (evaluate, ["--transformer", "--upsamplers", "--samples", "--refs"]),
 ])
 def test_every_option_has_help(module, options):
@@ -65,5 +66,5 @@ def test_the_parsers():
     assert parse_levels("3,1") == [3, 1]
     with pytest.raises(ValueError, match="--stage must be"):
         train.main(data="x", out="y", stage="3")
-    with pytest.raises(ValueError, match="the finetune preset continues a trained run, and this flow starts"):
+    with pytest.raises(ValueError, match="the finetune preset continues a trained run: give --init-from"):
         train.main(data="x", out="y", preset="finetune")

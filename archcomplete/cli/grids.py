@@ -119,17 +119,18 @@ def voxelize_cmd(
         raise OptionError(f"--resolution must be one of {', '.join(map(str, RESOLUTIONS))}")
     ing, cfg = ingest_config(config, unit, up, force)
     dropped = drop_set(cfg, drop, keep)
-    folders = [p for p in inputs if p.is_dir()]
-    if (len(inputs) > 1 or folders) and out.suffix.lower() == ".npz":
-        raise OptionError("--out must be a folder when voxelising several inputs or a folder")
     failures = 0
     found: list[Path] = []
+    folders = False
     for given in inputs:                         # folders expanded; one without a house file fails alone
         try:
             found += house_sources([given])
+            folders = folders or given.is_dir()
         except InputError as exc:
             fail(str(exc))
             failures += 1
+    if (len(inputs) > 1 or folders) and out.suffix.lower() == ".npz":
+        raise OptionError("--out must be a folder when voxelising several inputs or a folder")
     inputs = house_sources(found)                # a file named twice is voxelised once
     single_file = len(inputs) == 1 and not folders and out.suffix.lower() == ".npz"
     check_output_place(out, folder=not single_file)
