@@ -50,12 +50,14 @@ class Start:
     overrides: str | None = None
 
     def args(self, name: str) -> tuple[str, ...]:
-        """The options of the training of model ``name`` (vqgan, transformer, upsamplerN)."""
+        """The options of the training of model ``name`` (vqgan, transformer, upsamplerN), with
+        absolute paths: a task may run in another folder (a worker's)."""
         args: list[str] = []
         if self.init_from:
-            args += ["--init-from", self.init_from if self.init_from == PRETRAINED else str(Path(self.init_from) / name)]
+            args += ["--init-from", self.init_from if self.init_from == PRETRAINED
+                     else str(Path(self.init_from).resolve() / name)]
         if self.overrides:
-            args += ["--overrides", self.overrides]
+            args += ["--overrides", str(Path(self.overrides).resolve())]
         return tuple(args)
 
     def check(self, preset: str, models: list[str]) -> None:

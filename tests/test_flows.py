@@ -104,14 +104,16 @@ def test_stage2_flow_fine_tunes_from_pretrained_or_a_runs_folder_with_overrides(
     assert state["config"]["ddpm"]["lr"] != 3.0e-5     # no overrides given this time
 
 
-def test_the_train_flow_refuses_a_bad_start_before_anything_trains(tmp_path):
+def test_the_train_flow_refuses_a_bad_start_before_anything_trains(tmp_path, monkeypatch):
     """A missing source run, a bad overrides file or the finetune preset without a source is
     one line before the first training starts (a stage-2 fault no longer waits for stage 1)."""
     from archcomplete.errors import InputError, OptionError
     from flows.train import Start
 
-    assert Start("pretrained", "o.yaml").args("upsampler2") == ("--init-from", "pretrained", "--overrides", "o.yaml")
-    assert Start(str(tmp_path)).args("vqgan") == ("--init-from", str(tmp_path / "vqgan"))
+    monkeypatch.chdir(tmp_path)    # relative paths reach the trainings absolute: a task may run elsewhere
+    assert Start("pretrained", "o.yaml").args("upsampler2") == ("--init-from", "pretrained", "--overrides",
+                                                                str(tmp_path.resolve() / "o.yaml"))
+    assert Start("runs").args("vqgan") == ("--init-from", str(tmp_path.resolve() / "runs" / "vqgan"))
     (tmp_path / "vqgan").mkdir()
     with pytest.raises(InputError, match=r"upsampler1"):
         Start(str(tmp_path)).check("tiny", ["upsampler1"])
