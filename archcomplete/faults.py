@@ -42,6 +42,12 @@ _NAMED_CAUSES = {
     "ConnectTimeoutError": "the object store is unreachable (timed out)",
     "ClientConnectorError": "the object store is unreachable",
     "ServerTimeoutError": "the object store is unreachable (timed out)",
+    # botocore's and google-auth's: raised before any request, and not turned into an OSError by s3fs or gcsfs
+    "NoCredentialsError": "no credentials for the object store were found (set AWS_PROFILE, or AWS_ACCESS_KEY_ID "
+                          "and AWS_SECRET_ACCESS_KEY, or ARCHCOMPLETE_STORAGE_OPTIONS)",
+    "PartialCredentialsError": "the object store's credentials are incomplete (a key without its secret?)",
+    "DefaultCredentialsError": "no credentials for the object store were found (set GOOGLE_APPLICATION_CREDENTIALS, "
+                               "or ARCHCOMPLETE_STORAGE_OPTIONS)",
 }
 
 

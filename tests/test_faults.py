@@ -104,6 +104,27 @@ def test_an_unreachable_object_store_is_one_line(tmp_path, monkeypatch):
     assert not (tmp_path / "run").exists()
 
 
+def test_an_object_store_without_credentials_is_one_line(tmp_path, monkeypatch):
+    """s3:// with no credentials anywhere: botocore raises NoCredentialsError before any request,
+    which s3fs does not turn into an OSError, so it was a traceback from every command."""
+    import s3fs
+
+    for name in [k for k in os.environ if k.startswith("AWS_")] + ["ARCHCOMPLETE_STORAGE_OPTIONS"]:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("AWS_EC2_METADATA_DISABLED", "true")            # no instance-metadata lookup
+    monkeypatch.setenv("AWS_SHARED_CREDENTIALS_FILE", str(tmp_path / "none"))
+    monkeypatch.setenv("AWS_CONFIG_FILE", str(tmp_path / "none"))
+    monkeypatch.setenv("ARCHCOMPLETE_LOG_DIR", str(tmp_path / "logs"))
+    s3fs.S3FileSystem.clear_instance_cache()       # one made by an earlier test may hold credentials
+    url = "s3://archcomplete-no-such-bucket/ds.zarr"
+    for args in (["validate", url], ["train", "vqgan", "--data", url, "--out", str(tmp_path / "run")],
+                 ["convert", f"{url}#0", "--out", str(tmp_path / "x.npz")]):
+        res = runner.invoke(app, args)
+        _one_line(res, r"no credentials for the object store were found \(set AWS_PROFILE")
+    assert not (tmp_path / "run").exists() and not (tmp_path / "x.npz").exists()
+    s3fs.S3FileSystem.clear_instance_cache()
+
+
 def die(*args, **kwargs):
     """A shard task whose worker process dies (as under the OOM killer)."""
     os._exit(9)
