@@ -73,8 +73,9 @@ def cause_of(exc: BaseException) -> str | None:
         if isinstance(exc, Fault):
             return exc.cause
         name = type(exc).__name__
-        if name in _NAMED_CAUSES:
-            return _NAMED_CAUSES[name]
+        named = next((c.__name__ for c in type(exc).__mro__ if c.__name__ in _NAMED_CAUSES), None)
+        if named is not None:   # by class or base class: aiohttp's ClientConnectorDNSError is a ClientConnectorError
+            return _NAMED_CAUSES[named]
         if isinstance(exc, OSError) and exc.errno in _ERRNO_CAUSES:
             where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
             return _ERRNO_CAUSES[exc.errno] + where

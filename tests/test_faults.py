@@ -240,6 +240,11 @@ def test_causes_are_found_through_the_exception_chain():
     except RuntimeError as exc:
         assert cause_of(exc) == "no space left on device"
     assert cause_of(KilledWorker("shard-0")).startswith("a Dask worker was lost")
+    from aiohttp.client_exceptions import ClientConnectorDNSError, ClientConnectorError
+
+    assert issubclass(ClientConnectorDNSError, ClientConnectorError)   # named by its base class (a DNS failure)
+    dns = ClientConnectorDNSError.__new__(ClientConnectorDNSError)
+    assert cause_of(dns) == "the object store is unreachable"
     assert cause_of(ConnectionResetError()) .startswith("the object store is unreachable")
     assert cause_of(ValueError("a bug")) is None
     with pytest.raises(Fault, match=r"^store s: shard 3: permission denied \(x\); do this$"):
