@@ -59,7 +59,8 @@ def training_positions(store: str | Path, holdout: int) -> list[int] | None:
         return None
     path, rows = valid_houses(store, validate=False)
     if holdout >= len(rows):
-        raise InputError(store, f"--holdout {holdout} leaves no house to train on ({len(rows)} valid houses)")
+        valid = f"{len(rows)} valid house{'' if len(rows) == 1 else 's'}"
+        raise InputError(store, f"--holdout {holdout} leaves no house to train on ({valid})")
     sources = source_ids(path, rows.tolist())
     held = set(sources[len(rows) - holdout:])
     keep = [i for i in range(len(rows) - holdout) if sources[i] not in held]
