@@ -138,6 +138,9 @@ def test_voxelize_and_data_build_take_folders_and_refuse_one_without_houses(hous
     res = runner.invoke(app, ["voxelize", str(house_dir), str(house_dir / "house_0003_0001.glb"), "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in out.iterdir()) == ["house_0003_0000.npz", "house_0003_0001.npz"]
+    res = runner.invoke(app, ["parts", str(house_dir), "--json"])
+    assert res.exit_code == 0 and {r["file"] for r in json.loads(res.stdout)} == {
+        str(house_dir / "house_0003_0000.glb"), str(house_dir / "house_0003_0001.glb")}, res.output
     res = runner.invoke(app, ["voxelize", str(house_dir), "--out", str(tmp_path / "one.npz")])
     assert res.exit_code == 2 and "--out must be a folder" in res.stderr and not (tmp_path / "one.npz").exists()
     (tmp_path / "empty").mkdir()

@@ -54,10 +54,28 @@ def houses_generate(
     out_console.print(f"wrote {len(paths)} houses to {out}")
 
 
+def house_inputs(inputs: list[Path]) -> tuple[list[Path], int]:
+    """(the house files ``inputs`` name, folders expanded as data build expands them, each
+    once; how many inputs failed): a folder without a house file is one line and fails
+    alone, so a batch carries on."""
+    from archcomplete.geometry.ingest import house_sources
+
+    found: list[Path] = []
+    failures = 0
+    for given in inputs:
+        try:
+            found += house_sources([given])
+        except InputError as exc:
+            fail(str(exc))
+            failures += 1
+    return house_sources(found), failures
+
+
 @commands.command("parts")
 @guard
 def parts_cmd(
-    inputs: Annotated[list[Path], typer.Argument(help="House files (OBJ, glTF/GLB, PLY, STL, OFF, IFC).")],
+    inputs: Annotated[list[Path], typer.Argument(help="House files (OBJ, glTF/GLB, PLY, STL, OFF, IFC), or folders "
+                                                      "of them.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print a JSON list of parts.")] = False,
     unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
     drop: DropOpt = None, keep: KeepOpt = None, config: ConfigOpt = None,
@@ -67,7 +85,9 @@ def parts_cmd(
 
     ing, cfg = ingest_config(config, unit, up, force)
     dropped = drop_set(cfg, drop, keep)
-    rows, failures = [], 0
+    several = len(inputs) > 1 or any(p.is_dir() for p in inputs)
+    inputs, failures = house_inputs(inputs)
+    rows = []
     for path in inputs:
         try:
             house = load_house(path, ing)
@@ -80,7 +100,7 @@ def parts_cmd(
         for p in house.parts:
             row = {"name": p.name, "label": p.label, "faces": p.faces, "closed": p.closed,
                    "action": "dropped" if p.label in dropped else "kept"}
-            if len(inputs) > 1:
+            if several:
                 row["file"] = str(path)
             rows.append(row)
         if not as_json:
@@ -110,7 +130,7 @@ def voxelize_cmd(
 ) -> None:
     """Voxelise house files solid (rooms void) and write npz grids with occ, origin_m, pitch_m."""
     from archcomplete.design_space import RESOLUTIONS
-    from archcomplete.geometry.ingest import house_sources, load_house
+    from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_house
     from archcomplete.voxels.npz import save_grid
     from archcomplete.voxels.preview import write_preview
@@ -119,19 +139,11 @@ def voxelize_cmd(
         raise OptionError(f"--resolution must be one of {', '.join(map(str, RESOLUTIONS))}")
     ing, cfg = ingest_config(config, unit, up, force)
     dropped = drop_set(cfg, drop, keep)
-    failures = 0
-    found: list[Path] = []
-    folders = False
-    for given in inputs:                         # folders expanded; one without a house file fails alone
-        try:
-            found += house_sources([given])
-            folders = folders or given.is_dir()
-        except InputError as exc:
-            fail(str(exc))
-            failures += 1
-    if (len(inputs) > 1 or folders) and out.suffix.lower() == ".npz":
+    given = inputs
+    inputs, failures = house_inputs(given)
+    folders = any(p.is_dir() for p in given)
+    if (len(given) > 1 or folders) and out.suffix.lower() == ".npz" and inputs:
         raise OptionError("--out must be a folder when voxelising several inputs or a folder")
-    inputs = house_sources(found)                # a file named twice is voxelised once
     single_file = len(inputs) == 1 and not folders and out.suffix.lower() == ".npz"
     check_output_place(out, folder=not single_file)
     targets = {path: out if single_file else out / f"{path.stem}.npz" for path in inputs}
