@@ -282,12 +282,51 @@ def test_a_second_run_replaces_the_first_runs_results(tmp_path):
     (tmp_path / "sample_plan.npz").write_bytes(b"")     # not a result name: stays
     write_results([occ], tokens[:1], tmp_path, "sample", {"seed": 5}, sidecar_name="samples.json")
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["complete.json", "complete_000.glb", "complete_000.npz", "complete_000.png",
+    assert names == [".archcomplete.lock", "complete.json", "complete_000.glb", "complete_000.npz", "complete_000.png",
                      "complete_000.tokens.npy", "complete_000.vox", "index.html", "notes.txt", "sample_000.glb",
                      "sample_000.npz", "sample_000.png", "sample_000.tokens.npy", "sample_000.vox", "sample_plan.npz",
                      "samples.json"]
     gallery = (tmp_path / "index.html").read_text()
     assert "sample_001" not in gallery and "sample_000.npz" in gallery and "complete_000.npz" in gallery
+
+
+def _hold_for(folder: str, seconds: float, started: str) -> None:
+    import time
+
+    from archcomplete.folder_lock import folder_lock
+
+    with folder_lock(folder, "another application run"):
+        Path(started).write_text("held")
+        time.sleep(seconds)
+
+
+def test_a_run_writing_into_a_folder_another_run_is_writing_waits_for_it(tmp_path):
+    """Two `sample` runs into one folder interleaved: the sidecar said seed 1 and three
+    results while results 0 and 1 were the other run's. The later writer now waits for the
+    folder, then replaces the earlier one's results whole."""
+    import multiprocessing
+    import time
+
+    from archcomplete.apps.designs import write_results
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:3, 20:30, 20:22] = True
+    tmp_path.mkdir(exist_ok=True)
+    started = tmp_path.parent / f"{tmp_path.name}.started"
+    holder = multiprocessing.get_context("spawn").Process(target=_hold_for, args=(str(tmp_path), 3.0, str(started)))
+    holder.start()
+    try:
+        while not started.exists():
+            time.sleep(0.05)
+        t0 = time.monotonic()
+        write_results([occ], torch.zeros((1, 512), dtype=torch.long), tmp_path, "sample", {"seed": 2},
+                      sidecar_name="samples.json")
+        waited = time.monotonic() - t0
+    finally:
+        holder.join(10)
+    assert waited > 1.5, waited                            # it waited for the holder, then wrote
+    sidecar = json.loads((tmp_path / "samples.json").read_text())
+    assert sidecar["seed"] == 2 and sidecar["results"] == ["sample_000.npz"]
 
 
 def test_designs_are_generated_and_decoded_in_bounded_batches():

@@ -92,12 +92,24 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
     ``detail_only`` only the results at those positions are detailed (detailing dominates).
     ``ifc``: each result (and each detailed result) also as IFC4, its provenance (app, run,
     seed, result) in the file's property set."""
+    from archcomplete.folder_lock import folder_lock
+
+    out = Path(out)
+    make_folder(out)
+    # one run's writing at a time: two runs into one folder interleaved their results, sidecar
+    # and gallery; the later one now waits, then replaces the earlier's results whole
+    with folder_lock(out, "another application run", wait=True):
+        return _write_results(grids, tokens, out, app, params, upsamplers, detail, exports, sidecar_name,
+                              detail_only, ifc, progress)
+
+
+def _write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: Path, app: str, params: dict,
+                   upsamplers: list | None, detail: int | None, exports, sidecar_name: str | None,
+                   detail_only: list[int] | None, ifc: bool, progress: Progress | None) -> list[Path]:
     from archcomplete.apps.export import export_grid
     from archcomplete.apps.provenance import application_properties, detail_properties
     from archcomplete.voxels.npz import save_grid
 
-    out = Path(out)
-    make_folder(out)
     remove_earlier_results(out, app)
     paths, details = [], []
     for i, occ in enumerate(grids):
