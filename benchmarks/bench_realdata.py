@@ -25,6 +25,11 @@ from archcomplete.evaluate.realdata import evaluate_real_houses, houses_seen_by,
 from archcomplete.realdata import realdata_folder
 
 
+def _given_sampler(args):
+    """Each level's own sampler, with --steps/--eta/--decision in place of its settings."""
+    return lambda run: run.sampler_with(steps=args.steps, eta=args.eta, decision=args.decision)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vqgan", default="pretrained", help="A VQGAN run, or pretrained ('' to skip).")
@@ -60,7 +65,7 @@ def main() -> None:
         runs = load_upsamplers(args.upsamplers)
         splits += [run_split(folder, "upsampler1") for folder in upsampler_folders(args.upsamplers)]
         if args.steps is not None or args.eta is not None or args.decision is not None:
-            sampler = runs[0].sampler_with(steps=args.steps, eta=args.eta, decision=args.decision)
+            sampler = _given_sampler(args)
     seen = houses_seen_by(Path(root), splits)   # never-seen houses only: the demo's runs trained on them
     if seen:
         print(f"left out, seen in training by the runs given: {', '.join(seen)}")

@@ -94,6 +94,26 @@ def test_detail_to_128_with_one_level_from_a_store_sample(runs, tmp_path):
     assert out.shape == (128,) * 3 and not (or_pool(out, 2) & ~house).any()
 
 
+def test_detail_options_change_each_levels_own_sampler(runs, tmp_path):
+    """--eta (or --steps, --decision) gave every level level 1's step count and decision, and
+    on a level that samples in one DDIM step --eta changed nothing, silently."""
+    import shutil
+
+    root, _, ups = runs
+    level2 = shutil.copytree(ups[1], tmp_path / "up2")
+    state = torch.load(level2 / "checkpoint.pt", weights_only=True)
+    state["config"]["ddpm"]["sample_steps"] = 3            # a level validated at 3 steps
+    torch.save(state, level2 / "checkpoint.pt")
+    out = tmp_path / "d.zarr"
+    res = runner.invoke(app, ["detail", str(root / "house.npz"), "--upsamplers", f"{ups[0]},{level2}", "--to", "256",
+                              "--eta", "0.5", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    samplers = zarr.open_group(out, mode="r").attrs["samplers"]
+    assert samplers == {"1": {"kind": "ddim", "steps": 1, "eta": 0.5, "decision": "half"},
+                        "2": {"kind": "ddim", "steps": 3, "eta": 0.5, "decision": "half"}}
+    assert res.stderr.count("note: --eta has no effect") == 1 and "on level 1: it samples in one DDIM step" in res.stderr
+
+
 def test_refusals_name_the_problem(runs, tmp_path):
     root, store, ups = runs
     house = str(root / "house.npz")

@@ -273,9 +273,12 @@ def detail_cmd(
 
         require_mass(grid, input_spec, ".ifc")
     runs = load_upsamplers(upsamplers, device)
-    sampler = None   # each level's own default, unless the options say otherwise
-    if steps is not None or eta is not None or decision is not None or sampler_kind != "ddim":
-        sampler = runs[0].sampler_with(sampler_kind, steps, eta, decision)
+    # each level's own sampler, with the options given in place of its own settings
+    samplers = {r.level: r.sampler_with(sampler_kind, steps, eta, decision) for r in runs}
+    for level, s in samplers.items():
+        if s.kind == "ddim" and s.eta > 0 and s.steps == 1:
+            err_console.print(f"note: --eta has no effect on level {level}: it samples in one DDIM step, which "
+                              "ends at the clean grid; give --steps 2 or more for stochastic detail", markup=False)
     with progress_bar() as prog:
         tasks: dict[int, TaskID] = {}
 
@@ -284,9 +287,13 @@ def detail_cmd(
                 tasks[level] = prog.add_task(f"level {level}", total=total)
             prog.update(tasks[level], completed=done)
 
-        result, stats = detail(grid, runs, to, sampler, fusion, batch, seed, not dense, device, report, overlap)
+        result, stats = detail(grid, runs, to, lambda run: samplers[run.level], fusion, batch, seed, not dense, device,
+                               report, overlap)
+    from dataclasses import asdict
+
     meta = {"upsamplers": [str(r.path) for r in runs], "fusion": fusion, "overlap": overlap, "seed": seed,
-            "sampler": sampler_kind, "steps": steps, "eta": eta, "decision": decision, "levels": stats_table(stats)}
+            "sampler": sampler_kind, "steps": steps, "eta": eta, "decision": decision, "levels": stats_table(stats),
+            "samplers": {str(level): asdict(s) for level, s in samplers.items()}}
     from archcomplete.faults import fault_context
 
     with fault_context(f"detail {out}", f"writing the {result.resolution}^3 result",

@@ -71,7 +71,7 @@ def evaluate_real_houses(houses: list[tuple[str, VoxelGrid]], vqgan=None, upsamp
                          sampler=None, seed: int = 0, say: Callable[[str], None] | None = None) -> list[dict]:
     """One row per house: its VQGAN IoU (given a VQGAN) and its 64^3 -> 512^3 detail against the
     512^3 truth beside subdivision (given the three levels)."""
-    from archcomplete.upsample.hierarchy import detail
+    from archcomplete.upsample.hierarchy import detail, sampler_for
 
     rows = []
     for name, g512 in houses:
@@ -84,7 +84,7 @@ def evaluate_real_houses(houses: list[tuple[str, VoxelGrid]], vqgan=None, upsamp
             fine, stats = detail(g64, upsamplers, 512, sampler, seed=seed)
             row["detail_s"] = round(time.perf_counter() - t0, 1)
             row["levels"] = [{"level": r.level, "denoised": s.denoised, "skipped": s.skipped, "s": round(s.seconds, 1),
-                              "sampler": sampler_label(sampler or r.default_sampler())}
+                              "sampler": sampler_label(sampler_for(sampler, r))}
                              for s, r in zip(stats, upsamplers)]
             row["model"] = compare(fine.occ, g512.occ)
             row["subdivision"] = compare(subdivided(g64.occ, 8), g512.occ)
@@ -100,7 +100,7 @@ def level_rows(houses: list[tuple[str, VoxelGrid]], upsamplers: list, sampler=No
     subdivision; with the share of the input's children that are mass in the truth (``fill``)
     and in the level's output. The whole-house test chains the three levels, so each takes the
     one below's output; these rows say which level, and which prior, limits it."""
-    from archcomplete.upsample.hierarchy import LEVEL_INPUT
+    from archcomplete.upsample.hierarchy import LEVEL_INPUT, sampler_for
     from archcomplete.upsample.level import upsample_level
 
     rows = []
@@ -108,7 +108,7 @@ def level_rows(houses: list[tuple[str, VoxelGrid]], upsamplers: list, sampler=No
         for run in upsamplers:
             size = LEVEL_INPUT[run.level]
             coarse, truth = g512.pooled(512 // size).occ, g512.pooled(256 // size).occ
-            s = sampler or run.default_sampler()
+            s = sampler_for(sampler, run)
             fine, _ = upsample_level(coarse, run.denoiser(), run.patch, run.schedule, s, seed=seed * 1000 + run.level)
             children = 8 * int(coarse.sum())
             rows.append({"house": name, "level": run.level, "sampler": sampler_label(s),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import asdict
+from typing import Any
 
 import numpy as np
 
@@ -49,19 +50,27 @@ def level_chain(runs: Sequence, start: int, to: int) -> list:
     return [by_level[lv] for lv in needed]
 
 
-def detail(grid: VoxelGrid, runs: Sequence, to: int = 512, sampler: Sampler | None = None,
+def sampler_for(sampler: Sampler | Callable[[Any], Sampler] | None, run) -> Sampler:
+    """The sampler a level runs with: ``sampler`` itself, its value for the run when it is a
+    function of the run, or (None) the run's own."""
+    return sampler(run) if callable(sampler) else (sampler or run.default_sampler())
+
+
+def detail(grid: VoxelGrid, runs: Sequence, to: int = 512, sampler: Sampler | Callable[[Any], Sampler] | None = None,
            fusion: str = "average", batch: int = 8, seed: int = 0, skip_empty: bool = True,
            device: str = "cpu", progress: Callable[[int, int, int], None] | None = None,
            overlap: str = "quarter") -> tuple[VoxelGrid, list[LevelStats]]:
     """The grid detailed to ``to``^3 and each level's statistics. ``sampler`` defaults to
-    each run's own (DDIM with the step count and eta validated for it); ``overlap``: how much
-    of a patch its neighbours share at every level (``OVERLAPS``)."""
+    each run's own (DDIM with the step count and eta validated for it); a function of the run
+    gives each level its own (``UpsamplerRun.sampler_with``: the options changed, the rest
+    the level's); ``overlap``: how much of a patch its neighbours share at every level
+    (``OVERLAPS``)."""
     if overlap not in OVERLAPS:
         raise OptionError(f"unknown overlap {overlap!r} ({' or '.join(OVERLAPS)})")
     chain = level_chain(runs, grid.resolution, to)
     occ, stats = np.asarray(grid.occ, bool), []
     for run in chain:
-        s = sampler or run.default_sampler()
+        s = sampler_for(sampler, run)
         report = (lambda done, total, lv=run.level: progress(lv, done, total)) if progress else None
         occ, st = upsample_level(occ, run.denoiser(), run.patch, run.schedule, s, fusion, batch,
                                  seed * 1000 + run.level, skip_empty, report, device,
