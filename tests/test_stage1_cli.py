@@ -49,7 +49,8 @@ def test_sample_writes_grids_previews_and_parameters(runs, tmp_path):
     assert {"sample_000.npz", "sample_000.png", "sample_001.npz", "sample_001.png", "samples.json",
             "sample_000.tokens.npy", "sample_001.tokens.npy"} <= names
     assert names <= {f"sample_00{i}{s}" for i in (0, 1) for s in (".npz", ".png", ".vox", ".glb", ".tokens.npy")} | \
-        {"samples.json", "index.html"}   # index.html: every design in 3D (the gallery page)
+        {"samples.json", "index.html", ".archcomplete.lock"}   # index.html: every design in 3D (the gallery
+    # page); the lock: one run writes into the folder at a time (folder_lock)
     assert load_grid(tmp_path / "sample_000.npz").occ.shape == (64, 64, 64)
     again = tmp_path / "again"
     runner.invoke(app, ["sample", "--run", str(gpt), "--n", "2", "--top-k", "20", "--out", str(again)])
