@@ -145,6 +145,12 @@ def main(
                                      "archcomplete-retrain/retrain.")] = None,
 ) -> None:
     """Build (or resume) the dataset store as a Prefect flow; prints the build summary."""
+    from archcomplete.geometry.ingest import house_sources
+
+    # before a server and a flow start (whose failure Prefect logs with its traceback): a folder
+    # without a house file, or nothing at all to build, is one line
+    if not house_sources(sources or []) and not procedural:
+        raise OptionError("nothing to build: give sources or procedural > 0")
     summary = data_build(list(sources or []), out, procedural, augment, seed, houses_per_shard, workers, dask_address,
                          overwrite, retrain_deployment)
     print(json.dumps({k: v for k, v in summary.items() if k != "failures"}, indent=1))

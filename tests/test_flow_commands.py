@@ -61,6 +61,19 @@ def test_a_mistyped_realdata_folder_is_one_line_before_the_flow_starts(monkeypat
                                                         "folder of real house files")
 
 
+def test_the_data_flow_refuses_nothing_to_build_before_it_starts(monkeypatch, tmp_path):
+    """A folder without a house file, or no source at all, failed inside the flow: Prefect
+    logged the flow's traceback before the one line."""
+    monkeypatch.setattr(data, "data_build", lambda *a, **k: pytest.fail("a flow started"))
+    (tmp_path / "empty").mkdir()
+    res = runner.invoke(command(data.main, "data"), [str(tmp_path / "empty"), "--out", str(tmp_path / "ds.zarr")])
+    assert res.exit_code == 1 and res.stderr.strip() == f"error: {tmp_path / 'empty'}: the folder is empty: give " \
+                                                        "house files or folders of them", res.output
+    res = runner.invoke(command(data.main, "data"), ["--out", str(tmp_path / "ds.zarr")])
+    assert res.exit_code == 2 and res.stderr.strip() == "error: nothing to build: give sources or procedural > 0"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty"]
+
+
 def test_the_parsers():
     assert parse_steps("vqgan=300, upsampler3=2") == {"vqgan": 300, "upsampler3": 2} and parse_steps(None) == {}
     assert parse_levels("3,1") == [3, 1]
