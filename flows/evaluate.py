@@ -74,7 +74,16 @@ def main(
                                       help="Reference houses from the store.")] = DEFAULTS.refs,
 ) -> None:
     """The evaluation as a Prefect flow: the report and its tables published as artifacts."""
+    from archcomplete.pretrained import run_folder
+    from archcomplete.store.zarr_store import open_root
+    from archcomplete.train.checkpoint import existing_checkpoint
+
     ups = [u for u in (upsamplers or "").split(",") if u]
+    # before a server and a flow start (whose failure Prefect logs with its traceback): a run
+    # without a checkpoint, or a store that is not one, is one line
+    for spec, model in [(transformer, "transformer"), *((u, "upsampler1") for u in ups)]:
+        existing_checkpoint(run_folder(spec, model) / "checkpoint.pt")
+    open_root(data)
     print(evaluate(transformer, data, out, ups or None, {"samples": samples, "refs": refs}))
 
 

@@ -74,6 +74,19 @@ def test_the_data_flow_refuses_nothing_to_build_before_it_starts(monkeypatch, tm
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty"]
 
 
+def test_the_evaluate_flow_refuses_a_missing_run_or_store_before_it_starts(monkeypatch, tmp_path):
+    monkeypatch.setattr(evaluate, "evaluate", lambda *a, **k: pytest.fail("a flow started"))
+    for args, said in ((["--transformer", str(tmp_path / "none"), "--data", "x.zarr"],
+                        f"error: {tmp_path / 'none' / 'checkpoint.pt'}: no such checkpoint"),
+                       (["--transformer", "pretrained", "--upsamplers", str(tmp_path / "up"), "--data", "x.zarr"],
+                        f"error: {tmp_path / 'up' / 'checkpoint.pt'}: no such checkpoint"),
+                       (["--transformer", "pretrained", "--data", str(tmp_path / "x.zarr")],
+                        f"error: {tmp_path / 'x.zarr'}: no such store")):
+        res = runner.invoke(command(evaluate.main, "evaluate"), [*args, "--out", str(tmp_path / "ev")])
+        assert res.exit_code == 1 and res.stderr.strip() == said, res.output
+    assert not (tmp_path / "ev").exists()
+
+
 def test_the_parsers():
     assert parse_steps("vqgan=300, upsampler3=2") == {"vqgan": 300, "upsampler3": 2} and parse_steps(None) == {}
     assert parse_levels("3,1") == [3, 1]
