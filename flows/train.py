@@ -60,10 +60,12 @@ class Start:
             args += ["--overrides", str(Path(self.overrides).resolve())]
         return tuple(args)
 
-    def check(self, preset: str, models: list[str]) -> None:
-        """Refuse, in one line and before anything trains, a source run that is missing or of
+    def check(self, preset: str, models: list[str], data: str | None = None) -> None:
+        """Refuse, in one line and before anything trains, a store that is not there (each
+        training would fail on it, and be retried), a source run that is missing or of
         another kind, and an overrides file that any of the trainings would refuse."""
         from archcomplete.cli.train import run_config
+        from archcomplete.store.zarr_store import open_root
         from archcomplete.train.init import check_finetune, load_source
 
         check_finetune(preset, self.init_from)
@@ -72,6 +74,8 @@ class Start:
             cfg = run_config(model, preset, None, level, Path(self.overrides) if self.overrides else None)
             if self.init_from:
                 load_source(self.init_from if self.init_from == PRETRAINED else Path(self.init_from) / name, cfg)
+        if data is not None:
+            open_root(data)
 
 
 def _common(preset: str, max_steps: int | None, resume: bool) -> list[str]:
@@ -108,7 +112,7 @@ def train_stage1(data: str, out: str, preset: str = "tiny", vqgan_steps: int | N
     from flows.pipeline import encode_dataset, step_key, store_fingerprint
 
     start = Start(init_from, overrides)
-    start.check(preset, ["vqgan", "transformer"])
+    start.check(preset, ["vqgan", "transformer"], data)
     vq = train_vqgan(data, str(Path(out) / "vqgan"), preset, vqgan_steps, gpus, resume, start.args("vqgan"))
     gpt_run = str(Path(out) / "transformer")
     # the pipeline's encode step, into the transformer run (where its recipe looks for the tokens)
@@ -133,7 +137,7 @@ def train_stage2(data: str, out: str, preset: str = "tiny", steps: int | None = 
     ("0", "1,2") so each level can hold its own. Returns the runs by level. ``init_from``,
     ``overrides``: see the module's docstring."""
     start = Start(init_from, overrides)
-    start.check(preset, [f"upsampler{lv}" for lv in levels])
+    start.check(preset, [f"upsampler{lv}" for lv in levels], data)
     futures = {lv: train_upsampler.submit(data, lv, str(Path(out) / f"upsampler{lv}"), preset, steps, gpus, resume,
                                           (devices or {}).get(lv), start.args(f"upsampler{lv}")) for lv in levels}
     return {lv: f.result() for lv, f in futures.items()}
@@ -168,7 +172,7 @@ def main(
     given = str(overrides) if overrides else None
     models = (["vqgan", "transformer"] if stage in ("1", "all") else []) + \
         ([f"upsampler{lv}" for lv in (1, 2, 3)] if stage in ("2", "all") else [])
-    Start(init_from, given).check(preset, models)   # before stage 1 trains, what stage 2 would refuse
+    Start(init_from, given).check(preset, models, data)   # before a server starts; what stage 2 would refuse too
     if stage in ("1", "all"):
         print(train_stage1(data, out, preset, vqgan_steps, transformer_steps, gpus, resume, init_from, given))
     if stage in ("2", "all"):

@@ -87,6 +87,14 @@ def test_the_evaluate_flow_refuses_a_missing_run_or_store_before_it_starts(monke
     assert not (tmp_path / "ev").exists()
 
 
+def test_the_train_flow_refuses_a_missing_store_before_it_starts(monkeypatch, tmp_path):
+    """Each training failed on it in turn, was retried, and ended as 'training exited with
+    status 1' under Prefect's tracebacks."""
+    monkeypatch.setattr(train, "train_stage1", lambda *a, **k: pytest.fail("a flow started"))
+    res = runner.invoke(command(train.main, "train"), ["--data", str(tmp_path / "none.zarr"), "--out", str(tmp_path)])
+    assert res.exit_code == 1 and res.stderr.strip() == f"error: {tmp_path / 'none.zarr'}: no such store", res.output
+
+
 def test_the_parsers():
     assert parse_steps("vqgan=300, upsampler3=2") == {"vqgan": 300, "upsampler3": 2} and parse_steps(None) == {}
     assert parse_levels("3,1") == [3, 1]
