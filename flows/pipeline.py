@@ -472,6 +472,9 @@ def main(
     check_parameters(common["preset"], common["levels"], common["steps"], common["detail_to"],
                      init_from=init_from, realdata=realdata)
     if data:
+        from archcomplete.store.zarr_store import open_root
+
+        open_root(data)   # a store that is not there: one line before a server and the flow start
         result = retrain(data, out, **common)
     else:
         result = pipeline(out, sources, procedural, augment, workers=workers, dask_address=dask_address,

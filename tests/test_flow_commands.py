@@ -53,6 +53,13 @@ def test_the_pipeline_refuses_a_bad_value_in_one_line_before_it_starts(args, rea
     assert reason in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
+def test_a_missing_data_store_is_one_line_before_the_retrain_starts(monkeypatch, tmp_path):
+    monkeypatch.setattr(pipeline, "retrain", lambda *a, **k: pytest.fail("a flow started"))
+    res = runner.invoke(command(pipeline.main, "pipeline"), ["--out", str(tmp_path / "o"), "--data",
+                                                             str(tmp_path / "none.zarr")])
+    assert res.exit_code == 1 and res.stderr.strip() == f"error: {tmp_path / 'none.zarr'}: no such store", res.output
+
+
 def test_a_mistyped_realdata_folder_is_one_line_before_the_flow_starts(monkeypatch, tmp_path):
     monkeypatch.setattr(pipeline, "pipeline", lambda *a, **k: pytest.fail("a flow started"))
     res = runner.invoke(command(pipeline.main, "pipeline"), ["--out", str(tmp_path / "o"), "--realdata",
