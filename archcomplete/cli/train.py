@@ -34,6 +34,9 @@ CkptEveryOpt = Annotated[Optional[int], typer.Option("--ckpt-every", min=1, help
 LogEveryOpt = Annotated[Optional[int], typer.Option("--log-every", min=1, help="Write metrics every this many steps (default: the preset's).")]
 
 
+SeedOverrideOpt = Annotated[Optional[int], typer.Option("--seed", min=0, max=SEED_MAX)]   # None: the preset's
+
+
 InitFromOpt = Annotated[Optional[str], typer.Option(
     "--init-from", help="Fine-tune: start from this run's weights (a run folder, or pretrained: the shipped model), "
                         "in its architecture.")]
@@ -113,7 +116,7 @@ def train_vqgan_cmd(
         "--trains", help="all (encoder, codebook, decoder) or decoder: with --init-from, the encoder and codebook "
                          "stay as they start, so every house keeps its tokens (default: the preset's; finetune's "
                          "is decoder).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", min=0, max=SEED_MAX)] = None,
+    seed: SeedOverrideOpt = None,
     holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None, overrides: OverridesOpt = None,
 ) -> None:
     """Train the 3D Voxel VQGAN on the store's houses."""
@@ -141,7 +144,7 @@ def train_transformer_cmd(
     preset_name: PresetOpt = "tiny", max_steps: MaxStepsOpt = None, resume: ResumeOpt = False,
     ckpt_every: CkptEveryOpt = None, log_every: LogEveryOpt = None, precision: PrecisionOpt = None,
     init_from: InitFromOpt = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", min=0, max=SEED_MAX)] = None,
+    seed: SeedOverrideOpt = None,
     holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None, overrides: OverridesOpt = None,
 ) -> None:
     """Train the mini-GPT on the store's houses as tokens of a VQGAN run."""
@@ -168,7 +171,7 @@ def train_upsampler_cmd(
     patch: Annotated[Optional[int], typer.Option(
         "--patch", help="Coarse patch edge it trains and samples on (4 up to the level's chunk: 8, 16, 32; default: "
                         "the preset's, or with --init-from the source's, which this wins over).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", min=0, max=SEED_MAX)] = None,
+    seed: SeedOverrideOpt = None,
     holdout: HoldoutOpt = 0, config_file: TrainConfigOpt = None, overrides: OverridesOpt = None,
 ) -> None:
     """Train one stage-2 level (a 3D conditional DDPM) on the store's chunk pyramids."""
