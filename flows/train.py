@@ -49,13 +49,18 @@ class Start:
     init_from: str | None = None
     overrides: str | None = None
 
+    def source(self, name: str) -> str:
+        """What the training of model ``name`` starts from: ``pretrained``, or its run in the
+        folder of runs (absolute: a task may run in another folder, a worker's)."""
+        assert self.init_from
+        return self.init_from if self.init_from == PRETRAINED else str(Path(self.init_from).resolve() / name)
+
     def args(self, name: str) -> tuple[str, ...]:
         """The options of the training of model ``name`` (vqgan, transformer, upsamplerN), with
-        absolute paths: a task may run in another folder (a worker's)."""
+        absolute paths."""
         args: list[str] = []
         if self.init_from:
-            args += ["--init-from", self.init_from if self.init_from == PRETRAINED
-                     else str(Path(self.init_from).resolve() / name)]
+            args += ["--init-from", self.source(name)]
         if self.overrides:
             args += ["--overrides", str(Path(self.overrides).resolve())]
         return tuple(args)
@@ -73,7 +78,7 @@ class Start:
             model, level = ("upsampler", int(name[-1])) if name.startswith("upsampler") else (name, None)
             cfg = run_config(model, preset, None, level, Path(self.overrides) if self.overrides else None)
             if self.init_from:
-                load_source(self.init_from if self.init_from == PRETRAINED else Path(self.init_from) / name, cfg)
+                load_source(self.source(name), cfg)
         if data is not None:
             open_root(data)
 
