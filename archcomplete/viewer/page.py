@@ -81,6 +81,7 @@ def view_glb(grid: VoxelGrid, max_triangles: int = MAX_TRIANGLES) -> tuple[bytes
     import trimesh
 
     from archcomplete.geometry import raster
+    from archcomplete.geometry.units import Z_UP_TO_Y_UP
     from archcomplete.voxels.merged_mesh import merged_voxel_mesh
 
     occ, pitch = np.asarray(grid.occ, bool), float(grid.pitch_m)
@@ -92,7 +93,7 @@ def view_glb(grid: VoxelGrid, max_triangles: int = MAX_TRIANGLES) -> tuple[bytes
             break
         occ, pitch = raster.or_pool(np.ascontiguousarray(occ), 2), pitch * 2
     v = verts * pitch
-    y_up = np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1)   # glTF: Y up, -Z forward
+    y_up = trimesh.transform_points(v, Z_UP_TO_Y_UP)   # glTF: Y up, -Z forward (as apps/export.py writes .glb)
     mesh = trimesh.Trimesh(y_up, faces, process=False)
     mesh.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
         baseColorFactor=list(COLOUR), metallicFactor=0.0, roughnessFactor=0.9))
