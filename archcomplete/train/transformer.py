@@ -5,6 +5,7 @@ tokens with Bernoulli input corruption (``pkeep``), AdamW with cosine annealing 
 from __future__ import annotations
 
 import math
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,8 @@ class transformer_recipe:   # noqa: N801 (a recipe factory, called as the other 
     def __init__(self, store: str, vqgan_run: str, run: str, split: Split | list[int] | None = None):
         self.store, self.vqgan_run, self.run, self.split = store, vqgan_run, run, split
 
-    def _chosen(self) -> tuple[Path, Split, dict]:
+    @cached_property
+    def _chosen(self) -> tuple[Path, Split, dict]:   # once: a resume asks for it before the recipe is built
         from archcomplete.pretrained import run_folder
         from archcomplete.train.runs import checkpoint_digest
 
@@ -88,12 +90,12 @@ class transformer_recipe:   # noqa: N801 (a recipe factory, called as the other 
         return vqgan, chosen, meta
 
     def metadata(self) -> dict:
-        return self._chosen()[2]
+        return self._chosen[2]
 
     def __call__(self, cfg: TrainConfig, device: torch.device, world: int) -> TransformerRecipe:
         from archcomplete.train.runs import encode_store, tokens_source
 
-        vqgan, chosen, meta = self._chosen()
+        vqgan, chosen, meta = self._chosen
         tokens_path = Path(self.run) / "tokens.npy"
         stamp = Path(self.run) / "tokens.source"
         source = tokens_source(self.store, vqgan)
