@@ -205,6 +205,31 @@ def test_a_fine_png_drawing_keeps_its_thin_lines(tmp_path):
         plan_from_png(tmp_path / "blank.png", scale_m=0.04)
 
 
+def test_a_png_drawn_on_a_transparent_sheet_reads_as_on_white_paper(tmp_path):
+    """Drawing tools often save the sheet transparent black: read as grey, every cell was wall
+    (all 540 cells of this 20 x 15 m sheet instead of its outline's 108)."""
+    from PIL import Image
+
+    ink = np.zeros((150, 200), bool)
+    ink[20:23, 20:181] = ink[128:131, 20:181] = ink[20:131, 20:23] = ink[20:131, 178:181] = True
+    Image.fromarray(np.where(ink, 0, 255).astype(np.uint8)).save(tmp_path / "white.png")
+    on_white = plan_from_png(tmp_path / "white.png", scale_m=0.1)
+    assert on_white.sum() == 108 and on_white[0].sum() == 108      # 27 x 20 cells, a wall straddling a cell edge takes two
+    assert not on_white[0, 26:38, 22:41].any()                     # nothing inside the outline (rows 24-39, columns 20-42)
+    rgba = np.zeros((150, 200, 4), np.uint8)           # transparent black, the ink opaque black
+    rgba[ink, 3] = 255
+    Image.fromarray(rgba, "RGBA").save(tmp_path / "rgba.png")
+    la = np.stack([np.zeros_like(ink, np.uint8), np.where(ink, 255, 0).astype(np.uint8)], axis=-1)
+    Image.fromarray(la, "LA").save(tmp_path / "la.png")
+    Image.fromarray(rgba, "RGBA").convert("P").save(tmp_path / "palette.png", transparency=0)
+    for name in ("rgba.png", "la.png", "palette.png"):
+        assert np.array_equal(plan_from_png(tmp_path / name, scale_m=0.1), on_white), name
+    Image.fromarray(np.zeros((150, 200, 4), np.uint8), "RGBA").save(tmp_path / "clear.png")
+    from archcomplete.errors import InputError
+    with pytest.raises(InputError, match="clear.png: the plan is empty"):
+        plan_from_png(tmp_path / "clear.png", scale_m=0.1)
+
+
 def test_results_chain_into_detail(setup, tmp_path):
     _, gpt, up1 = setup
     from archcomplete.apps.designs import write_results

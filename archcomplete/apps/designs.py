@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -29,6 +30,9 @@ from archcomplete.errors import OptionError, first_line
 from archcomplete.files import make_folder, sha256_of
 from archcomplete.formats.tokens import write_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
+
+if TYPE_CHECKING:
+    from PIL.Image import Image as PILImage
 
 EXPORTS = (".vox", ".glb", ".png")
 
@@ -257,6 +261,17 @@ def plan_from_npz(path: str | Path) -> np.ndarray:
     return place_on_floor(resample_any(grid.occ, shape), 64, path)
 
 
+def _on_white_paper(img: PILImage) -> PILImage:
+    """The drawing laid on white paper. Drawing and plan tools often save the background
+    transparent, and mostly as transparent black: read as grey, the whole sheet was wall."""
+    from PIL import Image
+
+    if img.mode not in ("RGBA", "LA", "PA", "La", "RGBa") and "transparency" not in img.info:
+        return img
+    rgba = img.convert("RGBA")
+    return Image.alpha_composite(Image.new("RGBA", rgba.size, (255, 255, 255, 255)), rgba)
+
+
 def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1,
                   threshold: int = 128) -> np.ndarray:
     """A black-and-white plan drawing (dark = wall) at ``scale_m`` metres per pixel as a
@@ -286,7 +301,7 @@ def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int
     # a cell is wall when any pixel it covers is dark, as for the npz plans: nearest-pixel
     # sampling dropped the thin lines of a drawing finer than the grid (most of a 3 px outline
     # at 4 cm per pixel)
-    dark = resample_any((np.asarray(img.convert("L")) < threshold)[None], (1, ny, nx))[0]
+    dark = resample_any((np.asarray(_on_white_paper(img).convert("L")) < threshold)[None], (1, ny, nx))[0]
     if not dark.any():
         raise InputError(path, f"the plan is empty: no pixel is darker than {threshold} of 255")
     grid = np.zeros((64, 64, 64), bool)

@@ -146,7 +146,8 @@ def complete_cmd(
 def plan_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A plan: .vox/.gox (as Goxel saves it), an npz "
                                                                     "of any flat [z, y, x] box with its pitch_m, or a "
-                                                                    "black-and-white PNG.")],
+                                                                    "PNG drawing (dark = wall; a transparent sheet "
+                                                                    "reads as white).")],
     run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = DEFAULT_TOP_K,
     seed: SeedOpt = 0,
     scale: Annotated[float, typer.Option("--scale", min=0.01, max=10.0, help="PNG: metres per pixel.")] = 0.75,
