@@ -99,6 +99,38 @@ def test_vary_changes_at_most_twice_the_swaps_and_keeps_the_multiset(setup, tmp_
     assert (out != tokens).any()
 
 
+def test_genetic_operations_take_a_results_token_file_as_it_is(setup, tmp_path):
+    """A result's .tokens.npy is its genome: vary and interpolate take it unchanged. Re-encoding
+    its decoded design gives other tokens, so a lineage bred from the npz drifted."""
+    root, gpt, _ = setup
+    assert runner.invoke(app, ["vary", str(root / "h1.npz"), "--run", str(gpt), "--swaps", "16", "--n", "1",
+                               "--out", str(tmp_path / "gen1")]).exit_code == 0
+    parent = tmp_path / "gen1" / "vary_000.tokens.npy"
+    res = runner.invoke(app, ["vary", str(parent), "--run", str(gpt), "--swaps", "16", "--n", "2", "--seed", "3",
+                              "--out", str(tmp_path / "gen2")])
+    assert res.exit_code == 0, res.output
+    _check_outputs(tmp_path / "gen2", "vary", 2)
+    expected = swap_mutation(torch.from_numpy(np.load(parent).astype(np.int64)), swaps=16, n=2, seed=3).numpy()
+    assert np.array_equal(_tokens(tmp_path / "gen2", "vary"), expected)
+    other = np.load(root / "h0.npz")   # a parent given as a design beside one given as tokens
+    res = runner.invoke(app, ["interpolate", str(parent), str(root / "h0.npz"), "--run", str(gpt), "--n", "2",
+                              "--out", str(tmp_path / "cross")])
+    assert res.exit_code == 0, res.output
+    from archcomplete.apps.designs import Models
+
+    ta, tb = np.load(parent), Models(gpt).encode(other["occ"]).numpy()
+    tok = _tokens(tmp_path / "cross", "interpolate")
+    assert ((tok == ta) | (tok == tb)).all() and ((tok == ta) & (tok != tb)).any()
+    bad = tmp_path / "bad.tokens.npy"
+    np.save(bad, np.arange(256, dtype=np.int16))
+    res = runner.invoke(app, ["vary", str(bad), "--run", str(gpt), "--out", str(tmp_path / "no")])
+    assert res.exit_code == 1 and "bad.tokens.npy: expected 512 ids, got shape (256,)" in res.output
+    np.save(bad, np.full(512, 4000, np.int16))                        # ids beyond the tiny codebook
+    res = runner.invoke(app, ["interpolate", str(bad), str(parent), "--run", str(gpt), "--out", str(tmp_path / "no")])
+    assert res.exit_code == 1 and "bad.tokens.npy: ids range 4000..4000; the codebook holds 0.." in res.output
+    assert not (tmp_path / "no").exists()
+
+
 def test_plan_keeps_the_plan_tokens(setup, tmp_path):
     root, gpt, _ = setup
     plan = np.zeros((40, 40), bool)

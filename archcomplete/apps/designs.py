@@ -55,6 +55,17 @@ class Models:
             raise OptionError(f"the applications take 64^3 designs, got {occ.shape}")
         return self.vq.encode(torch.from_numpy(occ.astype(np.float32))[None, None])[0]
 
+    def genome(self, parent: np.ndarray | Path) -> torch.Tensor:
+        """A parent's 512 tokens: a 64^3 design is encoded; a token file (an application's
+        ``.tokens.npy``, ``encode``'s output) is taken as it is. Encoding a design decoded from
+        tokens gives other tokens (46 % and 11 % of a plan's two results' tokens came back),
+        so a lineage bred from its token files does not drift through re-encoding."""
+        if isinstance(parent, Path):
+            from archcomplete.formats.tokens import read_tokens
+
+            return torch.from_numpy(read_tokens(parent, self.vq.shape.codebook_size).astype(np.int64))
+        return self.encode(parent)
+
     def decode(self, ids: torch.Tensor, cleanup_iterations: int = CLEANUP_PASSES) -> list[np.ndarray]:
         return decode_designs(self.vq, ids, cleanup_iterations, self.progress)
 
@@ -190,10 +201,11 @@ def plan(models: Models, plan_grid: np.ndarray, n: int, top_k: int | None = DEFA
     return models.decode(ids), ids, cells
 
 
-def interpolate(models: Models, a: np.ndarray, b: np.ndarray, n: int, seed: int = 0,
+def interpolate(models: Models, a: np.ndarray | Path, b: np.ndarray | Path, n: int, seed: int = 0,
                 p: float = 0.5) -> tuple[list[np.ndarray], torch.Tensor]:
-    """Uniform crossover: each token from parent A with probability p, else from B."""
-    ta, tb = models.encode(a), models.encode(b)
+    """Uniform crossover: each token from parent A with probability p, else from B (parents
+    as ``Models.genome`` takes them)."""
+    ta, tb = models.genome(a), models.genome(b)
     g = torch.Generator().manual_seed(seed)
     take_a = torch.rand((n, ta.numel()), generator=g) < p
     ids = torch.where(take_a, ta[None], tb[None])
@@ -212,8 +224,9 @@ def swap_mutation(tokens: torch.Tensor, swaps: int, n: int, seed: int = 0) -> to
     return out
 
 
-def vary(models: Models, a: np.ndarray, swaps: int, n: int, seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
-    ids = swap_mutation(models.encode(a), swaps, n, seed)
+def vary(models: Models, a: np.ndarray | Path, swaps: int, n: int,
+         seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
+    ids = swap_mutation(models.genome(a), swaps, n, seed)
     return models.decode(ids), ids
 
 

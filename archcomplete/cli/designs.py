@@ -68,6 +68,17 @@ def _design_input(spec: str):
     return grid.occ
 
 
+def _parent_input(spec: str):
+    """A genetic operation's parent: a token file (``.npy``, checked here, before the models
+    load, and against the codebook once they have) or any 64^3 design."""
+    if spec.lower().endswith(".npy"):
+        from archcomplete.formats.tokens import read_tokens
+
+        read_tokens(spec, 1 << 15)   # int16 ids: the file's own faults, before minutes of loading
+        return Path(spec)
+    return _design_input(spec)
+
+
 def _reporter(app: str):
     """Progress of a run longer than one batch of designs: a line on stderr per batch and stage
     (sampling tokens, decoding and cleaning up, writing results), with the seconds so far."""
@@ -172,8 +183,8 @@ def plan_cmd(
 @commands.command("interpolate")
 @guard
 def interpolate_cmd(
-    a: Annotated[str, typer.Argument(metavar="A", help="First parent design.")],
-    b: Annotated[str, typer.Argument(metavar="B", help="Second parent design.")],
+    a: Annotated[str, typer.Argument(metavar="A", help="First parent: a design or its .tokens.npy.")],
+    b: Annotated[str, typer.Argument(metavar="B", help="Second parent: a design or its .tokens.npy.")],
     run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("interpolations"), seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
@@ -183,7 +194,7 @@ def interpolate_cmd(
     check_output_place(out, folder=True)
 
     ups = _detail_runs(upsamplers, detail)
-    occ_a, occ_b = _design_input(a), _design_input(b)
+    occ_a, occ_b = _parent_input(a), _parent_input(b)
     models = designs.Models(run, _reporter("interpolate"))
     grids, ids = designs.interpolate(models, occ_a, occ_b, n, seed)
     _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs._sha(a),
@@ -194,7 +205,7 @@ def interpolate_cmd(
 @commands.command("vary")
 @guard
 def vary_cmd(
-    a: Annotated[str, typer.Argument(metavar="A", help="The design to vary.")],
+    a: Annotated[str, typer.Argument(metavar="A", help="The design to vary, or its .tokens.npy.")],
     run: RunOpt = "pretrained", swaps: Annotated[int, typer.Option("--swaps", min=1, max=100_000)] = 128,
     n: NOpt = 4, out: OutDirOpt = Path("variations"), seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
@@ -205,7 +216,7 @@ def vary_cmd(
     check_output_place(out, folder=True)
 
     ups = _detail_runs(upsamplers, detail)
-    occ = _design_input(a)
+    occ = _parent_input(a)
     models = designs.Models(run, _reporter("vary"))
     grids, ids = designs.vary(models, occ, swaps, n, seed)
     _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs._sha(a), "swaps": swaps, "n": n,
