@@ -347,6 +347,59 @@ def test_a_second_run_replaces_the_first_runs_results(tmp_path):
     assert "sample_001" not in gallery and "sample_000.npz" in gallery and "complete_000.npz" in gallery
 
 
+def test_a_run_interrupted_while_it_writes_leaves_the_earlier_results_as_they_were(tmp_path, monkeypatch):
+    """An interrupted (or failing) write removed the earlier run's results and left some of
+    its own under the earlier run's sidecar. It now writes into a hidden folder and moves the
+    files into place when all are written."""
+    import hashlib
+
+    from archcomplete.apps import export
+    from archcomplete.apps.designs import write_results
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:3, 20:30, 20:22] = True
+    write_results([occ] * 2, torch.zeros((2, 512), dtype=torch.long), tmp_path, "sample", {"seed": 0},
+                  sidecar_name="samples.json")
+
+    def digests():
+        return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in tmp_path.iterdir() if p.is_file()}
+
+    before = digests()
+    real_export, calls = export.export_grid, []
+
+    def export_then_interrupt(*args, **kwargs):
+        calls.append(args[1])
+        if len(calls) == 4:                      # result 1's first export
+            raise KeyboardInterrupt
+        return real_export(*args, **kwargs)
+
+    monkeypatch.setattr(export, "export_grid", export_then_interrupt)
+    other = occ.copy()
+    other[10:12] = True
+    with pytest.raises(KeyboardInterrupt):
+        write_results([other] * 3, torch.ones((3, 512), dtype=torch.long), tmp_path, "sample", {"seed": 9},
+                      sidecar_name="samples.json")
+    assert digests() == before and sorted(p.name for p in tmp_path.iterdir()) == sorted(before)
+    (tmp_path / ".sample-writing-killed").mkdir()   # what a killed run leaves: the next run clears it
+    monkeypatch.setattr(export, "export_grid", real_export)
+    write_results([other], torch.ones((1, 512), dtype=torch.long), tmp_path, "sample", {"seed": 9},
+                  sidecar_name="samples.json")
+    assert not list(tmp_path.glob(".sample-writing-*"))
+    assert json.loads((tmp_path / "samples.json").read_text())["seed"] == 9
+    assert np.array_equal(load_grid(tmp_path / "sample_000.npz").occ, other) and not (tmp_path / "sample_001.npz").exists()
+
+
+def test_an_interrupted_command_says_so(setup, monkeypatch):
+    from archcomplete.apps import designs
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(designs, "Models", interrupted)
+    res = runner.invoke(app, ["sample", "--n", "1", "--run", str(setup[1])])
+    assert res.exit_code == 130 and "error: archcomplete sample: interrupted" in res.output
+
+
 def _hold_for(folder: str, seconds: float, started: str) -> None:
     import time
 

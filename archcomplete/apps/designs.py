@@ -121,16 +121,57 @@ def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path
 def _write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: Path, app: str, params: dict,
                    upsamplers: list | None, detail: int | None, exports, sidecar_name: str | None,
                    detail_only: list[int] | None, ifc: bool, progress: Progress | None) -> list[Path]:
+    """The run's files are written into a hidden folder inside ``out`` and moved into place
+    once all are written, the sidecar last: a run interrupted or failing while it writes (a
+    --detail 512 run writes for minutes) left the earlier run's results half replaced, under
+    the earlier run's sidecar. Now it leaves them as they were."""
+    import os
+    import shutil
+    import tempfile
+
+    for stale in out.glob(f".{app}-writing-*"):   # a killed run's; the folder lock says none is writing now
+        shutil.rmtree(stale, ignore_errors=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{app}-writing-", dir=out))
+    try:
+        paths, details = _write_each(grids, tokens, staging, out, app, params, upsamplers, detail, exports,
+                                     detail_only, ifc, progress)
+        sidecar = {"app": app, **params, "results": [p.name for p in paths], "detailed": details,
+                   "empty_results": [i for i, g in enumerate(grids) if not g.any()]}
+        sidecar_file = staging / (sidecar_name or f"{app}.json")
+        sidecar_file.write_text(json.dumps(sidecar, indent=1, default=str))
+        remove_earlier_results(out, app)
+        for staged in sorted(staging.iterdir(), key=lambda p: p == sidecar_file):   # the sidecar last
+            os.replace(staged, out / staged.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    from archcomplete.viewer import GALLERY_LIMIT, design_cards, write_gallery
+
+    cards = design_cards(out, limit=GALLERY_LIMIT)
+    files = len(list(out.glob("*.npz"))) + len(list(out.glob("*.zarr")))
+    shown = ("Every design in this folder" if len(cards) < GALLERY_LIMIT or files <= GALLERY_LIMIT else
+             f"The first {GALLERY_LIMIT} designs in this folder by name (it holds {files} grid files; each has its "
+             ".glb and .png beside this page)")
+    write_gallery(cards, out / "index.html", f"Designs in {out.name}",
+                  f"{shown}, each drawn from its voxels: drag to orbit, scroll to zoom.")
+    return paths
+
+
+def _write_each(grids: list[np.ndarray], tokens: torch.Tensor, staging: Path, out: Path, app: str, params: dict,
+                upsamplers: list | None, detail: int | None, exports, detail_only: list[int] | None, ifc: bool,
+                progress: Progress | None) -> tuple[list[Path], list[str]]:
+    """Each result and its exports written into ``staging``, under the names (and, in what
+    they record, the paths) they will have in ``out``."""
     from archcomplete.apps.export import export_grid
     from archcomplete.apps.provenance import application_properties, detail_properties
     from archcomplete.voxels.npz import save_grid
 
-    remove_earlier_results(out, app)
     paths, details = [], []
     for i, occ in enumerate(grids):
         grid = VoxelGrid.design(occ)
-        stem = out / f"{app}_{i:03d}"
-        paths.append(save_grid(grid, stem.with_suffix(".npz"), source=params.get("run", "")))
+        name = f"{app}_{i:03d}"
+        stem = staging / name
+        save_grid(grid, stem.with_suffix(".npz"), source=params.get("run", ""))
+        paths.append(out / f"{name}.npz")
         write_tokens(stem.with_suffix(".tokens.npy"), tokens[i].numpy())
         for suffix in exports:
             if occ.any() or suffix == ".png":
@@ -144,29 +185,16 @@ def _write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: Path, app
             from archcomplete.upsample.hierarchy import stats_table
 
             fine, stats = run_detail(grid, upsamplers, detail, seed=params.get("seed", 0) + i)
-            target = Path(f"{stem}_{detail}.zarr")
             meta = {"upsamplers": [str(r.path) for r in upsamplers], "fusion": "average",
                     "seed": params.get("seed", 0) + i, "levels": stats_table(stats)}
-            write_detail(fine, target, str(stem.with_suffix(".npz")), meta)
+            write_detail(fine, Path(f"{stem}_{detail}.zarr"), str(out / f"{name}.npz"), meta)
             export_grid(fine, Path(f"{stem}_{detail}.png"), title=f"{app} {i} at {detail}^3")
             if ifc and fine.occ.any():
                 export_grid(fine, Path(f"{stem}_{detail}.ifc"), provenance=detail_properties(meta, provenance))
-            details.append(str(target))
+            details.append(str(out / f"{name}_{detail}.zarr"))
         if progress is not None:
             progress("writing results", i + 1, len(grids))
-    sidecar = {"app": app, **params, "results": [p.name for p in paths], "detailed": details,
-               "empty_results": [i for i, g in enumerate(grids) if not g.any()]}
-    (out / (sidecar_name or f"{app}.json")).write_text(json.dumps(sidecar, indent=1, default=str))
-    from archcomplete.viewer import GALLERY_LIMIT, design_cards, write_gallery
-
-    cards = design_cards(out, limit=GALLERY_LIMIT)
-    files = len(list(out.glob("*.npz"))) + len(list(out.glob("*.zarr")))
-    shown = ("Every design in this folder" if len(cards) < GALLERY_LIMIT or files <= GALLERY_LIMIT else
-             f"The first {GALLERY_LIMIT} designs in this folder by name (it holds {files} grid files; each has its "
-             ".glb and .png beside this page)")
-    write_gallery(cards, out / "index.html", f"Designs in {out.name}",
-                  f"{shown}, each drawn from its voxels: drag to orbit, scroll to zoom.")
-    return paths
+    return paths, details
 
 
 def sample(models: Models, n: int, top_k: int | None = DEFAULT_TOP_K, seed: int = 0,

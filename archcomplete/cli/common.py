@@ -101,6 +101,9 @@ def guard(fn):
         except OptionError as exc:
             fail(str(exc))
             raise typer.Exit(2) from None
+        except KeyboardInterrupt:       # typer ended such a run with exit code 130 and not a word
+            fail(f"archcomplete {command}: interrupted")
+            raise typer.Exit(130) from None
         except Fault as exc:            # an actionable fault: one line, the traceback in a log file
             fail(report(exc, command))
             raise typer.Exit(1) from None
