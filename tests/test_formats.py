@@ -353,12 +353,26 @@ def _npy(path: Path, array) -> Path:
     return path
 
 
+def _sparse_10gb_npy(d: Path) -> Path:
+    """A sparse 10 GB int16 .npy: read whole, it took 53 s and 10 GB of memory to be refused."""
+    from numpy.lib import format as npy
+
+    path = d / "huge.npy"
+    with open(path, "wb") as f:
+        npy.write_array_header_1_0(f, {"descr": "<i2", "fortran_order": False, "shape": (5_000_000_000,)})
+        f.truncate(f.tell() + 10_000_000_000)
+    return path
+
+
 @pytest.mark.parametrize("make, said", [
     (lambda d: d / "missing.npy", "no such file"),
     (lambda d: (d / "text.npy").write_text("hi") and d / "text.npy", r"not a \.npy file \(no NumPy header\)"),
     (lambda d: (np.savez(d / "grid.npz", occ=np.zeros((4, 4, 4), bool)), d / "grid.npz")[1],
      "an npz archive, not a token file"),
-    (lambda d: _npy(d / "pickled.npy", np.array([{"a": 1}], dtype=object)), r"not a readable \.npy \(ValueError"),
+    (lambda d: _npy(d / "pickled.npy", np.array([{"a": 1}], dtype=object)), "holds object values; token ids are"),
+    (lambda d: (d / "cut.npy").write_bytes(b"\x93NUMPY\x01\x00\x40\x00{'descr'") and d / "cut.npy",
+     r"not a readable \.npy header \(ValueError"),
+    (_sparse_10gb_npy, r"expected 512 ids, got shape \(5000000000,\)"),      # its header alone is read
     (lambda d: _npy(d / "float.npy", np.zeros(512, np.float32)), "holds float32 values; token ids are integers"),
     (lambda d: _npy(d / "short.npy", np.zeros(511, np.int16)), r"expected 512 ids, got shape \(511,\)"),
     (lambda d: _npy(d / "range.npy", np.full(512, 512, np.int16)), r"ids range 512\.\.512; the codebook holds 0\.\.511"),

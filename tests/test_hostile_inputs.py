@@ -351,6 +351,25 @@ def _ckpt_not_ours(path):
     torch.save({"weights": torch.zeros(3)}, path)
 
 
+def _npy(name: str, array: np.ndarray):
+    def build(d: Path) -> Path:
+        np.save(d / name, array)
+        return d / name
+    return build
+
+
+def _sparse_npy(name: str, shape: tuple):
+    """A sparse .npy of int16 whose header claims ``shape``: its size on disk is the claim."""
+    def build(d: Path) -> Path:
+        from numpy.lib import format as npy
+
+        with open(d / name, "wb") as f:
+            npy.write_array_header_1_0(f, {"descr": "<i2", "fortran_order": False, "shape": shape})
+            f.truncate(f.tell() + 2 * int(np.prod(shape)))
+        return d / name
+    return build
+
+
 def _text(name: str, text: str):
     return _write(name, text.encode())
 
@@ -369,6 +388,7 @@ STORE_BUILD = "data build --procedural 1 --out {f}"
 CKPT = "sample --run {run} --out {out}/samples"
 GOOD_GLB = "voxelize {good} --out {out}/x.npz --config {f}"
 TRAIN_CONFIG = "train upsampler --level 1 --data {d}/none.zarr --out {out}/run --config {f}"
+TOKENS = "decode {f} --out {out}/x.npz"
 
 CASES = [
     # mesh formats
@@ -450,6 +470,10 @@ CASES = [
     ("grid-zarr-deep-metadata", VOXELS, _store_deep_json),
     ("store-corrupt-metadata-build", STORE_BUILD, _store_bad_json),   # data build --out a damaged store
     ("store-deep-metadata-build", STORE_BUILD, _store_deep_json),
+    # token files
+    ("tokens-npz-archive", TOKENS, _npz("tokens.npz", occ=np.zeros((4, 4, 4), bool))),
+    ("tokens-float", TOKENS, _npy("float.npy", np.zeros(512, np.float32))),
+    ("tokens-sparse-10GB", TOKENS, _sparse_npy("huge.npy", (5_000_000_000,))),
     # checkpoints
     ("checkpoint-pickled-object", CKPT, _run(_ckpt_pickled)),
     ("checkpoint-truncated", CKPT, _run(_ckpt_truncated)),
@@ -470,7 +494,7 @@ CASES = [
 
 
 def test_the_table_is_at_least_forty_inputs_across_every_reader():
-    readers = {HOUSE, VOXELS, PLAN, STORE_TRAIN, STORE_HOUSE, STORE_BUILD, CKPT, GOOD_GLB, TRAIN_CONFIG}
+    readers = {HOUSE, VOXELS, PLAN, STORE_TRAIN, STORE_HOUSE, STORE_BUILD, CKPT, GOOD_GLB, TRAIN_CONFIG, TOKENS}
     assert len(CASES) >= 40 and len({c[0] for c in CASES}) == len(CASES)
     assert {c[1] for c in CASES} == readers
     print(f"{len(CASES)} hostile inputs")

@@ -40,15 +40,30 @@ def read_tokens(path: str | Path, codebook_size: int) -> np.ndarray:
                                "and the applications write")
     if magic != b"\x93NUMPY":
         raise InputError(path, "not a .npy file (no NumPy header)")
+    shape, dtype = _header(path)   # before any data is read: a 10 GB .npy was read whole (53 s, 10 GB) to be refused
+    if dtype.hasobject or not np.issubdtype(dtype, np.integer):
+        raise InputError(path, f"holds {dtype} values; token ids are integers")
+    if shape != (TOKENS,):
+        raise InputError(path, f"expected {TOKENS} ids, got shape {shape}")
     try:
         ids = np.load(path, allow_pickle=False)
     except Exception as exc:
         raise InputError(path, f"not a readable .npy ({exc.__class__.__name__}: {first_line(exc)})") from None
-    if not np.issubdtype(ids.dtype, np.integer):
-        raise InputError(path, f"holds {ids.dtype} values; token ids are integers")
-    if ids.shape != (TOKENS,):
-        raise InputError(path, f"expected {TOKENS} ids, got shape {ids.shape}")
     if ids.min() < 0 or ids.max() >= codebook_size:
         raise InputError(path, f"ids range {int(ids.min())}..{int(ids.max())}; the codebook holds "
                                f"0..{codebook_size - 1}")
     return ids
+
+
+def _header(path: Path) -> tuple[tuple, np.dtype]:
+    """The shape and dtype a .npy's header declares, read without its data."""
+    from numpy.lib import format as npy
+
+    try:
+        with open(path, "rb") as f:
+            version = npy.read_magic(f)
+            read = npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0
+            shape, _, dtype = read(f)
+    except Exception as exc:
+        raise InputError(path, f"not a readable .npy header ({exc.__class__.__name__}: {first_line(exc)})") from None
+    return tuple(shape), dtype
