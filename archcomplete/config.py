@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from archcomplete.errors import InputError, OptionError
+from archcomplete.files import read_config_text
 from archcomplete.geometry.ingest_config import IngestConfig
 from archcomplete.geometry.labels import LabelRule
 from archcomplete.geometry.part import LABELS
@@ -59,10 +60,7 @@ def load_config(path: str | Path | None) -> Config:
     if path is None:
         return Config()
     path = Path(path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"cannot read config ({exc.__class__.__name__}: {exc})") from None
+    text = read_config_text(path)
     try:
         if path.suffix.lower() in (".yaml", ".yml"):
             import yaml

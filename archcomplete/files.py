@@ -1,4 +1,5 @@
-"""Files written whole or not at all, and the digest a file is named by.
+"""Files written whole or not at all, the digest a file is named by, and files read only
+when their size is within a limit.
 
 Every writer in the project writes to a temporary name beside its target and renames it into
 place (one atomic step on a file system): a reader, or a run killed in the middle, never sees
@@ -195,3 +196,30 @@ def sha256_of(path: str | Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+CONFIG_MAX_BYTES = 1 << 20   # a config is a page of text; a large file given as one was read whole (1 GB: 11 s, 2.3 GB)
+
+
+def read_bytes_bounded(path: str | Path, limit: int, kind: str) -> bytes:
+    """The file's bytes, refusing a missing file or one over ``limit`` before reading it."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise InputError(path, f"cannot read ({exc.strerror})") from None
+    if size > limit:
+        limit_text = f"{limit >> 20} MB" if limit >= 1 << 20 else f"{limit} byte"
+        raise InputError(path, f"{size} bytes is over the {limit_text} limit for {kind} files")
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise InputError(path, f"cannot read ({exc.strerror or exc.__class__.__name__})") from None
+
+
+def read_config_text(path: str | Path, kind: str = "config") -> str:
+    """A config file's text (UTF-8), refusing one over ``CONFIG_MAX_BYTES`` before reading it."""
+    try:
+        return read_bytes_bounded(path, CONFIG_MAX_BYTES, kind).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"not a text file ({exc.reason} at byte {exc.start})") from None

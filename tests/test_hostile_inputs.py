@@ -370,6 +370,14 @@ def _sparse_npy(name: str, shape: tuple):
     return build
 
 
+def _sparse(name: str, size: int):
+    def build(d: Path) -> Path:
+        with open(d / name, "wb") as f:
+            f.truncate(size)
+        return d / name
+    return build
+
+
 def _text(name: str, text: str):
     return _write(name, text.encode())
 
@@ -490,6 +498,9 @@ CASES = [
                                                                                   "batch_size": 2, "colour": 3}))),
     ("train-config-not-json", TRAIN_CONFIG, _text("train2.json", "{'model': 1")),
     ("train-config-nested-too-deep", TRAIN_CONFIG, _text("deep.json", "[" * 100_000 + "]" * 100_000)),
+    ("config-1GB-sparse", GOOD_GLB, _sparse("big.toml", 1 << 30)),     # read whole: 11 s and 2.3 GB to be refused
+    ("train-config-1GB-sparse", TRAIN_CONFIG, _sparse("big.json", 1 << 30)),
+    ("config-not-text", GOOD_GLB, _write("binary.toml", b"\xff\xfe[ingest]")),
 ]
 
 
@@ -522,6 +533,8 @@ def test_a_hostile_input_is_one_line_exit_nonzero_nothing_written(tmp_path, name
     said = {"grid-zarr-corrupt-metadata": "not a readable Zarr store (its zarr.json: JSONDecodeError: Expecting",
             "grid-zarr-deep-metadata": "not a readable Zarr store (its zarr.json: ValueError: nested too deeply",
             "train-config-nested-too-deep": "not a JSON config (nested too deeply to read)",
+            "config-1GB-sparse": "1073741824 bytes is over the 1 MB limit for config files",
+            "config-not-text": "not a text file (invalid start byte at byte 0)",
             "grid-zarr-without-metadata": "not a Zarr store (no zarr.json)"}
     assert said.get(name, "") in lines[0], (name, lines[0])
     assert not any(out.iterdir()), (name, list(out.rglob("*")))                       # nothing written

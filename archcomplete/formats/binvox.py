@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
-from archcomplete.formats.common import read_bytes_bounded
+from archcomplete.files import read_bytes_bounded
 
 MAX_DIM = 1024
 MAX_FILE_BYTES = 256 << 20

@@ -1,6 +1,6 @@
-"""What the voxel-file readers share: the tight occupancy box of a set of placed voxels, and
-reading a file whose size is bounded first. (Writing a file whole or not at all, and a file's
-digest: ``archcomplete.files``.)"""
+"""What the voxel-file readers share: the tight occupancy box of a set of placed voxels.
+(Reading a file whose size is bounded first, writing a file whole or not at all, and a
+file's digest: ``archcomplete.files``.)"""
 
 from __future__ import annotations
 
@@ -25,15 +25,3 @@ def occupancy_box(pts: np.ndarray, path: str | Path, what: str, max_extent: int)
     q = pts - lo
     occ[q[:, 2], q[:, 1], q[:, 0]] = True
     return occ, lo
-
-
-def read_bytes_bounded(path: str | Path, limit: int, kind: str) -> bytes:
-    """The file's bytes, refusing a missing file or one over ``limit`` before reading it."""
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-    except OSError as exc:
-        raise InputError(path, f"cannot read ({exc.strerror})") from None
-    if size > limit:
-        raise InputError(path, f"{size} bytes is over the {limit >> 20} MB limit for {kind} files")
-    return path.read_bytes()

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
-from archcomplete.formats.common import occupancy_box, read_bytes_bounded
+from archcomplete.files import read_bytes_bounded
+from archcomplete.formats.common import occupancy_box
 
 MAX_FILE_BYTES = 256 << 20
 MAX_BLOCKS = 1 << 16

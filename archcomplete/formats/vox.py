@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError, OptionError
-from archcomplete.files import write_bytes_atomic
-from archcomplete.formats.common import occupancy_box, read_bytes_bounded
+from archcomplete.files import read_bytes_bounded, write_bytes_atomic
+from archcomplete.formats.common import occupancy_box
 
 MAX_FILE_BYTES = 256 << 20
 MAX_MODELS = 4096

@@ -16,7 +16,7 @@ import typing
 from pathlib import Path
 
 from archcomplete.errors import InputError, first_line, parse_json
-from archcomplete.files import make_folder
+from archcomplete.files import make_folder, read_config_text
 from archcomplete.train.config import TrainConfig
 
 FILE_NAME = "train-config.json"
@@ -39,10 +39,9 @@ def write_train_config(cfg: TrainConfig, path: str | Path) -> Path:
 def read_train_config(path: str | Path, model: str | None = None) -> TrainConfig:
     """The TrainConfig in ``path``; with ``model``, refuses a config of another model."""
     path = Path(path)
+    text = read_config_text(path)
     try:
-        data = parse_json(path.read_text())
-    except OSError as exc:
-        raise InputError(path, f"cannot read the config ({exc.strerror or exc})") from None
+        data = parse_json(text)
     except ValueError as exc:
         raise InputError(path, f"not a JSON config ({exc})") from None
     if not isinstance(data, dict):
@@ -62,10 +61,7 @@ def read_overrides(path: str | Path) -> dict:
     import tomllib
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"cannot read the overrides ({exc.__class__.__name__}: {exc})") from None
+    text = read_config_text(path, "overrides")
     suffix = path.suffix.lower()
     try:
         if suffix in (".yaml", ".yml"):
