@@ -177,6 +177,51 @@ def test_an_empty_grid_is_refused_by_name_where_a_format_needs_mass(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.npz", "out.png"]
 
 
+def test_a_command_writing_one_grid_writes_the_format_its_out_names(tmp_path, realdata):
+    """cleanup, decode and reconstruct wrote npz bytes under any name: a designer's clean.vox
+    was a zip archive MagicaVoxel cannot open, and preview wrote PNG bytes into pv.jpg."""
+    import trimesh
+
+    from archcomplete.formats.vox import vox_occupancy
+    from archcomplete.geometry.voxelize import VoxelGrid
+    from archcomplete.voxels.npz import save_grid
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:4, 20:30, 20:26] = True
+    occ[40, 5, 5] = True                                   # a floating voxel: clean-up removes it
+    save_grid(VoxelGrid.design(occ), tmp_path / "g.npz")
+    kept = int(occ.sum()) - 1
+    for suffix in (".vox", ".glb", ".png", ".zarr", ".npz"):
+        out = tmp_path / f"clean{suffix}"
+        res = runner.invoke(app, ["cleanup", str(tmp_path / "g.npz"), "--out", str(out)])
+        assert res.exit_code == 0 and "removed 1 of" in res.stdout, (suffix, res.output)
+    assert vox_occupancy(tmp_path / "clean.vox")[0].sum() == kept
+    assert len(trimesh.load(tmp_path / "clean.glb", force="mesh").faces) > 0
+    assert (tmp_path / "clean.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from archcomplete.apps.inputs import load_voxel_input
+
+    assert load_voxel_input(tmp_path / "clean.zarr", None).occ.sum() == load_grid(tmp_path / "clean.npz").occ.sum() == kept
+    res = runner.invoke(app, ["encode", str(tmp_path / "g.npz"), "--out", str(tmp_path / "t.npy")])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["decode", str(tmp_path / "t.npy"), "--out", str(tmp_path / "d.vox")])
+    assert res.exit_code == 0 and vox_occupancy(tmp_path / "d.vox")[0].sum() > 0, res.output
+    res = runner.invoke(app, ["reconstruct", str(tmp_path / "g.npz"), "--out", str(tmp_path / "r.obj")])
+    assert res.exit_code == 0 and len(trimesh.load(tmp_path / "r.obj", force="mesh").faces) > 0, res.output
+    before = sorted(p.name for p in tmp_path.iterdir())
+    missing = str(tmp_path / "missing.npz")                # refused on --out alone: the input is not read
+    refusals = {("cleanup", missing, "--out", "c.txt"): "--out c.txt: the output must end in .npz, .zarr, .vox",
+                ("decode", missing, "--out", "d.jpg"): "--out d.jpg: the output must end in",
+                ("reconstruct", missing, "--out", "r"): "--out r: the output must end in",
+                ("convert", missing, "--out", "c.stl"): "--out c.stl: the output must end in",
+                ("preview", missing, "--out", "p.jpg"): "--out p.jpg: a preview is a PNG",
+                ("voxelize", str(realdata / "mesh" / "kvkh_house.obj"), "--out", "h.vox"):
+                    "--out h.vox: voxelize writes npz grids"}
+    for (cmd, inp, opt, name), said in refusals.items():
+        res = runner.invoke(app, [cmd, inp, opt, str(tmp_path / name)])
+        assert res.exit_code == 2 and res.stderr.strip().startswith(f"error: {said}"), (cmd, res.output)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
 def test_folder_outputs_inside_a_zarr_store_are_refused_before_any_work(realdata, tmp_path):
     store = tmp_path / "ds.zarr"
     store.mkdir()

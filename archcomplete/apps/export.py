@@ -19,6 +19,23 @@ SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".ifc", ".png")
 NEEDS_MASS = (".vox", ".glb", ".obj", ".ply", ".ifc")   # a model or a surface: nothing to write for an empty grid
 
 
+def check_grid_output(out: Path) -> None:
+    """Refuse, before any work, an output that names no format written here or a place that
+    cannot be written. cleanup, decode and reconstruct wrote npz bytes under any name they
+    were given: a MagicaVoxel user's ``clean.vox`` was a zip archive."""
+    from archcomplete.files import check_output_place
+
+    if out.suffix.lower() not in SUFFIXES:
+        raise OptionError(f"--out {out.name}: the output must end in {', '.join(SUFFIXES)}")
+    check_output_place(out, folder=out.suffix.lower() == ".zarr", store=True)   # never into a store
+
+
+def write_grid_output(grid: VoxelGrid, out: Path, source: str | Path, title: str = "") -> Path:
+    """``grid`` written as ``out``'s suffix says (``check_grid_output`` has passed it)."""
+    require_mass(grid, source, out.suffix)
+    return export_grid(grid, out, source=str(source), title=title or str(source))
+
+
 def require_mass(grid: VoxelGrid, source: str | Path, suffix: str) -> None:
     """Refuse, naming the input, an empty grid for a format that cannot hold one, before any
     other output is written (a command writing several files must not stop halfway)."""

@@ -54,6 +54,10 @@ DataOpt = Annotated[str, typer.Option("--data", help=StoreHelp)]
 SeedOpt = Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX)]
 
 
+# a command that writes one grid writes it as its --out's suffix says, as convert does
+GridOutputHelp = "Output grid: .npz, or .zarr, .vox, .glb, .obj, .ply, .ifc or .png (as convert writes them)."
+
+
 def fail(message: str) -> None:
     err_console.print(f"error: {message}", markup=False)
 

@@ -14,6 +14,7 @@ from archcomplete.cli.common import (
     ConfigOpt,
     DropOpt,
     ForceOpt,
+    GridOutputHelp,
     KeepOpt,
     UnitOpt,
     UpOpt,
@@ -129,6 +130,7 @@ def voxelize_cmd(
     drop: DropOpt = None, keep: KeepOpt = None, config: ConfigOpt = None,
 ) -> None:
     """Voxelise house files solid (rooms void) and write npz grids with occ, origin_m, pitch_m."""
+    from archcomplete.apps.export import SUFFIXES
     from archcomplete.design_space import RESOLUTIONS
     from archcomplete.geometry.ingest import load_house
     from archcomplete.geometry.voxelize import voxelize_house
@@ -144,6 +146,9 @@ def voxelize_cmd(
     folders = any(p.is_dir() for p in given)
     if (len(given) > 1 or folders) and out.suffix.lower() == ".npz" and inputs:
         raise OptionError("--out must be a folder when voxelising several inputs or a folder")
+    if out.suffix.lower() in set(SUFFIXES) - {".npz"}:     # a folder named house.vox was made, npz inside
+        raise OptionError(f"--out {out.name}: voxelize writes npz grids (--out OUT.npz, or a folder); "
+                          f"`archcomplete convert HOUSE --out {out.name}` writes {out.suffix.lower()}")
     single_file = len(inputs) == 1 and not folders and out.suffix.lower() == ".npz"
     check_output_place(out, folder=not single_file)
     targets = {path: out if single_file else out / f"{path.stem}.npz" for path in inputs}
@@ -199,6 +204,8 @@ def preview_cmd(
     from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.voxels.preview import write_preview
 
+    if out.suffix.lower() != ".png":       # PNG bytes were written under any name (a pv.jpg was a PNG)
+        raise OptionError(f"--out {out.name}: a preview is a PNG; give a name ending in .png")
     check_output_place(out, folder=False)   # never into a store; refused before the input is read
     grid = load_voxel_input(grid_path, None)
     write_preview(grid, out, title=f"{Path(grid_path).name}: {grid.resolution}^3, {grid.pitch_m:.4g} m voxels")
@@ -209,18 +216,18 @@ def preview_cmd(
 @guard
 def cleanup_cmd(
     grid_path: Annotated[str, typer.Argument(metavar="INPUT", help=GRID_INPUT_HELP)],
-    out: Annotated[Path, typer.Option("--out", help="Output .npz.")] = Path("clean.npz"),
+    out: Annotated[Path, typer.Option("--out", help=GridOutputHelp)] = Path("clean.npz"),
     iterations: Annotated[int, typer.Option("--iterations", "-n", min=0, help="Clean-up passes (paper: 32).")] = CLEANUP_PASSES,
 ) -> None:
     """Remove floating and sticking voxels, keeping one-voxel columns (paper Algorithm 1)."""
+    from archcomplete.apps.export import check_grid_output, write_grid_output
     from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.voxels import cleanup
-    from archcomplete.voxels.npz import save_grid
 
-    check_output_place(out, folder=False)
+    check_grid_output(out)
     grid = load_voxel_input(grid_path, None)
     clean = cleanup(grid.occ, iterations=iterations)
-    save_grid(type(grid)(clean, grid.origin_m, grid.pitch_m), out, source=str(grid_path))
+    write_grid_output(type(grid)(clean, grid.origin_m, grid.pitch_m), out, grid_path)
     out_console.print(f"{grid_path} -> {out}: removed {int(grid.occ.sum() - clean.sum())} of "
                       f"{int(grid.occ.sum())} mass voxels", markup=False, highlight=False)
 
@@ -235,14 +242,13 @@ def convert_cmd(
                                                                            "models (default: the smallest that fits).")] = None,
 ) -> None:
     """Convert between voxel grids, voxel-editor files, meshes and previews."""
-    from archcomplete.apps.export import export_grid, require_mass
+    from archcomplete.apps.export import check_grid_output, export_grid, require_mass
     from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.design_space import RESOLUTIONS
 
     if resolution is not None and resolution not in RESOLUTIONS:
         raise OptionError("--resolution must be 64, 128, 256 or 512")
-    # never into a store (a .zarr result may replace an earlier one, as detail's may)
-    check_output_place(out, folder=out.suffix.lower() == ".zarr", store=True)
+    check_grid_output(out)   # an unknown format was refused only after the input was read (an IFC: minutes)
     grid = load_voxel_input(input_spec, resolution)
     suffix = out.suffix.lower()
     require_mass(grid, input_spec, suffix)

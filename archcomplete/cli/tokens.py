@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from archcomplete.cli.common import guard, out_console
+from archcomplete.cli.common import GridOutputHelp, guard, out_console
 from archcomplete.files import check_output_place
 
 commands = typer.Typer()
@@ -42,16 +42,16 @@ def encode_cmd(
 def decode_cmd(
     tokens: Annotated[Path, typer.Argument(help="A .npy of 512 token ids.")],
     run: RunOpt = "pretrained",
-    out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("decoded.npz"),
+    out: Annotated[Path, typer.Option("--out", help=GridOutputHelp)] = Path("decoded.npz"),
 ) -> None:
     """Decode 512 tokens to a 64^3 grid (threshold 0.5)."""
     from archcomplete.apps.decoding import decode_token_file
+    from archcomplete.apps.export import check_grid_output, write_grid_output
     from archcomplete.train.inference import load_vqgan
-    from archcomplete.voxels.npz import save_grid
 
-    check_output_place(out, folder=False)
+    check_grid_output(out)
     grid = decode_token_file(load_vqgan(run), tokens)
-    save_grid(grid, out, source=str(tokens))
+    write_grid_output(grid, out, tokens)
     out_console.print(f"{tokens} -> {out}: {int(grid.occ.sum())} mass voxels")
 
 
@@ -61,14 +61,14 @@ def reconstruct_cmd(
     grid_path: Annotated[str, typer.Argument(metavar="INPUT", help="A 64^3 design: npz, .vox, .gox, STORE.zarr#N "
                                                                    "or a house file.")],
     run: RunOpt = "pretrained",
-    out: Annotated[Path, typer.Option("--out", help="Output .npz grid.")] = Path("reconstruction.npz"),
+    out: Annotated[Path, typer.Option("--out", help=GridOutputHelp)] = Path("reconstruction.npz"),
 ) -> None:
     """Encode, decode and threshold a grid; print the IoU with the input."""
     from archcomplete.apps.decoding import reconstruct, vqgan_grid
+    from archcomplete.apps.export import check_grid_output, write_grid_output
     from archcomplete.train.inference import load_vqgan
-    from archcomplete.voxels.npz import save_grid
 
-    check_output_place(out, folder=False)
+    check_grid_output(out)
     rec, iou = reconstruct(load_vqgan(run), vqgan_grid(grid_path))
-    save_grid(rec, out, source=str(grid_path))
+    write_grid_output(rec, out, grid_path)
     out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")
