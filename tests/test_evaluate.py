@@ -87,9 +87,15 @@ def test_novelty_searches_the_store_the_transformer_trained_on(runs, store2, tmp
     split = run_split(gpt)
     ev = SimpleNamespace(gpt_split=dataclasses.replace(split, store=str(tmp_path / "moved.zarr")), store=store2,
                          fingerprint=store_fingerprint(store2), valid=[0, 1])
+    # gone, but its sources are here (houses 0 and 1 of this store): searched by source, and said so
+    assert _training_houses(ev) == (store2, [0, 1], f"the transformer's training houses, found by their sources in "
+                                    f"this store: 2 of the 3 it trained on (it trained on {tmp_path / 'moved.zarr'}, "
+                                    "not at hand with that content)")
+    ev.gpt_split = dataclasses.replace(ev.gpt_split, sources=("another", "house"))
     said = _training_houses(ev)
     assert isinstance(said, str) and said.startswith(f"not measured: the transformer trained on another store "
                                                      f"({tmp_path / 'moved.zarr'}), which is not at hand")
+    assert "no house of this store is of its training sources" in said
     ev.gpt_split = split
     ev.store, ev.fingerprint = store, store_fingerprint(store)
     assert _training_houses(ev) == (store, [0, 1, 2], "the transformer's training houses")

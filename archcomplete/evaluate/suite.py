@@ -179,10 +179,22 @@ def _training_houses(ev: _Evaluation) -> tuple[str | Path, list[int], str] | str
         here = store_fingerprint(split.store) == split.fingerprint
     except (InputError, OSError):
         here = False
-    if not here:
-        return (f"not measured: the transformer trained on another store ({split.store}), which is not at hand "
-                "with the content it trained on; evaluate beside that store to search its training houses")
-    return split.store, list(split.rows), f"{own} (in {split.store})"
+    if here:
+        return split.store, list(split.rows), f"{own} (in {split.store})"
+    # the same sources in this store: a store rebuilt from them by later code (the fingerprint
+    # holds the build code's digest) made novelty of the shipped weights unmeasurable anywhere
+    from archcomplete.train.split import source_ids
+
+    trained = set(split.sources)
+    ids = source_ids(ev.store, ev.valid)
+    rows = [int(r) for r, source in zip(ev.valid, ids) if source in trained]
+    if rows:
+        return ev.store, rows, (f"{own}, found by their sources in this store: {len(set(ids) & trained)} of the "
+                                f"{len(trained)} it trained on (it trained on {split.store}, not at hand with that "
+                                "content)")
+    return (f"not measured: the transformer trained on another store ({split.store}), which is not at hand "
+            "with the content it trained on, and no house of this store is of its training sources; evaluate "
+            "beside that store to search its training houses")
 
 
 def _novelty(ev: _Evaluation, kept: list[np.ndarray], gen_pts: list, rr: np.ndarray, store: str | Path,
