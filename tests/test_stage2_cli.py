@@ -39,6 +39,32 @@ def test_runs_know_their_level_and_data(runs):
         assert set(state["modules"]) == {"unet", "ema"}
 
 
+def test_pretrained_beside_runs_of_ones_own_gives_the_levels_they_do_not(runs, tmp_path):
+    """--upsamplers runs/up1,pretrained gave all three shipped levels beside one's own level 1,
+    and the command refused the two level-1 runs."""
+    from archcomplete.pretrained import shipped_run
+    from archcomplete.train.inference import load_upsamplers
+
+    root, _, ups = runs
+    for spec in (f"{ups[0]},pretrained", f"pretrained,{ups[0]}"):
+        chain = load_upsamplers(spec)
+        assert [(r.level, r.path) for r in chain] == [(1, ups[0]), (2, shipped_run("upsampler2")),
+                                                      (3, shipped_run("upsampler3"))], spec
+    assert [r.path for r in load_upsamplers(f"{ups[2]},{ups[0]},pretrained")] == \
+        [ups[2], ups[0], shipped_run("upsampler2")]
+    assert [r.path for r in load_upsamplers("pretrained")] == [shipped_run(f"upsampler{k}") for k in (1, 2, 3)]
+    res = runner.invoke(app, ["detail", str(root / "house.npz"), "--upsamplers", f"{ups[0]},pretrained", "--to", "256",
+                              "--out", str(tmp_path / "d.zarr")])
+    assert res.exit_code == 0, res.output
+    import zarr
+
+    assert zarr.open_group(str(tmp_path / "d.zarr"), mode="r").attrs["upsamplers"] == [str(ups[0]),
+                                                                                         str(shipped_run("upsampler2"))]
+    res = runner.invoke(app, ["detail", str(root / "house.npz"), "--upsamplers", f"{ups[0]},{ups[0]},pretrained",
+                              "--out", str(tmp_path / "e.zarr")])
+    assert res.exit_code == 2 and "two runs for level 1" in res.output       # two of one's own still are
+
+
 def test_detail_to_512_stays_inside_the_input_and_zarr_equals_npz(runs, tmp_path):
     root, _, ups = runs
     chain = ",".join(map(str, ups))

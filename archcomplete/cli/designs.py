@@ -32,7 +32,9 @@ TopKOpt = Annotated[Optional[int], typer.Option("--top-k", min=1, help="Sample a
 
 
 UpsamplersOpt = Annotated[Optional[str], typer.Option("--upsamplers", help="Upsampler runs for --detail, comma-separated "
-                                                                             "(default: pretrained, the shipped levels).")]
+                                                                             "(default: pretrained, the shipped levels; "
+                                                                             "beside runs of your own, the levels they "
+                                                                             "do not give).")]
 
 
 DetailOpt = Annotated[Optional[int], typer.Option("--detail", help="Also detail every result to 128, 256 or 512.")]
@@ -52,9 +54,9 @@ def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
     from archcomplete.train.inference import load_upsamplers
     from archcomplete.upsample.hierarchy import level_chain
 
-    runs = load_upsamplers(upsamplers or "pretrained")
-    level_chain(runs, 64, detail)      # refuse a chain that cannot reach --detail before any work
-    return runs
+    # the levels that take 64^3 to --detail, in order (what the results record); a chain that
+    # cannot reach it is refused before any work
+    return level_chain(load_upsamplers(upsamplers or "pretrained"), 64, detail)
 
 
 def _design_input(spec: str):
@@ -247,7 +249,8 @@ def check_device(device: str) -> None:
 def detail_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A 64^3 npz grid, STORE.zarr#N, or a house file.")],
     upsamplers: Annotated[str, typer.Option("--upsamplers", help="Upsampler runs, comma-separated (levels 1,2,3); "
-                                                                 "pretrained: the shipped levels.")] = "pretrained",
+                                                                 "pretrained: the shipped levels (beside runs of "
+                                                                 "your own: the levels they do not give).")] = "pretrained",
     to: Annotated[int, typer.Option("--to", help="128, 256 or 512.")] = 512,
     out: Annotated[Path, typer.Option("--out", help="OUT.npz or OUT.zarr.")] = Path("detailed.zarr"),
     steps: Annotated[Optional[int], typer.Option("--steps", min=1, help="DDIM steps (default: the run's).")] = None,
@@ -269,7 +272,7 @@ def detail_cmd(
     from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.store.detail import check_detail_out, write_detail
     from archcomplete.train.inference import load_upsamplers
-    from archcomplete.upsample.hierarchy import detail, stats_table
+    from archcomplete.upsample.hierarchy import detail, level_chain, stats_table
 
     if out.suffix.lower() not in (".npz", ".zarr"):
         raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
@@ -284,7 +287,9 @@ def detail_cmd(
         from archcomplete.apps.export import require_mass
 
         require_mass(grid, input_spec, ".ifc")
-    runs = load_upsamplers(upsamplers, device)
+    # the levels used, in order: what the result records (it named every run given, a level
+    # beyond --to among them)
+    runs = level_chain(load_upsamplers(upsamplers, device), grid.resolution, to)
     # each level's own sampler, with the options given in place of its own settings
     samplers = {r.level: r.sampler_with(sampler_kind, steps, eta, decision) for r in runs}
     for level, s in samplers.items():

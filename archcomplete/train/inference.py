@@ -14,7 +14,7 @@ from archcomplete.models.diffusion import Sampler, Schedule, eps_from_x0, make_s
 from archcomplete.models.transformer import GPTShape, MiniGPT
 from archcomplete.models.unet3d import UNet3D, UNetShape
 from archcomplete.models.vqgan import VQGAN, VQGANShape
-from archcomplete.pretrained import PRETRAINED, run_folder, upsampler_folders
+from archcomplete.pretrained import PRETRAINED, UPSAMPLERS, run_folder, shipped_run, upsampler_folders
 from archcomplete.train.checkpoint import load_checkpoint
 from archcomplete.train.config import UpsamplerTrain
 from archcomplete.train.engine import CHECKPOINT
@@ -106,5 +106,14 @@ def load_upsampler(run: str | Path, device: str | torch.device = "cpu") -> Upsam
 
 
 def load_upsamplers(spec: str, device: str | torch.device = "cpu") -> list[UpsamplerRun]:
-    """The runs of an ``--upsamplers`` list (folders, ``pretrained`` for the three shipped levels)."""
-    return [load_upsampler(folder, device) for folder in upsampler_folders(spec)]
+    """The runs of an ``--upsamplers`` list (folders, ``pretrained`` for the three shipped
+    levels). Beside runs of one's own, ``pretrained`` gives the shipped levels they do not
+    (``runs/up1,pretrained``: that level 1, the shipped 2 and 3): it gave all three, and the
+    two level-1 runs were refused."""
+    items = [item.strip() for item in str(spec).split(",") if item.strip()]
+    if PRETRAINED not in items or set(items) == {PRETRAINED}:
+        return [load_upsampler(folder, device) for folder in upsampler_folders(spec)]
+    own = [load_upsampler(folder, device) for folder in upsampler_folders(",".join(i for i in items if i != PRETRAINED))]
+    levels = {run.level for run in own}
+    return own + [load_upsampler(shipped_run(name), device) for name in UPSAMPLERS
+                  if int(name.removeprefix("upsampler")) not in levels]
