@@ -149,6 +149,47 @@ def test_glb_written_y_up_reads_z_up(tmp_path):
     assert np.allclose(part.mesh.bounds, [[0, 0, 0], [4, 3, 10]])
 
 
+def _glb_with(scene_glb: bytes, **tree_keys) -> bytes:
+    """A GLB with keys set in its JSON chunk (the binary chunk kept)."""
+    import json
+    import struct
+
+    length = struct.unpack("<I", scene_glb[12:16])[0]
+    tree = json.loads(scene_glb[20:20 + length])
+    tree.update(tree_keys)
+    text = json.dumps(tree).encode()
+    text += b" " * (-len(text) % 4)
+    rest = scene_glb[20 + length:]
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + rest
+    return b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body
+
+
+def test_a_draco_compressed_glb_reads_as_its_plain_twin_and_an_unknown_extension_is_named(realdata, tmp_path):
+    """Sketchfab and Blender compress glTF with Draco: trimesh read its geometry as zeros
+    without DracoPy ("house spans 0 m ... or --force"). A required extension this reader
+    cannot decode (meshopt, gltfpack -c) is refused by name, as the glTF specification asks."""
+    from trimesh.exchange.gltf import export_glb
+
+    from archcomplete.geometry.voxelize import voxelize_house
+
+    scene = trimesh.load_scene(realdata / "mesh" / "sketchfab_low_poly_simple_house" / "scene.gltf")
+    (tmp_path / "plain.glb").write_bytes(export_glb(scene))
+    (tmp_path / "draco.glb").write_bytes(export_glb(scene, extension_draco=True))
+    assert b"KHR_draco_mesh_compression" in (tmp_path / "draco.glb").read_bytes()
+    assert (tmp_path / "draco.glb").stat().st_size < (tmp_path / "plain.glb").stat().st_size
+    plain, draco = (voxelize_house(load_house(tmp_path / f"{n}.glb"), 64).occ for n in ("plain", "draco"))
+    assert plain.sum() == 187 and np.array_equal(plain, draco)
+    glb = (tmp_path / "plain.glb").read_bytes()
+    (tmp_path / "meshopt.glb").write_bytes(_glb_with(glb, extensionsUsed=["EXT_meshopt_compression"],
+                                                     extensionsRequired=["EXT_meshopt_compression"]))
+    with pytest.raises(InputError, match=r"meshopt.glb: requires the glTF extension EXT_meshopt_compression, which "
+                                         r"this reader cannot decode; export the file without it"):
+        load_house(tmp_path / "meshopt.glb")
+    (tmp_path / "unlit.glb").write_bytes(_glb_with(glb, extensionsUsed=["KHR_materials_unlit"],
+                                                   extensionsRequired=["KHR_materials_unlit"]))
+    assert np.array_equal(voxelize_house(load_house(tmp_path / "unlit.glb"), 64).occ, plain)   # materials only
+
+
 def test_mm_ifc_gives_metres(realdata):
     house = load_house(realdata / "ifc" / "IfcOpenHouse.ifc")  # IFC2X3 in millimetres
     ext = _extent(house.parts, {"wall"})

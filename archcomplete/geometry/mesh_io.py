@@ -50,11 +50,64 @@ def check_stl_size(path: Path) -> None:
                      f"the file has {size} bytes (truncated?)")
 
 
+# what a glTF may require that this reader reads: Draco-compressed and quantised geometry
+# (trimesh decodes Draco with DracoPy), and what changes only materials, textures and lights
+READ_GLTF_EXTENSIONS = ("KHR_draco_mesh_compression", "KHR_mesh_quantization")
+INERT_GLTF_PREFIXES = ("KHR_materials_", "KHR_texture_", "EXT_texture_", "MSFT_texture_", "KHR_lights_")
+
+
+def gltf_extensions(path: Path) -> tuple[list[str], list[str]]:
+    """(extensionsUsed, extensionsRequired) of a .gltf or .glb; empty when the JSON cannot be
+    read here (trimesh then says what is wrong with the file)."""
+    import json
+    import struct
+
+    try:
+        with open(path, "rb") as fh:
+            if path.suffix.lower() == ".glb":
+                magic, _, _, length, kind = struct.unpack("<4sIIII", fh.read(20))
+                if magic != b"glTF" or kind != 0x4E4F534A or length > path.stat().st_size:
+                    return [], []
+                text = fh.read(length)
+            else:
+                text = fh.read()
+        tree = json.loads(text)
+    except (OSError, ValueError, RecursionError, struct.error):
+        return [], []
+    if not isinstance(tree, dict):
+        return [], []
+    used, required = tree.get("extensionsUsed", []), tree.get("extensionsRequired", [])
+    return ([str(e) for e in used] if isinstance(used, list) else [],
+            [str(e) for e in required] if isinstance(required, list) else [])
+
+
+def check_gltf_extensions(path: Path) -> None:
+    """Refuse a glTF that requires an extension this reader cannot decode, as the glTF
+    specification has a loader do. trimesh read the geometry of a Draco-compressed file
+    (Sketchfab's, Blender's with compression) as zeros without DracoPy, and that of a
+    meshopt-compressed one (gltfpack -c) as garbage: "house spans 0 m" told nobody why."""
+    from archcomplete.errors import InputError
+
+    used, required = gltf_extensions(path)
+    unknown = [e for e in required if e not in READ_GLTF_EXTENSIONS and not e.startswith(INERT_GLTF_PREFIXES)]
+    if unknown:
+        raise InputError(path, f"requires the glTF extension{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}, "
+                               "which this reader cannot decode; export the file without it (no mesh compression)")
+    if "KHR_draco_mesh_compression" in used + required:
+        try:
+            import DracoPy  # noqa: F401
+        except ImportError:
+            raise InputError(path, "its geometry is Draco-compressed and DracoPy, which decodes it, is not installed "
+                                   "(pip install DracoPy)") from None
+
+
 def read_mesh_file(path: Path) -> list[RawMesh]:
     """Read every triangle mesh in the file, node transforms applied. Raises on bad files."""
     suffix = path.suffix.lower()
     if suffix == ".stl":
         check_stl_size(path)
+    if suffix in Y_UP_FORMATS:
+        check_gltf_extensions(path)
     kwargs = {"process": False}
     if suffix == ".obj":
         kwargs.update(split_object=True, group_material=False)
