@@ -236,6 +236,33 @@ def test_an_exported_mesh_reads_back_upright_and_in_place(tmp_path):
     assert f"comment {MESH_HEADER}".encode() in (tmp_path / "d.ply").read_bytes()[:200]
 
 
+def test_an_exported_mesh_records_its_grid_and_reads_back_on_it(tmp_path):
+    """Read back, an exported mesh was centred again like any house: a design off its grid's
+    centre, or of another parity, moved, and half a voxel made its faces touch the cells on
+    both sides (a 256^3 design came back at IoU 0.88). The mesh now records its grid."""
+    from archcomplete.apps.export import export_grid
+    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.geometry.ingest import IngestConfig, load_house
+    from archcomplete.geometry.voxelize import VoxelGrid
+
+    occ = np.zeros((128, 128, 128), bool)
+    occ[0:7, 10:23, 81:100] = True                     # odd extents, far from the centre
+    occ[7:20, 10:13, 81:84] = True
+    grid = VoxelGrid(occ, np.array([3.0, -1.5, 0.0]), 0.375)
+    for suffix in (".glb", ".obj", ".ply"):
+        export_grid(grid, tmp_path / f"d{suffix}")
+        back = load_voxel_input(tmp_path / f"d{suffix}", 128)
+        assert np.array_equal(back.occ, occ) and np.allclose(back.origin_m, grid.origin_m), suffix
+        coarse = load_voxel_input(tmp_path / f"d{suffix}", 64)          # another resolution: the same cube
+        assert np.allclose(coarse.origin_m, grid.origin_m) and coarse.pitch_m == 0.75, suffix
+    assert "design grid 128^3 at 0.375 m, origin 3.0 -1.5 0.0 m" in (tmp_path / "d.obj").read_text().splitlines()[0]
+    house = load_house(tmp_path / "d.obj", IngestConfig(up="y"))           # read otherwise than written
+    assert house.design_frame is None and any("ignored the design grid" in n for n in house.notes)
+    text = (tmp_path / "d.obj").read_text().replace("written by archcomplete", "written by a user", 1)
+    (tmp_path / "edited.obj").write_text(text)                                 # not our header: no frame
+    assert load_house(tmp_path / "edited.obj").design_frame is None
+
+
 @needs_real
 def test_voxel_mesh_shares_vertices_as_a_row_unique_would_and_is_watertight():
     """The integer-key vertex sharing of ``voxel_mesh`` gives exactly the vertices (same order)

@@ -11,6 +11,7 @@ import numpy as np
 
 from archcomplete.errors import InputError, OptionError
 from archcomplete.files import write_bytes_atomic
+from archcomplete.geometry.design_frame import GLTF_EXTRAS_KEY, DesignFrame
 from archcomplete.geometry.voxelize import VoxelGrid
 
 SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".ifc", ".png")
@@ -49,21 +50,27 @@ def require_mass(grid: VoxelGrid, source: str | Path, suffix: str) -> None:
 MESH_HEADER = "written by archcomplete: metres, Z up"
 
 
-def mesh_bytes(mesh, kind: str) -> bytes:
+def mesh_bytes(mesh, kind: str, frame: DesignFrame | None = None) -> bytes:
     """A mesh in metres, Z up, as a file of ``kind``: glb turned Y up, as the glTF
     specification has it (Blender, three.js and every glTF viewer stand a Z-up file on its
-    side); obj and ply as they are (Z up, as CAD tools write them) with ``MESH_HEADER``."""
+    side); obj and ply as they are (Z up, as CAD tools write them) with ``MESH_HEADER``.
+    ``frame``: the design grid the mesh was drawn from, recorded for ingest to voxelise it on
+    (``geometry.design_frame``: a glb's asset extras, an obj's or ply's header)."""
     if kind == "glb":
         from archcomplete.geometry.units import Z_UP_TO_Y_UP
 
-        return mesh.copy().apply_transform(Z_UP_TO_Y_UP).export(file_type="glb")
+        def record(tree: dict) -> None:
+            if frame is not None:
+                tree.setdefault("asset", {}).setdefault("extras", {})[GLTF_EXTRAS_KEY] = frame.extras()
+        return mesh.copy().apply_transform(Z_UP_TO_Y_UP).export(file_type="glb", tree_postprocessor=record)
+    header = MESH_HEADER if frame is None else f"{MESH_HEADER}; {frame.text()}"
     if kind == "obj":
         from trimesh.exchange.obj import export_obj
 
-        return export_obj(mesh, header=MESH_HEADER).encode()
+        return export_obj(mesh, header=header).encode()
     data = mesh.export(file_type="ply")
     end = data.index(b"\n", data.index(b"\nformat ") + 1) + 1      # after the format line, as PLY wants
-    return data[:end] + f"comment {MESH_HEADER}\n".encode() + data[end:]
+    return data[:end] + f"comment {header}\n".encode() + data[end:]
 
 
 def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool = False, title: str = "",
@@ -99,7 +106,7 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
         if not grid.occ.any():
             raise OptionError("an empty grid has no surface to export")
         mesh = (smooth_mesh if smooth else voxel_mesh)(grid.occ, grid.pitch_m, grid.origin_m)
-        return write_bytes_atomic(out, mesh_bytes(mesh, suffix[1:]))
+        return write_bytes_atomic(out, mesh_bytes(mesh, suffix[1:], DesignFrame.of(grid)))
     if suffix == ".ifc":
         from archcomplete.formats.ifc_export import write_ifc
 

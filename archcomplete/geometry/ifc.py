@@ -23,23 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from archcomplete.geometry.design_frame import DesignFrame
 from archcomplete.geometry.labels import Labeller, ifc_class_label
 
 DESIGN_PSET = "ArchComplete_Design"
-
-
-@dataclass(frozen=True)
-class DesignFrame:
-    """The grid a design was written from: its min corner (x, y, z metres), voxel size and
-    resolution (the cube's edge is their product)."""
-
-    origin_m: tuple[float, float, float]
-    pitch_m: float
-    resolution: int
-
-    @property
-    def size_m(self) -> float:
-        return self.pitch_m * self.resolution
 
 
 @dataclass
@@ -135,13 +122,10 @@ def design_frame(model) -> DesignFrame | None:
 
     for building in model.by_type("IfcBuilding"):
         props = ifcopenshell.util.element.get_psets(building).get(DESIGN_PSET) or {}
-        try:
-            origin = tuple(float(props[k]) for k in ("OriginX_m", "OriginY_m", "OriginZ_m"))
-            pitch, res = float(props["VoxelSize_m"]), int(props["Resolution"])
-        except (KeyError, TypeError, ValueError):
-            continue
-        if np.isfinite(origin).all() and np.isfinite(pitch) and pitch > 0 and 0 < res <= 4096:
-            return DesignFrame(origin, pitch, res)
+        frame = DesignFrame.checked([props.get(k) for k in ("OriginX_m", "OriginY_m", "OriginZ_m")],
+                                    props.get("VoxelSize_m"), props.get("Resolution"))
+        if frame is not None:
+            return frame
     return None
 
 

@@ -16,10 +16,11 @@ import trimesh
 
 from archcomplete.errors import InputError
 from archcomplete.files import sha256_of
-from archcomplete.geometry.ifc import DesignFrame, read_ifc_file
+from archcomplete.geometry.design_frame import DesignFrame
+from archcomplete.geometry.ifc import read_ifc_file
 from archcomplete.geometry.ingest_config import IngestConfig
 from archcomplete.geometry.labels import Labeller
-from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file
+from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file, recorded_frame
 from archcomplete.geometry.part import Part
 from archcomplete.geometry.repair import repaired_if_closes
 from archcomplete.geometry.units import (
@@ -43,7 +44,7 @@ class House:
     unit: str
     up: str
     notes: list[str] = field(default_factory=list)
-    design_frame: DesignFrame | None = None   # the grid an IFC written by archcomplete records
+    design_frame: DesignFrame | None = None   # the grid a file archcomplete wrote records (IFC, glTF, OBJ, PLY)
 
 
 def house_files(folder: str | Path) -> list[Path]:
@@ -95,7 +96,7 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
                 notes.append(f"skipped {sum(skipped.values())} elements that are not building mass: "
                              + ", ".join(f"{why} {n}" for why, n in sorted(skipped.items())))
         else:
-            raw, unit, up, why = _read_mesh(path, labeller, cfg)
+            raw, unit, up, why, frame = _read_mesh(path, labeller, cfg, notes)
             notes.append(f"up axis {up}: {why}")
     except InputError:
         raise
@@ -141,7 +142,7 @@ def _check_file(path: Path, cfg: IngestConfig) -> None:
         raise InputError(path, f"file of {size / 2**20:.0f} MiB exceeds the limit of {cfg.max_file_mb:.0f} MiB")
 
 
-def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig):
+def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[str]):
     meshes = read_mesh_file(path)
     unit = cfg.unit or "m"
     scale = unit_scale(unit)
@@ -167,7 +168,12 @@ def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig):
         label = labeller.from_names(names)
         name = f"{m.node} [{m.material}]" if m.material and m.material not in m.node else m.node
         raw.append((v, m.faces, label, name, ""))
-    return raw, unit, up, why
+    frame = recorded_frame(path)
+    if frame is not None and (unit != "m" or up != ("y" if suffix in Y_UP_FORMATS else "z")):
+        # the grid is in the Z-up metres archcomplete wrote: read otherwise, it would misplace the file
+        notes.append(f"ignored the design grid it records: read with --unit {unit} / up {up}, not as it was written")
+        frame = None
+    return raw, unit, up, why, frame
 
 
 def _read_ifc(path: Path, labeller: Labeller, cfg: IngestConfig):

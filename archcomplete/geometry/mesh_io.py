@@ -13,6 +13,8 @@ import numpy as np
 import trimesh
 import trimesh.resolvers
 
+from archcomplete.geometry.design_frame import GLTF_EXTRAS_KEY, DesignFrame
+
 # trimesh logs what it recovers from (a face normal it could not read, a texture not found) as
 # warnings with tracebacks; with no handler configured Python printed them on the console, a
 # screen of traceback above a house that read well. A handler the user sets up still gets them.
@@ -56,9 +58,9 @@ READ_GLTF_EXTENSIONS = ("KHR_draco_mesh_compression", "KHR_mesh_quantization")
 INERT_GLTF_PREFIXES = ("KHR_materials_", "KHR_texture_", "EXT_texture_", "MSFT_texture_", "KHR_lights_")
 
 
-def gltf_extensions(path: Path) -> tuple[list[str], list[str]]:
-    """(extensionsUsed, extensionsRequired) of a .gltf or .glb; empty when the JSON cannot be
-    read here (trimesh then says what is wrong with the file)."""
+def gltf_tree(path: Path) -> dict | None:
+    """The JSON of a .gltf or .glb; None when it cannot be read here (trimesh then says what
+    is wrong with the file)."""
     import json
     import struct
 
@@ -67,18 +69,42 @@ def gltf_extensions(path: Path) -> tuple[list[str], list[str]]:
             if path.suffix.lower() == ".glb":
                 magic, _, _, length, kind = struct.unpack("<4sIIII", fh.read(20))
                 if magic != b"glTF" or kind != 0x4E4F534A or length > path.stat().st_size:
-                    return [], []
+                    return None
                 text = fh.read(length)
             else:
                 text = fh.read()
         tree = json.loads(text)
     except (OSError, ValueError, RecursionError, struct.error):
-        return [], []
-    if not isinstance(tree, dict):
-        return [], []
+        return None
+    return tree if isinstance(tree, dict) else None
+
+
+def gltf_extensions(path: Path) -> tuple[list[str], list[str]]:
+    """(extensionsUsed, extensionsRequired) of a .gltf or .glb; empty when unreadable."""
+    tree = gltf_tree(path) or {}
     used, required = tree.get("extensionsUsed", []), tree.get("extensionsRequired", [])
     return ([str(e) for e in used] if isinstance(used, list) else [],
             [str(e) for e in required] if isinstance(required, list) else [])
+
+
+def recorded_frame(path: Path) -> DesignFrame | None:
+    """The design grid a mesh file archcomplete wrote records (``geometry.design_frame``):
+    a glTF's asset extras, an OBJ's or PLY's header comment; None for any other file."""
+    suffix = path.suffix.lower()
+    if suffix in Y_UP_FORMATS:
+        asset = (gltf_tree(path) or {}).get("asset")
+        extras = asset.get("extras") if isinstance(asset, dict) else None
+        return DesignFrame.from_extras(extras.get(GLTF_EXTRAS_KEY)) if isinstance(extras, dict) else None
+    if suffix not in (".obj", ".ply"):
+        return None
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(2048).decode("latin-1")
+    except OSError:
+        return None
+    # only in a header that names archcomplete as its writer: a frame is ours or none
+    lines = [ln for ln in head.splitlines()[:8] if "written by archcomplete" in ln]
+    return DesignFrame.from_text(lines[0]) if lines else None
 
 
 def check_gltf_extensions(path: Path) -> None:
