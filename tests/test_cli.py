@@ -234,3 +234,36 @@ def test_folder_outputs_inside_a_zarr_store_are_refused_before_any_work(realdata
         assert res.exit_code == 1 and res.stderr.strip().endswith("this output goes outside it: choose another "
                                                                   "output place"), (args, res.output)
     assert [p.name for p in store.iterdir()] == ["zarr.json"]
+
+
+def test_progress_in_a_log_is_a_line_every_30_s_once_a_command_runs_that_long():
+    """In a log (stderr not a terminal) the progress bar drew nothing: a 6-minute data build
+    said nothing until it ended. A short command still writes no progress line."""
+    import io
+
+    from rich.console import Console
+
+    from archcomplete.cli.common import progress_bar
+    from archcomplete.cli.log_progress import LineProgress
+
+    assert isinstance(progress_bar(), LineProgress)           # pytest's stderr is not a terminal
+    now = [0.0]
+    buffer = io.StringIO()
+    prog = LineProgress(Console(file=buffer, width=200), every_s=30, clock=lambda: now[0])
+    quick, slow = prog.add_task("voxelising", total=3), prog.add_task("building shards", total=None)
+    for k in range(3):
+        now[0] += 5
+        prog.advance(quick)                                   # done in 15 s: no line
+    prog.update(slow, completed=1, total=10)
+    now[0] = 31
+    prog.update(slow, completed=2)                            # 31 s: the first line
+    now[0] = 45
+    prog.update(slow, completed=3)                            # within 30 s of it: none
+    now[0] = 62
+    prog.update(slow, completed=6)
+    now[0] = 70
+    prog.update(slow, completed=10)                           # done: its last line at once
+    now[0] = 200
+    prog.update(slow, completed=10)                           # and nothing after it
+    assert buffer.getvalue().splitlines() == ["building shards: 2/10, 31 s", "building shards: 6/10, 62 s",
+                                              "building shards: 10/10, 70 s"]

@@ -1,4 +1,4 @@
-"""What every command group shares: the consoles, one-line failures, progress bars, the
+"""What every command group shares: the consoles, one-line failures, progress (bars, or lines in a log), the
 options several groups take, and ``guard``, which turns bad files and bad options into one line
 (and lets a bug show its traceback)."""
 
@@ -12,6 +12,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from archcomplete.cli.log_progress import LineProgress
 from archcomplete.config import load_config, parse_labels
 from archcomplete.errors import InputError, OptionError
 from archcomplete.geometry.ingest_config import IngestConfig
@@ -62,10 +63,13 @@ def fail(message: str) -> None:
     err_console.print(f"error: {message}", markup=False)
 
 
-def progress_bar() -> Progress:
+def progress_bar() -> Progress | LineProgress:
+    """A bar on a terminal; in a log (stderr not a terminal, where the bar drew nothing), a
+    line per task every 30 s once a command has taken that long (``cli/log_progress.py``)."""
+    if not err_console.is_terminal:
+        return LineProgress(err_console)
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), console=err_console, transient=False,
-                    disable=not err_console.is_terminal)
+                    TimeElapsedColumn(), console=err_console, transient=False)
 
 
 def ingest_config(config: Path | None, unit, up, force) -> tuple[IngestConfig, object]:
