@@ -251,7 +251,7 @@ def test_progress_in_a_log_is_a_line_every_30_s_once_a_command_runs_that_long():
     buffer = io.StringIO()
     prog = LineProgress(Console(file=buffer, width=200), every_s=30, clock=lambda: now[0])
     quick, slow = prog.add_task("voxelising", total=3), prog.add_task("building shards", total=None)
-    for k in range(3):
+    for _ in range(3):
         now[0] += 5
         prog.advance(quick)                                   # done in 15 s: no line
     prog.update(slow, completed=1, total=10)
