@@ -18,6 +18,7 @@ Training runs as ``torchrun --nproc_per_node N -m archcomplete.train ...`` subpr
 between them; ``devices`` pins steps to GPUs (``{"upsampler1": "0", "vqgan": "1,2"}``).
 
     python -m flows.pipeline --out out/pipeline --procedural 8 [--realdata DIR] [--steps vqgan=300,upsampler3=200]
+        [--overrides FILE]   # settings on top of the preset in every training, part of each step's key
 """
 
 from __future__ import annotations
@@ -91,14 +92,19 @@ def _given_key(context, parameters) -> str:
     return parameters["key"]
 
 
-def resolved_config(model: str, preset: str, max_steps: int | None) -> dict:
-    """The training config a step will run with (a preset, its steps overridden), as the
-    JSON data its key is made of and the run's ``train-config.json`` holds."""
+def resolved_config(model: str, preset: str, max_steps: int | None, overrides: dict | None = None,
+                    overrides_source: str = "overrides") -> dict:
+    """The training config a step will run with (a preset, the settings of ``overrides``
+    changed on top as ``train --overrides`` changes them, its steps overridden), as the JSON
+    data its key is made of and the run's ``train-config.json`` holds: a change of setting is
+    a new key, so that step and what depends on it run again."""
     from archcomplete.train.config import preset as named_preset
     from archcomplete.train.config import upsampler_preset
-    from archcomplete.train.config_file import config_dict
+    from archcomplete.train.config_file import apply_overrides, config_dict
 
     cfg = upsampler_preset(preset, int(model[-1])) if model.startswith("upsampler") else named_preset(model, preset)
+    if overrides:
+        cfg = apply_overrides(cfg, overrides, overrides_source)
     if max_steps:
         cfg = cfg.replace(max_steps=int(max_steps))
     return config_dict(cfg)
@@ -258,8 +264,9 @@ def publish(out: str, evaluation: dict, steps: list[dict]) -> str:
 # -- the flows --------------------------------------------------------------------------
 def check_parameters(preset: str, levels: list[int], steps: dict | None, detail_to: int | None,
                      devices: dict | None = None, init_from: str | None = None, realdata: str | None = None,
-                     seed: int = 0) -> None:
-    """Refuse a bad parameter before anything runs, with one line naming it."""
+                     seed: int = 0, overrides: dict | None = None, overrides_source: str = "overrides") -> None:
+    """Refuse a bad parameter before anything runs, with one line naming it (an overrides
+    setting that any of the trainings would refuse among them)."""
     from archcomplete.realdata import realdata_folder
     from archcomplete.seeds import check_seed
     from archcomplete.train.init import check_finetune
@@ -280,8 +287,10 @@ def check_parameters(preset: str, levels: list[int], steps: dict | None, detail_
         raise OptionError(f"detail_to must be 128, 256 or 512 (or 0: none), got {detail_to}")
     if detail_to and not set(range(1, LEVELS_TO[detail_to] + 1)) <= set(levels):
         raise OptionError(f"detail_to={detail_to} needs upsampler levels 1 to {LEVELS_TO[detail_to]}, got {levels}")
-    for model in MODELS:
-        resolved_config(model, preset, (steps or {}).get(model))   # an unknown preset fails here
+    if overrides is not None and not isinstance(overrides, dict):
+        raise OptionError(f"overrides must be a table of settings, got {overrides!r}")
+    for model in MODELS:   # an unknown preset, or a setting a training would refuse, fails here
+        resolved_config(model, preset, (steps or {}).get(model), overrides, overrides_source)
 
 
 def _record(name: str, key: str, state) -> dict:
@@ -306,13 +315,14 @@ class _Training:
     parallel: int
     threads: int | None
     init_from: str | None
+    overrides: dict | None          # settings changed on top of the preset (``train --overrides``)
     store: str                      # the store's fingerprint
     holdout: list[str]
     records: list[dict] = field(default_factory=list)
 
     def submit(self, name: str, args: list[str], inputs: dict, tokens: str | None = None):
         """Submit training step ``name`` (keyed on its resolved config and ``inputs``); returns (key, future)."""
-        cfg = resolved_config(name, self.preset, self.steps.get(name))
+        cfg = resolved_config(name, self.preset, self.steps.get(name), self.overrides)
         if self.init_from:   # the weights started from are an input: new shipped weights retrain
             args = [*args, "--init-from", self.init_from]
             inputs = inputs | {"init_from": self.init_from, "init_sha256": init_digest(self.init_from, name)}
@@ -377,15 +387,17 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] | None 
             steps: dict[str, int] | None = None, nproc_per_node: int = 1, parallel: int = 2,
             evaluation: dict | None = None, designs: int = 4, detail_to: int | None = 256,
             devices: dict[str, str] | None = None, seed: int = 0, detail_designs: int = 1,
-            init_from: str | None = None) -> dict:
+            init_from: str | None = None, overrides: dict | None = None) -> dict:
     """Stage 1 (VQGAN -> encode -> transformer) beside stage 2 (the upsampler levels, default
     all three), then evaluation, sample designs (the first ``detail_designs`` of them detailed
     to ``detail_to``) and the published report; every step cached on its key. ``init_from``:
-    ``pretrained`` fine-tunes every model from the shipped weights (``--init-from``)."""
+    ``pretrained`` fine-tunes every model from the shipped weights (``--init-from``).
+    ``overrides``: settings changed on top of the preset in every training, nested as the
+    resolved config nests them (``{"vqgan": {"lr": 2e-4}}``; ``train --overrides``)."""
     from archcomplete.evaluate.suite import EvalConfig
 
     levels = sorted(set(int(x) for x in (levels if levels is not None else ALL_LEVELS)))
-    check_parameters(preset, levels, steps, detail_to, devices, init_from, seed=seed)
+    check_parameters(preset, levels, steps, detail_to, devices, init_from, seed=seed, overrides=overrides)
     # the store's last valid houses (and every other variant of their sources) stay out of
     # every model's training; each run records its split, and the report's held-out figures
     # (reconstruction, completion of unseen shapes, upsampler IoU) are measured on them
@@ -393,7 +405,7 @@ def retrain(data: str, out: str, preset: str = "tiny", levels: list[int] | None 
     t = _Training(data=data, runs=Path(out) / "runs", preset=preset, steps=dict(steps or {}),
                   devices=dict(devices or {}), nproc_per_node=nproc_per_node, parallel=parallel,
                   threads=None if devices else max(1, (os.cpu_count() or 1) // max(1, parallel)),
-                  init_from=init_from, store=store_fingerprint(data),
+                  init_from=init_from, overrides=overrides, store=store_fingerprint(data),
                   holdout=["--holdout", str(eval_cfg["heldout_houses"])])
     # stage 1's first step and every stage-2 level start together
     vq = t.submit("vqgan", ["vqgan", "--data", data, *t.holdout], {"store": t.store, "holdout": t.holdout})
@@ -421,14 +433,14 @@ def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, proced
              preset: str = "tiny", levels: list[int] | None = None, steps: dict[str, int] | None = None,
              nproc_per_node: int = 1, parallel: int = 2, evaluation: dict | None = None, designs: int = 4,
              detail_to: int | None = 256, realdata: str | None = None, detail_designs: int = 1,
-             init_from: str | None = None) -> dict:
+             init_from: str | None = None, overrides: dict | None = None) -> dict:
     """Build (or reuse) the store from ``sources``, the house files under ``realdata`` and
     ``procedural`` generated houses, then ``retrain`` from it into ``out``."""
     from archcomplete.realdata import real_house_files
     from flows.data import data_build
 
     check_parameters(preset, levels if levels is not None else ALL_LEVELS, steps, detail_to, init_from=init_from,
-                     realdata=realdata, seed=seed)
+                     realdata=realdata, seed=seed, overrides=overrides)
     files = [str(p) for p in real_house_files(Path(realdata))] if realdata else []
     store = str(Path(out) / "dataset.zarr")
     summary = data_build(list(sources or []) + files, store, procedural, augment, seed, houses_per_shard, workers,
@@ -437,7 +449,7 @@ def pipeline(out: str = "out/pipeline", sources: list[str] | None = None, proced
                           summary["chunks_written"], len(summary["failures"]))
     result = retrain(store, out, preset=preset, levels=levels, steps=steps, nproc_per_node=nproc_per_node,
                      parallel=parallel, evaluation=evaluation, designs=designs, detail_to=detail_to, seed=seed,
-                     detail_designs=detail_designs, init_from=init_from)
+                     detail_designs=detail_designs, init_from=init_from, overrides=overrides)
     return {"store": store, "build": {k: v for k, v in summary.items() if k != "failures"},
             "failures": summary["failures"], **result}
 
@@ -464,13 +476,20 @@ def main(
     init_from: Annotated[Optional[str], typer.Option("--init-from", help="pretrained: start every model from the "
                                                                         "shipped weights and fine-tune it (the "
                                                                         "finetune preset).")] = None,
+    overrides: Annotated[Optional[Path], typer.Option("--overrides", help="A YAML, TOML or JSON file of settings "
+                                                                         "changed on top of the preset in every "
+                                                                         "training (as train --overrides).")] = None,
 ) -> None:
     """The whole DAG: data build, both stages' training, evaluation, designs and the report,
     every step cached on its key (--data: everything after the data build)."""
+    from archcomplete.train.config_file import read_overrides
+
+    changes = read_overrides(overrides) if overrides is not None else None
     common = dict(preset=preset, levels=parse_levels(levels), steps=parse_steps(steps), nproc_per_node=nproc_per_node,
-                  parallel=parallel, designs=designs, detail_to=detail_to or None, init_from=init_from)
+                  parallel=parallel, designs=designs, detail_to=detail_to or None, init_from=init_from,
+                  overrides=changes)
     check_parameters(common["preset"], common["levels"], common["steps"], common["detail_to"],
-                     init_from=init_from, realdata=realdata)
+                     init_from=init_from, realdata=realdata, overrides=changes, overrides_source=str(overrides))
     if data:
         from archcomplete.store.zarr_store import open_root
 

@@ -15,7 +15,7 @@ runner = CliRunner()
 
 @pytest.mark.parametrize("module,options", [
     (pipeline, ["--steps", "--levels", "--parallel", "--nproc-per-node", "--detail-to", "--data", "--preset",
-                "--init-from"]),
+                "--init-from", "--overrides"]),
     (data, ["--procedural", "--houses-per-shard", "--workers", "--dask-address", "--retrain-deployment"]),
     (train, ["--stage", "--gpus", "--vqgan-steps", "--upsampler-steps", "--resume", "--preset", "--init-from",
              "--overrides"]),
@@ -51,6 +51,33 @@ def test_the_pipeline_refuses_a_bad_value_in_one_line_before_it_starts(args, rea
     res = runner.invoke(command(pipeline.main, "pipeline"), ["--out", str(tmp_path / "o"), *args])
     assert res.exit_code == 2, res.output
     assert reason in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+
+def test_the_pipeline_takes_overrides_into_each_steps_config_and_key(monkeypatch, tmp_path):
+    """flows.pipeline had no --overrides (flows.train and the train commands had): a setting
+    could not be changed in the DAG without a preset of its own. Each training's resolved
+    config, the step's cache key, now carries the settings; a bad one is refused before any
+    flow starts."""
+    from flows.pipeline import resolved_config, step_key
+
+    (tmp_path / "lr.yaml").write_text("vqgan:\n  lr: 2.0e-4\nbatch_size: 3\n")
+    started = {}
+    monkeypatch.setattr(pipeline, "pipeline", lambda *a, **k: started.update(k) or {"steps": []})
+    res = runner.invoke(command(pipeline.main, "pipeline"), ["--out", str(tmp_path / "o"), "--overrides",
+                                                             str(tmp_path / "lr.yaml")])
+    assert res.exit_code == 0, res.output
+    assert started["overrides"] == {"vqgan": {"lr": 2.0e-4}, "batch_size": 3}
+    changed, plain = (resolved_config("vqgan", "tiny", None, o) for o in (started["overrides"], None))
+    assert (changed["vqgan"]["lr"], changed["batch_size"]) == (2.0e-4, 3) and plain["vqgan"]["lr"] == 1e-3
+    assert resolved_config("upsampler2", "tiny", 7, started["overrides"])["max_steps"] == 7     # --steps still wins
+    assert step_key("vqgan", config=changed) != step_key("vqgan", config=plain)
+    (tmp_path / "bad.yaml").write_text("vqgan:\n  colour: 3\n")
+    monkeypatch.setattr(pipeline, "pipeline", lambda *a, **k: pytest.fail("a flow started"))
+    res = runner.invoke(command(pipeline.main, "pipeline"), ["--out", str(tmp_path / "o"), "--overrides",
+                                                             str(tmp_path / "bad.yaml")])
+    assert res.exit_code == 1 and res.stderr.strip() == f"error: {tmp_path / 'bad.yaml'}: unknown setting vqgan.colour"
+    with pytest.raises(Exception, match="overrides: unknown setting vqgan.colour"):   # a deployment's parameters
+        pipeline.check_parameters("tiny", [1, 2, 3], None, None, overrides={"vqgan": {"colour": 3}})
 
 
 def test_a_missing_data_store_is_one_line_before_the_retrain_starts(monkeypatch, tmp_path):
