@@ -133,7 +133,8 @@ def test_voxelize_refuses_two_inputs_that_would_share_an_output(house_dir, tmp_p
 
 def test_voxelize_and_data_build_take_folders_and_refuse_one_without_houses(house_dir, tmp_path, realdata):
     """`houses generate --out houses/` then `voxelize houses/` is what a user types; a folder of
-    .vox models (or an empty or mistyped one) added nothing to a data build, silently."""
+    .vox models (or an empty or mistyped one) added nothing to a data build, silently, and a
+    path that does not exist left a store of no house, recording it as a failed source."""
     out = tmp_path / "v"
     res = runner.invoke(app, ["voxelize", str(house_dir), str(house_dir / "house_0003_0001.glb"), "--out", str(out)])
     assert res.exit_code == 0, res.output
@@ -146,7 +147,8 @@ def test_voxelize_and_data_build_take_folders_and_refuse_one_without_houses(hous
     (tmp_path / "empty").mkdir()
     for folder, said in ((realdata / "vox", "the folder holds no house file (.obj, .gltf, .glb, .ply, .stl, .off, "
                                             ".ifc), only 4 .vox"),
-                         (tmp_path / "empty", "the folder is empty: give house files or folders of them")):
+                         (tmp_path / "empty", "the folder is empty: give house files or folders of them"),
+                         (tmp_path / "hosues", "no such file or folder")):    # a typo: the build recorded it
         for args in (["voxelize", str(folder), "--out", str(tmp_path / "w")],
                      ["data", "build", str(folder), "--procedural", "1", "--out", str(tmp_path / "ds.zarr")]):
             res = runner.invoke(app, args)

@@ -56,10 +56,13 @@ def house_sources(sources: Sequence[str | Path]) -> list[Path]:
     """Files as given, folders expanded to their house files (``house_files``); a file named
     twice (a folder and a file in it, or the same path twice) is one source. A folder without
     a house file is refused in one line, naming what it holds: a folder of .vox models or a
-    mistyped one would otherwise add nothing, silently."""
+    mistyped one would otherwise add nothing, silently. So is a path that does not exist:
+    ``data build`` recorded a mistyped one as its source's failure in a store built without it."""
     out: list[Path] = []
     seen: set[Path] = set()
     for s in map(Path, sources):
+        if not s.exists():
+            raise InputError(s, "no such file or folder")
         found = house_files(s) if s.is_dir() else [s]
         if s.is_dir() and not found:
             others = Counter(p.suffix.lower() or "(no suffix)" for p in s.rglob("*") if p.is_file())
