@@ -269,3 +269,13 @@ def test_progress_in_a_log_is_a_line_every_30_s_once_a_command_runs_that_long():
     prog.update(slow, completed=10)                           # and nothing after it
     assert buffer.getvalue().splitlines() == ["building shards: 2/10, 31 s", "building shards: 6/10, 62 s",
                                               "building shards: 10/10, 70 s"]
+
+
+def test_version_says_what_a_bug_report_needs():
+    from importlib import metadata
+
+    from archcomplete import __version__
+
+    res = runner.invoke(app, ["--version"])
+    assert res.exit_code == 0 and res.stdout.startswith(f"archcomplete {__version__} (python 3.")
+    assert f"torch {metadata.version('torch')}" in res.stdout
