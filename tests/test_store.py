@@ -371,3 +371,22 @@ def test_a_store_copied_in_part_or_damaged_fails_validation(clean, tmp_path):
     res = CliRunner().invoke(app, ["convert", f"{part}#4", "--out", str(tmp_path / "h.npz")])
     assert res.exit_code == 1 and "part.zarr#4: a valid house without mass: its stored data is missing" in \
         " ".join(res.output.split()), res.output
+
+
+def test_a_folder_or_file_given_as_a_store_says_which_in_words(tmp_path):
+    """A results folder or an npz given as a store read "not a Zarr store (GroupNotFoundError:
+    No group found in store 'x' at path '')"."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    (tmp_path / "samples").mkdir()
+    (tmp_path / "samples" / "sample_000.npz").write_bytes(b"PK")
+    said = {tmp_path / "samples": "not a Zarr store (no zarr.json)",
+            tmp_path / "samples" / "sample_000.npz": "is a file (.npz), not a Zarr store (a store is a folder "
+                                                     "holding zarr.json)"}
+    for place, why in said.items():
+        for args in (["validate", str(place)], ["train", "vqgan", "--data", str(place), "--out", str(tmp_path / "r")]):
+            res = CliRunner().invoke(app, args)
+            assert res.exit_code == 1 and res.output.strip().endswith(f"{place}: {why}"), (args, res.output)
+    assert not (tmp_path / "r").exists()

@@ -113,6 +113,18 @@ class Location:
     def __str__(self) -> str:
         return self.text
 
+    def not_a_store(self) -> str | None:
+        """Why a local place is not a Zarr store, in words; None where it may be one (a URL is
+        asked by opening it). Zarr said "GroupNotFoundError: No group found in store 'x' at
+        path ''" of a results folder or an npz given as a store."""
+        if self.path is None:
+            return None
+        if self.path.is_file():
+            return f"is a file ({self.path.suffix or 'no suffix'}), not a Zarr store (a store is a folder holding zarr.json)"
+        if self.path.is_dir() and not (self.path / "zarr.json").exists():
+            return "not a Zarr store (no zarr.json)"
+        return None
+
     # -- Zarr and xarray -------------------------------------------------------------------
     def zarr_kwargs(self) -> dict:
         """Keyword arguments that make zarr.open_group / xarray.open_zarr use this place."""

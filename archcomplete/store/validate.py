@@ -25,8 +25,11 @@ SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "dataset.v1.json
 
 def describe_store(path: str | Path) -> dict:
     """Root attributes and, per array, dtype, shape, dimension names, chunks, shards, codecs."""
+    loc = Location(path)
+    if (why := loc.not_a_store()) is not None:
+        raise InputError(path, why)
     try:
-        root = Location(path).open_group(mode="r")
+        root = loc.open_group(mode="r")
     except Exception as exc:
         raise InputError(path, f"not a Zarr store ({exc.__class__.__name__}: {exc})") from None
     arrays = {}

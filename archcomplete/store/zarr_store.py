@@ -140,6 +140,8 @@ def open_root(path: str | Path, mode: str = "r") -> zarr.Group:
     path = loc.path if not loc.is_url else loc.text
     if not loc.exists():
         raise InputError(path, "no such store")
+    if (why := loc.not_a_store()) is not None:
+        raise InputError(path, why)
     try:
         root = loc.open_group(mode=mode)
     except Exception as exc:
