@@ -20,7 +20,7 @@ from archcomplete.geometry.design_frame import DesignFrame
 from archcomplete.geometry.ifc import read_ifc_file
 from archcomplete.geometry.ingest_config import IngestConfig
 from archcomplete.geometry.labels import Labeller
-from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file, recorded_frame
+from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file
 from archcomplete.geometry.part import Part
 from archcomplete.geometry.repair import repaired_if_closes
 from archcomplete.geometry.units import (
@@ -146,7 +146,7 @@ def _check_file(path: Path, cfg: IngestConfig) -> None:
 
 
 def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[str]):
-    meshes = read_mesh_file(path)
+    meshes, frame = read_mesh_file(path)
     unit = cfg.unit or "m"
     scale = unit_scale(unit)
     suffix = path.suffix.lower()
@@ -171,7 +171,6 @@ def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[st
         label = labeller.from_names(names)
         name = f"{m.node} [{m.material}]" if m.material and m.material not in m.node else m.node
         raw.append((v, m.faces, label, name, ""))
-    frame = recorded_frame(path)
     if frame is not None and (unit != "m" or up != ("y" if suffix in Y_UP_FORMATS else "z")):
         # the grid is in the Z-up metres archcomplete wrote: read otherwise, it would misplace the file
         notes.append(f"ignored the design grid it records: read with --unit {unit} / up {up}, not as it was written")

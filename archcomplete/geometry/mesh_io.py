@@ -79,20 +79,40 @@ def gltf_tree(path: Path) -> dict | None:
     return tree if isinstance(tree, dict) else None
 
 
-def gltf_extensions(path: Path) -> tuple[list[str], list[str]]:
-    """(extensionsUsed, extensionsRequired) of a .gltf or .glb; empty when unreadable."""
-    tree = gltf_tree(path) or {}
+def _extensions(tree: dict) -> tuple[list[str], list[str]]:
+    """(extensionsUsed, extensionsRequired) of a glTF's JSON."""
     used, required = tree.get("extensionsUsed", []), tree.get("extensionsRequired", [])
     return ([str(e) for e in used] if isinstance(used, list) else [],
             [str(e) for e in required] if isinstance(required, list) else [])
 
 
-def recorded_frame(path: Path) -> DesignFrame | None:
+def check_gltf_extensions(path: Path, tree: dict) -> None:
+    """Refuse a glTF that requires an extension this reader cannot decode, as the glTF
+    specification has a loader do. trimesh read the geometry of a Draco-compressed file
+    (Sketchfab's, Blender's with compression) as zeros without DracoPy, and that of a
+    meshopt-compressed one (gltfpack -c) as garbage: "house spans 0 m" told nobody why."""
+    from archcomplete.errors import InputError
+
+    used, required = _extensions(tree)
+    unknown = [e for e in required if e not in READ_GLTF_EXTENSIONS and not e.startswith(INERT_GLTF_PREFIXES)]
+    if unknown:
+        raise InputError(path, f"requires the glTF extension{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}, "
+                               "which this reader cannot decode; export the file without it (no mesh compression)")
+    if "KHR_draco_mesh_compression" in used + required:
+        try:
+            import DracoPy  # noqa: F401
+        except ImportError:
+            raise InputError(path, "its geometry is Draco-compressed and DracoPy, which decodes it, is not installed "
+                                   "(pip install DracoPy)") from None
+
+
+def recorded_frame(path: Path, gltf: dict | None = None) -> DesignFrame | None:
     """The design grid a mesh file archcomplete wrote records (``geometry.design_frame``):
-    a glTF's asset extras, an OBJ's or PLY's header comment; None for any other file."""
+    a glTF's asset extras (``gltf``: its JSON), an OBJ's or PLY's header comment; None for
+    any other file."""
     suffix = path.suffix.lower()
     if suffix in Y_UP_FORMATS:
-        asset = (gltf_tree(path) or {}).get("asset")
+        asset = (gltf or {}).get("asset")
         extras = asset.get("extras") if isinstance(asset, dict) else None
         return DesignFrame.from_extras(extras.get(GLTF_EXTRAS_KEY)) if isinstance(extras, dict) else None
     if suffix not in (".obj", ".ply"):
@@ -107,33 +127,15 @@ def recorded_frame(path: Path) -> DesignFrame | None:
     return DesignFrame.from_text(lines[0]) if lines else None
 
 
-def check_gltf_extensions(path: Path) -> None:
-    """Refuse a glTF that requires an extension this reader cannot decode, as the glTF
-    specification has a loader do. trimesh read the geometry of a Draco-compressed file
-    (Sketchfab's, Blender's with compression) as zeros without DracoPy, and that of a
-    meshopt-compressed one (gltfpack -c) as garbage: "house spans 0 m" told nobody why."""
-    from archcomplete.errors import InputError
-
-    used, required = gltf_extensions(path)
-    unknown = [e for e in required if e not in READ_GLTF_EXTENSIONS and not e.startswith(INERT_GLTF_PREFIXES)]
-    if unknown:
-        raise InputError(path, f"requires the glTF extension{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}, "
-                               "which this reader cannot decode; export the file without it (no mesh compression)")
-    if "KHR_draco_mesh_compression" in used + required:
-        try:
-            import DracoPy  # noqa: F401
-        except ImportError:
-            raise InputError(path, "its geometry is Draco-compressed and DracoPy, which decodes it, is not installed "
-                                   "(pip install DracoPy)") from None
-
-
-def read_mesh_file(path: Path) -> list[RawMesh]:
-    """Read every triangle mesh in the file, node transforms applied. Raises on bad files."""
+def read_mesh_file(path: Path) -> tuple[list[RawMesh], DesignFrame | None]:
+    """Every triangle mesh in the file, node transforms applied, and the design grid the file
+    records when archcomplete wrote it (``recorded_frame``). Raises on bad files."""
     suffix = path.suffix.lower()
     if suffix == ".stl":
         check_stl_size(path)
-    if suffix in Y_UP_FORMATS:
-        check_gltf_extensions(path)
+    gltf = gltf_tree(path) if suffix in Y_UP_FORMATS else None   # read once: a .gltf may embed its buffers
+    if gltf is not None:
+        check_gltf_extensions(path, gltf)
     kwargs = {"process": False}
     if suffix == ".obj":
         kwargs.update(split_object=True, group_material=False)
@@ -150,7 +152,7 @@ def read_mesh_file(path: Path) -> list[RawMesh]:
             vertices = trimesh.transform_points(vertices, transform)
         material = getattr(getattr(geom.visual, "material", None), "name", None) or ""
         out.append(RawMesh(vertices, faces, str(node), str(gname), str(material)))
-    return out
+    return out, recorded_frame(path, gltf)
 
 
 _USEMTL = re.compile(r"^usemtl[ \t]+(\S.*?)[ \t]*\r?$", re.MULTILINE)
