@@ -52,6 +52,26 @@ def check_output_place(target: str | Path, folder: bool, store: bool = False) ->
     return target
 
 
+def refuse_overwriting_input(target: str | Path, *sources: str | Path) -> None:
+    """Refuse, before any work, an output that is one of the command's input files:
+    ``convert house.ifc --out house.ifc`` replaced the user's model (walls, doors, storeys,
+    everything BIM holds) with its voxel export, and nothing of the original was left."""
+    from archcomplete.errors import OptionError
+
+    out = Path(target)
+    for source in sources:
+        path = Path(str(source))
+        if not path.exists() and "#" in str(source):      # STORE.zarr#N: the store
+            path = Path(str(source).rsplit("#", 1)[0])
+        try:
+            same = out.exists() and path.exists() and os.path.samefile(out, path)
+        except OSError:
+            same = False
+        if same:
+            raise OptionError(f"--out {target} is the input {source}: writing it would replace the file it was "
+                              "read from; choose another --out")
+
+
 def refuse_inside_store(target: str | Path, itself: bool = True) -> None:
     """Refuse an output that lies inside a Zarr store (a folder holding ``zarr.json``), or,
     with ``itself``, is one: a run, report or batch of designs written there (``--out`` given

@@ -279,3 +279,31 @@ def test_version_says_what_a_bug_report_needs():
     res = runner.invoke(app, ["--version"])
     assert res.exit_code == 0 and res.stdout.startswith(f"archcomplete {__version__} (python 3.")
     assert f"torch {metadata.version('torch')}" in res.stdout
+
+
+def test_an_output_that_is_the_input_is_refused_and_the_input_kept(tmp_path, realdata):
+    """`convert house.ifc --out house.ifc` replaced the user's model (storeys, walls, doors and
+    all) with its voxel export; cleanup and detail likewise wrote over the grid they read."""
+    import hashlib
+    import shutil
+
+    house = tmp_path / "house.ifc"
+    shutil.copy(realdata / "ifc" / "BasicHouse.ifc", house)
+    grid = tmp_path / "g.npz"
+    assert runner.invoke(app, ["convert", str(house), "--out", str(grid)]).exit_code == 0
+
+    def digest(p):
+        return hashlib.sha256(p.read_bytes()).hexdigest()
+
+    before = {p: digest(p) for p in (house, grid)}
+    for args in (["convert", str(house), "--out", str(house)],
+                 ["convert", str(grid), "--out", str(tmp_path / "." / "g.npz")],     # the same file, spelt otherwise
+                 ["cleanup", str(grid), "--out", str(grid)],
+                 ["reconstruct", str(grid), "--out", str(grid)],
+                 ["detail", str(grid), "--to", "128", "--out", str(grid)],
+                 ["detail", str(grid), "--to", "128", "--out", str(tmp_path / "d.npz"), "--preview", str(grid)]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 2 and "is the input" in res.stderr and "writing it would replace the file it was " \
+            "read from" in res.stderr, (args, res.output)
+    assert {p: digest(p) for p in (house, grid)} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.npz", "house.ifc"]

@@ -20,15 +20,16 @@ SUFFIXES = (".npz", ".zarr", ".vox", ".glb", ".obj", ".ply", ".ifc", ".png")
 NEEDS_MASS = (".vox", ".glb", ".obj", ".ply", ".ifc")   # a model or a surface: nothing to write for an empty grid
 
 
-def check_grid_output(out: Path) -> None:
-    """Refuse, before any work, an output that names no format written here or a place that
-    cannot be written. cleanup, decode and reconstruct wrote npz bytes under any name they
-    were given: a MagicaVoxel user's ``clean.vox`` was a zip archive."""
-    from archcomplete.files import check_output_place
+def check_grid_output(out: Path, *inputs: str | Path) -> None:
+    """Refuse, before any work, an output that names no format written here, a place that
+    cannot be written, or one of the ``inputs``. cleanup, decode and reconstruct wrote npz
+    bytes under any name they were given: a MagicaVoxel user's ``clean.vox`` was a zip archive."""
+    from archcomplete.files import check_output_place, refuse_overwriting_input
 
     if out.suffix.lower() not in SUFFIXES:
         raise OptionError(f"--out {out.name}: the output must end in {', '.join(SUFFIXES)}")
     check_output_place(out, folder=out.suffix.lower() == ".zarr", store=True)   # never into a store
+    refuse_overwriting_input(out, *inputs)
 
 
 def write_grid_output(grid: VoxelGrid, out: Path, source: str | Path, title: str = "") -> Path:

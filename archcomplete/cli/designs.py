@@ -12,7 +12,7 @@ from rich.progress import TaskID
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
 from archcomplete.cli.common import SeedOpt, err_console, guard, out_console, progress_bar
 from archcomplete.errors import OptionError
-from archcomplete.files import check_output_place
+from archcomplete.files import check_output_place, refuse_overwriting_input
 from archcomplete.voxels.regularise import CLEANUP_PASSES
 
 commands = typer.Typer()
@@ -282,6 +282,8 @@ def detail_cmd(
         check_detail_out(out)
     for extra in ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else []):
         check_output_place(extra, folder=False)
+    for target in [out] + ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else []):
+        refuse_overwriting_input(target, input_spec)
     grid = load_voxel_input(input_spec, 64)
     if ifc:   # an empty design details to an empty grid, which IFC cannot hold: refused before the work
         from archcomplete.apps.export import require_mass

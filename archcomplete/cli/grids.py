@@ -27,7 +27,7 @@ from archcomplete.cli.common import (
     progress_bar,
 )
 from archcomplete.errors import InputError, OptionError
-from archcomplete.files import check_output_place
+from archcomplete.files import check_output_place, refuse_overwriting_input
 from archcomplete.seeds import SEED_MAX
 from archcomplete.voxels.regularise import CLEANUP_PASSES
 
@@ -207,6 +207,7 @@ def preview_cmd(
     if out.suffix.lower() != ".png":       # PNG bytes were written under any name (a pv.jpg was a PNG)
         raise OptionError(f"--out {out.name}: a preview is a PNG; give a name ending in .png")
     check_output_place(out, folder=False)   # never into a store; refused before the input is read
+    refuse_overwriting_input(out, grid_path)
     grid = load_voxel_input(grid_path, None)
     write_preview(grid, out, title=f"{Path(grid_path).name}: {grid.resolution}^3, {grid.pitch_m:.4g} m voxels")
     out_console.print(f"wrote {out}")
@@ -224,7 +225,7 @@ def cleanup_cmd(
     from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.voxels import cleanup
 
-    check_grid_output(out)
+    check_grid_output(out, grid_path)
     grid = load_voxel_input(grid_path, None)
     clean = cleanup(grid.occ, iterations=iterations)
     write_grid_output(type(grid)(clean, grid.origin_m, grid.pitch_m), out, grid_path)
@@ -248,7 +249,7 @@ def convert_cmd(
 
     if resolution is not None and resolution not in RESOLUTIONS:
         raise OptionError("--resolution must be 64, 128, 256 or 512")
-    check_grid_output(out)   # an unknown format was refused only after the input was read (an IFC: minutes)
+    check_grid_output(out, input_spec)   # an unknown format was refused only after the input was read (an IFC: minutes)
     grid = load_voxel_input(input_spec, resolution)
     suffix = out.suffix.lower()
     require_mass(grid, input_spec, suffix)

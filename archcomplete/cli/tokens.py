@@ -49,7 +49,7 @@ def decode_cmd(
     from archcomplete.apps.export import check_grid_output, write_grid_output
     from archcomplete.train.inference import load_vqgan
 
-    check_grid_output(out)
+    check_grid_output(out, tokens)
     grid = decode_token_file(load_vqgan(run), tokens)
     write_grid_output(grid, out, tokens)
     out_console.print(f"{tokens} -> {out}: {int(grid.occ.sum())} mass voxels")
@@ -68,7 +68,7 @@ def reconstruct_cmd(
     from archcomplete.apps.export import check_grid_output, write_grid_output
     from archcomplete.train.inference import load_vqgan
 
-    check_grid_output(out)
+    check_grid_output(out, grid_path)
     rec, iou = reconstruct(load_vqgan(run), vqgan_grid(grid_path))
     write_grid_output(rec, out, grid_path)
     out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")
