@@ -400,6 +400,34 @@ def test_an_interrupted_command_says_so(setup, monkeypatch):
     assert res.exit_code == 130 and "error: archcomplete sample: interrupted" in res.output
 
 
+def test_a_run_that_would_replace_its_own_input_is_refused(tmp_path):
+    """`vary variants/vary_003.tokens.npy --out variants` bred a generation and removed its
+    parent with the earlier run's results."""
+    import hashlib
+
+    from archcomplete.apps.designs import write_results
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:3, 20:30, 20:22] = True
+    write_results([occ] * 2, torch.zeros((2, 512), dtype=torch.long), tmp_path / "v", "vary", {"seed": 0})
+    before = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (tmp_path / "v").iterdir() if p.is_file()}
+    no_run = str(tmp_path / "no-run")                  # refused before any model is looked for
+    for args in (["vary", str(tmp_path / "v" / "vary_001.tokens.npy")],
+                 ["interpolate", str(tmp_path / "v" / "vary_000.npz"), str(tmp_path / "v" / "vary_001.npz")]):
+        app_name = args[0]
+        if app_name == "interpolate":
+            (tmp_path / "v" / "interpolate_000.npz").write_bytes((tmp_path / "v" / "vary_000.npz").read_bytes())
+            args[1] = str(tmp_path / "v" / "interpolate_000.npz")
+        res = runner.invoke(app, [*args, "--run", no_run, "--out", str(tmp_path / "v")])
+        assert res.exit_code == 2 and f"the run would replace its input {args[1]}, one of the earlier {app_name} " \
+            "results there" in res.stderr, res.output
+    after = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (tmp_path / "v").iterdir() if p.is_file()}
+    assert {k: v for k, v in after.items() if k != "interpolate_000.npz"} == before
+    res = runner.invoke(app, ["vary", str(tmp_path / "v" / "vary_001.npz"), "--run", no_run, "--out",
+                              str(tmp_path / "other")])
+    assert res.exit_code != 0 and "would replace" not in res.output    # another folder: on to the models
+
+
 def _hold_for(folder: str, seconds: float, started: str) -> None:
     import time
 

@@ -79,22 +79,48 @@ def _sha(path: str | Path) -> str:
 _RESULT_SUFFIXES = (".npz", ".tokens.npy", ".vox", ".glb", ".obj", ".ply", ".png", ".ifc", ".zarr")
 
 
+def earlier_results(out: Path, app: str) -> list[Path]:
+    """What an earlier run of ``app`` wrote into ``out``: its ``{app}_NNN`` results, their
+    exports and detail results (what the next run of ``app`` there replaces)."""
+    import re
+
+    if not out.is_dir():
+        return []
+    pattern = re.compile(re.escape(app) + r"_\d{3,}(_\d+)?(" + "|".join(map(re.escape, _RESULT_SUFFIXES)) + ")")
+    return [p for p in out.iterdir() if pattern.fullmatch(p.name)]
+
+
 def remove_earlier_results(out: Path, app: str) -> list[Path]:
-    """Remove what an earlier run of ``app`` wrote into ``out`` (``{app}_NNN`` results, their
-    exports and detail results): a second run of fewer results, or without --detail, left
+    """Remove ``earlier_results``: a second run of fewer results, or without --detail, left
     the first run's beside its own, shown in one gallery as one run's, and result 0's old
     detail beside a new result 0 it was not made from. Other files stay."""
-    import re
     import shutil
 
-    pattern = re.compile(re.escape(app) + r"_\d{3,}(_\d+)?(" + "|".join(map(re.escape, _RESULT_SUFFIXES)) + ")")
-    earlier = [p for p in out.iterdir() if pattern.fullmatch(p.name)]
+    earlier = earlier_results(out, app)
     for p in earlier:
         if p.is_dir() and not p.is_symlink():
             shutil.rmtree(p)   # a detail result
         else:
             p.unlink()
     return earlier
+
+
+def refuse_replacing_inputs(out: Path, app: str, inputs: list[str]) -> None:
+    """Refuse, before any work, a results folder where this run would replace one of its own
+    inputs: ``vary variants/vary_003.tokens.npy --out variants`` bred a generation and
+    removed its parent with the earlier run's results."""
+    import os
+
+    earlier = earlier_results(out, app)
+    for spec in inputs:
+        path = Path(spec)
+        if not path.exists():
+            continue
+        for result in earlier:
+            inside = result.is_dir() and path.resolve().is_relative_to(result.resolve())
+            if inside or os.path.samefile(path, result):
+                raise OptionError(f"--out {out}: the run would replace its input {spec}, one of the earlier {app} "
+                                  "results there; choose another --out, or move the input out of it")
 
 
 def write_results(grids: list[np.ndarray], tokens: torch.Tensor, out: str | Path, app: str, params: dict,

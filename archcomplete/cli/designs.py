@@ -143,6 +143,7 @@ def complete_cmd(
     from archcomplete.apps import designs
 
     check_output_place(out, folder=True)
+    designs.refuse_replacing_inputs(out, "complete", [input_spec])
 
     designs.keep_cells(keep)
     ups = _detail_runs(upsamplers, detail)
@@ -171,6 +172,7 @@ def plan_cmd(
     from archcomplete.apps import designs
 
     check_output_place(out, folder=True)
+    designs.refuse_replacing_inputs(out, "plan", [input_spec])
 
     ups = _detail_runs(upsamplers, detail)
     plan_grid = designs.load_plan(input_spec, scale, height)
@@ -194,6 +196,7 @@ def interpolate_cmd(
     from archcomplete.apps import designs
 
     check_output_place(out, folder=True)
+    designs.refuse_replacing_inputs(out, "interpolate", [a, b])
 
     ups = _detail_runs(upsamplers, detail)
     occ_a, occ_b = _parent_input(a), _parent_input(b)
@@ -216,6 +219,7 @@ def vary_cmd(
     from archcomplete.apps import designs
 
     check_output_place(out, folder=True)
+    designs.refuse_replacing_inputs(out, "vary", [a])
 
     ups = _detail_runs(upsamplers, detail)
     occ = _parent_input(a)
