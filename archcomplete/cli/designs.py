@@ -284,9 +284,10 @@ def detail_cmd(
     check_output_place(out, folder=out.suffix.lower() == ".zarr", store=True)
     if out.suffix.lower() == ".zarr":
         check_detail_out(out)
-    for extra in ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else []):
+    extras = ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else [])
+    for extra in extras:
         check_output_place(extra, folder=False)
-    for target in [out] + ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else []):
+    for target in [out, *extras]:
         refuse_overwriting_input(target, input_spec)
     grid = load_voxel_input(input_spec, 64)
     if ifc:   # an empty design details to an empty grid, which IFC cannot hold: refused before the work
