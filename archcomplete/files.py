@@ -52,6 +52,22 @@ def check_output_place(target: str | Path, folder: bool, store: bool = False) ->
     return target
 
 
+def store_row(spec: str | Path) -> tuple[str, str] | None:
+    """(store, row) of an input spelt ``STORE.zarr#N``; None for any other input, a file
+    with a ``#`` in its name (``h#2.obj``) among them."""
+    text = str(spec)
+    if "#" in text and text.split("#", 1)[0].rstrip("/").endswith(".zarr"):
+        store, row = text.split("#", 1)
+        return store, row
+    return None
+
+
+def input_path(spec: str | Path) -> Path:
+    """The file or folder an input names: a store row's store, anything else itself."""
+    row = store_row(spec)
+    return Path(row[0]) if row else Path(str(spec))
+
+
 def refuse_overwriting_input(target: str | Path, *sources: str | Path) -> None:
     """Refuse, before any work, an output that is one of the command's input files:
     ``convert house.ifc --out house.ifc`` replaced the user's model (walls, doors, storeys,
@@ -60,9 +76,7 @@ def refuse_overwriting_input(target: str | Path, *sources: str | Path) -> None:
 
     out = Path(target)
     for source in sources:
-        path = Path(str(source))
-        if not path.exists() and "#" in str(source):      # STORE.zarr#N: the store
-            path = Path(str(source).rsplit("#", 1)[0])
+        path = input_path(source)
         try:
             same = out.exists() and path.exists() and os.path.samefile(out, path)
         except OSError:

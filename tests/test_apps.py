@@ -512,3 +512,16 @@ def test_the_gallery_of_a_large_run_shows_a_bounded_page(tmp_path, monkeypatch):
     page = (tmp_path / "index.html").read_text()
     assert page.count("<div class=\"card\">") == 2 and "sample_002" not in page
     assert "The first 2 designs in this folder by name (it holds 3 grid files;" in page
+
+
+def test_an_inputs_sha_is_of_the_file_it_names_a_hash_in_its_name_or_not(tmp_path):
+    """The sidecars' input_sha256 split every input at '#', as for STORE.zarr#N: a design file
+    named h#2.npz was recorded with no digest. One rule (files.store_row) reads both now."""
+    import hashlib
+
+    from archcomplete.apps.designs import _sha
+
+    (tmp_path / "h#2.npz").write_bytes(b"design")
+    assert _sha(tmp_path / "h#2.npz") == hashlib.sha256(b"design").hexdigest()
+    (tmp_path / "ds.zarr").mkdir()
+    assert _sha(f"{tmp_path / 'ds.zarr'}#3") == ""          # a store row: the store is a folder, no digest

@@ -27,7 +27,7 @@ from archcomplete.apps.decoding import CLEANUP_PASSES, Progress, decode_designs,
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
 from archcomplete.errors import OptionError, first_line
-from archcomplete.files import make_folder, sha256_of
+from archcomplete.files import input_path, make_folder, sha256_of
 from archcomplete.formats.tokens import write_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -72,7 +72,7 @@ class Models:
 
 def _sha(path: str | Path) -> str:
     """The sha256 of the file an input names (a store row's store has none: "")."""
-    p = Path(str(path).split("#")[0])
+    p = input_path(path)
     return sha256_of(p) if p.is_file() else ""
 
 

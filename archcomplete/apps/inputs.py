@@ -10,6 +10,7 @@ import numpy as np
 
 from archcomplete.design_space import RESOLUTIONS, pitch_m, smallest_resolution_holding
 from archcomplete.errors import InputError, first_line, parse_json
+from archcomplete.files import store_row
 from archcomplete.geometry.voxelize import VoxelGrid
 
 HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".ifc"}
@@ -20,11 +21,10 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None)
     """The grid ``spec`` names; house files are voxelised at ``resolution`` (None: 64), and
     .vox / .gox models placed in a ``resolution`` grid (None: the smallest of 64, 128, 256
     and 512 that holds them, so every model voxel stays one grid voxel)."""
-    text = str(spec)
-    if "#" in text and text.split("#", 1)[0].rstrip("/").endswith(".zarr"):
-        store, row = text.split("#", 1)
-        return store_house(store, row)
-    path = Path(text)
+    row = store_row(spec)
+    if row is not None:
+        return store_house(*row)
+    path = Path(str(spec))
     suffix = path.suffix.lower()
     if path.is_dir() and suffix == ".zarr":
 
