@@ -190,6 +190,102 @@ def test_a_draco_compressed_glb_reads_as_its_plain_twin_and_an_unknown_extension
     assert np.array_equal(voxelize_house(load_house(tmp_path / "unlit.glb"), 64).occ, plain)   # materials only
 
 
+def _instanced(scene_glb: bytes, attributes: dict[str, np.ndarray], view_cut: int = 0,
+               required: bool = False) -> tuple[dict, bytes]:
+    """The JSON and binary chunk of a GLB whose mesh node draws its mesh once per row of
+    ``attributes`` (EXT_mesh_gpu_instancing), each an accessor appended to the binary chunk
+    (int16 arrays as normalised shorts), the node moved by (1, 0, 2)."""
+    import json
+    import struct
+
+    length = struct.unpack("<I", scene_glb[12:16])[0]
+    tree = json.loads(scene_glb[20:20 + length])
+    (bin_length,) = struct.unpack("<I", scene_glb[20 + length:24 + length])
+    data = bytearray(scene_glb[28 + length:28 + length + bin_length])
+    names = {}
+    for name, values in attributes.items():
+        raw = np.ascontiguousarray(values).tobytes()
+        data += b"\0" * (-len(data) % 4)
+        tree["bufferViews"].append({"buffer": 0, "byteOffset": len(data), "byteLength": len(raw) - view_cut})
+        data += raw
+        tree["accessors"].append({"bufferView": len(tree["bufferViews"]) - 1, "count": len(values),
+                                  "componentType": 5122 if values.dtype == np.int16 else 5126,
+                                  "normalized": values.dtype == np.int16,
+                                  "type": "VEC4" if values.shape[1] == 4 else "VEC3"})
+        names[name] = len(tree["accessors"]) - 1
+    data += b"\0" * (-len(data) % 4)
+    tree["buffers"][0]["byteLength"] = len(data)
+    (node,) = [n for n in tree["nodes"] if "mesh" in n]
+    node["translation"] = [1.0, 0.0, 2.0]
+    node["extensions"] = {"EXT_mesh_gpu_instancing": {"attributes": names}}
+    tree["extensionsUsed"] = ["EXT_mesh_gpu_instancing", "KHR_mesh_quantization"]
+    if required:
+        tree["extensionsRequired"] = tree["extensionsUsed"]
+    return tree, bytes(data)
+
+
+def _glb(tree: dict, data: bytes) -> bytes:
+    import json
+    import struct
+
+    text = json.dumps(tree).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(data), 0x004E4942) + data
+    return b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body
+
+
+def test_a_gltf_with_gpu_instances_reads_every_instance(tmp_path):
+    """Blender's "GPU Instances" export and gltfpack -mi place a mesh's copies by
+    EXT_mesh_gpu_instancing, which trimesh does not read: five columns read as one, with no word.
+    Each instance is now placed (T * R * S in the node's frame, rotations as normalised
+    shorts as KHR_mesh_quantization allows) and the file voxelises as its twin of plain nodes."""
+    import json
+
+    from trimesh.exchange.gltf import export_glb
+    from trimesh.transformations import quaternion_matrix
+
+    from archcomplete.geometry.voxelize import voxelize_house
+
+    column = trimesh.creation.box((1.0, 3.0, 1.0))   # 3 m tall: glTF is Y up
+    glb = export_glb(trimesh.Scene(column))
+    translation = np.array([[0, 0, 0], [3, 0, 0], [6, 0, 0], [0, 0, 4], [3, 0, 6]], np.float32)
+    half = np.sqrt(0.5)   # a quarter turn about y, quantised exactly up to the norm
+    turns = np.array([[0, 0, 0, 1], [0, half, 0, half], [0, 0, 0, 1], [0, half, 0, half], [0, 0, 0, 1]])
+    rotation = np.round(turns * 32767).astype(np.int16)
+    scale = np.array([[1, 1, 1], [3, 1, 1], [1, 2, 1], [1, 1, 1], [2, 0.5, 2]], np.float32)
+    attributes = {"TRANSLATION": translation, "ROTATION": rotation, "SCALE": scale}
+    (tmp_path / "columns.glb").write_bytes(_glb(*_instanced(glb, attributes, required=True)))
+    twin = trimesh.Scene()
+    node = trimesh.transformations.translation_matrix([1.0, 0.0, 2.0])
+    for t, q, s in zip(translation, turns, scale):
+        placed = trimesh.transformations.translation_matrix(t) @ quaternion_matrix(q[[3, 0, 1, 2]]) @ np.diag([*s, 1])
+        twin.add_geometry(column, transform=node @ placed)
+    (tmp_path / "twin.glb").write_bytes(export_glb(twin))
+    instanced, plain = (voxelize_house(load_house(tmp_path / f"{n}.glb", IngestConfig(force=True)), 64).occ
+                        for n in ("columns", "twin"))
+    (tmp_path / "one.glb").write_bytes(glb)
+    one = voxelize_house(load_house(tmp_path / "one.glb", IngestConfig(force=True)), 64).occ
+    assert plain.sum() > 4 * one.sum()
+    assert np.array_equal(instanced, plain)
+    # a .gltf reads its instances from the buffer file beside it
+    tree, data = _instanced(glb, attributes)
+    tree["buffers"][0]["uri"] = "columns.bin"
+    (tmp_path / "columns.gltf").write_text(json.dumps(tree))
+    (tmp_path / "columns.bin").write_bytes(data)
+    assert np.array_equal(voxelize_house(load_house(tmp_path / "columns.gltf", IngestConfig(force=True)), 64).occ,
+                          plain)
+    # refused, each in one line naming the file: counts that differ, an accessor past its
+    # view, and more copies than the triangle limit (checked before they are made)
+    (tmp_path / "counts.glb").write_bytes(_glb(*_instanced(glb, {"TRANSLATION": translation, "SCALE": scale[:4]})))
+    with pytest.raises(InputError, match=r"counts.glb: .*EXT_mesh_gpu_instancing's accessors differ in count \(4, 5\)"):
+        load_house(tmp_path / "counts.glb")
+    (tmp_path / "cut.glb").write_bytes(_glb(*_instanced(glb, {"TRANSLATION": translation}, view_cut=4)))
+    with pytest.raises(InputError, match=r"cut.glb: not a readable GLB file \(ValueError: "):
+        load_house(tmp_path / "cut.glb")
+    with pytest.raises(InputError, match=r"columns.glb: its EXT_mesh_gpu_instancing instances hold more than 50 "):
+        load_house(tmp_path / "columns.glb", IngestConfig(max_faces=50))
+
+
 def test_mm_ifc_gives_metres(realdata):
     house = load_house(realdata / "ifc" / "IfcOpenHouse.ifc")  # IFC2X3 in millimetres
     ext = _extent(house.parts, {"wall"})

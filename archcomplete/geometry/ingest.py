@@ -146,7 +146,7 @@ def _check_file(path: Path, cfg: IngestConfig) -> None:
 
 
 def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[str]):
-    meshes, frame = read_mesh_file(path)
+    meshes, frame = read_mesh_file(path, cfg.max_faces)
     unit = cfg.unit or "m"
     scale = unit_scale(unit)
     suffix = path.suffix.lower()

@@ -13,7 +13,9 @@ import numpy as np
 import trimesh
 import trimesh.resolvers
 
+from archcomplete.errors import InputError
 from archcomplete.geometry.design_frame import GLTF_EXTRAS_KEY, DesignFrame
+from archcomplete.geometry.gltf_instances import EXTENSION, GltfBuffers, instance_matrices, instancing_by_node
 
 # trimesh logs what it recovers from (a face normal it could not read, a texture not found) as
 # warnings with tracebacks; with no handler configured Python printed them on the console, a
@@ -53,8 +55,9 @@ def check_stl_size(path: Path) -> None:
 
 
 # what a glTF may require that this reader reads: Draco-compressed and quantised geometry
-# (trimesh decodes Draco with DracoPy), and what changes only materials, textures and lights
-READ_GLTF_EXTENSIONS = ("KHR_draco_mesh_compression", "KHR_mesh_quantization")
+# (trimesh decodes Draco with DracoPy), GPU instances (geometry.gltf_instances), and what
+# changes only materials, textures and lights
+READ_GLTF_EXTENSIONS = ("KHR_draco_mesh_compression", "KHR_mesh_quantization", "EXT_mesh_gpu_instancing")
 INERT_GLTF_PREFIXES = ("KHR_materials_", "KHR_texture_", "EXT_texture_", "MSFT_texture_", "KHR_lights_")
 
 
@@ -91,8 +94,6 @@ def check_gltf_extensions(path: Path, tree: dict) -> None:
     specification has a loader do. trimesh read the geometry of a Draco-compressed file
     (Sketchfab's, Blender's with compression) as zeros without DracoPy, and that of a
     meshopt-compressed one (gltfpack -c) as garbage: "house spans 0 m" told nobody why."""
-    from archcomplete.errors import InputError
-
     used, required = _extensions(tree)
     unknown = [e for e in required if e not in READ_GLTF_EXTENSIONS and not e.startswith(INERT_GLTF_PREFIXES)]
     if unknown:
@@ -127,9 +128,10 @@ def recorded_frame(path: Path, gltf: dict | None = None) -> DesignFrame | None:
     return DesignFrame.from_text(lines[0]) if lines else None
 
 
-def read_mesh_file(path: Path) -> tuple[list[RawMesh], DesignFrame | None]:
-    """Every triangle mesh in the file, node transforms applied, and the design grid the file
-    records when archcomplete wrote it (``recorded_frame``). Raises on bad files."""
+def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMesh], DesignFrame | None]:
+    """Every triangle mesh in the file, node transforms (and a glTF's GPU instances) applied,
+    and the design grid the file records when archcomplete wrote it (``recorded_frame``).
+    Raises on bad files, and before copying instances beyond ``max_faces`` triangles."""
     suffix = path.suffix.lower()
     if suffix == ".stl":
         check_stl_size(path)
@@ -140,7 +142,10 @@ def read_mesh_file(path: Path) -> tuple[list[RawMesh], DesignFrame | None]:
     if suffix == ".obj":
         kwargs.update(split_object=True, group_material=False)
     scene = _load_obj_scene(path, kwargs) if suffix == ".obj" else trimesh.load_scene(str(path), **kwargs)
+    instanced = instancing_by_node(scene) if gltf is not None else {}
+    buffers = GltfBuffers(path, gltf) if instanced and gltf is not None else None
     out: list[RawMesh] = []
+    faces_read = 0
     for node in scene.graph.nodes_geometry:
         transform, gname = scene.graph[node]
         geom = scene.geometry[gname]
@@ -148,11 +153,25 @@ def read_mesh_file(path: Path) -> tuple[list[RawMesh], DesignFrame | None]:
             continue
         vertices = np.asarray(geom.vertices, dtype=np.float64)
         faces = np.asarray(geom.faces, dtype=np.int64)
+        if buffers is not None and node in instanced:
+            placements = instance_matrices(buffers, instanced[node])
+            faces_read += len(placements) * len(faces)
+            if faces_read > max_faces:
+                raise InputError(path, f"its {EXTENSION} instances hold more than {max_faces} triangles")
+            vertices, faces = _copies(vertices, faces, placements)
         if transform is not None and not np.allclose(transform, np.eye(4)):
             vertices = trimesh.transform_points(vertices, transform)
         material = getattr(getattr(geom.visual, "material", None), "name", None) or ""
         out.append(RawMesh(vertices, faces, str(node), str(gname), str(material)))
     return out, recorded_frame(path, gltf)
+
+
+def _copies(vertices: np.ndarray, faces: np.ndarray, placements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One mesh of the copies of (vertices, faces), one per (4, 4) placement."""
+    homogeneous = np.hstack([vertices, np.ones((len(vertices), 1))])
+    copies = np.einsum("kij,nj->kni", placements[:, :3, :], homogeneous).reshape(-1, 3)
+    offsets = (np.arange(len(placements)) * len(vertices))[:, None, None]
+    return copies, (faces[None] + offsets).reshape(-1, 3)
 
 
 _USEMTL = re.compile(r"^usemtl[ \t]+(\S.*?)[ \t]*\r?$", re.MULTILINE)
