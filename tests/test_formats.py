@@ -79,8 +79,33 @@ def test_vox_round_trip(tmp_path):
     assert np.array_equal(back, occ)
     vf = read_vox(tmp_path / "a.vox")
     assert vf.models[0].size == (33, 20, 7) and np.array_equal(vf.palette, DEFAULT_PALETTE)
-    with pytest.raises(ValueError, match="at most 256"):
-        write_vox(np.ones((300, 2, 2), bool), tmp_path / "big.vox")
+    with pytest.raises(ValueError, match="spans 1 to 2048 voxels per axis"):
+        write_vox(np.ones((2100, 2, 2), bool), tmp_path / "big.vox")
+
+
+def test_a_grid_wider_than_a_vox_model_is_written_as_tiles_of_one_scene(tmp_path):
+    """A .vox model holds at most 256 voxels per axis, so a 512^3 design wider than 24 m was
+    refused as .vox. It is now written as tiles of at most 256 a side, each a model the scene
+    graph puts in place (as MagicaVoxel shows several models), and reads back voxel for voxel."""
+    from archcomplete.apps.export import export_grid
+    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.geometry.voxelize import VoxelGrid
+
+    rng = np.random.default_rng(1)
+    occ = np.zeros((512, 512, 512), bool)
+    occ[0:60, 50:350, 40:460] = rng.random((60, 300, 420)) < 0.3    # 420 x 300 x 60 voxels (39 x 28 m)
+    occ[0, 50, 40] = occ[59, 349, 459] = True                        # the tight box
+    export_grid(VoxelGrid.design(occ), tmp_path / "wide.vox")
+    vf = read_vox(tmp_path / "wide.vox")
+    assert sorted(m.size for m in vf.models) == [(210, 150, 60)] * 4    # 2 x 2 tiles, as even as they go
+    assert vf.pitch_m == 48 / 512 and len(vf.placements) == 4
+    back, _ = vox_occupancy(tmp_path / "wide.vox")
+    assert np.array_equal(back, occ[0:60, 50:350, 40:460])
+    design = load_voxel_input(tmp_path / "wide.vox", None)
+    assert design.resolution == 512 and design.occ.sum() == occ.sum()
+    tiles = write_vox(np.ones((3, 3, 600), bool), tmp_path / "row.vox")       # 3 tiles of 200, no pitch
+    assert [m.size for m in read_vox(tiles).models] == [(200, 3, 3)] * 3
+    assert np.array_equal(vox_occupancy(tiles)[0], np.ones((3, 3, 600), bool))
 
 
 def _vox_bytes(chunks: bytes, version=150, main_children=None) -> bytes:
@@ -250,6 +275,36 @@ def test_an_exported_mesh_records_its_grid_and_reads_back_on_it(tmp_path):
     occ[7:20, 10:13, 81:84] = True
     grid = VoxelGrid(occ, np.array([3.0, -1.5, 0.0]), 0.375)
     for suffix in (".glb", ".obj", ".ply"):
+        export_grid(grid, tmp_path / f"d{suffix}")
+        back = load_voxel_input(tmp_path / f"d{suffix}", 64).occ
+        assert np.array_equal(back, occ), suffix
+    assert MESH_HEADER in (tmp_path / "d.obj").read_text().splitlines()[0]
+    assert f"comment {MESH_HEADER}".encode() in (tmp_path / "d.ply").read_bytes()[:200]
+
+
+def test_an_exported_mesh_records_its_grid_and_reads_back_on_it(tmp_path):
+    """Read back, an exported mesh was centred again like any house: a design off its grid's
+    centre, or of another parity, moved, and half a voxel made its faces touch the cells on
+    both sides (a 256^3 design came back at IoU 0.88). The mesh now records its grid."""
+    from archcomplete.apps.export import export_grid
+    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.geometry.ingest import IngestConfig, load_house
+    from archcomplete.geometry.voxelize import VoxelGrid
+
+    occ = np.zeros((128, 128, 128), bool)
+    occ[0:7, 10:23, 81:100] = True                     # odd extents, far from the centre
+    occ[7:20, 10:13, 81:84] = True
+    grid = VoxelGrid(occ, np.array([3.0, -1.5, 0.0]), 0.375)
+    # a glb holds float32: at an origin float32 cannot hold (a detail of a centred design) the
+    # faces moved off their grid planes by more than the snap, and touched the cells beside them
+    fine = np.zeros((512, 512, 512), bool)
+    fine[0:9, 400:437, 13:50] = True
+    fine[9:30, 400:410, 13:20] = True
+    detailed = VoxelGrid(fine, np.array([-19.875, -16.8499999, -0.05]), 48 / 512)
+    for suffix in (".glb", ".obj", ".ply"):
+        export_grid(detailed, tmp_path / f"f{suffix}")
+        back = load_voxel_input(tmp_path / f"f{suffix}", 512)
+        assert np.array_equal(back.occ, fine) and np.allclose(back.origin_m, detailed.origin_m), suffix
         export_grid(grid, tmp_path / f"d{suffix}")
         back = load_voxel_input(tmp_path / f"d{suffix}", 128)
         assert np.array_equal(back.occ, occ) and np.allclose(back.origin_m, grid.origin_m), suffix

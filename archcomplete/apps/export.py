@@ -89,17 +89,14 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
 
         return write_detail(grid, out, source, {"upsamplers": [], "fusion": "none", "seed": 0, "levels": []})
     if suffix == ".vox":
-        from archcomplete.formats.vox import MAX_SIZE, write_vox
+        from archcomplete.formats.vox import write_vox
 
         occ = np.asarray(grid.occ, bool)
         if not occ.any():
             raise OptionError("an empty grid cannot be written as .vox (MagicaVoxel needs a model)")
         nz = np.argwhere(occ)
         lo, hi = nz.min(axis=0), nz.max(axis=0) + 1
-        box = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
-        if max(box.shape) > MAX_SIZE:
-            raise OptionError(f"the mass spans {box.shape[::-1]} voxels; a .vox model holds at most {MAX_SIZE} per "
-                             "axis (write .npz or .zarr, or pool the grid)")
+        box = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]   # wider than 256: tiles of one scene
         return write_vox(box, out, pitch_m=grid.pitch_m)    # the scale, which .vox has no field for
     if suffix in (".glb", ".obj", ".ply"):
         from archcomplete.voxels.surface import smooth_mesh, voxel_mesh

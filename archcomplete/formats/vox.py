@@ -1,6 +1,7 @@
 """MagicaVoxel ``.vox`` files (``../shared/realdata/spec``): read versions 150 and 200 with
 the scene graph (nTRN / nGRP / nSHP: every model placed by its transforms, several models
-unioned), the palette or the default one; write one model per file.
+unioned), the palette or the default one; write one model per file, or a grid wider than a
+model's 256 voxels as tiles placed in one scene.
 
 MagicaVoxel has no unit, so a grid's voxel size is lost in a .vox unless recorded: ``write_vox``
 records it under ``PITCH_KEY`` in the root node's attributes (editors keep or drop unknown
@@ -292,36 +293,55 @@ def vox_design(path: str | Path) -> tuple[np.ndarray, np.ndarray, float | None]:
 
 
 def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121, pitch_m: float | None = None) -> Path:
-    """One model (each axis at most 256) with the default palette stored, atomically;
-    ``pitch_m`` is recorded in a scene graph (transform, group, transform, shape: the form
-    MagicaVoxel writes) for ``read_vox`` to give back."""
+    """``occ`` ([z, y, x]) as a .vox with the default palette stored, atomically: one model
+    when each axis is at most 256, as MagicaVoxel's models are; a larger grid (a 512^3 design
+    wider than 24 m) as tiles of at most 256 per axis, each a model its scene-graph transform
+    puts in place, which MagicaVoxel shows as one scene and ``read_vox`` unions back. The
+    tiles are placed about the grid's centre, so a one-model file needs no translation.
+    ``pitch_m`` is recorded in the root node's attributes for ``read_vox`` to give back."""
     occ = np.asarray(occ, bool)
-    if occ.ndim != 3 or any(s > MAX_SIZE or s < 1 for s in occ.shape):
-        raise OptionError(f"a .vox model holds at most {MAX_SIZE} voxels per axis, got {occ.shape}")
+    if occ.ndim != 3 or min(occ.shape) < 1 or max(occ.shape) > MAX_EXTENT:
+        raise OptionError(f"a .vox scene spans 1 to {MAX_EXTENT} voxels per axis here, got {occ.shape}")
     if not 1 <= colour_index <= 255:
         raise OptionError("colour_index must lie in 1-255")
-    zyx = np.argwhere(occ)
-    xyzi = np.concatenate([zyx[:, ::-1], np.full((len(zyx), 1), colour_index)], axis=1).astype(np.uint8)
-    sz, sy, sx = occ.shape
-
+    if pitch_m is not None and not (np.isfinite(pitch_m) and pitch_m > 0):
+        raise OptionError(f"pitch_m must be a positive number of metres, got {pitch_m}")
+    tiles = [(corner, tile) for corner, tile in _tiles(occ) if tile.any()] or [((0, 0, 0), occ)]
+    models = b""
+    for _, tile in tiles:
+        zyx = np.argwhere(tile)
+        xyzi = np.concatenate([zyx[:, ::-1], np.full((len(zyx), 1), colour_index)], axis=1).astype(np.uint8)
+        sz, sy, sx = tile.shape
+        models += _chunk(b"SIZE", struct.pack("<iii", sx, sy, sz)) + \
+            _chunk(b"XYZI", struct.pack("<i", len(xyzi)) + xyzi.tobytes())
+    root = {PITCH_KEY: repr(float(pitch_m))} if pitch_m is not None else {}
+    if len(tiles) > 1 or root:
+        centre = np.array(occ.shape[::-1]) // 2
+        # MagicaVoxel puts a model's voxel v at v - floor(size / 2) + t (x, y, z)
+        shifts = [np.array(c[::-1]) + np.array(t.shape[::-1]) // 2 - centre for c, t in tiles]
+        models += _scene_graph(root, [(int(x), int(y), int(z)) for x, y, z in shifts])
     palette = DEFAULT_PALETTE[1:].tobytes() + b"\x00\x00\x00\x00"   # chunk entry i = colour index i + 1
-    body = _chunk(b"SIZE", struct.pack("<iii", sx, sy, sz)) + \
-        _chunk(b"XYZI", struct.pack("<i", len(xyzi)) + xyzi.tobytes())
-    if pitch_m is not None:
-        if not (np.isfinite(pitch_m) and pitch_m > 0):
-            raise OptionError(f"pitch_m must be a positive number of metres, got {pitch_m}")
-        body += _scene_graph({PITCH_KEY: repr(float(pitch_m))})
-    body += _chunk(b"RGBA", palette)
-    data = b"VOX " + struct.pack("<i", 150) + _chunk(b"MAIN", b"", body)
+    data = b"VOX " + struct.pack("<i", 150) + _chunk(b"MAIN", b"", models + _chunk(b"RGBA", palette))
     return write_bytes_atomic(path, data)
+
+
+def _tiles(occ: np.ndarray):
+    """(corner [z, y, x], block) of the grid cut into blocks of at most MAX_SIZE per axis,
+    as even as the size allows."""
+    steps = [-(-size // -(-size // MAX_SIZE)) for size in occ.shape]
+    for z in range(0, occ.shape[0], steps[0]):
+        for y in range(0, occ.shape[1], steps[1]):
+            for x in range(0, occ.shape[2], steps[2]):
+                yield (z, y, x), occ[z:z + steps[0], y:y + steps[1], x:x + steps[2]]
 
 
 def _chunk(cid: bytes, content: bytes, children: bytes = b"") -> bytes:
     return cid + struct.pack("<ii", len(content), len(children)) + content + children
 
 
-def _scene_graph(root_attrs: dict[str, str]) -> bytes:
-    """nTRN 0 -> nGRP 1 -> nTRN 2 -> nSHP 3 -> model 0, no rotation or translation."""
+def _scene_graph(root_attrs: dict[str, str], shifts: list[tuple[int, int, int]]) -> bytes:
+    """nTRN 0 -> nGRP 1 -> (nTRN 2k+2 -> nSHP 2k+3 -> model k) per model, model k moved by
+    ``shifts[k]`` (x, y, z voxels; none when zero), no rotation: the form MagicaVoxel writes."""
     def string(text: str) -> bytes:
         raw = text.encode()
         return struct.pack("<i", len(raw)) + raw
@@ -329,11 +349,17 @@ def _scene_graph(root_attrs: dict[str, str]) -> bytes:
     def attrs(d: dict[str, str]) -> bytes:
         return struct.pack("<i", len(d)) + b"".join(string(k) + string(v) for k, v in d.items())
 
-    def transform(nid: int, child: int, layer: int, node_attrs: dict[str, str]) -> bytes:
-        # child, reserved (-1), layer, one frame (its attributes empty: no rotation, no translation)
+    def transform(nid: int, child: int, layer: int, node_attrs: dict[str, str], frame: dict[str, str]) -> bytes:
+        # child, reserved (-1), layer, one frame (its attributes: the translation, if any)
         return _chunk(b"nTRN", struct.pack("<i", nid) + attrs(node_attrs) + struct.pack("<iiii", child, -1, layer, 1)
-                      + attrs({}))
+                      + attrs(frame))
 
-    group = _chunk(b"nGRP", struct.pack("<i", 1) + attrs({}) + struct.pack("<ii", 1, 2))
-    shape = _chunk(b"nSHP", struct.pack("<i", 3) + attrs({}) + struct.pack("<ii", 1, 0) + attrs({}))
-    return transform(0, 1, -1, root_attrs) + group + transform(2, 3, 0, {}) + shape
+    children = [2 * k + 2 for k in range(len(shifts))]
+    out = transform(0, 1, -1, root_attrs, {})
+    out += _chunk(b"nGRP", struct.pack("<i", 1) + attrs({}) + struct.pack("<i", len(children))
+                  + struct.pack(f"<{len(children)}i", *children))
+    for k, shift in enumerate(shifts):
+        frame = {"_t": " ".join(map(str, shift))} if any(shift) else {}
+        out += transform(2 * k + 2, 2 * k + 3, 0, {}, frame)
+        out += _chunk(b"nSHP", struct.pack("<i", 2 * k + 3) + attrs({}) + struct.pack("<ii", 1, k) + attrs({}))
+    return out
