@@ -274,27 +274,6 @@ def test_an_exported_mesh_records_its_grid_and_reads_back_on_it(tmp_path):
     occ[0:7, 10:23, 81:100] = True                     # odd extents, far from the centre
     occ[7:20, 10:13, 81:84] = True
     grid = VoxelGrid(occ, np.array([3.0, -1.5, 0.0]), 0.375)
-    for suffix in (".glb", ".obj", ".ply"):
-        export_grid(grid, tmp_path / f"d{suffix}")
-        back = load_voxel_input(tmp_path / f"d{suffix}", 64).occ
-        assert np.array_equal(back, occ), suffix
-    assert MESH_HEADER in (tmp_path / "d.obj").read_text().splitlines()[0]
-    assert f"comment {MESH_HEADER}".encode() in (tmp_path / "d.ply").read_bytes()[:200]
-
-
-def test_an_exported_mesh_records_its_grid_and_reads_back_on_it(tmp_path):
-    """Read back, an exported mesh was centred again like any house: a design off its grid's
-    centre, or of another parity, moved, and half a voxel made its faces touch the cells on
-    both sides (a 256^3 design came back at IoU 0.88). The mesh now records its grid."""
-    from archcomplete.apps.export import export_grid
-    from archcomplete.apps.inputs import load_voxel_input
-    from archcomplete.geometry.ingest import IngestConfig, load_house
-    from archcomplete.geometry.voxelize import VoxelGrid
-
-    occ = np.zeros((128, 128, 128), bool)
-    occ[0:7, 10:23, 81:100] = True                     # odd extents, far from the centre
-    occ[7:20, 10:13, 81:84] = True
-    grid = VoxelGrid(occ, np.array([3.0, -1.5, 0.0]), 0.375)
     # a glb holds float32: at an origin float32 cannot hold (a detail of a centred design) the
     # faces moved off their grid planes by more than the snap, and touched the cells beside them
     fine = np.zeros((512, 512, 512), bool)

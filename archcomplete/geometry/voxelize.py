@@ -152,4 +152,11 @@ def voxelize_house(house, resolution: int = 64, drop: Iterable[str] = DEFAULT_DR
     if frame is None:
         return voxelize_parts(house.parts, resolution, drop=drop)
     return voxelize_parts(house.parts, resolution, drop=drop, origin_m=frame.origin_m,
-                          design_space_m=frame.size_m, snap=1e-6)
+                          design_space_m=frame.size_m, snap=FRAME_SNAP_VOXELS)
+
+
+# how far off its grid plane a face of a file written on the grid may lie: a glb holds
+# float32, which puts a coordinate of 20 m up to 1e-6 m off (1.3e-5 of a 512^3 voxel, 6e-5
+# at 1024^3); 1e-6 voxel let such faces touch the cells beside them. Every face of such a
+# file lies on a plane, so a thousandth of a voxel snaps none that should not be.
+FRAME_SNAP_VOXELS = 1e-3
