@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from archcomplete.cli import app
 from archcomplete.geometry.procedural import generate_house
 from archcomplete.geometry.raster import or_pool
-from archcomplete.geometry.voxelize import voxelize_parts
+from archcomplete.geometry.voxelize import VoxelGrid, voxelize_parts
 from archcomplete.train.checkpoint import load_checkpoint
 from archcomplete.voxels.npz import load_grid, save_grid
 
@@ -120,6 +120,40 @@ def test_detail_to_128_with_one_level_from_a_store_sample(runs, tmp_path):
     assert out.shape == (128,) * 3 and not (or_pool(out, 2) & ~house).any()
 
 
+def test_detail_writes_the_format_its_out_names(runs, tmp_path):
+    """detail --out took only .npz and .zarr: a designer's `detail x.npz --out house.glb` was
+    refused, and the way round it (convert) was not named. It now writes every format convert
+    does, each holding the grid the .npz holds; an IFC keeps how it was made."""
+    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.formats.vox import read_vox
+
+    root, _, ups = runs
+    args = ["detail", str(root / "house.npz"), "--upsamplers", str(ups[0]), "--to", "128", "--steps", "1"]
+    outs = {}
+    for name in ("d.npz", "d.glb", "d.vox", "d.obj", "d.png", "d.ifc"):
+        res = runner.invoke(app, [*args, "--out", str(tmp_path / name), *(["--ifc"] if name == "d.ifc" else [])])
+        assert res.exit_code == 0, res.output
+        outs[name] = tmp_path / name
+    fine = load_grid(outs["d.npz"])
+    for name in ("d.glb", "d.vox", "d.obj"):      # each reads back as the same 128^3 grid (a mesh on its own)
+        back = load_voxel_input(outs[name], None if name == "d.vox" else 128)
+        assert back.resolution == 128 and np.array_equal(back.occ, fine.occ), name
+    assert read_vox(outs["d.vox"]).pitch_m == pytest.approx(48 / 128)
+    assert outs["d.png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = outs["d.ifc"].read_text(errors="replace")
+    assert text.startswith("ISO-10303-21;") and str(ups[0].name) in text      # its property set names the run
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(outs)         # --ifc with OUT.ifc: that file
+    res = runner.invoke(app, [*args, "--out", str(tmp_path / "x.vtk")])
+    assert res.exit_code == 2 and "--out x.vtk: the output must end in .npz, .zarr, .vox, .glb" in res.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    save_grid(VoxelGrid.design(np.zeros((64, 64, 64), bool)), empty / "none.npz")
+    res = runner.invoke(app, ["detail", str(empty / "none.npz"), "--upsamplers", str(ups[0]), "--to", "128",
+                              "--out", str(empty / "none.glb")])
+    assert res.exit_code != 0 and "none.npz: has no mass voxels: there is nothing to write as .glb" in res.output
+    assert sorted(p.name for p in empty.iterdir()) == ["none.npz"]
+
+
 def test_detail_options_change_each_levels_own_sampler(runs, tmp_path):
     """--eta (or --steps, --decision) gave every level level 1's step count and decision, and
     on a level that samples in one DDIM step --eta changed nothing, silently."""
@@ -150,7 +184,7 @@ def test_refusals_name_the_problem(runs, tmp_path):
     assert res.exit_code == 2 and not (tmp_path / "x.npz").exists()
     assert f"two runs for level 1 ({ups[0]} and {ups[0]}): give one per level" in res.stderr, res.output
     res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--out", str(tmp_path / "x.vtk")])
-    assert res.exit_code != 0 and "must end in .npz or .zarr" in res.output
+    assert res.exit_code != 0 and "the output must end in .npz, .zarr" in res.output
     res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--decision", "mode",
                               "--out", str(tmp_path / "x.npz")])
     assert res.exit_code != 0 and "decision must be half or iou, got 'mode'" in res.output

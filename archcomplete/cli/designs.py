@@ -248,6 +248,26 @@ def check_device(device: str) -> None:
             raise OptionError(f"--device {device}: this machine has {count} CUDA device(s), cuda:0 to cuda:{count - 1}")
 
 
+def _write_detail_result(result, out: Path, source: str, meta: dict) -> None:
+    """The detailed grid as ``out``'s suffix says: npz or zarr with how it was made, IFC with
+    it in a property set, any other format as ``convert`` writes it."""
+    suffix = out.suffix.lower()
+    if suffix in (".npz", ".zarr"):
+        from archcomplete.store.detail import write_detail
+
+        write_detail(result, out, source, meta)
+    elif suffix == ".ifc":
+        from archcomplete.apps.provenance import detail_properties, provenance_of
+        from archcomplete.formats.ifc_export import write_ifc
+
+        summary = write_ifc(result, out, detail_properties(meta, provenance_of(source)))
+        out_console.print(f"{out}: {summary.line()}", markup=False, highlight=False, soft_wrap=True)
+    else:
+        from archcomplete.apps.export import write_grid_output
+
+        write_grid_output(result, out, source, title=f"{source} at {result.resolution}^3")
+
+
 @commands.command("detail")
 @guard
 def detail_cmd(
@@ -256,7 +276,8 @@ def detail_cmd(
                                                                  "pretrained: the shipped levels (beside runs of "
                                                                  "your own: the levels they do not give).")] = "pretrained",
     to: Annotated[int, typer.Option("--to", help="128, 256 or 512.")] = 512,
-    out: Annotated[Path, typer.Option("--out", help="OUT.npz or OUT.zarr.")] = Path("detailed.zarr"),
+    out: Annotated[Path, typer.Option("--out", help="OUT.npz or OUT.zarr (the grid and how it was made), or "
+                                                    ".vox, .glb, .obj, .ply, .ifc, .png.")] = Path("detailed.zarr"),
     steps: Annotated[Optional[int], typer.Option("--steps", min=1, help="DDIM steps (default: the run's).")] = None,
     fusion: Annotated[str, typer.Option("--fusion", help="average (the paper) or gaussian (per-step).")] = "average",
     overlap: Annotated[str, typer.Option("--overlap", help="How much of a patch its neighbours share: quarter "
@@ -273,27 +294,27 @@ def detail_cmd(
     ifc: Annotated[bool, typer.Option("--ifc", help="Also write the result as IFC4 beside OUT (OUT.ifc).")] = False,
 ) -> None:
     """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
+    from archcomplete.apps.export import check_grid_output, require_mass
     from archcomplete.apps.inputs import load_voxel_input
-    from archcomplete.store.detail import check_detail_out, write_detail
+    from archcomplete.store.detail import check_detail_out
     from archcomplete.train.inference import load_upsamplers
     from archcomplete.upsample.hierarchy import detail, level_chain, stats_table
 
-    if out.suffix.lower() not in (".npz", ".zarr"):
-        raise OptionError(f"--out must end in .npz or .zarr, got {out.name}")
+    check_grid_output(out, input_spec)   # a format written here, a writable place, not the input
     check_device(device)
-    check_output_place(out, folder=out.suffix.lower() == ".zarr", store=True)
-    if out.suffix.lower() == ".zarr":
+    suffix = out.suffix.lower()
+    if suffix == ".zarr":
         check_detail_out(out)
+    ifc = ifc and suffix != ".ifc"       # --out OUT.ifc is that IFC
     extras = ([out.with_suffix(".ifc")] if ifc else []) + ([preview] if preview is not None else [])
     for extra in extras:
         check_output_place(extra, folder=False)
-    for target in [out, *extras]:
-        refuse_overwriting_input(target, input_spec)
+        refuse_overwriting_input(extra, input_spec)
     grid = load_voxel_input(input_spec, 64)
-    if ifc:   # an empty design details to an empty grid, which IFC cannot hold: refused before the work
-        from archcomplete.apps.export import require_mass
-
-        require_mass(grid, input_spec, ".ifc")
+    # an empty design details to an empty grid, which a model or surface cannot hold: refused
+    # before the work
+    for written in [suffix, ".ifc"] if ifc else [suffix]:
+        require_mass(grid, input_spec, written)
     # the levels used, in order: what the result records (it named every run given, a level
     # beyond --to among them)
     runs = level_chain(load_upsamplers(upsamplers, device), grid.resolution, to)
@@ -323,13 +344,9 @@ def detail_cmd(
     with fault_context(f"detail {out}", f"writing the {result.resolution}^3 result",
                        "nothing was left half-written; free space or choose another --out and run the same "
                        "command again"):
-        write_detail(result, out, str(input_spec), meta)
+        _write_detail_result(result, out, str(input_spec), meta)
     if ifc:
-        from archcomplete.apps.provenance import detail_properties, provenance_of
-        from archcomplete.formats.ifc_export import write_ifc
-
-        summary = write_ifc(result, out.with_suffix(".ifc"), detail_properties(meta, provenance_of(input_spec)))
-        out_console.print(f"{out.with_suffix('.ifc')}: {summary.line()}", markup=False, highlight=False, soft_wrap=True)
+        _write_detail_result(result, out.with_suffix(".ifc"), str(input_spec), meta)
     if preview is not None:
         from archcomplete.voxels.preview import write_preview
 
