@@ -13,7 +13,7 @@ import pytest
 
 from archcomplete.errors import InputError
 from archcomplete.formats.gox import gox_occupancy, read_gox
-from archcomplete.formats.vox import DEFAULT_PALETTE, read_vox, vox_occupancy, write_vox
+from archcomplete.formats.vox import DEFAULT_PALETTE, placed_voxels, read_vox, vox_occupancy, write_vox
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 needs_real = pytest.mark.skipif(not REAL.is_dir(), reason="../shared/realdata not present")
@@ -102,10 +102,32 @@ def test_a_grid_wider_than_a_vox_model_is_written_as_tiles_of_one_scene(tmp_path
     back, _ = vox_occupancy(tmp_path / "wide.vox")
     assert np.array_equal(back, occ[0:60, 50:350, 40:460])
     design = load_voxel_input(tmp_path / "wide.vox", None)
-    assert design.resolution == 512 and design.occ.sum() == occ.sum()
+    assert design.resolution == 512 and np.array_equal(design.occ, occ)      # where it stood, too
     tiles = write_vox(np.ones((3, 3, 600), bool), tmp_path / "row.vox")       # 3 tiles of 200, no pitch
     assert [m.size for m in read_vox(tiles).models] == [(200, 3, 3)] * 3
     assert np.array_equal(vox_occupancy(tiles)[0], np.ones((3, 3, 600), bool))
+
+
+def test_a_design_comes_back_from_its_vox_where_it_stood(tmp_path):
+    """Read back, a .vox written here was centred again like any model: a design off the
+    cube's centre moved by a few voxels (at 64^3 onto other tokens), and it stood half under
+    MagicaVoxel's ground. The models are now placed from the cube's floor centre, and put back
+    where they stood; a file from elsewhere is centred as before."""
+    from archcomplete.apps.export import export_grid
+    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.geometry.voxelize import VoxelGrid
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:9, 40:57, 3:20] = True                     # far from the centre, odd extents
+    occ[9:12, 40:45, 3:6] = True
+    export_grid(VoxelGrid.design(occ), tmp_path / "d.vox")
+    assert np.array_equal(load_voxel_input(tmp_path / "d.vox").occ, occ)
+    vf = read_vox(tmp_path / "d.vox")
+    pts, _ = placed_voxels(vf)
+    assert pts[:, 2].min() == 0 and pts[:, 0].min() == 3 - 32 and pts[:, 1].min() == 40 - 32   # on the ground
+    write_vox(occ[0:12, 40:57, 3:20], tmp_path / "plain.vox", pitch_m=0.75)        # no placement recorded
+    centred = load_voxel_input(tmp_path / "plain.vox").occ
+    assert centred.sum() == occ.sum() and np.argwhere(centred)[:, 2].min() == (64 - 17) // 2
 
 
 def _vox_bytes(chunks: bytes, version=150, main_children=None) -> bytes:

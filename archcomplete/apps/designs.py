@@ -287,7 +287,7 @@ def vary(models: Models, a: np.ndarray | Path, swaps: int, n: int,
 def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1) -> np.ndarray:
     """A plan as a 64^3 design grid: a PNG drawing (``plan_from_png``), an npz of any flat
     [z, y, x] box (``plan_from_npz``), or anything else a design can be read from (.vox/.gox
-    are placed on the floor, centred)."""
+    are placed on the floor, centred; a .vox written here where its design stood)."""
     from archcomplete.apps.inputs import load_voxel_input
 
     suffix = Path(str(spec)).suffix.lower()

@@ -97,7 +97,9 @@ def export_grid(grid: VoxelGrid, out: str | Path, source: str = "", smooth: bool
         nz = np.argwhere(occ)
         lo, hi = nz.min(axis=0), nz.max(axis=0) + 1
         box = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]   # wider than 256: tiles of one scene
-        return write_vox(box, out, pitch_m=grid.pitch_m)    # the scale, which .vox has no field for
+        half = grid.resolution // 2   # placed from the cube's floor centre, for voxel_file to put back
+        return write_vox(box, out, pitch_m=grid.pitch_m,    # the scale, which .vox has no field for
+                         corner_xyz=(int(lo[2]) - half, int(lo[1]) - half, int(lo[0])))
     if suffix in (".glb", ".obj", ".ply"):
         from archcomplete.voxels.surface import smooth_mesh, voxel_mesh
 

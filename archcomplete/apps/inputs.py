@@ -66,19 +66,27 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
     """A MagicaVoxel or Goxel model as a design: one file voxel = one grid voxel (at 64^3,
     0.75 m), placed as every design is (centred in x and y, resting on the floor). A .vox
     written here records its grid's voxel size: that grid is the default, and another one
-    is refused (reading it at another size would scale the house)."""
+    is refused (reading it at another size would scale the house). It also records where
+    the design stood in its grid, and is put back there while it fits: re-centred, a design
+    moved by a few voxels, and at 64^3 onto other tokens."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".vox":
         from archcomplete.formats.vox import vox_design
 
-        occ, _, pitch = vox_design(path)
+        occ, corner, pitch, placed = vox_design(path)
         recorded = _recorded_resolution(pitch)
         if recorded is not None and resolution not in (None, recorded):
             raise InputError(path, f"its voxels are {pitch:g} m (written from a {recorded}^3 grid); this takes a "
                                    f"{resolution}^3 grid of {pitch_m(resolution):g} m voxels")
-        return VoxelGrid.design(place_on_floor(occ, resolution or recorded
-                                               or smallest_resolution_holding(max(occ.shape)), path))
+        size = resolution or recorded or smallest_resolution_holding(max(occ.shape))
+        if placed and recorded == size:
+            at = np.array([corner[2], corner[1] + size // 2, corner[0] + size // 2])   # [z, y, x] in the grid
+            if (at >= 0).all() and (at + occ.shape <= size).all():
+                grid = np.zeros((size,) * 3, bool)
+                grid[at[0]:at[0] + occ.shape[0], at[1]:at[1] + occ.shape[1], at[2]:at[2] + occ.shape[2]] = occ
+                return VoxelGrid.design(grid)
+        return VoxelGrid.design(place_on_floor(occ, size, path))
     if suffix == ".gox":
         from archcomplete.formats.gox import gox_occupancy as read
     else:

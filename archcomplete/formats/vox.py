@@ -6,7 +6,9 @@ model's 256 voxels as tiles placed in one scene.
 MagicaVoxel has no unit, so a grid's voxel size is lost in a .vox unless recorded: ``write_vox``
 records it under ``PITCH_KEY`` in the root node's attributes (editors keep or drop unknown
 keys; none reads them), and ``VoxFile.pitch_m`` gives it back, so a detailed design keeps
-its scale through a .vox. Files from elsewhere have none.
+its scale through a .vox. It also places the models from the design cube's floor centre
+(``PLACED_KEY``), so a design comes back where it stood, and stands on MagicaVoxel's ground.
+Files from elsewhere have neither.
 
 Written by hand: no maintained Python library reads the scene-graph chunks. Hostile input
 is refused with one line naming the file: a truncated chunk, a chunk running past its
@@ -35,6 +37,9 @@ MAX_SIZE = 256
 MAX_NODES = 1 << 16
 MAX_EXTENT = 2048          # the union of placed models, per axis
 PITCH_KEY = "_archcomplete_pitch_m"   # the voxel size (m) of the grid a file was written from
+# "1": the scene's origin is the design cube's floor centre, so where the models stand is where
+# the design stood in its grid (a file from elsewhere is centred, as every design is)
+PLACED_KEY = "_archcomplete_floor_centre"
 
 
 def _default_palette() -> np.ndarray:
@@ -70,6 +75,7 @@ class VoxFile:
     palette: np.ndarray                   # (256, 4) RGBA by colour index
     placements: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # (model, R 3x3, t)
     pitch_m: float | None = None          # the voxel size written under PITCH_KEY, if any
+    placed: bool = False                  # PLACED_KEY: world (0, 0, 0) is the design cube's floor centre
 
 
 class _Reader:
@@ -191,7 +197,7 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
     if not models:
         r.fail("no models")
     vf = VoxFile(version, models, DEFAULT_PALETTE.copy() if palette is None else palette,
-                 pitch_m=_pitch(root_attrs.get(PITCH_KEY)))
+                 pitch_m=_pitch(root_attrs.get(PITCH_KEY)), placed=root_attrs.get(PLACED_KEY) == "1")
     vf.placements = _place(nodes, models, r) if nodes else [(0, np.eye(3, dtype=int), np.zeros(3, int))] \
         if len(models) == 1 else [(i, np.eye(3, dtype=int), np.zeros(3, int)) for i in range(len(models))]
     return vf
@@ -280,25 +286,29 @@ def placed_voxels(vf: VoxFile) -> tuple[np.ndarray, np.ndarray]:
 
 def vox_occupancy(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(occupancy [z, y, x] bool of the union's bounding box, its min corner x, y, z)."""
-    occ, corner, _ = vox_design(path)
+    occ, corner, _, _ = vox_design(path)
     return occ, corner
 
 
-def vox_design(path: str | Path) -> tuple[np.ndarray, np.ndarray, float | None]:
-    """``vox_occupancy`` and the voxel size the file records (None for most files)."""
+def vox_design(path: str | Path) -> tuple[np.ndarray, np.ndarray, float | None, bool]:
+    """``vox_occupancy``, the voxel size the file records (None for most files), and whether
+    its world origin is the design cube's floor centre (``PLACED_KEY``)."""
     vf = read_vox(path)
     pts, _ = placed_voxels(vf)
     occ, corner = occupancy_box(pts, path, "placed models", MAX_EXTENT)
-    return occ, corner, vf.pitch_m
+    return occ, corner, vf.pitch_m, vf.placed
 
 
-def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121, pitch_m: float | None = None) -> Path:
+def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121, pitch_m: float | None = None,
+              corner_xyz: tuple[int, int, int] | None = None) -> Path:
     """``occ`` ([z, y, x]) as a .vox with the default palette stored, atomically: one model
     when each axis is at most 256, as MagicaVoxel's models are; a larger grid (a 512^3 design
     wider than 24 m) as tiles of at most 256 per axis, each a model its scene-graph transform
-    puts in place, which MagicaVoxel shows as one scene and ``read_vox`` unions back. The
-    tiles are placed about the grid's centre, so a one-model file needs no translation.
-    ``pitch_m`` is recorded in the root node's attributes for ``read_vox`` to give back."""
+    puts in place, which MagicaVoxel shows as one scene and ``read_vox`` unions back.
+    ``pitch_m`` is recorded in the root node's attributes for ``read_vox`` to give back.
+    ``corner_xyz``: where ``occ``'s first voxel stands, in voxels from the design cube's floor
+    centre; the models are put there and ``PLACED_KEY`` says so. Without it they are placed
+    about ``occ``'s centre, so a one-model file needs no translation."""
     occ = np.asarray(occ, bool)
     if occ.ndim != 3 or min(occ.shape) < 1 or max(occ.shape) > MAX_EXTENT:
         raise OptionError(f"a .vox scene spans 1 to {MAX_EXTENT} voxels per axis here, got {occ.shape}")
@@ -315,8 +325,10 @@ def write_vox(occ: np.ndarray, path: str | Path, colour_index: int = 121, pitch_
         models += _chunk(b"SIZE", struct.pack("<iii", sx, sy, sz)) + \
             _chunk(b"XYZI", struct.pack("<i", len(xyzi)) + xyzi.tobytes())
     root = {PITCH_KEY: repr(float(pitch_m))} if pitch_m is not None else {}
+    if corner_xyz is not None:
+        root[PLACED_KEY] = "1"
     if len(tiles) > 1 or root:
-        centre = np.array(occ.shape[::-1]) // 2
+        centre = -np.array(corner_xyz, int) if corner_xyz is not None else np.array(occ.shape[::-1]) // 2
         # MagicaVoxel puts a model's voxel v at v - floor(size / 2) + t (x, y, z)
         shifts = [np.array(c[::-1]) + np.array(t.shape[::-1]) // 2 - centre for c, t in tiles]
         models += _scene_graph(root, [(int(x), int(y), int(z)) for x, y, z in shifts])
