@@ -16,10 +16,8 @@ import urllib.request
 from contextlib import contextmanager
 from pathlib import Path
 
+from flows import QUIET
 from flows.executables import console_script
-
-QUIET = {"PREFECT_SERVER_ANALYTICS_ENABLED": "false", "DO_NOT_TRACK": "1",
-         "PREFECT_SERVER_UI_SHOW_PROMOTIONAL_CONTENT": "false"}
 
 
 def free_port(host: str = "127.0.0.1") -> int:

@@ -136,3 +136,23 @@ def test_the_parsers():
         train.main(data="x", out="y", stage="3")
     with pytest.raises(ValueError, match="the finetune preset continues a trained run: give --init-from"):
         train.main(data="x", out="y", preset="finetune")
+
+
+def test_the_flows_turn_off_what_prefect_sends_out_unless_the_user_says_otherwise():
+    """A flow run with no PREFECT_API_URL starts Prefect's temporary server, whose telemetry
+    service called home ("Failed to send telemetry: Name or service not known" in every log
+    of `python -m flows.pipeline` here). Importing the flows now sets the quiet settings, in
+    the process that starts the server, before Prefect reads them; a user's own value stays."""
+    import os
+    import subprocess
+    import sys
+
+    probe = ("import flows.pipeline, os, prefect.settings as s; "
+             "print(os.environ['PREFECT_SERVER_ANALYTICS_ENABLED'], os.environ['DO_NOT_TRACK'], "
+             "s.get_current_settings().server.analytics_enabled)")
+    env = {k: v for k, v in os.environ.items() if k not in ("PREFECT_SERVER_ANALYTICS_ENABLED", "DO_NOT_TRACK")}
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["false", "1", "False"]
+    env["PREFECT_SERVER_ANALYTICS_ENABLED"] = "true"
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["true", "1", "True"]
