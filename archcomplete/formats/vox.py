@@ -139,7 +139,10 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
         if cid == b"SIZE":
             sx, sy, sz = (r.i32(body_end) for _ in range(3))
             if not all(1 <= s <= MAX_SIZE for s in (sx, sy, sz)):
-                r.fail(f"model size {sx} x {sy} x {sz} (each axis must be 1-{MAX_SIZE})")
+                # Goxel 0.11 saves a scene wider than 256 as one such model, its voxels'
+                # coordinates (bytes) wrapped: the file is damaged, and the .gox is not
+                r.fail(f"model size {sx} x {sy} x {sz} (each axis must be 1-{MAX_SIZE}: a voxel's coordinates are "
+                       "bytes; save a larger scene as .gox, or in models of at most 256)")
             pending_size = (sx, sy, sz)
         elif cid == b"XYZI":
             if pending_size is None:
