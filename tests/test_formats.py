@@ -469,3 +469,57 @@ def test_a_bad_token_file_is_one_line_naming_it(tmp_path, make, said):
         read_tokens(path, 512)
     ids = np.arange(512) % 512
     assert np.array_equal(read_tokens(write_tokens(tmp_path / "ok", ids), 512), ids)   # and a good one reads back
+
+
+def _vox_dict(d: dict[str, str]) -> bytes:
+    items = [struct.pack("<i", len(x)) + x.encode() for kv in d.items() for x in kv]
+    return struct.pack("<i", len(d)) + b"".join(items)
+
+
+def _scene_of_cubes(hidden_nodes: tuple[int, ...], hidden_layer: bool) -> bytes:
+    """Three 2^3 cubes at x = 0, 10, 20, a transform each (those of ``hidden_nodes`` hidden),
+    the third on layer 1 (hidden with ``hidden_layer``), as MagicaVoxel marks them."""
+    cube = np.array([[x, y, z, 1] for x in (0, 1) for y in (0, 1) for z in (0, 1)], np.uint8)
+    body = b"".join(_chunk(b"SIZE", struct.pack("<iii", 2, 2, 2)) + _chunk(b"XYZI", struct.pack("<i", 8) + cube.tobytes())
+                    for _ in range(3))
+    body += _chunk(b"nTRN", struct.pack("<i", 0) + _vox_dict({}) + struct.pack("<iiii", 1, -1, -1, 1) + _vox_dict({}))
+    body += _chunk(b"nGRP", struct.pack("<i", 1) + _vox_dict({}) + struct.pack("<iiii", 3, 2, 4, 6))
+    for k in range(3):
+        attrs = {"_hidden": "1"} if k in hidden_nodes else {}
+        body += _chunk(b"nTRN", struct.pack("<i", 2 + 2 * k) + _vox_dict(attrs)
+                       + struct.pack("<iiii", 3 + 2 * k, -1, 1 if k == 2 else 0, 1) + _vox_dict({"_t": f"{10 * k} 0 0"}))
+        body += _chunk(b"nSHP", struct.pack("<i", 3 + 2 * k) + _vox_dict({}) + struct.pack("<ii", 1, k) + _vox_dict({}))
+    for lid in (0, 1):
+        attrs = {"_hidden": "1"} if (lid == 1 and hidden_layer) else {}
+        body += _chunk(b"LAYR", struct.pack("<i", lid) + _vox_dict(attrs) + struct.pack("<i", -1))
+    return _vox_bytes(body)
+
+
+def test_a_hidden_model_or_layer_is_left_out_as_the_editors_leave_it(tmp_path):
+    """A designer hides a reference or a sketch in the editor; Goxel's own export leaves a
+    hidden layer out (the knight with one layer hidden: 1312 voxels, against 1316 shown
+    whole), and MagicaVoxel marks hidden objects and layers with _hidden. The readers
+    unioned everything. They now leave out what is hidden, and name a file with nothing shown."""
+    (tmp_path / "all.vox").write_bytes(_scene_of_cubes((), False))
+    (tmp_path / "some.vox").write_bytes(_scene_of_cubes((1,), True))
+    assert vox_occupancy(tmp_path / "all.vox")[0].shape == (2, 2, 22) and vox_occupancy(tmp_path / "all.vox")[0].sum() == 24
+    occ, corner = vox_occupancy(tmp_path / "some.vox")
+    assert occ.sum() == 8 and tuple(corner) == (-1, -1, -1)          # the first cube alone
+    assert read_vox(tmp_path / "some.vox").hidden == 2
+    (tmp_path / "none.vox").write_bytes(_scene_of_cubes((0, 1), True))
+    with pytest.raises(InputError, match=r"none.vox: every model \(3\) is hidden; show the ones"):
+        vox_occupancy(tmp_path / "none.vox")
+    if not REAL.is_dir():
+        return
+    knight = bytearray((REAL / "gox" / "vengi_chr_knight.gox").read_bytes())
+    visible = b"\x07\x00\x00\x00visible\x01\x00\x00\x00"
+    at = [m.end() for m in re.finditer(re.escape(visible), knight)]
+    assert len(at) == 19 and gox_occupancy(REAL / "gox" / "vengi_chr_knight.gox")[0].sum() == 1316
+    knight[at[0]] = 0
+    (tmp_path / "knight.gox").write_bytes(knight)
+    assert gox_occupancy(tmp_path / "knight.gox")[0].sum() == 1312     # as Goxel 0.11 exports it
+    for i in at:
+        knight[i] = 0
+    (tmp_path / "hidden.gox").write_bytes(knight)
+    with pytest.raises(InputError, match=r"hidden.gox: every layer \(19\) is hidden"):
+        gox_occupancy(tmp_path / "hidden.gox")

@@ -1,5 +1,6 @@
 """Goxel ``.gox`` (version 2) files, read only (layout: ``../shared/realdata/spec/GOX-format-notes.md``):
-every layer's BL16 blocks placed at their LAYR positions, unioned. Procedural layers (a
+every visible layer's BL16 blocks placed at their LAYR positions, unioned (a hidden layer is
+left out, as Goxel's own exports leave it). Procedural layers (a
 ``shape`` and no blocks) are rasterised as Goxel does for its sphere, cube and cylinder
 (the unit shape through the layer's matrix, a voxel kept when its centre is inside: this
 reproduces Goxel's own .vox export of the same file exactly); other shapes are reported
@@ -35,6 +36,7 @@ class GoxLayer:
     blocks: list[tuple[int, int, int, int]]   # (block index, x, y, z)
     shape: str | None                          # procedural layers: "sphere", "cube", ...
     matrix: np.ndarray | None = None           # 4 x 4, column vectors: world = M @ (x, y, z, 1)
+    visible: bool = True                       # Goxel's eye button: a hidden layer is not exported
 
 
 def _dict(data: bytes, path: Path) -> dict[str, bytes]:
@@ -104,7 +106,9 @@ def read_gox(path: str | Path) -> tuple[list[np.ndarray], list[GoxLayer]]:  # no
                 mat = np.frombuffer(meta["mat"], "<f4").reshape(4, 4).T.astype(np.float64)
                 if not np.isfinite(mat).all():
                     raise InputError(path, f"layer {name!r} has a non-finite matrix")
-            layers.append(GoxLayer(name, refs, shape.rstrip(b"\x00").decode("latin-1") if shape else None, mat))
+            visible = meta.get("visible", b"\x01")[:1] != b"\x00"
+            layers.append(GoxLayer(name, refs, shape.rstrip(b"\x00").decode("latin-1") if shape else None, mat,
+                                   visible))
         pos = body + n + 4                           # the CRC (0 in every real file) is not checked
     for layer in layers:
         for b, x, y, z in layer.blocks:
@@ -119,10 +123,13 @@ def read_gox(path: str | Path) -> tuple[list[np.ndarray], list[GoxLayer]]:  # no
 
 
 def gox_occupancy(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """(occupancy [z, y, x] of the union's bounding box, its min corner x, y, z)."""
+    """(occupancy [z, y, x] of the union's bounding box, its min corner x, y, z) of the
+    visible layers: Goxel's own exports leave a hidden layer out (a reference or a sketch)."""
     blocks, layers = read_gox(path)
+    if layers and not any(layer.visible for layer in layers):
+        raise InputError(path, f"every layer ({len(layers)}) is hidden; show the ones that make the design")
     pts = []
-    for layer in layers:
+    for layer in (layer for layer in layers if layer.visible):
         if layer.shape and not layer.blocks:
             if layer.shape not in SHAPES:
                 raise InputError(path, f"layer {layer.name!r}: procedural {layer.shape!r} layers are not supported "

@@ -76,6 +76,7 @@ class VoxFile:
     placements: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # (model, R 3x3, t)
     pitch_m: float | None = None          # the voxel size written under PITCH_KEY, if any
     placed: bool = False                  # PLACED_KEY: world (0, 0, 0) is the design cube's floor centre
+    hidden: int = 0                       # transforms left out: hidden in MagicaVoxel, or on a hidden layer
 
 
 class _Reader:
@@ -129,6 +130,7 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
     palette = None
     nodes: dict[int, tuple] = {}
     root_attrs: dict[str, str] = {}
+    hidden_layers: set[int] = set()
     pending_size = None
     while r.pos < end:
         cid = r.take(4, end)
@@ -157,6 +159,10 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
             pending_size = None
             if len(models) > MAX_MODELS:
                 r.fail(f"more than {MAX_MODELS} models")
+        elif cid == b"LAYR":
+            lid = r.i32(body_end)
+            if r.dict(body_end).get("_hidden") == "1":
+                hidden_layers.add(lid)
         elif cid == b"RGBA":
             if n < 1024:
                 r.fail(f"an RGBA chunk of {n} bytes (1024 expected)")
@@ -172,14 +178,16 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
                 root_attrs = node_attrs
             if cid == b"nTRN":
                 child = r.i32(body_end)
-                r.i32(body_end), r.i32(body_end)   # reserved id, layer id: unused
+                r.i32(body_end)                    # reserved id
+                layer = r.i32(body_end)
                 frames = r.i32(body_end)
                 if not 1 <= frames <= 1 << 12:
                     r.fail(f"transform node {nid} with {frames} frames")
                 attrs = r.dict(body_end)          # frame 0 places the model; later frames animate
                 for _ in range(frames - 1):
                     r.dict(body_end)
-                nodes[nid] = ("T", child, _rotation(attrs.get("_r"), r), _translation(attrs.get("_t"), r))
+                nodes[nid] = ("T", child, _rotation(attrs.get("_r"), r), _translation(attrs.get("_t"), r),
+                              node_attrs.get("_hidden") == "1", layer)
             elif cid == b"nGRP":
                 count = r.i32(body_end)
                 if not 0 <= count <= MAX_NODES:
@@ -201,8 +209,10 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
         r.fail("no models")
     vf = VoxFile(version, models, DEFAULT_PALETTE.copy() if palette is None else palette,
                  pitch_m=_pitch(root_attrs.get(PITCH_KEY)), placed=root_attrs.get(PLACED_KEY) == "1")
-    vf.placements = _place(nodes, models, r) if nodes else [(0, np.eye(3, dtype=int), np.zeros(3, int))] \
-        if len(models) == 1 else [(i, np.eye(3, dtype=int), np.zeros(3, int)) for i in range(len(models))]
+    if nodes:
+        vf.placements, vf.hidden = _place(nodes, models, r, hidden_layers)
+    else:
+        vf.placements = [(i, np.eye(3, dtype=int), np.zeros(3, int)) for i in range(len(models))]
     return vf
 
 
@@ -246,9 +256,14 @@ def _translation(text: str | None, r: _Reader) -> np.ndarray:
     return t
 
 
-def _place(nodes: dict, models: list[VoxModel], r: _Reader) -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """Walk the scene graph from node 0 composing transforms; (model, R, t) per shape."""
+def _place(nodes: dict, models: list[VoxModel], r: _Reader,
+           hidden_layers: set[int]) -> tuple[list[tuple[int, np.ndarray, np.ndarray]], int]:
+    """Walk the scene graph from node 0 composing transforms; (model, R, t) per shape shown.
+    A transform hidden in MagicaVoxel (``_hidden``, or on a hidden layer) is left out with
+    what it holds, as the editor's own exports leave it (a reference or a sketch); the
+    second value counts them."""
     out = []
+    hidden_count = 0
     stack = [(0, np.eye(3, dtype=int), np.zeros(3, int), frozenset())]
     while stack:
         nid, R, t, seen = stack.pop()
@@ -258,8 +273,11 @@ def _place(nodes: dict, models: list[VoxModel], r: _Reader) -> list[tuple[int, n
             r.fail(f"the scene graph refers to a missing node {nid}")
         node, seen = nodes[nid], seen | {nid}
         if node[0] == "T":
-            _, child, Rn, tn = node
-            stack.append((child, R @ Rn, R @ tn + t, seen))
+            _, child, Rn, tn, hidden, layer = node
+            if hidden or layer in hidden_layers:
+                hidden_count += 1
+            else:
+                stack.append((child, R @ Rn, R @ tn + t, seen))
         elif node[0] == "G":
             stack += [(c, R, t, seen) for c in node[1]]
         else:
@@ -269,7 +287,7 @@ def _place(nodes: dict, models: list[VoxModel], r: _Reader) -> list[tuple[int, n
                 out.append((mid, R, t))
         if len(out) > MAX_MODELS:
             r.fail(f"more than {MAX_MODELS} placed models")
-    return out
+    return out, hidden_count
 
 
 def placed_voxels(vf: VoxFile) -> tuple[np.ndarray, np.ndarray]:
@@ -297,6 +315,8 @@ def vox_design(path: str | Path) -> tuple[np.ndarray, np.ndarray, float | None, 
     """``vox_occupancy``, the voxel size the file records (None for most files), and whether
     its world origin is the design cube's floor centre (``PLACED_KEY``)."""
     vf = read_vox(path)
+    if not vf.placements and vf.hidden:
+        raise InputError(path, f"every model ({len(vf.models)}) is hidden; show the ones that make the design")
     pts, _ = placed_voxels(vf)
     occ, corner = occupancy_box(pts, path, "placed models", MAX_EXTENT)
     return occ, corner, vf.pitch_m, vf.placed
