@@ -261,6 +261,40 @@ def test_cli_build_records_a_bad_source_and_carries_on(tmp_path):
     assert zarr.open_group(str(only_bad), mode="r").attrs["summary"]["failures"][0]["source"] == str(bad)
 
 
+def test_a_house_wider_than_the_design_space_is_not_stored_cut_off(tmp_path):
+    """A 70 m building was voxelised into the 48 m cube and stored cut off at its faces with
+    no word: a damaged training example. The build now records it as a failure, naming its
+    span (--force keeps it, cropped), and the commands that take a design refuse it, pointing
+    at voxelize, which writes the cropped grid with a note as before."""
+    import trimesh
+    from conftest import build_store
+    from typer.testing import CliRunner
+
+    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.cli import app
+    from archcomplete.errors import InputError
+    from archcomplete.geometry.ingest import IngestConfig
+
+    hall = trimesh.creation.box((70.0, 10.0, 6.0))
+    hall.apply_translation((35.0, 5.0, 3.0))
+    hall.export(tmp_path / "hall.obj")
+    reason = "hall.obj: spans 70.0 x 10.0 x 6.0 m, beyond the 48 m design space: what lies outside it would be cut off"
+    summary = build_store(tmp_path / "ds.zarr", 1, BuildConfig(houses_per_shard=2), sources=[tmp_path / "hall.obj"])
+    root = zarr.open_group(str(tmp_path / "ds.zarr"), mode="r")
+    assert root["house_valid"][:].tolist() == [False, True]
+    (failure,) = summary["failures"]
+    assert reason.split(": ", 1)[1] + " (--force keeps it, cropped)" == failure["reason"]
+    build_store(tmp_path / "forced.zarr", 0, BuildConfig(ingest=IngestConfig(force=True)), sources=[tmp_path / "hall.obj"])
+    kept = zarr.open_group(str(tmp_path / "forced.zarr"), mode="r")["houses"][0]
+    assert kept[:, :, 0].any() and kept[:, :, -1].any()                    # cut at both faces, as asked
+    with pytest.raises(InputError, match=reason + "; archcomplete voxelize writes the cropped grid"):
+        load_voxel_input(tmp_path / "hall.obj")
+    res = CliRunner().invoke(app, ["reconstruct", str(tmp_path / "hall.obj"), "--out", str(tmp_path / "r.npz")])
+    assert res.exit_code != 0 and reason in res.output and not (tmp_path / "r.npz").exists()
+    res = CliRunner().invoke(app, ["voxelize", str(tmp_path / "hall.obj"), "--out", str(tmp_path / "vx")])
+    assert res.exit_code == 0 and "geometry outside the 48 m cube was cropped" in res.output
+
+
 def test_build_on_an_existing_scheduler_by_address(clean, tmp_path):
     from archcomplete.dataset.build import local_cluster
 

@@ -55,9 +55,13 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None)
 
         house = load_house(path, ingest)
         try:
-            return voxelize_house(house, resolution)
+            grid = voxelize_house(house, resolution)
         except ValueError as exc:   # e.g. every part dropped
             raise InputError(path, str(exc)) from None
+        if grid.report.cropped:   # a cut building is not the design it names: detailed, completed, encoded as cut
+            raise InputError(path, f"{grid.report.cropped_reason()}; archcomplete voxelize writes the cropped grid "
+                                   "if that is what you want")
+        return grid
     raise InputError(path, f"unsupported input {suffix or '(no suffix)'}: an npz grid, a .vox or .gox model, "
                            f"STORE.zarr#N, or a house file ({', '.join(sorted(HOUSE_SUFFIXES))})")
 

@@ -32,7 +32,8 @@ UnitOpt = Annotated[Optional[str], typer.Option("--unit", help="Unit of unit-les
 UpOpt = Annotated[str, typer.Option("--up", help="Up axis of OBJ/PLY/STL/OFF files: auto, y or z.")]
 
 
-ForceOpt = Annotated[bool, typer.Option("--force", help="Accept a house outside the plausible 2-200 m.")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Accept a house outside the plausible 2-200 m (data build: "
+                                                        "also one wider than the 48 m design space, stored cropped).")]
 
 
 DropOpt = Annotated[Optional[str], typer.Option("--drop", help="Also drop these labels (comma-separated).")]

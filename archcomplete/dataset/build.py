@@ -139,6 +139,7 @@ def _house_samples(jobs: Sequence[HouseJob], cfg: BuildConfig) -> tuple[dict, di
     parts = _load_parts(jobs[0].source, cfg)
     kept, dropped = select_parts(parts, cfg.drop)
     grid = voxelize_parts(parts, 512, drop=cfg.drop)
+    _refuse_cropped(grid.report, jobs[0].source, cfg, "")
     surface = trimesh.util.concatenate([p.mesh for p in kept])
     points = sample_surface_points(surface, CHUNKS_PER_HOUSE, seed=cfg.seed * 1_000_003 + jobs[0].source_index)
     points_design = points - grid.origin_m
@@ -154,7 +155,9 @@ def _house_samples(jobs: Sequence[HouseJob], cfg: BuildConfig) -> tuple[dict, di
                 if job.aug.mirror:
                     mesh.invert()
                 turned.append(Part(mesh, p.label, p.name))
-            occ = voxelize_parts(turned, 512, drop=(), origin_m=(0.0, 0.0, 0.0)).occ
+            turned_grid = voxelize_parts(turned, 512, drop=(), origin_m=(0.0, 0.0, 0.0))
+            _refuse_cropped(turned_grid.report, job.source, cfg, f"turned by {job.aug.angle_deg:g} degrees, it ")
+            occ = turned_grid.occ
         else:
             occ = apply_to_grid(grid.occ, job.aug)
         pts = apply_to_points(points_design, job.aug, FINE_PITCH_M) / FINE_PITCH_M
@@ -169,6 +172,13 @@ def _house_samples(jobs: Sequence[HouseJob], cfg: BuildConfig) -> tuple[dict, di
             **{f"l{s}": pyramid.levels[s] for s in LEVEL_SIZES},
         })
     return out, {"parts_dropped": len(dropped) * len(jobs), "surface_only": sum(not p.closed for p in kept)}
+
+
+def _refuse_cropped(report, source: str, cfg: BuildConfig, how: str) -> None:
+    """A house that does not fit the design cube would be stored cut off at its faces, a
+    damaged training example that no one was told of; --force keeps it, cropped."""
+    if report.cropped and not cfg.ingest.force:
+        raise InputError(source, f"{how}{report.cropped_reason()} (--force keeps it, cropped)")
 
 
 def build_shard(store: str, shard: int, jobs: Sequence[HouseJob], cfg: BuildConfig) -> dict:

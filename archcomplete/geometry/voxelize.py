@@ -32,6 +32,14 @@ class VoxelizeReport:
     dropped: list[str] = field(default_factory=list)
     surface_only: list[str] = field(default_factory=list)   # kept parts that are not closed
     cropped: bool = False                                     # geometry outside the cube
+    span_m: tuple[float, float, float] = (0.0, 0.0, 0.0)      # x, y, z extent of the kept geometry
+    cube_m: float = DESIGN_SPACE_M                            # the edge of the cube it was voxelised in
+
+    def cropped_reason(self) -> str:
+        """Why a cropped house is not a design: a line for a refusal."""
+        x, y, z = self.span_m
+        return (f"spans {x:.1f} x {y:.1f} x {z:.1f} m, beyond the {self.cube_m:g} m design space: what lies "
+                "outside it would be cut off")
 
 
 @dataclass
@@ -125,7 +133,11 @@ def voxelize_parts(
         planes = np.rint(tris)
         tris = np.where(np.abs(tris - planes) <= snap, planes, tris)
     lo, hi = raster.to_voxel_units(world_all, origin, fine_pitch, scale)
-    report.cropped = bool((lo < -1e-9).any() or (hi > resolution + 1e-9).any())
+    edge = max(snap, 1e-9)   # a face snapped onto the cube's face is inside it
+    report.cropped = bool((lo < -edge).any() or (hi > resolution + edge).any())
+    span_x, span_y, span_z = (float(v) for v in world_all[1] - world_all[0])
+    report.span_m = (span_x, span_y, span_z)
+    report.cube_m = float(design_space_m)
 
     occ = np.zeros((resolution,) * 3, dtype=np.bool_)
     if (signs != 0).any():
