@@ -142,7 +142,7 @@ def read_vox(path: str | Path) -> VoxFile:  # noqa: C901  (one guarded branch pe
             sx, sy, sz = (r.i32(body_end) for _ in range(3))
             if not all(1 <= s <= MAX_SIZE for s in (sx, sy, sz)):
                 # Goxel 0.11 saves a scene wider than 256 as one such model, its voxels'
-                # coordinates (bytes) wrapped: the file is damaged, and the .gox is not
+                # coordinates (bytes) wrapped: the file is damaged (its own .gox keeps the scene)
                 r.fail(f"model size {sx} x {sy} x {sz} (each axis must be 1-{MAX_SIZE}: a voxel's coordinates are "
                        "bytes; save a larger scene as .gox, or in models of at most 256)")
             pending_size = (sx, sy, sz)

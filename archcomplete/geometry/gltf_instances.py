@@ -73,7 +73,7 @@ class GltfBuffers:
             stride = int(view.get("byteStride", 0)) or dtype.itemsize * width
             if count < 1 or not dtype.itemsize * width <= stride <= 252:
                 raise ValueError(f"accessor {index} has count {count} and stride {stride}, outside the glTF rules")
-            end = start + stride * (count - 1) + dtype.itemsize * width if count else start
+            end = start + stride * (count - 1) + dtype.itemsize * width
             if start < 0 or end > min(len(data), int(view.get("byteOffset", 0)) + int(view.get("byteLength", 0))):
                 raise ValueError(f"accessor {index} runs past the end of its buffer view")
             raw = np.lib.stride_tricks.as_strided(np.frombuffer(data, np.uint8, end - start, start),
