@@ -76,11 +76,47 @@ def test_user_rules_extend_and_override():
 
 def test_labels_of_the_real_obj_come_from_its_materials(realdata):
     house = load_house(realdata / "mesh" / "kvkh_house.obj")
-    by_material = {p.name.split("[")[-1].rstrip("]"): p.label for p in house.parts}
+    # one object of nine materials: each part is named object_material
+    by_material = {p.name.removeprefix("House_Untitled.008_"): p.label for p in house.parts}
     assert by_material == {"Triangle": "other", "Door_NONE": "door", "Door": "door", "Window": "window",
                            "Wall": "wall", "Grass": "ground", "Chimney": "roof", "Bark": "other",
                            "Roof": "roof"}
     assert house.up == "y"  # Blender's OBJ header
+
+
+def _obj_of_boxes(header: str, boxes: dict[str, tuple], keyword: str = "o", usemtl: str = "") -> str:
+    """An OBJ of named axis-aligned boxes ((x0, y0, z0), (x1, y1, z1) in Y-up metres), one
+    ``keyword`` line (o or g) per box, as Blender and SketchUp write them."""
+    lines, base = [header], 0
+    for name, (lo, hi) in boxes.items():
+        corners = [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        lines.append(f"{keyword} {name}")
+        lines += [f"v {x} {y} {z}" for x, y, z in corners]
+        if usemtl:
+            lines.append(f"usemtl {usemtl}")
+        for a, b, c, d in ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)):
+            lines.append(f"f {base + a + 1} {base + b + 1} {base + c + 1} {base + d + 1}")
+        base += 8
+    return "\n".join(lines) + "\n"
+
+
+def test_an_objs_objects_and_groups_are_parts_of_their_own_names(tmp_path):
+    """trimesh was asked for split_object, a keyword it does not have (split_objects), so an
+    OBJ split only by material: Blender 3.4's exporter, which writes an o line per object and
+    no usemtl, gave one part named after the first object (its Door voxelised with the
+    walls), and its legacy exporter (usemtl None after each o) gave parts all named after the
+    first object. SketchUp's g groups were not split at all."""
+    house = {"Floor_Slab": ((0, 0, 0), (10, 0.2, 6)), "Wall_South": ((0, 0, 0), (10, 3, 0.2)),
+             "Wall_North": ((0, 0, 5.8), (10, 3, 6)), "Door": ((2.5, 0, -0.1), (3.5, 2, 0.3))}
+    (tmp_path / "blender.obj").write_text(_obj_of_boxes("# Blender 3.4.1\n# www.blender.org", house))
+    (tmp_path / "legacy.obj").write_text(_obj_of_boxes("# Blender v3.4.1 OBJ File: ''", house, usemtl="None"))
+    (tmp_path / "sketchup.obj").write_text(_obj_of_boxes("# Alias OBJ Model File\n# Exported from SketchUp", house,
+                                                         keyword="g"))
+    expected = {"Floor_Slab": "slab", "Wall_South": "wall", "Wall_North": "wall", "Door": "door"}
+    for name, suffix in (("blender", ""), ("legacy", " [None]"), ("sketchup", "")):
+        parts = load_parts(tmp_path / f"{name}.obj")
+        assert {p.name: p.label for p in parts} == {f"{k}{suffix}": v for k, v in expected.items()}, name
+        assert all(len(p.mesh.faces) == 12 and p.closed for p in parts), name
 
 
 def test_an_obj_without_its_mtl_keeps_its_material_names(realdata, tmp_path):

@@ -140,7 +140,11 @@ def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMes
         check_gltf_extensions(path, gltf)
     kwargs = {"process": False}
     if suffix == ".obj":
-        kwargs.update(split_object=True, group_material=False)
+        # a part per object (o), group (g) and material (usemtl) run, each named by them. The
+        # keyword is split_objects: trimesh took the old split_object without a word and split
+        # by material alone, so Blender's objects (Door, Wall_South) all took the first one's
+        # name, or, with no usemtl, became one part, and a door was voxelised with the walls
+        kwargs.update(split_objects=True, split_groups=True, group_material=True)
     scene = _load_obj_scene(path, kwargs) if suffix == ".obj" else trimesh.load_scene(str(path), **kwargs)
     instanced = instancing_by_node(scene) if gltf is not None else {}
     buffers = GltfBuffers(path, gltf) if instanced and gltf is not None else None
