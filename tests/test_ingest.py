@@ -366,6 +366,26 @@ def test_up_axis_heuristic_and_override(tmp_path):
     assert forced.up == "y" and np.allclose(forced.parts[0].mesh.extents, [10, 3, 8])
 
 
+def test_blenders_ply_and_stl_are_z_up_and_its_obj_y_up(tmp_path):
+    """Blender turns the scene Y up only in its OBJ exporter; its PLY and STL exporters keep its
+    Z up. The header rule read every Blender file as Y up, so a house Blender 3.4 exported as
+    PLY or STL came in on its side (3 m wide, 6 m tall). Written here as Blender writes them:
+    the PLY's comment line, the binary STL's 80-byte header."""
+    house = box(0, 0, 0, 10, 6, 3)                        # Z up, as in Blender's scene
+    (tmp_path / "h.ply").write_bytes(trimesh.exchange.ply.export_ply(house, encoding="binary").replace(
+        b"comment", b"comment Created by Blender 3.4.1 - www.blender.org\ncomment", 1))
+    stl = bytearray(trimesh.exchange.stl.export_stl(house))
+    stl[:80] = b"Exported from Blender-3.4.1".ljust(80, b" ")
+    (tmp_path / "h.stl").write_bytes(bytes(stl))
+    y_up = box(0, 0, 0, 10, 3, 6)                          # Blender's OBJ: turned Y up
+    _write_obj(tmp_path / "h.obj", y_up, header="# Blender 3.4.1\n# www.blender.org")
+    for name in ("h.ply", "h.stl", "h.obj"):
+        h = load_house(tmp_path / name)
+        assert h.up == ("y" if name == "h.obj" else "z"), name
+        assert np.allclose(h.parts[0].mesh.extents, [10, 6, 3]), name
+    assert "up axis z: written by Blender, whose STL exporter is Z-up" in load_house(tmp_path / "h.stl").notes
+
+
 def test_unit_override_and_plausibility(tmp_path):
     mm = box(0, 0, 0, 12000, 9000, 6000)
     _write_obj(tmp_path / "mm.obj", mm, header="# Rhino")

@@ -30,6 +30,10 @@ Z_UP_TO_Y_UP = np.linalg.inv(Y_UP_TO_Z_UP)
 # and those that write Z-up (CAD, and this project's own OBJ and PLY exports).
 _Y_UP_WRITERS = re.compile(r"blender|maya|3ds ?max|cinema ?4d|unity|unreal|houdini|godot", re.I)
 _Z_UP_WRITERS = re.compile(r"rhino|sketchup|autocad|revit|archicad|freecad|vectorworks|solidworks|archcomplete", re.I)
+# formats a Y-up writer exports Z-up: Blender's PLY and STL exporters keep its Z up (axis_up
+# "Z", in the legacy exporters of 3.x and the new ones of 3.6 and 4.x alike); only its OBJ
+# exporter turns the scene Y up. Read off Blender 3.4's exports of a 10 x 6 x 3 m house.
+_Z_UP_FORMATS_OF = {"blender": (".ply", ".stl")}
 
 
 def unit_scale(unit: str) -> float:
@@ -57,10 +61,13 @@ def guess_up_axis(path: Path, extents: Sequence[float]) -> tuple[str, str]:
     """Decide Y-up or Z-up for a unit-less mesh file; returns (axis, why).
 
     The rule, in order: (1) a Y-up writer (Blender, Maya, game tools) named in the header
-    means y; (2) a CAD writer (Rhino, SketchUp, ...) means z; (3) otherwise the axis of the
-    two with the smaller extent is up, since houses are wider than tall.
+    means y, except in the formats it writes Z-up (Blender's PLY and STL); (2) a CAD writer
+    (Rhino, SketchUp, ...) means z; (3) otherwise the axis of the two with the smaller extent
+    is up, since houses are wider than tall.
     """
     writer = writer_of(path)
+    if writer and path.suffix.lower() in _Z_UP_FORMATS_OF.get(writer.lower(), ()):
+        return "z", f"written by {writer}, whose {path.suffix.lower().lstrip('.').upper()} exporter is Z-up"
     if writer and _Y_UP_WRITERS.fullmatch(writer):
         return "y", f"written by {writer} (Y-up)"
     if writer and _Z_UP_WRITERS.fullmatch(writer):
