@@ -248,7 +248,7 @@ def test_exported_meshes_reload_with_the_expected_faces(tmp_path):
         mesh = trimesh.load(tmp_path / f"m{suffix}", force="mesh")
         assert len(mesh.faces) == 32, suffix
         assert mesh.volume == pytest.approx(3 * 0.75 ** 3)   # outward normals, closed
-        if suffix == ".glb":   # Y up, as glTF is: x, z, -y
+        if suffix in (".glb", ".obj"):   # Y up, as glTF is and OBJ is taken: x, z, -y
             assert np.allclose(mesh.bounds[0], [1 + 10 * 0.75, 3.0, -(2 + 41 * 0.75)])
         else:
             assert np.allclose(mesh.bounds[0], [1 + 10 * 0.75, 2 + 10 * 0.75, 3.0])
@@ -264,10 +264,11 @@ def test_exported_meshes_reload_with_the_expected_faces(tmp_path):
 
 
 def test_an_exported_mesh_reads_back_upright_and_in_place(tmp_path):
-    """A design written as .glb (Y up, as glTF viewers and Blender read it), .obj or .ply (Z
-    up, saying so in a header comment) and read back as a house file is the same design: the
-    glb was written Z up, so Blender showed it on its side and ingest turned it over."""
-    from archcomplete.apps.export import MESH_HEADER, export_grid
+    """A design written as .glb or .obj (Y up, as glTF viewers, Blender and three.js read
+    them) or .ply (Z up, as Blender and MeshLab keep it), the last two saying which in a
+    header comment, and read back as a house file is the same design: the glb, and later the
+    obj, were written Z up, so Blender showed them on their side."""
+    from archcomplete.apps.export import MESH_HEADERS, export_grid
     from archcomplete.apps.inputs import load_voxel_input
     from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -279,8 +280,19 @@ def test_an_exported_mesh_reads_back_upright_and_in_place(tmp_path):
         export_grid(grid, tmp_path / f"d{suffix}")
         back = load_voxel_input(tmp_path / f"d{suffix}", 64).occ
         assert np.array_equal(back, occ), suffix
-    assert MESH_HEADER in (tmp_path / "d.obj").read_text().splitlines()[0]
-    assert f"comment {MESH_HEADER}".encode() in (tmp_path / "d.ply").read_bytes()[:200]
+    assert "written by archcomplete: metres, Y up" in (tmp_path / "d.obj").read_text().splitlines()[0]
+    assert f"comment {MESH_HEADERS['ply']}".encode() in (tmp_path / "d.ply").read_bytes()[:200]
+    import trimesh
+    from trimesh.exchange.obj import export_obj
+
+    from archcomplete.voxels.surface import voxel_mesh
+
+    obj = trimesh.load(tmp_path / "d.obj", force="mesh", process=False)
+    assert np.allclose(obj.extents, [10 * 0.75, 10 * 0.75, 6 * 0.75])     # x, height on y, depth on -z: Y up
+    # an OBJ written before this (Z up, its header saying so) still reads upright
+    (tmp_path / "old.obj").write_text(export_obj(voxel_mesh(occ, grid.pitch_m, grid.origin_m),
+                                                 header="written by archcomplete: metres, Z up"))
+    assert np.array_equal(load_voxel_input(tmp_path / "old.obj", 64).occ, occ)
 
 
 def test_an_exported_mesh_records_its_grid_and_reads_back_on_it(tmp_path):
@@ -312,7 +324,7 @@ def test_an_exported_mesh_records_its_grid_and_reads_back_on_it(tmp_path):
         coarse = load_voxel_input(tmp_path / f"d{suffix}", 64)          # another resolution: the same cube
         assert np.allclose(coarse.origin_m, grid.origin_m) and coarse.pitch_m == 0.75, suffix
     assert "design grid 128^3 at 0.375 m, origin 3.0 -1.5 0.0 m" in (tmp_path / "d.obj").read_text().splitlines()[0]
-    house = load_house(tmp_path / "d.obj", IngestConfig(up="y"))           # read otherwise than written
+    house = load_house(tmp_path / "d.obj", IngestConfig(up="z"))           # read otherwise than written (Y up)
     assert house.design_frame is None and any("ignored the design grid" in n for n in house.notes)
     text = (tmp_path / "d.obj").read_text().replace("written by archcomplete", "written by a user", 1)
     (tmp_path / "edited.obj").write_text(text)                                 # not our header: no frame

@@ -46,29 +46,31 @@ def require_mass(grid: VoxelGrid, source: str | Path, suffix: str) -> None:
                                  ".npz or .zarr, or a .png preview can hold an empty grid)")
 
 
-# what an exported OBJ or PLY says of itself: neither format has an up axis, and ingest reads
-# the writer from this header (geometry/units.py: archcomplete is a Z-up writer)
-MESH_HEADER = "written by archcomplete: metres, Z up"
+# what an exported OBJ or PLY says of itself: neither format records an up axis, so the header
+# says which it is, and ingest reads it (geometry/units.own_up_axis)
+MESH_HEADERS = {"obj": "written by archcomplete: metres, Y up", "ply": "written by archcomplete: metres, Z up"}
 
 
 def mesh_bytes(mesh, kind: str, frame: DesignFrame | None = None) -> bytes:
-    """A mesh in metres, Z up, as a file of ``kind``: glb turned Y up, as the glTF
-    specification has it (Blender, three.js and every glTF viewer stand a Z-up file on its
-    side); obj and ply as they are (Z up, as CAD tools write them) with ``MESH_HEADER``.
-    ``frame``: the design grid the mesh was drawn from, recorded for ingest to voxelise it on
+    """A mesh in metres, Z up, as a file of ``kind``, turned as the tools that open it expect:
+    glb Y up, as the glTF specification has it (every glTF viewer stands a Z-up file on its
+    side); obj Y up, as Blender, Maya and three.js take OBJ (Blender 3.4 stood a Z-up one
+    on its side); ply as it is, Z up (Blender and MeshLab keep a PLY's axes).
+    obj and ply say which in their ``MESH_HEADERS`` line. ``frame``: the design grid the mesh
+    was drawn from, in the design's Z-up metres, recorded for ingest to voxelise it on
     (``geometry.design_frame``: a glb's asset extras, an obj's or ply's header)."""
-    if kind == "glb":
-        from archcomplete.geometry.units import Z_UP_TO_Y_UP
+    from archcomplete.geometry.units import Z_UP_TO_Y_UP
 
+    if kind == "glb":
         def record(tree: dict) -> None:
             if frame is not None:
                 tree.setdefault("asset", {}).setdefault("extras", {})[GLTF_EXTRAS_KEY] = frame.extras()
         return mesh.copy().apply_transform(Z_UP_TO_Y_UP).export(file_type="glb", tree_postprocessor=record)
-    header = MESH_HEADER if frame is None else f"{MESH_HEADER}; {frame.text()}"
+    header = MESH_HEADERS[kind] if frame is None else f"{MESH_HEADERS[kind]}; {frame.text()}"
     if kind == "obj":
         from trimesh.exchange.obj import export_obj
 
-        return export_obj(mesh, header=header).encode()
+        return export_obj(mesh.copy().apply_transform(Z_UP_TO_Y_UP), header=header).encode()
     data = mesh.export(file_type="ply")
     end = data.index(b"\n", data.index(b"\nformat ") + 1) + 1      # after the format line, as PLY wants
     return data[:end] + f"comment {header}\n".encode() + data[end:]

@@ -27,6 +27,7 @@ from archcomplete.geometry.units import (
     Y_UP_TO_Z_UP,
     check_plausible_extent,
     guess_up_axis,
+    own_up_axis,
     unit_scale,
 )
 
@@ -171,8 +172,9 @@ def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[st
         label = labeller.from_names(names)
         name = f"{m.node} [{m.material}]" if m.material and m.material not in m.node else m.node
         raw.append((v, m.faces, label, name, ""))
-    if frame is not None and (unit != "m" or up != ("y" if suffix in Y_UP_FORMATS else "z")):
-        # the grid is in the Z-up metres archcomplete wrote: read otherwise, it would misplace the file
+    if frame is not None and (unit != "m" or up != ("y" if suffix in Y_UP_FORMATS else own_up_axis(path))):
+        # the grid is in the Z-up metres of the design archcomplete wrote the file from (the file
+        # itself as its header says, or Y up for glTF): read otherwise, it would misplace the file
         notes.append(f"ignored the design grid it records: read with --unit {unit} / up {up}, not as it was written")
         frame = None
     return raw, unit, up, why, frame

@@ -27,7 +27,7 @@ Y_UP_TO_Z_UP = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]
 Z_UP_TO_Y_UP = np.linalg.inv(Y_UP_TO_Z_UP)
 
 # Exporters whose unit-less mesh formats are Y-up (Blender's and Maya's defaults, game tools)
-# and those that write Z-up (CAD, and this project's own OBJ and PLY exports).
+# and those that write Z-up (CAD). This project's own OBJ and PLY say which they are.
 _Y_UP_WRITERS = re.compile(r"blender|maya|3ds ?max|cinema ?4d|unity|unreal|houdini|godot", re.I)
 _Z_UP_WRITERS = re.compile(r"rhino|sketchup|autocad|revit|archicad|freecad|vectorworks|solidworks|archcomplete", re.I)
 # formats a Y-up writer exports Z-up: Blender's PLY and STL exporters keep its Z up (axis_up
@@ -57,14 +57,31 @@ def writer_of(path: Path, head_bytes: int = 2048) -> str:
     return ""
 
 
+# the header of an OBJ or PLY archcomplete wrote (apps/export.MESH_HEADERS): it names its up axis
+_OWN_HEADER = re.compile(r"written by archcomplete: metres, ([YZ]) up")
+
+
+def own_up_axis(path: Path, head_bytes: int = 2048) -> str | None:
+    """The up axis ("y" or "z") an OBJ or PLY written here says it has; None for other files."""
+    try:
+        with open(path, "rb") as fh:
+            m = _OWN_HEADER.search(fh.read(head_bytes).decode("latin-1"))
+    except OSError:
+        return None
+    return m.group(1).lower() if m else None
+
+
 def guess_up_axis(path: Path, extents: Sequence[float]) -> tuple[str, str]:
     """Decide Y-up or Z-up for a unit-less mesh file; returns (axis, why).
 
-    The rule, in order: (1) a Y-up writer (Blender, Maya, game tools) named in the header
-    means y, except in the formats it writes Z-up (Blender's PLY and STL); (2) a CAD writer
-    (Rhino, SketchUp, ...) means z; (3) otherwise the axis of the two with the smaller extent
-    is up, since houses are wider than tall.
+    The rule, in order: (0) a file written here says its axis; (1) a Y-up writer (Blender,
+    Maya, game tools) named in the header means y, except in the formats it writes Z-up
+    (Blender's PLY and STL); (2) a CAD writer (Rhino, SketchUp, ...) means z; (3) otherwise
+    the axis of the two with the smaller extent is up, since houses are wider than tall.
     """
+    own = own_up_axis(path)
+    if own is not None:
+        return own, f"written by archcomplete ({own.upper()}-up)"
     writer = writer_of(path)
     if writer and path.suffix.lower() in _Z_UP_FORMATS_OF.get(writer.lower(), ()):
         return "z", f"written by {writer}, whose {path.suffix.lower().lstrip('.').upper()} exporter is Z-up"
