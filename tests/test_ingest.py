@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from collections import Counter
 
 import numpy as np
@@ -384,6 +385,50 @@ def test_blenders_ply_and_stl_are_z_up_and_its_obj_y_up(tmp_path):
         assert h.up == ("y" if name == "h.obj" else "z"), name
         assert np.allclose(h.parts[0].mesh.extents, [10, 6, 3]), name
     assert "up axis z: written by Blender, whose STL exporter is Z-up" in load_house(tmp_path / "h.stl").notes
+
+
+def _polygon_ply(vertices: np.ndarray, polygons: list[list[int]]) -> bytes:
+    """A binary PLY as Blender 3.4 writes one: x y z nx ny nz s t per vertex, each face a
+    uchar-counted uint list, faces of mixed sizes."""
+    import struct
+
+    head = ("ply\nformat binary_little_endian 1.0\ncomment Created by Blender 3.4.1 - www.blender.org\n"
+            f"element vertex {len(vertices)}\n" + "".join(f"property float {a}\n" for a in "x y z nx ny nz s t".split())
+            + f"element face {len(polygons)}\nproperty list uchar uint vertex_indices\nend_header\n").encode()
+    rows = np.zeros((len(vertices), 8), "<f4")
+    rows[:, :3] = vertices
+    body = rows.tobytes() + b"".join(struct.pack(f"<B{len(p)}I", len(p), *p) for p in polygons)
+    return head + body
+
+
+def test_a_binary_ply_of_mixed_polygons_reads_as_blender_writes_it(tmp_path):
+    """trimesh reads a binary PLY's face lists as if all had the first one's length, so Blender's
+    PLY of any model with an n-gon (a cylinder's caps beside quads) was refused as "PLY is
+    unexpected length!". It now reads, its polygons split into fans: a hexagonal prism of two
+    6-gons and six quads voxelises as the same prism in triangles; damage is still refused."""
+    angles = np.radians(np.arange(6) * 60.0)
+    ring = np.stack([5 + 4 * np.cos(angles), 5 + 4 * np.sin(angles)], axis=1)
+    vertices = np.concatenate([np.c_[ring, np.zeros(6)], np.c_[ring, np.full(6, 3.0)]])     # Z up
+    polygons = [[5, 4, 3, 2, 1, 0], [6, 7, 8, 9, 10, 11]] + [[i, (i + 1) % 6, 6 + (i + 1) % 6, 6 + i] for i in range(6)]
+    (tmp_path / "prism.ply").write_bytes(_polygon_ply(vertices, polygons))
+    fans = [[p[0], p[k], p[k + 1]] for p in polygons for k in range(1, len(p) - 1)]
+    (tmp_path / "tris.ply").write_bytes(trimesh.exchange.ply.export_ply(
+        trimesh.Trimesh(vertices, fans, process=False), encoding="binary").replace(
+        b"comment", b"comment Created by Blender 3.4.1 - www.blender.org\ncomment", 1))
+    (part,) = load_parts(tmp_path / "prism.ply")
+    assert len(part.mesh.faces) == 2 * 4 + 6 * 2 and part.closed
+    assert np.isclose(part.mesh.volume, 1.5 * np.sqrt(3) * 16 * 3)           # a regular hexagon of side 4, 3 m tall
+    from archcomplete.geometry.voxelize import voxelize_house
+
+    assert np.array_equal(voxelize_house(load_house(tmp_path / "prism.ply"), 128).occ,
+                          voxelize_house(load_house(tmp_path / "tris.ply"), 128).occ)
+    data = (tmp_path / "prism.ply").read_bytes()
+    for name, damaged, reason in (("cut.ply", data[:-5], "runs past the end of the file"),
+                                  ("long.ply", data + b"\0\0", "the header describes"),
+                                  ("index.ply", data[:-4] + struct.pack("<I", 99), "refers to a vertex")):
+        (tmp_path / name).write_bytes(damaged)
+        with pytest.raises(InputError, match=rf"{name}: not a readable PLY file \(ValueError: .*{reason}"):
+            load_house(tmp_path / name)
 
 
 def test_unit_override_and_plausibility(tmp_path):

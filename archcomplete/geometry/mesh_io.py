@@ -145,7 +145,7 @@ def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMes
         # by material alone, so Blender's objects (Door, Wall_South) all took the first one's
         # name, or, with no usemtl, became one part, and a door was voxelised with the walls
         kwargs.update(split_objects=True, split_groups=True, group_material=True)
-    scene = _load_obj_scene(path, kwargs) if suffix == ".obj" else trimesh.load_scene(str(path), **kwargs)
+    scene = _load_obj_scene(path, kwargs) if suffix == ".obj" else _load_scene(path, kwargs)
     instanced = instancing_by_node(scene) if gltf is not None else {}
     buffers = GltfBuffers(path, gltf) if instanced and gltf is not None else None
     out: list[RawMesh] = []
@@ -168,6 +168,22 @@ def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMes
         material = getattr(getattr(geom.visual, "material", None), "name", None) or ""
         out.append(RawMesh(vertices, faces, str(node), str(gname), str(material)))
     return out, recorded_frame(path, gltf)
+
+
+def _load_scene(path: Path, kwargs: dict) -> trimesh.Scene:
+    """trimesh's scene of the file; a binary PLY of polygons of mixed sizes, which trimesh
+    refuses ("PLY is unexpected length!"), through ``geometry.ply_polygons``."""
+    try:
+        return trimesh.load_scene(str(path), **kwargs)
+    except ValueError as exc:
+        if path.suffix.lower() != ".ply" or "unexpected length" not in str(exc):
+            raise
+    from archcomplete.geometry.ply_polygons import read_polygon_ply
+
+    vertices, faces = read_polygon_ply(path)
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.Trimesh(vertices, faces, process=False), geom_name=path.name, node_name=path.name)
+    return scene
 
 
 def _copies(vertices: np.ndarray, faces: np.ndarray, placements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
