@@ -404,7 +404,7 @@ def _polygon_ply(vertices: np.ndarray, polygons: list[list[int]]) -> bytes:
 def test_a_binary_ply_of_mixed_polygons_reads_as_blender_writes_it(tmp_path):
     """trimesh reads a binary PLY's face lists as if all had the first one's length, so Blender's
     PLY of any model with an n-gon (a cylinder's caps beside quads) was refused as "PLY is
-    unexpected length!". It now reads, its polygons split into fans: a hexagonal prism of two
+    unexpected length!". It now reads, its polygons split into triangles: a hexagonal prism of two
     6-gons and six quads voxelises as the same prism in triangles; damage is still refused."""
     angles = np.radians(np.arange(6) * 60.0)
     ring = np.stack([5 + 4 * np.cos(angles), 5 + 4 * np.sin(angles)], axis=1)
@@ -429,6 +429,38 @@ def test_a_binary_ply_of_mixed_polygons_reads_as_blender_writes_it(tmp_path):
         (tmp_path / name).write_bytes(damaged)
         with pytest.raises(InputError, match=rf"{name}: not a readable PLY file \(ValueError: .*{reason}"):
             load_house(tmp_path / name)
+
+
+def test_a_concave_polygon_is_split_inside_itself_in_obj_and_ply(tmp_path):
+    """trimesh splits an OBJ's polygons into fans from their first vertex. The fan of an
+    L-shaped slab, which Blender and SketchUp write as one n-gon, covers its notch, and the
+    surface rule marked the voxels there: 751 voxels at 64^3 where the block in proper
+    triangles has 735. Concave polygons are now ear-clipped in OBJ and in Blender's PLY."""
+    import shapely.geometry
+
+    from archcomplete.geometry.voxelize import voxelize_house
+
+    outline = [(10, 0), (10, 5), (5, 5), (5, 10), (0, 10), (0, 0)]    # from a corner whose fan crosses the notch
+    n = len(outline)
+    vertices = np.array([(x, y, z) for z in (0.0, 3.3) for x, y in outline])
+    polygons = [list(range(n))[::-1], list(range(n, 2 * n))] + [[i, (i + 1) % n, n + (i + 1) % n, n + i]
+                                                                  for i in range(n)]
+    twin = trimesh.creation.extrude_polygon(shapely.geometry.Polygon(outline), 3.3)
+    _write_obj(tmp_path / "twin.obj", twin)
+    # OBJ as Blender writes it: texture and normal indices on each corner, the caps relative (negative)
+    obj = [f"v {x} {y} {z}" for x, y, z in vertices] + ["vt 0 0", "vn 0 0 1"]
+    obj += ["f " + " ".join(f"{i - 2 * n}/1/1" for i in p) if len(p) == n else "f " + " ".join(f"{i + 1}/1/1" for i in p)
+            for p in polygons]
+    (tmp_path / "slab.obj").write_text("o Slab\n" + "\n".join(obj) + "\n")
+    (tmp_path / "slab.ply").write_bytes(_polygon_ply(vertices, polygons))
+    expected = {r: voxelize_house(load_house(tmp_path / "twin.obj", IngestConfig(up="z")), r).occ for r in (64, 512)}
+    assert int(expected[64].sum()) == 735
+    for name in ("slab.obj", "slab.ply"):
+        (part,) = load_parts(tmp_path / name, IngestConfig(up="z"))
+        assert part.closed and np.isclose(part.mesh.area, twin.area) and np.isclose(part.mesh.volume, twin.volume)
+        house = load_house(tmp_path / name, IngestConfig(up="z"))
+        for resolution, occ in expected.items():
+            assert np.array_equal(voxelize_house(house, resolution).occ, occ), (name, resolution)
 
 
 def test_unit_override_and_plausibility(tmp_path):

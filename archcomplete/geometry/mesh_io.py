@@ -16,6 +16,7 @@ import trimesh.resolvers
 from archcomplete.errors import InputError
 from archcomplete.geometry.design_frame import GLTF_EXTRAS_KEY, DesignFrame
 from archcomplete.geometry.gltf_instances import EXTENSION, GltfBuffers, instance_matrices, instancing_by_node
+from archcomplete.geometry.polygons import fan, triangulate
 
 # trimesh logs what it recovers from (a face normal it could not read, a texture not found) as
 # warnings with tracebacks; with no handler configured Python printed them on the console, a
@@ -200,19 +201,58 @@ _NAMES_MTL = "archcomplete-usemtl-names.mtl"
 
 
 def _load_obj_scene(path: Path, kwargs: dict) -> trimesh.Scene:
-    """An OBJ's parts keep the material names its ``usemtl`` lines give them, with or without
-    its .mtl file. Without one (a user sends only the .obj, very often) trimesh named every
+    """An OBJ's concave polygons are split inside themselves (``_concave_polygons_split``), and
+    its parts keep the material names its ``usemtl`` lines give them, with or without its
+    .mtl file. Without one (a user sends only the .obj, very often) trimesh named every
     material ``material_0``, so doors, windows and the ground went unrecognised and were
     voxelised with the house. The names are in the OBJ itself: a material its .mtl lacks (or
     every one, when there is no .mtl) is given to trimesh as a plain one of that name."""
     text = path.read_bytes().decode("utf-8", errors="replace")
     used = list(dict.fromkeys(_USEMTL.findall(text)))
-    if not used:
+    split = _concave_polygons_split(text)
+    if not used and split is None:
         return trimesh.load_scene(str(path), **kwargs)
-    if not re.search(r"^mtllib[ \t]", text, re.MULTILINE):
+    text = text if split is None else split
+    if used and not re.search(r"^mtllib[ \t]", text, re.MULTILINE):
         text = f"mtllib {_NAMES_MTL}\n" + text
     return trimesh.load_scene(io.BytesIO(text.encode()), file_type="obj", resolver=_NamedMaterials(path, used),
                               **kwargs)
+
+
+# polygons of five or more corners: trimesh splits a quad across the diagonal from its first
+# corner, which fails only for a dart-shaped quad (rare in buildings), and checking every quad
+# of a 500k-quad OBJ cost 9 times its read
+# (searched in "\n" + text: a pattern that starts with a literal scans several times faster than ^)
+_NGON_LINE = re.compile(r"\nf(?:[ \t]+\S+){4}[ \t]+\S[^\n\r]*")
+_VERTEX_LINE = re.compile(r"^v[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.MULTILINE)
+
+
+def _concave_polygons_split(text: str) -> str | None:
+    """The OBJ with each concave polygon's line replaced by lines of its triangles
+    (``geometry.polygons``), where trimesh would have made a fan that covers more than the
+    polygon; None when it has none, or has a line that trimesh rather than this should judge."""
+    ngons = [(match.start(), match.end() - 1, match.group().split()[1:]) for match in _NGON_LINE.finditer("\n" + text)]
+    if not ngons:
+        return None
+    found = [match for match in _VERTEX_LINE.finditer(text)]
+    try:
+        vertices = np.array([match.groups() for match in found], np.float64).reshape(-1, 3)
+        starts = np.array([match.start() for match in found], np.int64)
+        polygons = []
+        for start, _, corners in ngons:
+            ids = np.array([int(w.split("/")[0]) for w in corners], np.int64)
+            seen = int(np.searchsorted(starts, start)) if (ids < 0).any() else 0
+            polygons.append(np.where(ids > 0, ids - 1, seen + ids))   # OBJ counts from 1, or back from -1
+            if (ids == 0).any() or polygons[-1].min() < 0 or polygons[-1].max() >= len(vertices):
+                return None
+    except ValueError:
+        return None
+    pieces, done = [], 0
+    for (start, end, corners), local in zip(ngons, triangulate(vertices, polygons)):
+        if not np.array_equal(local, fan(len(corners))):
+            pieces += [text[done:start], "\n".join("f " + " ".join(corners[i] for i in tri) for tri in local)]
+            done = end
+    return "".join(pieces + [text[done:]]) if pieces else None
 
 
 class _NamedMaterials(trimesh.resolvers.FilePathResolver):

@@ -5,7 +5,8 @@ file mixing quads with an n-gon (Blender's PLY export of any model with a cylind
 n-gon cap) is refused as "PLY is unexpected length!". Written by hand because the other
 reader at hand, pymeshlab, crashes the process on a cut header. The file is walked row by row
 with every length checked, so a damaged file is refused with its reason, and polygons are
-split into triangles as a fan (their winding, which the solid fill counts, is kept)."""
+split into triangles inside them (``geometry.polygons``; their winding, which the solid fill
+counts, is kept)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ import struct
 from pathlib import Path
 
 import numpy as np
+
+from archcomplete.geometry.polygons import triangulate
 
 _TYPES = {"char": "b", "int8": "b", "uchar": "B", "uint8": "B", "short": "h", "int16": "h", "ushort": "H",
           "uint16": "H", "int": "i", "int32": "i", "uint": "I", "uint32": "I", "float": "f", "float32": "f",
@@ -50,7 +53,8 @@ def read_polygon_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (n, 3) float64, triangles (m, 3) int64) of a binary PLY of any polygons."""
     data = path.read_bytes()
     order, elements, pos = _header(data)
-    vertices, triangles = None, None
+    vertices: np.ndarray | None = None
+    faces: list[np.ndarray] | None = None
     for name, count, props in elements:
         if count < 0 or count > len(data):
             raise ValueError(f"element {name} claims {count} rows")
@@ -78,12 +82,12 @@ def read_polygon_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
                     polygons.append(np.frombuffer(data, order + prop[2], n, pos).astype(np.int64))
                 pos += n * size
         if name == "face":
-            fans = [np.stack([np.full(len(p) - 2, p[0]), p[1:-1], p[2:]], axis=1) for p in polygons if len(p) >= 3]
-            triangles = np.concatenate(fans) if fans else np.zeros((0, 3), np.int64)
+            faces = [p for p in polygons if len(p) >= 3]
     if pos != len(data):
         raise ValueError(f"the header describes {pos} bytes, the file has {len(data)}")
-    if vertices is None or triangles is None:
+    if vertices is None or faces is None:
         raise ValueError("no vertex or face element")
-    if len(triangles) and (triangles.min() < 0 or triangles.max() >= len(vertices)):
+    if any(len(p) and (p.min() < 0 or p.max() >= len(vertices)) for p in faces):
         raise ValueError("a face refers to a vertex the file does not have")
-    return vertices, triangles
+    pieces = [p[local] for p, local in zip(faces, triangulate(vertices, faces))]
+    return vertices, np.concatenate(pieces) if pieces else np.zeros((0, 3), np.int64)

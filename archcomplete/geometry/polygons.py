@@ -1,0 +1,78 @@
+"""Polygons into triangles that stay inside them.
+
+trimesh splits an OBJ's polygons into fans from their first corner, which is right only for a
+convex polygon: the fan of an L-shaped floor slab or roof, which Blender and SketchUp write as
+one n-gon, covers the notch too. The solid fill still counts the right winding (the fan's
+extra triangles cancel), but the surface rule marks every voxel they pass through: an L-shaped
+block 3.3 m high came out 16 voxels larger at 64^3, and 756 at 512^3, than its twin in proper
+triangles. A convex polygon keeps its fan, so such files read as before; a concave one is
+ear-clipped (mapbox_earcut, which trimesh itself uses for its polygons) in its own plane, each
+triangle wound as the polygon is. Used for an OBJ's polygons of five or more corners
+(``mesh_io``) and every polygon of a PLY that trimesh cannot read (``ply_polygons``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def triangulate(vertices: np.ndarray, polygons: list[np.ndarray]) -> list[np.ndarray]:
+    """For each polygon (vertex indices into ``vertices``, in the file's winding), its
+    triangles as (n - 2, 3) positions in the polygon (0 its first vertex): a fan when it is
+    convex, ear clipping when not."""
+    out: list[np.ndarray] = [np.zeros((0, 3), np.int64)] * len(polygons)
+    by_size: dict[int, list[int]] = {}
+    for i, polygon in enumerate(polygons):
+        by_size.setdefault(len(polygon), []).append(i)
+    for size, rows in by_size.items():
+        if size < 3:
+            continue
+        points = vertices[np.stack([polygons[i] for i in rows]).astype(np.int64)]
+        concave = _concave(points) if size > 3 else np.zeros(len(rows), bool)
+        shared = fan(size)                                                # one array for all convex rows
+        for k, row in enumerate(rows):
+            out[row] = _ear_clipped(points[k]) if concave[k] else shared
+    return out
+
+
+def fan(size: int) -> np.ndarray:
+    """The (size - 2, 3) fan of a polygon of ``size`` vertices from its first."""
+    corner = np.arange(1, size - 1)
+    return np.stack([np.zeros_like(corner), corner, corner + 1], axis=1)
+
+
+def _plane_2d(points: np.ndarray) -> np.ndarray:
+    """(k, n, 3) polygons -> (k, n, 2), each seen down its Newell normal, so that the
+    polygon's own winding turns counter-clockwise."""
+    following = np.roll(points, -1, axis=1)
+    normal = np.cross(points, following).sum(axis=1)                    # Newell: twice the vector area
+    axis = np.abs(normal).argmax(axis=1)
+    keep = np.array([[1, 2], [2, 0], [0, 1]])[axis]                      # the two axes beside the normal's
+    flat = np.take_along_axis(points, keep[:, None, :], axis=2)
+    flip = normal[np.arange(len(points)), axis] < 0
+    flat[flip, :, 0] *= -1
+    return flat
+
+
+def _concave(points: np.ndarray) -> np.ndarray:
+    """(k, n, 3) -> (k,) True where a polygon turns clockwise at some vertex (in its plane)."""
+    flat = _plane_2d(points)
+    edge = np.roll(flat, -1, axis=1) - flat
+    turn = edge[:, :, 0] * np.roll(edge, -1, axis=1)[:, :, 1] - edge[:, :, 1] * np.roll(edge, -1, axis=1)[:, :, 0]
+    scale = np.abs(edge).max(axis=(1, 2)) ** 2
+    return (turn < -1e-12 * scale[:, None]).any(axis=1)
+
+
+def _ear_clipped(points: np.ndarray) -> np.ndarray:
+    """One concave polygon's (n, 3) points -> its triangles by ear clipping; its fan where
+    that fails (a polygon that crosses itself), as trimesh would have split it."""
+    import mapbox_earcut
+
+    flat = _plane_2d(points[None])[0]
+    local = np.asarray(mapbox_earcut.triangulate_float64(flat, np.array([len(points)], np.uint32)), np.int64)
+    local = local.reshape(-1, 3)
+    if len(local) != len(points) - 2:
+        return fan(len(points))
+    a, b, c = flat[local[:, 0]], flat[local[:, 1]], flat[local[:, 2]]
+    clockwise = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) < 0
+    local[clockwise] = local[clockwise][:, ::-1]                       # wound as the polygon is
+    return local
