@@ -67,6 +67,31 @@ def test_a_room_named_floor_of_a_gltf_is_kept(tmp_path):
     assert [p.label for p in dropped] == ["space"]
 
 
+def test_a_files_own_name_labels_none_of_its_parts(tmp_path):
+    """The file's name describes the house, not a part. It was a candidate name for every
+    part, so every unnamed or generically named part of site_model.obj was ground, and of
+    front_door_house.stl a door: all dropped, "every part was dropped". A part's own name
+    still labels it."""
+    from archcomplete.geometry.voxelize import select_parts, voxelize_house
+
+    house, door = box(0, 0, 0, 10, 8, 3), box(4, -0.2, 0, 5, 0, 2.1)
+    scene = trimesh.Scene()
+    scene.add_geometry(house, node_name="Object_1")
+    scene.add_geometry(door, node_name="Object_2_Door")
+    (tmp_path / "site_model.glb").write_bytes(scene.export(file_type="glb"))
+    _write_obj(tmp_path / "living_room_design.obj", house)                 # no o line: trimesh names it by the file
+    (tmp_path / "front_door_house.stl").write_bytes(trimesh.exchange.stl.export_stl(house))
+    kept, dropped = select_parts(load_parts(tmp_path / "site_model.glb"))
+    assert [(p.name, p.label) for p in kept] == [("Object_1", "other")] and [p.label for p in dropped] == ["door"]
+    _write_obj(tmp_path / "h.obj", house)
+    expected = voxelize_house(load_house(tmp_path / "h.obj", IngestConfig(up="z")), 64).occ
+    assert int(expected.sum()) == 14 * 12 * 4                                # 10 x 8 x 3 m, centred off the grid
+    for name in ("living_room_design.obj", "front_door_house.stl"):
+        (part,) = load_parts(tmp_path / name, IngestConfig(up="z"))
+        assert part.label == "other", name
+        assert np.array_equal(voxelize_house(load_house(tmp_path / name, IngestConfig(up="z")), 64).occ, expected)
+
+
 def test_user_rules_extend_and_override():
     lab = Labeller([LabelRule("mauer", "wall"), LabelRule("grass", "furniture")])
     assert lab.from_names(["Mauer_01"]) == "wall"

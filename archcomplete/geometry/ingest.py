@@ -6,6 +6,7 @@ naming the file and the reason.
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -168,8 +169,7 @@ def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[st
         v = m.vertices * scale
         if up == "y":
             v = trimesh.transform_points(v, Y_UP_TO_Z_UP)
-        names = [m.node, m.geometry, m.material, path.stem]
-        label = labeller.from_names(names)
+        label = labeller.from_names(n for n in (m.node, m.geometry, m.material) if not _names_the_file(n, path))
         name = f"{m.node} [{m.material}]" if m.material and m.material not in m.node else m.node
         raw.append((v, m.faces, label, name, ""))
     if frame is not None and (unit != "m" or up != ("y" if suffix in Y_UP_FORMATS else own_up_axis(path))):
@@ -178,6 +178,14 @@ def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[st
         notes.append(f"ignored the design grid it records: read with --unit {unit} / up {up}, not as it was written")
         frame = None
     return raw, unit, up, why, frame
+
+
+def _names_the_file(name: str, path: Path) -> bool:
+    """Whether a mesh's name is its file's: trimesh names a mesh the file has not named after
+    the file (``house.obj``, ``house.obj_1``). A file's name describes the house, not a part:
+    labelled by it, every unnamed part of ``front_door_house.obj`` was a door, and every part of
+    ``site_model.obj`` ground, all dropped ("every part was dropped")."""
+    return name in (path.name, path.stem) or re.fullmatch(re.escape(path.name) + r"_\d+", name) is not None
 
 
 def _read_ifc(path: Path, labeller: Labeller, cfg: IngestConfig):
