@@ -460,7 +460,8 @@ def test_a_concave_polygon_is_split_inside_itself_in_obj_and_ply(tmp_path):
     """trimesh splits an OBJ's polygons into fans from their first vertex. The fan of an
     L-shaped slab, which Blender and SketchUp write as one n-gon, covers its notch, and the
     surface rule marked the voxels there: 751 voxels at 64^3 where the block in proper
-    triangles has 735. Concave polygons are now ear-clipped in OBJ and in Blender's PLY."""
+    triangles has 735. Concave polygons are now ear-clipped in OBJ, PLY (binary as Blender
+    writes it, and ASCII) and OFF."""
     import shapely.geometry
 
     from archcomplete.geometry.voxelize import voxelize_house
@@ -478,14 +479,30 @@ def test_a_concave_polygon_is_split_inside_itself_in_obj_and_ply(tmp_path):
             for p in polygons]
     (tmp_path / "slab.obj").write_text("o Slab\n" + "\n".join(obj) + "\n")
     (tmp_path / "slab.ply").write_bytes(_polygon_ply(vertices, polygons))
+    table = "".join(f"{x} {y} {z}\n" for x, y, z in vertices) + "".join(f"{len(p)} {' '.join(map(str, p))}\n"
+                                                                       for p in polygons)
+    (tmp_path / "slab_ascii.ply").write_text(
+        f"ply\nformat ascii 1.0\nelement vertex {len(vertices)}\nproperty float x\nproperty float y\n"
+        f"property float z\nelement face {len(polygons)}\nproperty list uchar int vertex_indices\nend_header\n{table}")
+    # trimesh could not read an OFF mixing a 6-gon with quads at all (a numpy TypeError)
+    (tmp_path / "slab.off").write_text(f"OFF\n# an L-shaped block\n{len(vertices)} {len(polygons)} 0\n{table}")
     expected = {r: voxelize_house(load_house(tmp_path / "twin.obj", IngestConfig(up="z")), r).occ for r in (64, 512)}
     assert int(expected[64].sum()) == 735
-    for name in ("slab.obj", "slab.ply"):
+    (tmp_path / "twin_ascii.ply").write_bytes(trimesh.exchange.ply.export_ply(twin, encoding="ascii"))  # one size
+    for name in ("slab.obj", "slab.ply", "slab_ascii.ply", "slab.off", "twin_ascii.ply"):
         (part,) = load_parts(tmp_path / name, IngestConfig(up="z"))
         assert part.closed and np.isclose(part.mesh.area, twin.area) and np.isclose(part.mesh.volume, twin.volume)
         house = load_house(tmp_path / name, IngestConfig(up="z"))
         for resolution, occ in expected.items():
             assert np.array_equal(voxelize_house(house, resolution).occ, occ), (name, resolution)
+    text = (tmp_path / "slab.off").read_text()
+    for name, damaged, reason in (("cut.off", text[:-12], "fewer than the 8 faces"),
+                                  ("index.off", text.replace("4 5 0 6 11", "4 5 0 6 99"), "refers to a vertex"),
+                                  ("cut.ply", (tmp_path / "slab_ascii.ply").read_text()[:-12], "runs past the end"),
+                                  ("long.ply", (tmp_path / "slab_ascii.ply").read_text() + "7\n", "the header describes")):
+        (tmp_path / name).write_text(damaged)
+        with pytest.raises(InputError, match=rf"{name}: not a readable (OFF|PLY) file \(ValueError: .*{reason}"):
+            load_house(tmp_path / name)
 
 
 def test_unit_override_and_plausibility(tmp_path):

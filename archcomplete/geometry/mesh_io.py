@@ -172,16 +172,28 @@ def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMes
 
 
 def _load_scene(path: Path, kwargs: dict) -> trimesh.Scene:
-    """trimesh's scene of the file; a binary PLY of polygons of mixed sizes, which trimesh
-    refuses ("PLY is unexpected length!"), through ``geometry.ply_polygons``."""
+    """trimesh's scene of the file, but for polygon files trimesh splits into fans that a
+    concave polygon overflows, or cannot read: an OFF (``geometry.off_polygons``), an ASCII
+    PLY, and a binary PLY of polygons of mixed sizes, which trimesh refuses ("PLY is
+    unexpected length!") (``geometry.ply_polygons``)."""
+    from archcomplete.geometry.off_polygons import read_off
+    from archcomplete.geometry.ply_polygons import is_ascii_ply, read_polygon_ply
+
+    suffix = path.suffix.lower()
+    if suffix == ".off":
+        return _one_mesh_scene(path, *read_off(path))
+    if suffix == ".ply" and is_ascii_ply(path):
+        return _one_mesh_scene(path, *read_polygon_ply(path))
     try:
         return trimesh.load_scene(str(path), **kwargs)
     except ValueError as exc:
-        if path.suffix.lower() != ".ply" or "unexpected length" not in str(exc):
+        if suffix != ".ply" or "unexpected length" not in str(exc):
             raise
-    from archcomplete.geometry.ply_polygons import read_polygon_ply
+    return _one_mesh_scene(path, *read_polygon_ply(path))
 
-    vertices, faces = read_polygon_ply(path)
+
+def _one_mesh_scene(path: Path, vertices: np.ndarray, faces: np.ndarray) -> trimesh.Scene:
+    """A scene of one mesh named after its file, as trimesh names the mesh of a PLY or OFF."""
     scene = trimesh.Scene()
     scene.add_geometry(trimesh.Trimesh(vertices, faces, process=False), geom_name=path.name, node_name=path.name)
     return scene

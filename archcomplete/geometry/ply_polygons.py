@@ -1,9 +1,11 @@
-"""Binary PLY files whose faces are polygons of mixed sizes, which trimesh cannot read.
+"""PLY files of polygons: binary ones of mixed sizes, which trimesh cannot read, and ASCII ones.
 
 trimesh reads a binary PLY's list properties as if every row had the first row's length, so a
 file mixing quads with an n-gon (Blender's PLY export of any model with a cylinder or an
 n-gon cap) is refused as "PLY is unexpected length!". Written by hand because the other
-reader at hand, pymeshlab, crashes the process on a cut header. The file is walked row by row
+reader at hand, pymeshlab, crashes the process on a cut header. trimesh reads an ASCII PLY of
+polygons, but splits them into fans, which a concave polygon overflows; it is read here too.
+The file is walked row by row
 with every length checked, so a damaged file is refused with its reason, and polygons are
 split into triangles inside them (``geometry.polygons``; their winding, which the solid fill
 counts, is kept)."""
@@ -15,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.geometry.polygons import triangulate
+from archcomplete.geometry.polygons import triangles_of
 
 _TYPES = {"char": "b", "int8": "b", "uchar": "B", "uint8": "B", "short": "h", "int16": "h", "ushort": "H",
           "uint16": "H", "int": "i", "int32": "i", "uint": "I", "uint32": "I", "float": "f", "float32": "f",
@@ -36,7 +38,7 @@ def _header(data: bytes) -> tuple[str, list[tuple[str, int, list[tuple]]], int]:
         if not words or words[0] in ("ply", "comment", "obj_info"):
             continue
         if words[0] == "format":
-            order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(words[1], "")
+            order = {"binary_little_endian": "<", "binary_big_endian": ">", "ascii": "ascii"}.get(words[1], "")
         elif words[0] == "element":
             elements.append((words[1], int(words[2]), []))
         elif words[0] == "property" and elements:
@@ -45,14 +47,25 @@ def _header(data: bytes) -> tuple[str, list[tuple[str, int, list[tuple]]], int]:
             else:
                 elements[-1][2].append((words[2], _TYPES[words[1]]))
     if not order:
-        raise ValueError("not a binary PLY")
+        raise ValueError("a format that is not ascii or binary")
     return order, elements, body
 
 
+def is_ascii_ply(path: Path) -> bool:
+    """Whether the PLY's header says ascii (read here: trimesh reads it, but splits its
+    polygons into fans that a concave one overflows)."""
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+    return head.startswith(b"ply") and b"format ascii" in head
+
+
 def read_polygon_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (n, 3) float64, triangles (m, 3) int64) of a binary PLY of any polygons."""
+    """(vertices (n, 3) float64, triangles (m, 3) int64) of a PLY of any polygons."""
     data = path.read_bytes()
     order, elements, pos = _header(data)
+    if order == "ascii":
+        points, corners = _ascii_body(data[pos:], elements)
+        return points, triangles_of(points, corners)
     vertices: np.ndarray | None = None
     faces: list[np.ndarray] | None = None
     for name, count, props in elements:
@@ -82,12 +95,79 @@ def read_polygon_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
                     polygons.append(np.frombuffer(data, order + prop[2], n, pos).astype(np.int64))
                 pos += n * size
         if name == "face":
-            faces = [p for p in polygons if len(p) >= 3]
+            faces = polygons
     if pos != len(data):
         raise ValueError(f"the header describes {pos} bytes, the file has {len(data)}")
     if vertices is None or faces is None:
         raise ValueError("no vertex or face element")
-    if any(len(p) and (p.min() < 0 or p.max() >= len(vertices)) for p in faces):
-        raise ValueError("a face refers to a vertex the file does not have")
-    pieces = [p[local] for p, local in zip(faces, triangulate(vertices, faces))]
-    return vertices, np.concatenate(pieces) if pieces else np.zeros((0, 3), np.int64)
+    return vertices, triangles_of(vertices, faces)
+
+
+def _ascii_body(body: bytes, elements: list[tuple[str, int, list[tuple]]]
+                ) -> tuple[np.ndarray, list[np.ndarray] | np.ndarray]:
+    """(vertices, polygons) of an ASCII PLY's body, read as the stream of numbers it is."""
+    words = body.split()
+    pos = 0
+    vertices: np.ndarray | None = None
+    faces: list[np.ndarray] | np.ndarray | None = None
+    for name, count, props in elements:
+        if all(len(p) == 2 for p in props):     # fixed rows: read at once
+            width = len(props)
+            if pos + count * width > len(words):
+                raise ValueError(f"element {name} runs past the end of the file")
+            if name == "vertex":
+                columns = [p[0] for p in props]
+                if not {"x", "y", "z"} <= set(columns):
+                    raise ValueError("a vertex element without x, y and z")
+                rows = np.array(words[pos:pos + count * width], np.float64).reshape(count, width)
+                vertices = rows[:, [columns.index(a) for a in ("x", "y", "z")]]
+            pos += count * width
+            continue
+        if name == "face" and len(props) == 1 and count and pos < len(words):
+            block = _one_size_block(words, pos, count)            # the common case, read at once
+            if block is not None:
+                faces, pos = block[:, 1:], pos + block.size
+                continue
+        polygons, pos = _walk_rows(words, pos, name, count, props)
+        if name == "face":
+            faces = polygons
+    if pos != len(words):
+        raise ValueError(f"the header describes {pos} numbers, the file has {len(words)}")
+    if vertices is None or faces is None:
+        raise ValueError("no vertex or face element")
+    return vertices, faces
+
+
+def _one_size_block(words: list[bytes], pos: int, count: int) -> np.ndarray | None:
+    """The (count, 1 + n) rows of a face list from ``pos`` when every row counts the same n
+    corners; None when they do not (the rows are then walked one by one)."""
+    try:
+        corners = int(words[pos])
+        end = pos + count * (corners + 1)
+        if corners < 0 or end > len(words):
+            return None
+        block = np.array(words[pos:end], np.int64).reshape(count, corners + 1)
+    except ValueError:
+        return None
+    return block if (block[:, 0] == corners).all() else None
+
+
+def _walk_rows(words: list[bytes], pos: int, name: str, count: int, props: list[tuple]
+               ) -> tuple[list[np.ndarray], int]:
+    """An element's rows of lists walked one by one from ``pos``: (the faces' corner lists,
+    the position after the element)."""
+    polygons: list[np.ndarray] = []
+    for _ in range(count):
+        for prop in props:
+            if pos >= len(words):
+                raise ValueError(f"element {name} runs past the end of the file")
+            if len(prop) == 2:
+                pos += 1
+                continue
+            n = int(words[pos])
+            if n < 0 or pos + 1 + n > len(words):
+                raise ValueError(f"element {name} runs past the end of the file")
+            if name == "face" and prop[0] in ("vertex_indices", "vertex_index"):
+                polygons.append(np.array(words[pos + 1:pos + 1 + n], np.int64))
+            pos += 1 + n
+    return polygons, pos

@@ -34,6 +34,35 @@ def triangulate(vertices: np.ndarray, polygons: list[np.ndarray]) -> list[np.nda
     return out
 
 
+def triangles_of(vertices: np.ndarray, polygons: list[np.ndarray] | np.ndarray) -> np.ndarray:
+    """(m, 3) triangles of polygons read from a file (index arrays of any sizes, or a (k, n)
+    array of one size), each checked against the vertices and split inside itself;
+    polygons of fewer than 3 corners give none. Grouped by size, not in the file's order."""
+    if isinstance(polygons, np.ndarray):
+        groups = [polygons.astype(np.int64)] if polygons.size else []
+    else:
+        by_size: dict[int, list[np.ndarray]] = {}
+        for polygon in polygons:
+            by_size.setdefault(len(polygon), []).append(polygon)
+        groups = [np.stack(rows).astype(np.int64) for rows in by_size.values()]
+    groups = [g for g in groups if g.shape[1] >= 3]
+    if any(g.min() < 0 or g.max() >= len(vertices) for g in groups):
+        raise ValueError("a face refers to a vertex the file does not have")
+    pieces = [_split(vertices, g) for g in groups]
+    return np.concatenate(pieces) if pieces else np.zeros((0, 3), np.int64)
+
+
+def _split(vertices: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """(k, n) polygons of one size -> their (k * (n - 2), 3) triangles."""
+    size = indices.shape[1]
+    if size == 3:
+        return indices
+    triangles = indices[:, fan(size)]
+    for k in np.flatnonzero(_concave(vertices[indices])):
+        triangles[k] = indices[k][_ear_clipped(vertices[indices[k]])]
+    return triangles.reshape(-1, 3)
+
+
 def fan(size: int) -> np.ndarray:
     """The (size - 2, 3) fan of a polygon of ``size`` vertices from its first."""
     corner = np.arange(1, size - 1)
