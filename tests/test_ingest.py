@@ -356,6 +356,46 @@ def test_mm_ifc_gives_metres(realdata):
     assert len(walls) == 4 and all(p.closed for p in walls)
 
 
+def test_an_ifczip_reads_as_the_ifc_it_holds_and_a_bad_one_is_named(realdata, tmp_path):
+    """Revit and Archicad export IFC zipped (.ifczip), which was "unsupported format". It now
+    reads as the one .ifc in it; a zip that holds none or several, one that is encrypted,
+    and one whose .ifc unzips beyond the size limit are refused with the reason."""
+    import zipfile
+
+    from archcomplete.apps.inputs import HOUSE_SUFFIXES
+    from archcomplete.geometry.ingest import SUPPORTED_SUFFIXES, house_sources
+    from archcomplete.geometry.voxelize import voxelize_house
+
+    ifc = realdata / "ifc" / "BasicHouse.ifc"
+    with zipfile.ZipFile(tmp_path / "BasicHouse.ifczip", "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.write(ifc, "exports/BasicHouse.ifc")
+    plain, zipped = load_house(ifc), load_house(tmp_path / "BasicHouse.ifczip")
+    assert sorted((p.name, p.label) for p in zipped.parts) == sorted((p.name, p.label) for p in plain.parts)
+    assert np.array_equal(voxelize_house(zipped, 64).occ, voxelize_house(plain, 64).occ)
+    assert house_sources([tmp_path]) == [tmp_path / "BasicHouse.ifczip"]       # data build finds it in a folder
+    assert set(SUPPORTED_SUFFIXES) == HOUSE_SUFFIXES
+    with zipfile.ZipFile(tmp_path / "none.ifczip", "w") as archive:
+        archive.writestr("readme.txt", "no model here")
+    with zipfile.ZipFile(tmp_path / "two.ifczip", "w") as archive:
+        archive.write(ifc, "a.ifc")
+        archive.write(ifc, "b.ifc")
+    data = bytearray((tmp_path / "BasicHouse.ifczip").read_bytes())
+    for header, flags_at in ((b"PK\x03\x04", 6), (b"PK\x01\x02", 8)):          # mark the member encrypted
+        data[data.index(header) + flags_at] |= 1
+    (tmp_path / "locked.ifczip").write_bytes(bytes(data))
+    (tmp_path / "fake.ifczip").write_text("ISO-10303-21;")
+    for name, reason, config in (
+            ("none.ifczip", r"the zip holds no \.ifc file \(it holds readme\.txt\)", None),
+            ("two.ifczip", r"the zip holds 2 IFC files \(a\.ifc, b\.ifc\): unzip it and give one", None),
+            ("locked.ifczip", r"its exports/BasicHouse\.ifc cannot be unzipped: encrypted", None),
+            ("fake.ifczip", r"not a readable IFCZIP file \(not a zip archive", None),
+            ("BasicHouse.ifczip", r"its exports/BasicHouse\.ifc exceeds the limit of 0.02 MiB unzipped",
+             IngestConfig(max_file_mb=0.02))):
+        with pytest.raises(InputError, match=rf"^{tmp_path / name}: {reason}"):
+            load_house(tmp_path / name, config)
+    assert not list(tmp_path.glob("*.ifc"))                                     # nothing unzipped beside them
+
+
 def test_ifc_labels_from_classes_and_aggregates(realdata):
     house = load_house(realdata / "ifc" / "AC20-FZK-Haus.ifc")
     fzk = Counter(p.label for p in house.parts)

@@ -13,7 +13,9 @@ from archcomplete.errors import InputError, first_line, parse_json
 from archcomplete.files import store_row
 from archcomplete.geometry.voxelize import VoxelGrid
 
-HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".ifc"}
+# geometry.ingest.SUPPORTED_SUFFIXES, spelt out so that this module does not import trimesh
+# (a test holds the two equal)
+HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".ifc", ".ifczip"}
 VOXEL_SUFFIXES = {".vox", ".gox", ".binvox"}
 
 

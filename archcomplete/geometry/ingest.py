@@ -19,6 +19,7 @@ from archcomplete.errors import InputError
 from archcomplete.files import sha256_of
 from archcomplete.geometry.design_frame import DesignFrame
 from archcomplete.geometry.ifc import read_ifc_file
+from archcomplete.geometry.ifc_zip import IFCZIP_SUFFIX, unzipped_ifc
 from archcomplete.geometry.ingest_config import IngestConfig
 from archcomplete.geometry.labels import Labeller
 from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file
@@ -32,7 +33,7 @@ from archcomplete.geometry.units import (
     unit_scale,
 )
 
-SUPPORTED_SUFFIXES = MESH_SUFFIXES + (".ifc",)
+SUPPORTED_SUFFIXES = MESH_SUFFIXES + (".ifc", IFCZIP_SUFFIX)
 ABSURD_COORDINATE_M = 1e6  # beyond this a coordinate is corrupt, whatever the unit
 
 
@@ -95,8 +96,8 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
     notes: list[str] = []
     frame = None
     try:
-        if suffix == ".ifc":
-            raw, unit, up, frame, skipped = _read_ifc(path, labeller, cfg)
+        if suffix in (".ifc", IFCZIP_SUFFIX):
+            raw, unit, up, frame, skipped = _read_ifc_or_zip(path, labeller, cfg)
             if skipped:
                 notes.append(f"skipped {sum(skipped.values())} elements that are not building mass: "
                              + ", ".join(f"{why} {n}" for why, n in sorted(skipped.items())))
@@ -186,6 +187,18 @@ def _names_the_file(name: str, path: Path) -> bool:
     labelled by it, every unnamed part of ``front_door_house.obj`` was a door, and every part of
     ``site_model.obj`` ground, all dropped ("every part was dropped")."""
     return name in (path.name, path.stem) or re.fullmatch(re.escape(path.name) + r"_\d+", name) is not None
+
+
+def _read_ifc_or_zip(path: Path, labeller: Labeller, cfg: IngestConfig):
+    """An .ifc, or the one .ifc of an .ifczip (``geometry.ifc_zip``), whose refusals then
+    name the zip and the file in it."""
+    if path.suffix.lower() != IFCZIP_SUFFIX:
+        return _read_ifc(path, labeller, cfg)
+    with unzipped_ifc(path, int(cfg.max_file_mb * 2**20)) as (ifc, name):
+        try:
+            return _read_ifc(ifc, labeller, cfg)
+        except InputError as exc:
+            raise InputError(path, f"{name}: {exc.reason}") from None
 
 
 def _read_ifc(path: Path, labeller: Labeller, cfg: IngestConfig):
