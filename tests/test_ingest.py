@@ -252,6 +252,29 @@ def test_a_draco_compressed_glb_reads_as_its_plain_twin_and_an_unknown_extension
     assert np.array_equal(voxelize_house(load_house(tmp_path / "unlit.glb"), 64).occ, plain)   # materials only
 
 
+def test_a_gltf_mesh_drawn_as_a_triangle_fan_is_refused_not_left_out(tmp_path):
+    """trimesh reads triangle lists and strips and skips a TRIANGLE_FAN primitive without a
+    word: a house whose wall is so drawn read as the house without it."""
+    import json
+    import struct
+
+    scene = trimesh.Scene()
+    scene.add_geometry(box(0, 0, 0, 10, 8, 3), node_name="Slab", geom_name="Slab")
+    scene.add_geometry(box(0, 0, 3, 10, 0.3, 6), node_name="Wall_South", geom_name="Wall_South")
+    glb = scene.export(file_type="glb")
+    tree = json.loads(glb[20:20 + struct.unpack("<I", glb[12:16])[0]])
+    for mesh in tree["meshes"]:
+        if mesh["name"] == "Wall_South":
+            mesh["primitives"][0]["mode"] = 6
+    (tmp_path / "fan.glb").write_bytes(_glb_with(glb, meshes=tree["meshes"]))
+    assert len(trimesh.load_scene(tmp_path / "fan.glb").geometry) == 1                  # what trimesh makes of it
+    with pytest.raises(InputError, match=r"fan.glb: draws 1 mesh \(Wall_South\) as TRIANGLE_FAN, which this reader "
+                                         r"does not read; export it as triangles"):
+        load_house(tmp_path / "fan.glb")
+    (tmp_path / "plain.glb").write_bytes(glb)
+    assert sorted(p.name for p in load_parts(tmp_path / "plain.glb")) == ["Slab", "Wall_South"]
+
+
 def _instanced(scene_glb: bytes, attributes: dict[str, np.ndarray], view_cut: int = 0,
                required: bool = False) -> tuple[dict, bytes]:
     """The JSON and binary chunk of a GLB whose mesh node draws its mesh once per row of

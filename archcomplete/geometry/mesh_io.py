@@ -108,6 +108,22 @@ def check_gltf_extensions(path: Path, tree: dict) -> None:
                                    "(pip install DracoPy)") from None
 
 
+_TRIANGLE_FAN = 6
+
+
+def check_gltf_primitives(path: Path, tree: dict) -> None:
+    """Refuse a glTF drawing a mesh as a TRIANGLE_FAN, which trimesh skips without a word
+    (it reads triangles and strips): a wall so drawn was left out of the house unseen."""
+    meshes = tree.get("meshes", [])
+    fans = [str(mesh.get("name", f"mesh {i}")) for i, mesh in enumerate(meshes if isinstance(meshes, list) else [])
+            if isinstance(mesh, dict) and any(isinstance(p, dict) and p.get("mode") == _TRIANGLE_FAN
+                                              for p in mesh.get("primitives", []) or [])]
+    if fans:
+        named = ", ".join(fans[:3]) + (" ..." if len(fans) > 3 else "")
+        raise InputError(path, f"draws {len(fans)} mesh{'es' if len(fans) > 1 else ''} ({named}) as TRIANGLE_FAN, "
+                               f"which this reader does not read; export {'them' if len(fans) > 1 else 'it'} as triangles")
+
+
 def recorded_frame(path: Path, gltf: dict | None = None) -> DesignFrame | None:
     """The design grid a mesh file archcomplete wrote records (``geometry.design_frame``):
     a glTF's asset extras (``gltf``: its JSON), an OBJ's or PLY's header comment; None for
@@ -139,6 +155,7 @@ def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMes
     gltf = gltf_tree(path) if suffix in Y_UP_FORMATS else None   # read once: a .gltf may embed its buffers
     if gltf is not None:
         check_gltf_extensions(path, gltf)
+        check_gltf_primitives(path, gltf)
     kwargs = {"process": False}
     if suffix == ".obj":
         # a part per object (o), group (g) and material (usemtl) run, each named by them. The
