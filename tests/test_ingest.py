@@ -568,6 +568,30 @@ def test_a_concave_polygon_is_split_inside_itself_in_obj_and_ply(tmp_path):
             load_house(tmp_path / name)
 
 
+def test_a_georeferenced_house_reads_as_its_twin_at_the_origin(tmp_path):
+    """Models exported in survey coordinates (UTM, national grids) sit millions of metres from
+    the origin, and every one was refused: "absurd coordinates (|x| up to 5.43e+06 m)". They
+    read as their twin at the origin; single precision there costs detail, and the notes say
+    so for a format that stores it."""
+    from archcomplete.geometry.voxelize import voxelize_house
+
+    house = box(0.125, 0.25, 0, 10.125, 8.25, 3)
+    far = house.copy().apply_translation([512345.678, 5432101.234, 312.5])
+    _write_obj(tmp_path / "local.obj", house)
+    _write_obj(tmp_path / "utm.obj", far)
+    local, utm = (load_house(tmp_path / n, IngestConfig(up="z")) for n in ("local.obj", "utm.obj"))
+    assert np.array_equal(voxelize_house(utm, 64).occ, voxelize_house(local, 64).occ)
+    assert np.array_equal(voxelize_house(utm, 512).occ, voxelize_house(local, 512).occ)
+    assert not any("single precision" in note for note in utm.notes)             # OBJ is text, as written
+    (tmp_path / "utm.stl").write_bytes(trimesh.exchange.stl.export_stl(far))
+    (note,) = [n for n in load_house(tmp_path / "utm.stl", IngestConfig(up="z")).notes if "single" in n]
+    assert note.startswith("coordinates reach 5.43e+06 m, stored in single precision, which is accurate there only "
+                           "to 0.5 m")
+    _write_obj(tmp_path / "corrupt.obj", house.copy().apply_translation([2e8, 0, 0]))
+    with pytest.raises(InputError, match=r"corrupt.obj: absurd coordinates \(\|x\| up to 2e\+08 m\)"):
+        load_house(tmp_path / "corrupt.obj")
+
+
 def test_unit_override_and_plausibility(tmp_path):
     mm = box(0, 0, 0, 12000, 9000, 6000)
     _write_obj(tmp_path / "mm.obj", mm, header="# Rhino")

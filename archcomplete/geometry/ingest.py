@@ -34,7 +34,13 @@ from archcomplete.geometry.units import (
 )
 
 SUPPORTED_SUFFIXES = MESH_SUFFIXES + (".ifc", IFCZIP_SUFFIX)
-ABSURD_COORDINATE_M = 1e6  # beyond this a coordinate is corrupt, whatever the unit
+# beyond this a coordinate is corrupt, whatever the unit. Georeferenced models are not: national
+# grids and UTM put houses at up to 1e7 m (a UTM northing south of the equator), Earth-centred
+# coordinates (3D Tiles) at 6.4e6 m; at 1e6 every such file was refused as absurd
+ABSURD_COORDINATE_M = 1e8
+# single precision is accurate to 1 cm only up to about 1.3e5 m: beyond, say what it costs
+FLOAT32_NOTE_M = 1.3e5
+FLOAT32_FORMATS = (".glb", ".gltf", ".stl", ".ply")   # binary ones store float32 (a PLY may say double)
 
 
 @dataclass
@@ -121,6 +127,10 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
             raise InputError(path, "NaN or infinite vertex coordinates")
         if np.abs(verts).max() > ABSURD_COORDINATE_M:
             raise InputError(path, f"absurd coordinates (|x| up to {np.abs(verts).max():.3g} m)")
+    far = max(float(np.abs(verts).max()) for verts, *_ in raw)
+    if far > FLOAT32_NOTE_M and suffix in FLOAT32_FORMATS and all(_single_precision(verts) for verts, *_ in raw):
+        notes.append(f"coordinates reach {far:.3g} m, stored in single precision, which is accurate there only "
+                     f"to {float(np.spacing(np.float32(far))):.2g} m: export it nearer the origin for its detail")
 
     try:
         parts = [_make_part(v, f, label, name, cls, cfg) for v, f, label, name, cls in raw]
@@ -131,6 +141,11 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
         notes.append(f"records the grid of the design it was written from ({frame.resolution}^3 at "
                      f"{frame.pitch_m:g} m, origin {', '.join(f'{v:g}' for v in frame.origin_m)}): voxelised on it")
     return House(path, parts, sha256_of(path), unit, up, notes, frame)
+
+
+def _single_precision(vertices: np.ndarray) -> bool:
+    """Whether every coordinate is a float32, as a glTF's, a binary STL's and most PLY's are."""
+    return bool(np.array_equal(vertices.astype(np.float32).astype(np.float64), vertices))
 
 
 def _check_file(path: Path, cfg: IngestConfig) -> None:
