@@ -275,6 +275,61 @@ def test_a_gltf_mesh_drawn_as_a_triangle_fan_is_refused_not_left_out(tmp_path):
     assert sorted(p.name for p in load_parts(tmp_path / "plain.glb")) == ["Slab", "Wall_South"]
 
 
+def _quantised_box(dtype: str, normalized: bool, scale: list[float]) -> tuple[dict, bytes]:
+    """(JSON, binary) of a unit cube whose POSITIONs are integers of ``dtype``, normalised or
+    not, scaled by its node, as KHR_mesh_quantization allows."""
+    cube = trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]])
+    top = np.iinfo(dtype).max if normalized else 1
+    padded = np.zeros((8, 4), dtype)                                  # a vertex's stride is a multiple of 4 bytes
+    padded[:, :3] = np.round(cube.vertices * top)
+    positions, stride = padded.tobytes(), padded.strides[0]
+    indices = cube.faces.astype(np.uint16).tobytes()
+    component = {"int8": 5120, "int16": 5122, "uint16": 5123}[dtype]
+    tree = {"asset": {"version": "2.0"}, "extensionsUsed": ["KHR_mesh_quantization"],
+            "extensionsRequired": ["KHR_mesh_quantization"], "scene": 0, "scenes": [{"nodes": [0]}],
+            "nodes": [{"name": "Wall", "mesh": 0, "scale": scale}],
+            "meshes": [{"name": "Wall", "primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+            "buffers": [{"byteLength": len(positions) + len(indices)}],
+            "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": len(positions), "byteStride": stride},
+                            {"buffer": 0, "byteOffset": len(positions), "byteLength": len(indices)}],
+            "accessors": [{"bufferView": 0, "componentType": component, "normalized": normalized, "count": 8,
+                           "type": "VEC3", "min": [0, 0, 0], "max": [top] * 3},
+                          {"bufferView": 1, "componentType": 5123, "count": cube.faces.size, "type": "SCALAR"}]}
+    return tree, positions + indices
+
+
+def test_normalised_integer_positions_are_scaled_as_khr_mesh_quantization_says(tmp_path):
+    """trimesh ignores ``normalized`` on a POSITION accessor, so a quantised glTF (gltfpack -vpn)
+    came in 32767 times too large: "house spans 3.277e+05 m". Such positions are decoded first;
+    integers that are not normalised read as before."""
+    import json
+    import struct
+
+    from archcomplete.geometry.voxelize import voxelize_house
+
+    twin = trimesh.Scene()
+    twin.add_geometry(box(0, 0, 0, 10, 3, 8), node_name="Wall", geom_name="Wall")    # Y up, as glTF is
+    (tmp_path / "twin.glb").write_bytes(twin.export(file_type="glb"))
+    expected = voxelize_house(load_house(tmp_path / "twin.glb"), 64).occ
+    for name, dtype, normalized in (("short.glb", "int16", True), ("byte.glb", "int8", True), ("ushort.gltf", "uint16", True),
+                                    ("plain.glb", "uint16", False)):
+        tree, binary = _quantised_box(dtype, normalized, [10.0, 3.0, 8.0])
+        path = tmp_path / name
+        if path.suffix == ".gltf":
+            tree["buffers"][0]["uri"] = "box.bin"
+            (tmp_path / "box.bin").write_bytes(binary)
+            path.write_text(json.dumps(tree))
+        else:
+            text = json.dumps(tree).encode()
+            text += b" " * (-len(text) % 4)
+            body = (struct.pack("<II", len(text), 0x4E4F534A) + text
+                    + struct.pack("<II", len(binary), 0x004E4942) + binary)
+            path.write_bytes(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
+        (part,) = load_parts(path)
+        assert np.allclose(part.mesh.extents, [10, 8, 3]), name
+        assert np.array_equal(voxelize_house(load_house(path), 64).occ, expected), name
+
+
 def _instanced(scene_glb: bytes, attributes: dict[str, np.ndarray], view_cut: int = 0,
                required: bool = False) -> tuple[dict, bytes]:
     """The JSON and binary chunk of a GLB whose mesh node draws its mesh once per row of

@@ -50,18 +50,19 @@ class GltfBuffers:
             raise ValueError(f"buffer {index}'s file {uri} is not beside the file")
         return beside.read_bytes()
 
-    def accessor(self, index: int, kind: str) -> np.ndarray:
+    def accessor(self, index: int, kind: str, user: str = EXTENSION) -> np.ndarray:
         """(count, width) float64 values of accessor ``index`` of type ``kind``; normalised
-        integers scaled to [-1, 1] or [0, 1] as the glTF specification says."""
+        integers scaled to [-1, 1] or [0, 1] as the glTF specification says. ``user``: what
+        names the accessor, for the refusals."""
         accessors = self.tree.get("accessors", [])
         if not isinstance(index, int) or not 0 <= index < len(accessors):
-            raise ValueError(f"{EXTENSION} names accessor {index!r}, which the file does not have")
+            raise ValueError(f"{user} names accessor {index!r}, which the file does not have")
         acc = accessors[index]
         if acc.get("type") != kind or acc.get("componentType") not in _COMPONENTS:
             raise ValueError(f"accessor {index} is {acc.get('type')} of component type {acc.get('componentType')}, "
                              f"expected {kind}")
         if "sparse" in acc:
-            raise ValueError(f"accessor {index} is sparse, which this reader does not read for {EXTENSION}")
+            raise ValueError(f"accessor {index} is sparse, which this reader does not read for {user}")
         count, width = int(acc.get("count", 0)), _WIDTH[kind]
         dtype = np.dtype(_COMPONENTS[acc["componentType"]])
         if "bufferView" not in acc:   # no data: all zeros, by the specification

@@ -16,6 +16,7 @@ import trimesh.resolvers
 from archcomplete.errors import InputError
 from archcomplete.geometry.design_frame import GLTF_EXTRAS_KEY, DesignFrame
 from archcomplete.geometry.gltf_instances import EXTENSION, GltfBuffers, instance_matrices, instancing_by_node
+from archcomplete.geometry.gltf_positions import normalised_positions, with_float_positions
 from archcomplete.geometry.polygons import fan, triangulate
 
 # trimesh logs what it recovers from (a face normal it could not read, a texture not found) as
@@ -163,7 +164,13 @@ def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMes
         # by material alone, so Blender's objects (Door, Wall_South) all took the first one's
         # name, or, with no usemtl, became one part, and a door was voxelised with the walls
         kwargs.update(split_objects=True, split_groups=True, group_material=True)
-    scene = _load_obj_scene(path, kwargs) if suffix == ".obj" else _load_scene(path, kwargs)
+    if suffix == ".obj":
+        scene = _load_obj_scene(path, kwargs)
+    elif gltf is not None and (quantised := normalised_positions(gltf)):
+        scene = trimesh.load_scene(io.BytesIO(with_float_positions(path, gltf, quantised)), file_type=suffix[1:],
+                                   resolver=trimesh.resolvers.FilePathResolver(str(path)), process=False)
+    else:
+        scene = _load_scene(path, kwargs)
     instanced = instancing_by_node(scene) if gltf is not None else {}
     buffers = GltfBuffers(path, gltf) if instanced and gltf is not None else None
     out: list[RawMesh] = []
