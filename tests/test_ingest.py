@@ -275,6 +275,40 @@ def test_a_gltf_mesh_drawn_as_a_triangle_fan_is_refused_not_left_out(tmp_path):
     assert sorted(p.name for p in load_parts(tmp_path / "plain.glb")) == ["Slab", "Wall_South"]
 
 
+def test_a_gltf_node_the_editor_hides_is_left_out_with_all_below_it(tmp_path):
+    """Godot marks hidden nodes with KHR_node_visibility and requires the extension, so its
+    file was refused ("requires the glTF extension KHR_node_visibility"); a file that only used
+    it had its hidden reference boxes voxelised with the house. Hidden nodes, and everything
+    below them, are now left out, as the editors' hidden layers are."""
+    import json
+    import struct
+
+    scene = trimesh.Scene()
+    scene.add_geometry(box(0, 0, 0, 10, 3, 8), node_name="House", geom_name="House")
+    scene.graph.update(frame_to="Reference", frame_from=scene.graph.base_frame)
+    scene.add_geometry(box(20, 0, 0, 24, 3, 4), node_name="Massing", geom_name="Massing", parent_node_name="Reference")
+    scene.add_geometry(box(0, 0, 10, 2, 1, 12), node_name="Sketch", geom_name="Sketch")
+    glb = scene.export(file_type="glb")
+    tree = json.loads(glb[20:20 + struct.unpack("<I", glb[12:16])[0]])
+    for node in tree["nodes"]:
+        if node.get("name") in ("Reference", "Sketch"):
+            node["extensions"] = {"KHR_node_visibility": {"visible": False}}
+        if node.get("name") == "House":
+            node["extensions"] = {"KHR_node_visibility": {"visible": True}}
+    required = ["KHR_node_visibility"]
+    (tmp_path / "godot.glb").write_bytes(_glb_with(glb, nodes=tree["nodes"], extensionsUsed=required,
+                                                   extensionsRequired=required))
+    (tmp_path / "house.glb").write_bytes(glb)                                     # the same, nothing hidden
+    assert [p.name for p in load_parts(tmp_path / "godot.glb")] == ["House"]
+    assert sorted(p.name for p in load_parts(tmp_path / "house.glb")) == ["House", "Massing", "Sketch"]
+    for node in tree["nodes"]:
+        if node.get("name") == "House":
+            node["extensions"] = {"KHR_node_visibility": {"visible": False}}
+    (tmp_path / "hidden.glb").write_bytes(_glb_with(glb, nodes=tree["nodes"], extensionsUsed=required))
+    with pytest.raises(InputError, match=r"hidden.glb: every mesh is hidden \(KHR_node_visibility\)"):
+        load_house(tmp_path / "hidden.glb")
+
+
 def _quantised_box(dtype: str, normalized: bool, scale: list[float]) -> tuple[dict, bytes]:
     """(JSON, binary) of a unit cube whose POSITIONs are integers of ``dtype``, normalised or
     not, scaled by its node, as KHR_mesh_quantization allows."""

@@ -57,9 +57,12 @@ def check_stl_size(path: Path) -> None:
 
 
 # what a glTF may require that this reader reads: Draco-compressed and quantised geometry
-# (trimesh decodes Draco with DracoPy), GPU instances (geometry.gltf_instances), and what
-# changes only materials, textures and lights
-READ_GLTF_EXTENSIONS = ("KHR_draco_mesh_compression", "KHR_mesh_quantization", "EXT_mesh_gpu_instancing")
+# (trimesh decodes Draco with DracoPy; geometry.gltf_positions), GPU instances
+# (geometry.gltf_instances), hidden nodes (hidden_nodes), and what changes only materials,
+# textures and lights
+READ_GLTF_EXTENSIONS = ("KHR_draco_mesh_compression", "KHR_mesh_quantization", "EXT_mesh_gpu_instancing",
+                        "KHR_node_visibility")
+VISIBILITY = "KHR_node_visibility"
 INERT_GLTF_PREFIXES = ("KHR_materials_", "KHR_texture_", "EXT_texture_", "MSFT_texture_", "KHR_lights_")
 
 
@@ -125,6 +128,21 @@ def check_gltf_primitives(path: Path, tree: dict) -> None:
                                f"which this reader does not read; export {'them' if len(fans) > 1 else 'it'} as triangles")
 
 
+def hidden_nodes(scene: trimesh.Scene) -> set[str]:
+    """The graph nodes a glTF hides (``KHR_node_visibility``, visible false), with every node
+    below them. Left out as the editors' hidden layers are (Godot marks hidden nodes so, and
+    requires the extension); trimesh keeps a node's extensions on the graph edge into it."""
+    hidden = set()
+    for (_, child), data in scene.graph.transforms.edge_data.items():
+        extensions = (data.get("metadata") or {}).get("gltf_extensions")
+        visibility = extensions.get(VISIBILITY) if isinstance(extensions, dict) else None
+        if isinstance(visibility, dict) and visibility.get("visible") is False:
+            hidden.add(child)
+    for node in list(hidden):
+        hidden.update(scene.graph.transforms.successors(node))
+    return hidden
+
+
 def recorded_frame(path: Path, gltf: dict | None = None) -> DesignFrame | None:
     """The design grid a mesh file archcomplete wrote records (``geometry.design_frame``):
     a glTF's asset extras (``gltf``: its JSON), an OBJ's or PLY's header comment; None for
@@ -172,10 +190,13 @@ def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMes
     else:
         scene = _load_scene(path, kwargs)
     instanced = instancing_by_node(scene) if gltf is not None else {}
+    hidden = hidden_nodes(scene) if gltf is not None else set()
     buffers = GltfBuffers(path, gltf) if instanced and gltf is not None else None
     out: list[RawMesh] = []
     faces_read = 0
     for node in scene.graph.nodes_geometry:
+        if node in hidden:
+            continue
         transform, gname = scene.graph[node]
         geom = scene.geometry[gname]
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
@@ -192,6 +213,8 @@ def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMes
             vertices = trimesh.transform_points(vertices, transform)
         material = getattr(getattr(geom.visual, "material", None), "name", None) or ""
         out.append(RawMesh(vertices, faces, str(node), str(gname), str(material)))
+    if hidden and not out and scene.graph.nodes_geometry:
+        raise InputError(path, f"every mesh is hidden ({VISIBILITY}): nothing is shown to voxelise")
     return out, recorded_frame(path, gltf)
 
 
