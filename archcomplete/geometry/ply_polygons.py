@@ -96,11 +96,8 @@ def read_polygon_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
                 pos += n * size
         if name == "face":
             faces = polygons
-    if pos != len(data):
-        raise ValueError(f"the header describes {pos} bytes, the file has {len(data)}")
-    if vertices is None or faces is None:
-        raise ValueError("no vertex or face element")
-    return vertices, triangles_of(vertices, faces)
+    points, corners = _whole(pos, len(data), "bytes", vertices, faces)
+    return points, triangles_of(points, corners)
 
 
 def _ascii_body(body: bytes, elements: list[tuple[str, int, list[tuple]]]
@@ -131,8 +128,14 @@ def _ascii_body(body: bytes, elements: list[tuple[str, int, list[tuple]]]
         polygons, pos = _walk_rows(words, pos, name, count, props)
         if name == "face":
             faces = polygons
-    if pos != len(words):
-        raise ValueError(f"the header describes {pos} numbers, the file has {len(words)}")
+    return _whole(pos, len(words), "numbers", vertices, faces)
+
+
+def _whole(pos: int, size: int, unit: str, vertices: np.ndarray | None, faces: list[np.ndarray] | np.ndarray | None
+           ) -> tuple[np.ndarray, list[np.ndarray] | np.ndarray]:
+    """(vertices, faces) once the body has been read to its end, and held both."""
+    if pos != size:
+        raise ValueError(f"the header describes {pos} {unit}, the file has {size}")
     if vertices is None or faces is None:
         raise ValueError("no vertex or face element")
     return vertices, faces
