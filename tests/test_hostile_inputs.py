@@ -417,6 +417,12 @@ CASES = [
     ("stl-claims-1G-triangles", HOUSE, _stl_claims_1g),
     ("nan.stl", HOUSE, _stl_nan),
     ("off-bad-counts", HOUSE, _write("counts.off", b"OFF\n3 1 0\n0 0 0\n1 zero 0\n")),
+    ("off-claims-1G-vertices", HOUSE, _write("claims.off", b"OFF\n1000000000 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")),
+    ("ascii-ply-claims-1G-faces", HOUSE, _write("claims.ply", b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n"
+                                                b"property float y\nproperty float z\nelement face 1000000000\n"
+                                                b"property list uchar int vertex_indices\nend_header\n"
+                                                b"0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")),
+    ("random.ifczip", HOUSE, _random("random.ifczip")),
     ("10GB-file.obj", HOUSE, _sparse_10gb_obj),
     ("folder.obj", HOUSE, _folder_obj),
     ("unsupported.fbx", HOUSE, _write("house.fbx", b"Kaydara FBX Binary  \x00")),

@@ -19,7 +19,8 @@ def read_off(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (n, 3) float64, triangles (m, 3) int64) of an OFF file (OFF, COFF, NOFF or
     CNOFF: the colours and normals after a vertex's x y z, and a face's colour, are skipped)."""
     lines = [ln.split("#", 1)[0].split() for ln in path.read_bytes().decode("latin-1").splitlines()]
-    rows = iter(words for words in lines if words)
+    filled = [words for words in lines if words]
+    rows = iter(filled)
     header = next(rows, [])
     if not header or header[0].upper().lstrip("STCN4") != "OFF":
         raise ValueError("no OFF header")
@@ -29,6 +30,8 @@ def read_off(path: Path) -> tuple[np.ndarray, np.ndarray]:
     n_vertices, n_faces = int(counts[0]), int(counts[1])
     if n_vertices < 0 or n_faces < 0:
         raise ValueError(f"negative counts {n_vertices} and {n_faces}")
+    if n_vertices + n_faces > len(filled):               # before a loop of a billion rows that are not there
+        raise ValueError(f"it counts {n_vertices} vertices and {n_faces} faces in {len(filled)} lines")
     table = [next(rows, None) for _ in range(n_vertices)]
     if any(row is None or len(row) < 3 for row in table):
         raise ValueError(f"fewer than the {n_vertices} vertices of x y z it counts")
