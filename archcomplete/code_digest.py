@@ -28,7 +28,7 @@ from pathlib import Path
 PACKAGE = "archcomplete"
 # dependencies whose versions can change what a step writes (numerics, codecs, tessellation)
 DEPENDENCIES = ("numpy", "scipy", "torch", "zarr", "numcodecs", "trimesh", "ifcopenshell", "pymeshlab",
-                "scikit-image", "embreex", "DracoPy")
+                "scikit-image", "embreex", "DracoPy", "pycollada")
 DATA_SUFFIXES = (".json",)
 _MODULE_TEXT = re.compile(rf"{PACKAGE}(\.[A-Za-z_]\w*)+")
 

@@ -146,7 +146,7 @@ def test_voxelize_and_data_build_take_folders_and_refuse_one_without_houses(hous
     assert res.exit_code == 2 and "--out must be a folder" in res.stderr and not (tmp_path / "one.npz").exists()
     (tmp_path / "empty").mkdir()
     for folder, said in ((realdata / "vox", "the folder holds no house file (.obj, .gltf, .glb, .ply, .stl, .off, "
-                                            ".ifc, .ifczip), only 4 .vox"),
+                                            ".dae, .ifc, .ifczip), only 4 .vox"),
                          (tmp_path / "empty", "the folder is empty: give house files or folders of them"),
                          (tmp_path / "hosues", "no such file or folder")):    # a typo: the build recorded it
         for args in (["voxelize", str(folder), "--out", str(tmp_path / "w")],

@@ -423,6 +423,13 @@ CASES = [
                                                 b"property list uchar int vertex_indices\nend_header\n"
                                                 b"0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")),
     ("random.ifczip", HOUSE, _random("random.ifczip")),
+    ("random.dae", HOUSE, _random("random.dae")),
+    ("dae-not-collada", HOUSE, _write("svg.dae", b'<?xml version="1.0"?><svg xmlns="http://www.w3.org/2000/svg"/>')),
+    ("dae-instance-cycle", HOUSE, _write("cycle.dae", (
+        b'<?xml version="1.0"?><COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">'
+        b'<library_nodes><node id="L" name="Loop"><instance_node url="#L"/></node></library_nodes>'
+        b'<library_visual_scenes><visual_scene id="S"><node id="A"><instance_node url="#L"/></node></visual_scene>'
+        b'</library_visual_scenes><scene><instance_visual_scene url="#S"/></scene></COLLADA>'))),
     ("10GB-file.obj", HOUSE, _sparse_10gb_obj),
     ("folder.obj", HOUSE, _folder_obj),
     ("unsupported.fbx", HOUSE, _write("house.fbx", b"Kaydara FBX Binary  \x00")),

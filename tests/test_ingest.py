@@ -508,6 +508,76 @@ def test_an_ifczip_reads_as_the_ifc_it_holds_and_a_bad_one_is_named(realdata, tm
     assert not list(tmp_path.glob("*.ifc"))                                     # nothing unzipped beside them
 
 
+def _dae(geometries: dict[str, tuple[np.ndarray, list[list[int]]]], scene: str, library: str = "",
+         unit: float = 1.0, up: str | None = None) -> str:
+    """A COLLADA document: each geometry a <polylist> of its polygons, as SketchUp writes them."""
+    parts = []
+    for gid, (vertices, polygons) in geometries.items():
+        flat = " ".join(str(i) for p in polygons for i in p)
+        parts.append(
+            f'<geometry id="{gid}" name="{gid}"><mesh><source id="{gid}-p"><float_array id="{gid}-a" '
+            f'count="{vertices.size}">{" ".join(map(str, vertices.ravel()))}</float_array><technique_common>'
+            f'<accessor source="#{gid}-a" count="{len(vertices)}" stride="3"><param name="X" type="float"/>'
+            '<param name="Y" type="float"/><param name="Z" type="float"/></accessor></technique_common></source>'
+            f'<vertices id="{gid}-v"><input semantic="POSITION" source="#{gid}-p"/></vertices>'
+            f'<polylist count="{len(polygons)}"><input semantic="VERTEX" source="#{gid}-v" offset="0"/>'
+            f'<vcount>{" ".join(str(len(p)) for p in polygons)}</vcount><p>{flat}</p></polylist></mesh></geometry>')
+    axis = f"<up_axis>{up}</up_axis>" if up else ""
+    return ('<?xml version="1.0"?><COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">'
+            f'<asset><unit meter="{unit}" name="u"/>{axis}</asset>'
+            f'<library_geometries>{"".join(parts)}</library_geometries>'
+            f'<library_nodes>{library}</library_nodes>'
+            f'<library_visual_scenes><visual_scene id="S">{scene}</visual_scene></library_visual_scenes>'
+            '<scene><instance_visual_scene url="#S"/></scene></COLLADA>')
+
+
+def _box_polygons(x0, y0, z0, x1, y1, z1) -> tuple[np.ndarray, list[list[int]]]:
+    """A box as 8 corners and 6 outward quads."""
+    v = np.array([(x, y, z) for z in (z0, z1) for y in (y0, y1) for x in (x0, x1)], float)
+    return v, [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]]
+
+
+def test_a_collada_house_reads_in_metres_z_up_labelled_by_its_nodes(tmp_path):
+    """SketchUp and 3D Warehouse give house models as COLLADA (.dae), which was "unsupported
+    format". It reads in the unit and up axis its <asset> states, its meshes named by their
+    nodes (a component's instance_node included), so a door component is dropped."""
+    from archcomplete.geometry.voxelize import select_parts, voxelize_house
+
+    inch = 0.0254
+    house = _box_polygons(0, 0, 0, 10.2 / inch, 8.1 / inch, 3.3 / inch)             # SketchUp: inches, Z up
+    door = _box_polygons(0, 0, 0, 1 / inch, 0.2 / inch, 2.1 / inch)
+    scene = ('<node id="N1" name="SketchUp"><node id="N2" name="ID7"><instance_geometry url="#ID2"/></node>'
+             f'<node id="N3" name="instance_0"><matrix>1 0 0 {4 / inch} 0 1 0 {-0.2 / inch} 0 0 1 0 0 0 0 1</matrix>'
+             '<instance_node url="#ID8"/></node></node>')
+    library = '<node id="ID8" name="Door"><instance_geometry url="#ID9"/></node>'
+    (tmp_path / "sketchup.dae").write_text(_dae({"ID2": house, "ID9": door}, scene, library, inch, "Z_UP"))
+    parts = load_parts(tmp_path / "sketchup.dae")
+    kept, dropped = select_parts(parts)
+    assert [(p.name, p.label) for p in dropped] == [("Door", "door")] and len(kept) == 1
+    assert np.allclose(kept[0].mesh.extents, [10.2, 8.1, 3.3]) and kept[0].closed
+    assert np.allclose(dropped[0].mesh.bounds, [[4, -0.2, 0], [5, 0, 2.1]])
+    _write_obj(tmp_path / "twin.obj", box(0, 0, 0, 10.2, 8.1, 3.3))             # faces off the grid's planes
+    expected = voxelize_house(load_house(tmp_path / "twin.obj", IngestConfig(up="z")), 64).occ
+    assert np.array_equal(voxelize_house(load_house(tmp_path / "sketchup.dae"), 64).occ, expected)
+    # Y up (COLLADA's default) in metres, an L-shaped cap as one concave polygon
+    outline = [(10, 0), (10, 5), (5, 5), (5, 10), (0, 10), (0, 0)]
+    n = len(outline)
+    v = np.array([(x, z, -y) for z in (0.0, 3.3) for x, y in outline])                 # (x, y, z) Z up -> Y up
+    polygons = [list(range(n))[::-1], list(range(n, 2 * n))] + [[i, (i + 1) % n, n + (i + 1) % n, n + i]
+                                                                  for i in range(n)]
+    (tmp_path / "slab.dae").write_text(_dae({"G": (v, polygons)}, '<node id="A" name="Slab"><instance_geometry '
+                                                                  'url="#G"/></node>'))
+    (part,) = load_parts(tmp_path / "slab.dae")
+    assert part.label == "slab" and np.isclose(part.mesh.area, 282.0) and np.allclose(part.mesh.extents, [10, 10, 3.3])
+    for name, text, reason in (("noscene.dae", _dae({"G": (v, polygons)}, "").replace(
+                                   '<scene><instance_visual_scene url="#S"/></scene>', ""), "no <scene>"),
+                               ("x.dae", _dae({"G": (v, polygons)}, "", up="X_UP"), "up axis X_UP"),
+                               ("cut.dae", _dae({"G": (v, polygons)}, "")[:-40], r"XML Parsing Error")):
+        (tmp_path / name).write_text(text)
+        with pytest.raises(InputError, match=rf"{name}: not a readable DAE file \(.*{reason}"):
+            load_house(tmp_path / name)
+
+
 def test_ifc_labels_from_classes_and_aggregates(realdata):
     house = load_house(realdata / "ifc" / "AC20-FZK-Haus.ifc")
     fzk = Counter(p.label for p in house.parts)

@@ -15,7 +15,7 @@ from archcomplete.geometry.voxelize import VoxelGrid
 
 # geometry.ingest.SUPPORTED_SUFFIXES, spelt out so that this module does not import trimesh
 # (a test holds the two equal)
-HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".ifc", ".ifczip"}
+HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".dae", ".ifc", ".ifczip"}
 VOXEL_SUFFIXES = {".vox", ".gox", ".binvox"}
 
 

@@ -33,7 +33,8 @@ from archcomplete.geometry.units import (
     unit_scale,
 )
 
-SUPPORTED_SUFFIXES = MESH_SUFFIXES + (".ifc", IFCZIP_SUFFIX)
+COLLADA_SUFFIX = ".dae"
+SUPPORTED_SUFFIXES = MESH_SUFFIXES + (COLLADA_SUFFIX, ".ifc", IFCZIP_SUFFIX)
 # beyond this a coordinate is corrupt, whatever the unit. Georeferenced models are not: national
 # grids and UTM put houses at up to 1e7 m (a UTM northing south of the equator), Earth-centred
 # coordinates (3D Tiles) at 6.4e6 m; at 1e6 every such file was refused as absurd
@@ -107,6 +108,9 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
             if skipped:
                 notes.append(f"skipped {sum(skipped.values())} elements that are not building mass: "
                              + ", ".join(f"{why} {n}" for why, n in sorted(skipped.items())))
+        elif suffix == COLLADA_SUFFIX:
+            raw, unit, up, why = _read_collada(path, labeller, cfg, notes)
+            notes.append(f"up axis {up}: {why}")
         else:
             raw, unit, up, why, frame = _read_mesh(path, labeller, cfg, notes)
             notes.append(f"up axis {up}: {why}")
@@ -161,6 +165,20 @@ def _check_file(path: Path, cfg: IngestConfig) -> None:
         raise InputError(path, "empty file")
     if size > cfg.max_file_mb * 2**20:
         raise InputError(path, f"file of {size / 2**20:.0f} MiB exceeds the limit of {cfg.max_file_mb:.0f} MiB")
+
+
+def _read_collada(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[str]):
+    """A COLLADA file states its unit and up axis (``geometry.dae`` applies them), so
+    ``--unit`` and ``--up`` are noted as ignored, as for IFC."""
+    from archcomplete.geometry.dae import read_collada
+
+    dae = read_collada(path, cfg.max_faces)
+    if cfg.unit or cfg.up != "auto":
+        notes.append("ignored --unit/--up: a COLLADA file states its unit and up axis")
+    raw = [(m.vertices, m.faces, labeller.from_names(n for n in (m.node, m.geometry, m.material)
+                                                     if not _names_the_file(n, path)),
+            f"{m.node or m.geometry} [{m.material}]" if m.material else (m.node or m.geometry), "") for m in dae.meshes]
+    return raw, f"m (from the file's unit, {dae.unit_m:g} m)", "z", f"the file says {dae.up_axis} (turned Z up)"
 
 
 def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[str]):
