@@ -578,6 +578,46 @@ def test_a_collada_house_reads_in_metres_z_up_labelled_by_its_nodes(tmp_path):
             load_house(tmp_path / name)
 
 
+def test_an_ifc_element_whose_geometry_cannot_be_made_is_named_not_lost_unseen(tmp_path):
+    """ifcopenshell's iterator leaves out an element whose geometry it cannot make (here a
+    wall extruded by 0 m), with only a line in its own log: the house voxelised without the
+    wall and no one was told. The house still reads; its notes and voxelize name the wall."""
+    import ifcopenshell
+    import ifcopenshell.api
+
+    f = ifcopenshell.file(schema="IFC4")
+    project = ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="P")
+    ifcopenshell.api.run("unit.assign_unit", f)
+    model = ifcopenshell.api.run("context.add_context", f, context_type="Model")
+    body = ifcopenshell.api.run("context.add_context", f, context_type="Model", context_identifier="Body",
+                                target_view="MODEL_VIEW", parent=model)
+    storey = project
+    for cls in ("IfcSite", "IfcBuilding", "IfcBuildingStorey"):
+        child = ifcopenshell.api.run("root.create_entity", f, ifc_class=cls, name=cls)
+        ifcopenshell.api.run("aggregate.assign_object", f, products=[child], relating_object=storey)
+        storey = child
+    for name in ("South", "North"):
+        wall = ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcWall", name=name)
+        rep = ifcopenshell.api.run("geometry.add_wall_representation", f, context=body, length=10, height=3,
+                                   thickness=0.3)
+        ifcopenshell.api.run("geometry.assign_representation", f, product=wall, representation=rep)
+        ifcopenshell.api.run("geometry.edit_object_placement", f, product=wall)
+        ifcopenshell.api.run("spatial.assign_container", f, products=[wall], relating_structure=storey)
+    f.by_type("IfcExtrudedAreaSolid")[-1].Depth = 0.0                      # North can no longer be made
+    f.write(str(tmp_path / "walls.ifc"))
+    house = load_house(tmp_path / "walls.ifc")
+    assert [p.name for p in house.parts] == ["IfcWall:South"]
+    assert house.warnings == ["left out 1 element whose geometry could not be made: IfcWall North"]
+    assert house.warnings[0] in house.notes
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    res = CliRunner().invoke(app, ["voxelize", str(tmp_path / "walls.ifc"), "--out", str(tmp_path / "w.npz")])
+    assert res.exit_code == 0 and "walls.ifc: left out 1 element whose geometry could not be made: IfcWall North" \
+        in res.stderr and (tmp_path / "w.npz").exists()
+
+
 def test_ifc_labels_from_classes_and_aggregates(realdata):
     house = load_house(realdata / "ifc" / "AC20-FZK-Haus.ifc")
     fzk = Counter(p.label for p in house.parts)
@@ -743,7 +783,7 @@ def test_a_georeferenced_house_reads_as_its_twin_at_the_origin(tmp_path):
     assert np.array_equal(voxelize_house(utm, 512).occ, voxelize_house(local, 512).occ)
     assert not any("single precision" in note for note in utm.notes)             # OBJ is text, as written
     (tmp_path / "utm.stl").write_bytes(trimesh.exchange.stl.export_stl(far))
-    (note,) = [n for n in load_house(tmp_path / "utm.stl", IngestConfig(up="z")).notes if "single" in n]
+    (note,) = load_house(tmp_path / "utm.stl", IngestConfig(up="z")).warnings                  # voxelize says it
     assert note.startswith("coordinates reach 5.43e+06 m, stored in single precision, which is accurate there only "
                            "to 0.5 m")
     _write_obj(tmp_path / "corrupt.obj", house.copy().apply_translation([2e8, 0, 0]))

@@ -189,6 +189,8 @@ def voxelize_cmd(
             if house.design_frame is not None:
                 msg += "; on the design grid the file records"
             out_console.print(msg, markup=False, highlight=False)
+            for warning in house.warnings:
+                err_console.print(f"{path}: {warning}", markup=False, highlight=False)
             prog.advance(task)
     if failures:
         raise typer.Exit(1)

@@ -81,10 +81,11 @@ def _representation_kind(rep) -> str | None:
     return ident
 
 
-def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, DesignFrame | None, Counter]:
+def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, DesignFrame | None, Counter, list]:
     """All products with geometry that are building mass, labelled; returns (shapes, schema,
     the design frame the file records or None, the non-physical elements skipped, counted by
-    reason). Raises on bad files."""
+    reason, and the elements of building mass whose geometry could not be made). Raises on
+    bad files."""
     import ifcopenshell
     import ifcopenshell.geom
 
@@ -101,9 +102,11 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
     iterator = ifcopenshell.geom.iterator(settings, model, _threads(), geometry_library=library,
                                           exclude=list(skip) or None)
     shapes: list[IfcShape] = []
+    made: set[int] = set()
     if iterator.initialize():
         while True:
             shape = iterator.get()
+            made.add(shape.id)
             verts = np.asarray(shape.geometry.verts, dtype=np.float64).reshape(-1, 3)
             faces = np.asarray(shape.geometry.faces, dtype=np.int64).reshape(-1, 3)
             element = model.by_id(shape.id)
@@ -112,7 +115,11 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
                                        element.GlobalId, ifc_label(element, labeller)))
             if not iterator.next():
                 break
-    return shapes, model.schema, frame, Counter(skip.values())
+    # the iterator leaves out, with only a line in its own log, an element whose geometry it
+    # cannot make (a zero-depth extrusion, a boolean that fails): a wall gone without a word
+    unmade = [e for e in model.by_type("IfcProduct") if getattr(e, "Representation", None) is not None
+              and e not in skip and e.id() not in made]
+    return shapes, model.schema, frame, Counter(skip.values()), unmade
 
 
 def design_frame(model) -> DesignFrame | None:

@@ -55,6 +55,9 @@ class House:
     up: str
     notes: list[str] = field(default_factory=list)
     design_frame: DesignFrame | None = None   # the grid a file archcomplete wrote records (IFC, glTF, OBJ, PLY)
+    # the notes that say the grid will lack something the file holds (geometry that could not be
+    # made, precision lost): ``voxelize`` prints these, ``parts`` every note
+    warnings: list[str] = field(default_factory=list)
 
 
 def house_files(folder: str | Path) -> list[Path]:
@@ -101,13 +104,16 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
     labeller = Labeller(cfg.label_rules)
     suffix = path.suffix.lower()
     notes: list[str] = []
+    warnings: list[str] = []      # notes too (added to them at the end)
     frame = None
     try:
         if suffix in (".ifc", IFCZIP_SUFFIX):
-            raw, unit, up, frame, skipped = _read_ifc_or_zip(path, labeller, cfg)
+            raw, unit, up, frame, skipped, unmade = _read_ifc_or_zip(path, labeller, cfg)
             if skipped:
                 notes.append(f"skipped {sum(skipped.values())} elements that are not building mass: "
                              + ", ".join(f"{why} {n}" for why, n in sorted(skipped.items())))
+            if unmade:
+                warnings.append(unmade)
         elif suffix == COLLADA_SUFFIX:
             raw, unit, up, why = _read_collada(path, labeller, cfg, notes)
             notes.append(f"up axis {up}: {why}")
@@ -126,16 +132,7 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
     total_faces = sum(len(f) for _, f, *_ in raw)
     if total_faces > cfg.max_faces:
         raise InputError(path, f"{total_faces} triangles exceed the limit of {cfg.max_faces}")
-    for verts, *_ in raw:
-        if not np.isfinite(verts).all():
-            raise InputError(path, "NaN or infinite vertex coordinates")
-        if np.abs(verts).max() > ABSURD_COORDINATE_M:
-            raise InputError(path, f"absurd coordinates (|x| up to {np.abs(verts).max():.3g} m)")
-    far = max(float(np.abs(verts).max()) for verts, *_ in raw)
-    if far > FLOAT32_NOTE_M and suffix in FLOAT32_FORMATS and all(_single_precision(verts) for verts, *_ in raw):
-        notes.append(f"coordinates reach {far:.3g} m, stored in single precision, which is accurate there only "
-                     f"to {float(np.spacing(np.float32(far))):.2g} m: export it nearer the origin for its detail")
-
+    warnings += _check_coordinates([verts for verts, *_ in raw], path)
     try:
         parts = [_make_part(v, f, label, name, cls, cfg) for v, f, label, name, cls in raw]
     except Exception as exc:
@@ -144,7 +141,23 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
     if frame is not None:
         notes.append(f"records the grid of the design it was written from ({frame.resolution}^3 at "
                      f"{frame.pitch_m:g} m, origin {', '.join(f'{v:g}' for v in frame.origin_m)}): voxelised on it")
-    return House(path, parts, sha256_of(path), unit, up, notes, frame)
+    return House(path, parts, sha256_of(path), unit, up, notes + warnings, frame, warnings)
+
+
+def _check_coordinates(vertices: list[np.ndarray], path: Path) -> list[str]:
+    """Refuse coordinates that are not finite or beyond any place on Earth; the warning of
+    a file whose single precision far from the origin lost detail."""
+    for verts in vertices:
+        if not np.isfinite(verts).all():
+            raise InputError(path, "NaN or infinite vertex coordinates")
+        if np.abs(verts).max() > ABSURD_COORDINATE_M:
+            raise InputError(path, f"absurd coordinates (|x| up to {np.abs(verts).max():.3g} m)")
+    far = max(float(np.abs(verts).max()) for verts in vertices)
+    if far <= FLOAT32_NOTE_M or path.suffix.lower() not in FLOAT32_FORMATS \
+            or not all(_single_precision(verts) for verts in vertices):
+        return []
+    return [f"coordinates reach {far:.3g} m, stored in single precision, which is accurate there only to "
+            f"{float(np.spacing(np.float32(far))):.2g} m: export it nearer the origin for its detail"]
 
 
 def _single_precision(vertices: np.ndarray) -> bool:
@@ -235,13 +248,23 @@ def _read_ifc_or_zip(path: Path, labeller: Labeller, cfg: IngestConfig):
 
 
 def _read_ifc(path: Path, labeller: Labeller, cfg: IngestConfig):
-    shapes, schema, frame, skipped = read_ifc_file(path, labeller)
+    shapes, schema, frame, skipped, unmade = read_ifc_file(path, labeller)
     raw = [(s.vertices, s.faces, s.label, f"{s.ifc_class}:{s.name or s.global_id}", s.ifc_class)
            for s in shapes]
     if not raw:
         extra = f" ({sum(skipped.values())} non-physical elements skipped)" if skipped else ""
+        extra += f" ({len(unmade)} whose geometry could not be made)" if unmade else ""
         raise InputError(path, f"IFC ({schema}) has no building element with geometry{extra}")
-    return raw, "m (from the IFC's units)", "z", frame, skipped
+    return raw, "m (from the IFC's units)", "z", frame, skipped, _unmade_note(unmade)
+
+
+def _unmade_note(unmade: list) -> str | None:
+    """The elements of building mass whose geometry ifcopenshell could not make, named: they
+    are not in the grid, and a house without a wall should not pass unseen."""
+    if not unmade:
+        return None
+    named = ", ".join(f"{e.is_a()} {e.Name or e.GlobalId}" for e in unmade[:5]) + (" ..." if len(unmade) > 5 else "")
+    return f"left out {len(unmade)} element{'s' if len(unmade) > 1 else ''} whose geometry could not be made: {named}"
 
 
 def _make_part(verts, faces, label, name, cls, cfg: IngestConfig) -> Part:
