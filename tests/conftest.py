@@ -202,3 +202,32 @@ def tiny_runs(root: Path, houses: int, holdout: int = 0) -> tuple[Path, Path, Pa
     train_cli("transformer", "--data", store, "--vqgan", vq, "--out", gpt, "--max-steps", "2", *held)
     train_cli("upsampler", "--level", "1", "--data", store, "--out", up, "--max-steps", "1", *held)
     return store, vq, gpt, up
+
+
+def ifc_with_a_broken_wall(path: Path) -> Path:
+    """An IFC4 house of two 10 x 0.3 x 3 m walls, South and North, North extruded by 0 m:
+    ifcopenshell's geometry iterator cannot make it and leaves it out."""
+    import ifcopenshell
+    import ifcopenshell.api
+
+    f = ifcopenshell.file(schema="IFC4")
+    project = ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="P")
+    ifcopenshell.api.run("unit.assign_unit", f)
+    model = ifcopenshell.api.run("context.add_context", f, context_type="Model")
+    body = ifcopenshell.api.run("context.add_context", f, context_type="Model", context_identifier="Body",
+                                target_view="MODEL_VIEW", parent=model)
+    storey = project
+    for cls in ("IfcSite", "IfcBuilding", "IfcBuildingStorey"):
+        child = ifcopenshell.api.run("root.create_entity", f, ifc_class=cls, name=cls)
+        ifcopenshell.api.run("aggregate.assign_object", f, products=[child], relating_object=storey)
+        storey = child
+    for name in ("South", "North"):
+        wall = ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcWall", name=name)
+        rep = ifcopenshell.api.run("geometry.add_wall_representation", f, context=body, length=10, height=3,
+                                   thickness=0.3)
+        ifcopenshell.api.run("geometry.assign_representation", f, product=wall, representation=rep)
+        ifcopenshell.api.run("geometry.edit_object_placement", f, product=wall)
+        ifcopenshell.api.run("spatial.assign_container", f, products=[wall], relating_structure=storey)
+    f.by_type("IfcExtrudedAreaSolid")[-1].Depth = 0.0                      # North can no longer be made
+    f.write(str(path))
+    return path

@@ -582,29 +582,9 @@ def test_an_ifc_element_whose_geometry_cannot_be_made_is_named_not_lost_unseen(t
     """ifcopenshell's iterator leaves out an element whose geometry it cannot make (here a
     wall extruded by 0 m), with only a line in its own log: the house voxelised without the
     wall and no one was told. The house still reads; its notes and voxelize name the wall."""
-    import ifcopenshell
-    import ifcopenshell.api
+    from conftest import ifc_with_a_broken_wall
 
-    f = ifcopenshell.file(schema="IFC4")
-    project = ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="P")
-    ifcopenshell.api.run("unit.assign_unit", f)
-    model = ifcopenshell.api.run("context.add_context", f, context_type="Model")
-    body = ifcopenshell.api.run("context.add_context", f, context_type="Model", context_identifier="Body",
-                                target_view="MODEL_VIEW", parent=model)
-    storey = project
-    for cls in ("IfcSite", "IfcBuilding", "IfcBuildingStorey"):
-        child = ifcopenshell.api.run("root.create_entity", f, ifc_class=cls, name=cls)
-        ifcopenshell.api.run("aggregate.assign_object", f, products=[child], relating_object=storey)
-        storey = child
-    for name in ("South", "North"):
-        wall = ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcWall", name=name)
-        rep = ifcopenshell.api.run("geometry.add_wall_representation", f, context=body, length=10, height=3,
-                                   thickness=0.3)
-        ifcopenshell.api.run("geometry.assign_representation", f, product=wall, representation=rep)
-        ifcopenshell.api.run("geometry.edit_object_placement", f, product=wall)
-        ifcopenshell.api.run("spatial.assign_container", f, products=[wall], relating_structure=storey)
-    f.by_type("IfcExtrudedAreaSolid")[-1].Depth = 0.0                      # North can no longer be made
-    f.write(str(tmp_path / "walls.ifc"))
+    ifc_with_a_broken_wall(tmp_path / "walls.ifc")
     house = load_house(tmp_path / "walls.ifc")
     assert [p.name for p in house.parts] == ["IfcWall:South"]
     assert house.warnings == ["left out 1 element whose geometry could not be made: IfcWall North"]

@@ -295,6 +295,25 @@ def test_a_house_wider_than_the_design_space_is_not_stored_cut_off(tmp_path):
     assert res.exit_code == 0 and "geometry outside the 48 m cube was cropped" in res.output
 
 
+def test_a_stored_house_that_lacks_what_its_file_holds_is_named_in_the_summary(tmp_path):
+    """A house whose IFC has an element ifcopenshell cannot make is stored without it; the
+    build kept no word of that. The store's summary lists it under warnings, and data build
+    prints them; a house without warnings adds none."""
+    from conftest import build_store, ifc_with_a_broken_wall
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    ifc = ifc_with_a_broken_wall(tmp_path / "walls.ifc")
+    warning = "left out 1 element whose geometry could not be made: IfcWall North"
+    summary = build_store(tmp_path / "ds.zarr", 1, BuildConfig(houses_per_shard=2), sources=[ifc])
+    assert summary["warnings"] == [{"source": str(ifc), "warning": warning}] and not summary["failures"]
+    assert zarr.open_group(str(tmp_path / "ds.zarr"), mode="r").attrs["summary"]["warnings"] == summary["warnings"]
+    assert zarr.open_group(str(tmp_path / "ds.zarr"), mode="r")["house_valid"][:].tolist() == [True, True]
+    res = CliRunner().invoke(app, ["data", "build", str(ifc), "--procedural", "0", "--out", str(tmp_path / "cli.zarr")])
+    assert res.exit_code == 0 and f"{ifc}: {warning}" in res.stderr
+
+
 def test_build_on_an_existing_scheduler_by_address(clean, tmp_path):
     from archcomplete.dataset.build import local_cluster
 

@@ -113,6 +113,8 @@ def data_build_cmd(
     out_console.print(table)
     for f in summary["failures"]:
         fail(f"{f['source']}: {f['reason']}")
+    for w in summary["warnings"]:
+        err_console.print(f"{w['source']}: {w['warning']}", markup=False, highlight=False)
     if summary["houses_valid"] == 0:   # a store of no house trains nothing: not a success
         fail(f"{out}: no house was written: every source failed (above); fix them and build again with "
              "--replace-changed (the store records each failure)")

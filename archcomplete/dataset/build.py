@@ -16,6 +16,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -120,15 +121,17 @@ def plan_hash(jobs: Sequence[HouseJob], cfg: BuildConfig, code: str | None = Non
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def _load_parts(source: str, cfg: BuildConfig):
+def _load_parts(source: str, cfg: BuildConfig) -> tuple[list, list[str]]:
+    """(parts, the house's warnings: what the grid lacks that the file holds)."""
     if source.startswith(PROCEDURAL_PREFIX):
         from archcomplete.geometry.procedural import generate_house
 
         seed, index = map(int, source[len(PROCEDURAL_PREFIX):].split(":"))
-        return generate_house(seed, index)[0]
-    from archcomplete.geometry.ingest import load_parts
+        return generate_house(seed, index)[0], []
+    from archcomplete.geometry.ingest import load_house
 
-    return load_parts(source, cfg.ingest)
+    house = load_house(source, cfg.ingest)
+    return house.parts, house.warnings
 
 
 def _house_samples(jobs: Sequence[HouseJob], cfg: BuildConfig) -> tuple[dict, dict]:
@@ -136,7 +139,7 @@ def _house_samples(jobs: Sequence[HouseJob], cfg: BuildConfig) -> tuple[dict, di
     from archcomplete.geometry.part import Part
     from archcomplete.geometry.voxelize import select_parts, voxelize_parts
 
-    parts = _load_parts(jobs[0].source, cfg)
+    parts, warnings = _load_parts(jobs[0].source, cfg)
     kept, dropped = select_parts(parts, cfg.drop)
     grid = voxelize_parts(parts, 512, drop=cfg.drop)
     _refuse_cropped(grid.report, jobs[0].source, cfg, "")
@@ -171,7 +174,8 @@ def _house_samples(jobs: Sequence[HouseJob], cfg: BuildConfig) -> tuple[dict, di
             "chunk_origin_m": (origins[:, ::-1] * FINE_PITCH_M).astype(np.float64),
             **{f"l{s}": pyramid.levels[s] for s in LEVEL_SIZES},
         })
-    return out, {"parts_dropped": len(dropped) * len(jobs), "surface_only": sum(not p.closed for p in kept)}
+    return out, {"parts_dropped": len(dropped) * len(jobs), "surface_only": sum(not p.closed for p in kept),
+                 "warnings": warnings}
 
 
 def _refuse_cropped(report, source: str, cfg: BuildConfig, how: str) -> None:
@@ -192,8 +196,8 @@ def build_shard(store: str, shard: int, jobs: Sequence[HouseJob], cfg: BuildConf
     t0 = time.perf_counter()
     n = len(jobs)
     arrays = _empty_arrays(n)
-    stats = {"shard": shard, "houses_in": n, "valid": 0, "parts_dropped": 0, "failures": [],
-             "chunks_written": 0}
+    stats: dict[str, Any] = {"shard": shard, "houses_in": n, "valid": 0, "parts_dropped": 0, "failures": [],
+                             "warnings": [], "chunks_written": 0}
     by_source: dict[int, list[HouseJob]] = {}
     for j in jobs:
         by_source.setdefault(j.source_index, []).append(j)
@@ -227,6 +231,7 @@ def build_shard(store: str, shard: int, jobs: Sequence[HouseJob], cfg: BuildConf
             stats["chunks_written"] += CHUNKS_PER_HOUSE
         if samples is not None:
             stats["parts_dropped"] += s["parts_dropped"]
+            stats["warnings"] += [{"source": group[0].source, "warning": w} for w in s["warnings"]]
     write_rows(store, slice(first, first + n), arrays)
     stats["seconds"] = round(time.perf_counter() - t0, 3)
     mark_done(store, shard, stats)
@@ -397,6 +402,9 @@ def finalize_store(out: str | Path, shard_stats: Sequence[dict]) -> dict:
         "chunks_written": sum(s["chunks_written"] for s in stats),
         "failures_by_reason": dict(Counter(f["reason"] for f in failures)),
         "failures": failures,
+        # a stored house that lacks what its file holds (geometry that could not be made); shards
+        # built before warnings were kept have none
+        "warnings": [w for s in stats for w in s.get("warnings", [])],
         "bytes_on_disk": _bytes_on_disk(out),
     }
     complete = done_shards(out) >= set(range(n_shards))
