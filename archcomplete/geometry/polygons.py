@@ -20,17 +20,11 @@ def triangulate(vertices: np.ndarray, polygons: list[np.ndarray]) -> list[np.nda
     triangles as (n - 2, 3) positions in the polygon (0 its first vertex): a fan when it is
     convex, ear clipping when not."""
     out: list[np.ndarray] = [np.zeros((0, 3), np.int64)] * len(polygons)
-    by_size: dict[int, list[int]] = {}
-    for i, polygon in enumerate(polygons):
-        by_size.setdefault(len(polygon), []).append(i)
-    for size, rows in by_size.items():
-        if size < 3:
-            continue
-        points = vertices[np.stack([polygons[i] for i in rows]).astype(np.int64)]
-        concave = _concave(points) if size > 3 else np.zeros(len(rows), bool)
-        shared = fan(size)                                                # one array for all convex rows
-        for k, row in enumerate(rows):
-            out[row] = _ear_clipped(points[k]) if concave[k] else shared
+    for size, rows in _by_size(polygons).items():
+        if size >= 3:
+            local = _local_triangles(vertices[np.stack([polygons[i] for i in rows]).astype(np.int64)])
+            for k, row in enumerate(rows):
+                out[row] = local[k]
     return out
 
 
@@ -41,10 +35,7 @@ def triangles_of(vertices: np.ndarray, polygons: list[np.ndarray] | np.ndarray) 
     if isinstance(polygons, np.ndarray):
         groups = [polygons.astype(np.int64)] if polygons.size else []
     else:
-        by_size: dict[int, list[np.ndarray]] = {}
-        for polygon in polygons:
-            by_size.setdefault(len(polygon), []).append(polygon)
-        groups = [np.stack(rows).astype(np.int64) for rows in by_size.values()]
+        groups = [np.stack([polygons[i] for i in rows]).astype(np.int64) for rows in _by_size(polygons).values()]
     groups = [g for g in groups if g.shape[1] >= 3]
     if any(g.min() < 0 or g.max() >= len(vertices) for g in groups):
         raise ValueError("a face refers to a vertex the file does not have")
@@ -54,13 +45,29 @@ def triangles_of(vertices: np.ndarray, polygons: list[np.ndarray] | np.ndarray) 
 
 def _split(vertices: np.ndarray, indices: np.ndarray) -> np.ndarray:
     """(k, n) polygons of one size -> their (k * (n - 2), 3) triangles."""
-    size = indices.shape[1]
-    if size == 3:
+    if indices.shape[1] == 3:
         return indices
-    triangles = indices[:, fan(size)]
-    for k in np.flatnonzero(_concave(vertices[indices])):
-        triangles[k] = indices[k][_ear_clipped(vertices[indices[k]])]
-    return triangles.reshape(-1, 3)
+    rows = np.arange(len(indices))[:, None, None]
+    return indices[rows, _local_triangles(vertices[indices])].reshape(-1, 3)
+
+
+def _by_size(polygons: list[np.ndarray]) -> dict[int, list[int]]:
+    """The polygons' positions in the list, by their number of corners."""
+    by_size: dict[int, list[int]] = {}
+    for i, polygon in enumerate(polygons):
+        by_size.setdefault(len(polygon), []).append(i)
+    return by_size
+
+
+def _local_triangles(points: np.ndarray) -> np.ndarray:
+    """(k, n, 3) polygons of one size -> (k, n - 2, 3) positions in each: its fan when it is
+    convex, ear clipping when not."""
+    size = points.shape[1]
+    local = np.repeat(fan(size)[None], len(points), axis=0)
+    if size > 3:
+        for k in np.flatnonzero(_concave(points)):
+            local[k] = _ear_clipped(points[k])
+    return local
 
 
 def fan(size: int) -> np.ndarray:
