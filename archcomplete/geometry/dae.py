@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from archcomplete.geometry.mesh_io import RawMesh
 from archcomplete.geometry.polygons import triangles_of
 
 MAX_DEPTH = 64           # nodes within nodes, instance_node included: deeper is a cycle or hostile
@@ -22,17 +23,8 @@ _TO_Z_UP = {"Z_UP": np.eye(3), "Y_UP": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1,
 
 
 @dataclass
-class ColladaMesh:
-    vertices: np.ndarray   # (n, 3) metres, Z up
-    faces: np.ndarray      # (m, 3)
-    node: str
-    geometry: str
-    material: str
-
-
-@dataclass
 class ColladaFile:
-    meshes: list[ColladaMesh]
+    meshes: list[RawMesh]  # in metres, Z up (not the file's frame, as mesh_io's are)
     unit_m: float          # metres per file unit (<unit meter=...>, 1 when absent)
     up_axis: str           # Y_UP (the default) or Z_UP
 
@@ -62,7 +54,7 @@ def read_collada(path: Path, max_faces: int) -> ColladaFile:
 class _Walker:
     def __init__(self, max_faces: int, to_metres_z_up: np.ndarray):
         self.max_faces, self.frame = max_faces, to_metres_z_up
-        self.meshes: list[ColladaMesh] = []
+        self.meshes: list[RawMesh] = []
         self.faces = 0
 
     def visit(self, node, matrix: np.ndarray, name: str, depth: int) -> None:
@@ -106,5 +98,5 @@ class _Walker:
         if self.faces > self.max_faces:
             raise ValueError(f"more than {self.max_faces} triangles (instances counted)")
         placed = vertices @ matrix[:3, :3].T + matrix[:3, 3]
-        self.meshes.append(ColladaMesh(placed @ self.frame.T, faces, name, geometry.name or geometry.id or "",
+        self.meshes.append(RawMesh(placed @ self.frame.T, faces, name, geometry.name or geometry.id or "",
                                        materials.get(primitive.material, primitive.material or "") or ""))

@@ -22,7 +22,7 @@ from archcomplete.geometry.ifc import read_ifc_file
 from archcomplete.geometry.ifc_zip import IFCZIP_SUFFIX, unzipped_ifc
 from archcomplete.geometry.ingest_config import IngestConfig
 from archcomplete.geometry.labels import Labeller
-from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, read_mesh_file
+from archcomplete.geometry.mesh_io import MESH_SUFFIXES, Y_UP_FORMATS, RawMesh, read_mesh_file
 from archcomplete.geometry.part import Part
 from archcomplete.geometry.repair import repaired_if_closes
 from archcomplete.geometry.units import (
@@ -188,9 +188,7 @@ def _read_collada(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list
     dae = read_collada(path, cfg.max_faces)
     if cfg.unit or cfg.up != "auto":
         notes.append("ignored --unit/--up: a COLLADA file states its unit and up axis")
-    raw = [(m.vertices, m.faces, labeller.from_names(n for n in (m.node, m.geometry, m.material)
-                                                     if not _names_the_file(n, path)),
-            f"{m.node or m.geometry} [{m.material}]" if m.material else (m.node or m.geometry), "") for m in dae.meshes]
+    raw = [_raw_part(m, m.vertices, path, labeller) for m in dae.meshes]
     return raw, f"m (from the file's unit, {dae.unit_m:g} m)", "z", f"the file says {dae.up_axis} (turned Z up)"
 
 
@@ -216,15 +214,22 @@ def _read_mesh(path: Path, labeller: Labeller, cfg: IngestConfig, notes: list[st
         v = m.vertices * scale
         if up == "y":
             v = trimesh.transform_points(v, Y_UP_TO_Z_UP)
-        label = labeller.from_names(n for n in (m.node, m.geometry, m.material) if not _names_the_file(n, path))
-        name = f"{m.node} [{m.material}]" if m.material and m.material not in m.node else m.node
-        raw.append((v, m.faces, label, name, ""))
+        raw.append(_raw_part(m, v, path, labeller))
     if frame is not None and (unit != "m" or up != ("y" if suffix in Y_UP_FORMATS else own_up_axis(path))):
         # the grid is in the Z-up metres of the design archcomplete wrote the file from (the file
         # itself as its header says, or Y up for glTF): read otherwise, it would misplace the file
         notes.append(f"ignored the design grid it records: read with --unit {unit} / up {up}, not as it was written")
         frame = None
     return raw, unit, up, why, frame
+
+
+def _raw_part(mesh: RawMesh, vertices: np.ndarray, path: Path, labeller: Labeller) -> tuple:
+    """A mesh's entry for ``_make_part``: labelled by its own names (not its file's), named by
+    its node (or geometry, when the node has none) and a material it does not already say."""
+    label = labeller.from_names(n for n in (mesh.node, mesh.geometry, mesh.material) if not _names_the_file(n, path))
+    base = mesh.node or mesh.geometry
+    name = f"{base} [{mesh.material}]" if mesh.material and mesh.material not in base else base
+    return vertices, mesh.faces, label, name, ""
 
 
 def _names_the_file(name: str, path: Path) -> bool:
