@@ -147,12 +147,14 @@ def load_house(path: str | Path, config: IngestConfig | None = None) -> House:
 def _check_coordinates(vertices: list[np.ndarray], path: Path) -> list[str]:
     """Refuse coordinates that are not finite or beyond any place on Earth; the warning of
     a file whose single precision far from the origin lost detail."""
+    reach = []
     for verts in vertices:
         if not np.isfinite(verts).all():
             raise InputError(path, "NaN or infinite vertex coordinates")
-        if np.abs(verts).max() > ABSURD_COORDINATE_M:
-            raise InputError(path, f"absurd coordinates (|x| up to {np.abs(verts).max():.3g} m)")
-    far = max(float(np.abs(verts).max()) for verts in vertices)
+        reach.append(float(np.abs(verts).max()))
+        if reach[-1] > ABSURD_COORDINATE_M:
+            raise InputError(path, f"absurd coordinates (|x| up to {reach[-1]:.3g} m)")
+    far = max(reach)
     if far <= FLOAT32_NOTE_M or path.suffix.lower() not in FLOAT32_FORMATS \
             or not all(_single_precision(verts) for verts in vertices):
         return []

@@ -293,7 +293,7 @@ def _concave_polygons_split(text: str) -> str | None:
     ngons = [(match.start(), match.end() - 1, match.group().split()[1:]) for match in _NGON_LINE.finditer("\n" + text)]
     if not ngons:
         return None
-    found = [match for match in _VERTEX_LINE.finditer(text)]
+    found = list(_VERTEX_LINE.finditer(text))
     try:
         vertices = np.array([match.groups() for match in found], np.float64).reshape(-1, 3)
         starts = np.array([match.start() for match in found], np.int64)
