@@ -262,6 +262,47 @@ def test_a_png_drawn_on_a_transparent_sheet_reads_as_on_white_paper(tmp_path):
         plan_from_png(tmp_path / "clear.png", scale_m=0.1)
 
 
+def test_a_plan_drawing_reads_in_every_raster_format_upright_at_its_own_grey_scale(tmp_path):
+    """Scanned plans come as JPEG or TIFF, phone photos carry an EXIF turn, and 16-bit scans
+    keep their greys in 0..65535: a .jpg was an unsupported input, and a 16-bit sheet's
+    lines at 3000 of 65535 (5 % grey) came out white (Pillow clips them to 255), so the plan
+    was empty."""
+    from PIL import Image
+
+    from archcomplete.apps.designs import load_plan
+    from archcomplete.errors import InputError
+
+    ink = np.zeros((150, 200), bool)
+    ink[20:26, 20:181] = ink[125:131, 20:181] = ink[20:131, 20:26] = ink[20:131, 175:181] = True
+    ink[20:131, 98:104] = True                                     # a wall across the middle
+    ink[60:66, 26:98] = True                                       # and one in the west room only
+    sheet = np.where(ink, 0, 255).astype(np.uint8)
+    Image.fromarray(sheet).save(tmp_path / "plan.png")
+    expected = load_plan(tmp_path / "plan.png", 0.1)
+    assert expected[0].sum() == 173 and expected[1:].sum() == 0    # 27 x 20 cells: outline 140, middle wall 24, inner 9
+    for name in ("plan.jpg", "plan.jpeg", "plan.tif", "plan.bmp", "plan.gif", "plan.webp"):
+        Image.fromarray(sheet).convert("RGB").save(tmp_path / name, quality=85) if name.endswith((".jpg", ".jpeg")) \
+            else Image.fromarray(sheet).save(tmp_path / name)
+        assert np.array_equal(load_plan(tmp_path / name, 0.1), expected), name
+    wide = np.where(ink, 3000, 65535).astype(np.uint16)            # 16-bit grey, dark grey ink
+    Image.fromarray(wide).save(tmp_path / "wide.png")
+    Image.fromarray(wide).save(tmp_path / "wide.tif")
+    for name in ("wide.png", "wide.tif"):
+        assert Image.open(tmp_path / name).mode.startswith("I;16"), name
+        assert np.array_equal(load_plan(tmp_path / name, 0.1), expected), name
+    turned = Image.fromarray(np.rot90(sheet).copy()).convert("RGB")    # stored on its side, seen upright
+    exif = Image.Exif()
+    exif[0x0112] = 6                                               # orientation: turn 90 degrees clockwise
+    turned.save(tmp_path / "photo.jpg", exif=exif, quality=95)
+    assert np.array_equal(load_plan(tmp_path / "photo.jpg", 0.1), expected)
+    (tmp_path / "notes.jpg").write_text("not an image")
+    with pytest.raises(InputError, match=r"notes.jpg: not a readable image"):
+        load_plan(tmp_path / "notes.jpg", 0.1)
+    (tmp_path / "plan.pdf").write_bytes(b"%PDF-1.4")
+    with pytest.raises(InputError, match=r"plan.pdf: unsupported input .pdf: a drawing \(.png, .jpg"):
+        load_plan(tmp_path / "plan.pdf", 0.1)
+
+
 def test_results_chain_into_detail(setup, tmp_path):
     _, gpt, up1 = setup
     from archcomplete.apps.designs import write_results

@@ -258,13 +258,24 @@ def _png_bomb(d):
     return d / "bomb.png"
 
 
-def _png_truncated(d):
-    from PIL import Image
+def _drawing_truncated(name: str, fmt: str):
+    def build(d: Path) -> Path:
+        from PIL import Image
 
-    buf = io.BytesIO()
-    Image.fromarray(RNG.integers(0, 256, (40, 40), dtype=np.uint8)).save(buf, format="PNG")
-    (d / "cut.png").write_bytes(buf.getvalue()[:200])
-    return d / "cut.png"
+        buf = io.BytesIO()
+        Image.fromarray(RNG.integers(0, 256, (40, 40), dtype=np.uint8)).save(buf, format=fmt)
+        (d / name).write_bytes(buf.getvalue()[:200])
+        return d / name
+    return build
+
+
+def _tiff_bomb(d):
+    """A TIFF whose header claims 100000 x 100000 pixels (10 Gpx) over a few bytes."""
+    entries = [(256, 4, 1, 100_000), (257, 4, 1, 100_000), (258, 3, 1, 8), (259, 3, 1, 1), (262, 3, 1, 1),
+               (273, 4, 1, 8), (277, 3, 1, 1), (278, 4, 1, 100_000), (279, 4, 1, 16)]
+    ifd = struct.pack("<H", len(entries)) + b"".join(struct.pack("<HHII", *e) for e in entries) + bytes(4)
+    (d / "bomb.tif").write_bytes(b"II*\x00" + struct.pack("<I", 24) + bytes(16) + ifd)
+    return d / "bomb.tif"
 
 
 def _store(d: Path, name: str = "ds.zarr") -> Path:
@@ -475,10 +486,13 @@ CASES = [
     ("npz-shape-overflow", VOXELS, _npz_header_claims("overflow.npz", (2 ** 31, 2 ** 31, 2 ** 31))),
     ("npz-zip-bomb", VOXELS, _npz_bomb),
     ("npz-pickled-object", VOXELS, _npz_pickled),
-    # PNG plans
+    # plan drawings
     ("png-random", PLAN, _random("random.png")),
     ("png-decompression-bomb", PLAN, _png_bomb),
-    ("png-truncated", PLAN, _png_truncated),
+    ("png-truncated", PLAN, _drawing_truncated("cut.png", "PNG")),
+    ("jpeg-truncated", PLAN, _drawing_truncated("cut.jpg", "JPEG")),
+    ("tiff-truncated", PLAN, _drawing_truncated("cut.tif", "TIFF")),
+    ("tiff-decompression-bomb", PLAN, _tiff_bomb),
     # stores
     ("store-newer-schema", STORE_TRAIN, _store_newer_schema),
     ("store-corrupt-metadata", STORE_TRAIN, _store_bad_json),

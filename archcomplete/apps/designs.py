@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -26,13 +25,10 @@ from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, obs
 from archcomplete.apps.decoding import CLEANUP_PASSES, Progress, decode_designs, generate_batched
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
-from archcomplete.errors import OptionError, first_line
+from archcomplete.errors import OptionError
 from archcomplete.files import input_path, make_folder, sha256_of
 from archcomplete.formats.tokens import write_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
-
-if TYPE_CHECKING:
-    from PIL.Image import Image as PILImage
 
 EXPORTS = (".vox", ".glb", ".png")
 
@@ -285,17 +281,18 @@ def vary(models: Models, a: np.ndarray | Path, swaps: int, n: int,
 
 
 def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1) -> np.ndarray:
-    """A plan as a 64^3 design grid: a PNG drawing (``plan_from_png``), an npz of any flat
+    """A plan as a 64^3 design grid: a drawing (``plan_from_png``: PNG, JPEG, TIFF...), an npz of any flat
     [z, y, x] box (``plan_from_npz``), or anything else a design can be read from (.vox/.gox
     are placed on the floor, centred; a .vox written here where its design stood)."""
+    from archcomplete.apps.drawings import DRAWING_SUFFIXES, is_drawing
     from archcomplete.apps.inputs import load_voxel_input
 
     suffix = Path(str(spec)).suffix.lower()
-    if suffix == ".png":
+    if is_drawing(spec):
         return plan_from_png(spec, scale_m, height)
     if suffix == ".npz" and "#" not in str(spec):
         return plan_from_npz(spec)
-    grid = load_voxel_input(spec, 64)
+    grid = load_voxel_input(spec, 64, also=f"a drawing ({', '.join(DRAWING_SUFFIXES)}), ")
     from archcomplete.errors import InputError
 
     if grid.resolution != 64:
@@ -328,39 +325,17 @@ def plan_from_npz(path: str | Path) -> np.ndarray:
     return place_on_floor(resample_any(grid.occ, shape), 64, path)
 
 
-def _on_white_paper(img: PILImage) -> PILImage:
-    """The drawing laid on white paper. Drawing and plan tools often save the background
-    transparent, and mostly as transparent black: read as grey, the whole sheet was wall."""
-    from PIL import Image
-
-    if img.mode not in ("RGBA", "LA", "PA", "La", "RGBa") and "transparency" not in img.info:
-        return img
-    rgba = img.convert("RGBA")
-    return Image.alpha_composite(Image.new("RGBA", rgba.size, (255, 255, 255, 255)), rgba)
-
-
 def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1,
                   threshold: int = 128) -> np.ndarray:
-    """A black-and-white plan drawing (dark = wall) at ``scale_m`` metres per pixel as a
-    64^3 grid: ``height`` voxel layers on the floor, centred in x and y."""
-    from PIL import Image
-
+    """A black-and-white plan drawing in any raster format (dark = wall; see apps/drawings.py)
+    at ``scale_m`` metres per pixel as a 64^3 grid: ``height`` voxel layers on the floor, centred in x and y."""
+    from archcomplete.apps.drawings import read_drawing
     from archcomplete.apps.inputs import resample_any
     from archcomplete.errors import InputError
 
-    try:
-        img = Image.open(path)       # the header only: the size is checked before any pixel is decoded
-    except Image.DecompressionBombError as exc:
-        raise InputError(path, f"over the 16 Mpx limit ({exc.__class__.__name__}: {str(exc).split('.')[0]})") from None
-    except Exception as exc:
-        raise InputError(path, f"not a readable image ({exc.__class__.__name__})") from None
-    if img.width * img.height > 16_000_000:
-        raise InputError(path, f"{img.width} x {img.height} pixels is over the 16 Mpx limit")
-    try:
-        img.load()
-    except Exception as exc:
-        raise InputError(path, f"not a readable image ({exc.__class__.__name__}: {first_line(exc)})") from None
-    w_m, h_m = img.width * scale_m, img.height * scale_m
+    light = read_drawing(path)
+    rows, columns = light.shape
+    w_m, h_m = columns * scale_m, rows * scale_m
     if max(w_m, h_m) > DESIGN_SPACE_M:
         raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m} m per pixel; the design space is "
                                f"{DESIGN_SPACE_M:g} m")
@@ -368,7 +343,7 @@ def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int
     # a cell is wall when any pixel it covers is dark, as for the npz plans: nearest-pixel
     # sampling dropped the thin lines of a drawing finer than the grid (most of a 3 px outline
     # at 4 cm per pixel)
-    dark = resample_any((np.asarray(_on_white_paper(img).convert("L")) < threshold)[None], (1, ny, nx))[0]
+    dark = resample_any((light < threshold)[None], (1, ny, nx))[0]
     if not dark.any():
         raise InputError(path, f"the plan is empty: no pixel is darker than {threshold} of 255")
     grid = np.zeros((64, 64, 64), bool)

@@ -19,10 +19,11 @@ HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".dae", ".ifc
 VOXEL_SUFFIXES = {".vox", ".gox", ".binvox"}
 
 
-def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None) -> VoxelGrid:
+def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None, also: str = "") -> VoxelGrid:
     """The grid ``spec`` names; house files are voxelised at ``resolution`` (None: 64), and
     .vox / .gox models placed in a ``resolution`` grid (None: the smallest of 64, 128, 256
-    and 512 that holds them, so every model voxel stays one grid voxel)."""
+    and 512 that holds them, so every model voxel stays one grid voxel). ``also`` names what
+    else the caller reads, for the refusal of an unsupported suffix."""
     row = store_row(spec)
     if row is not None:
         return store_house(*row)
@@ -64,7 +65,7 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None)
             raise InputError(path, f"{grid.report.cropped_reason()}; archcomplete voxelize writes the cropped grid "
                                    "if that is what you want")
         return grid
-    raise InputError(path, f"unsupported input {suffix or '(no suffix)'}: an npz grid, a .vox or .gox model, "
+    raise InputError(path, f"unsupported input {suffix or '(no suffix)'}: {also}an npz grid, a .vox, .gox or .binvox model, "
                            f"STORE.zarr#N, or a house file ({', '.join(sorted(HOUSE_SUFFIXES))})")
 
 

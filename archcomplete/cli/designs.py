@@ -160,12 +160,12 @@ def complete_cmd(
 def plan_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A plan: .vox/.gox (as Goxel saves it), an npz "
                                                                     "of any flat [z, y, x] box with its pitch_m, or a "
-                                                                    "PNG drawing (dark = wall; a transparent sheet "
-                                                                    "reads as white).")],
+                                                                    "drawing: PNG, JPEG, TIFF, BMP, GIF or WebP (dark "
+                                                                    "= wall; a transparent sheet reads as white).")],
     run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("plans"), top_k: TopKOpt = DEFAULT_TOP_K,
     seed: SeedOpt = 0,
-    scale: Annotated[float, typer.Option("--scale", min=0.01, max=10.0, help="PNG: metres per pixel.")] = 0.75,
-    height: Annotated[int, typer.Option("--height", min=1, max=8, help="PNG: voxel layers of the plan.")] = 1,
+    scale: Annotated[float, typer.Option("--scale", min=0.01, max=10.0, help="Drawings: metres per pixel.")] = 0.75,
+    height: Annotated[int, typer.Option("--height", min=1, max=8, help="Drawings: voxel layers of the plan.")] = 1,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
     """Plan-drawing completion: a plan on the floor of the design space, completed to houses."""
