@@ -64,8 +64,11 @@ def test_complete_keeps_the_observed_half(setup, tmp_path):
     from archcomplete.apps.designs import Models
 
     m = Models(gpt)
-    observed = m.encode(observed_voxels(load_grid(root / "h0.npz").occ, keep_cells("half-z"))).numpy()
-    assert (tok[:, :256] == observed[:256]).all()                      # the lower half, token for token
+    house = load_grid(root / "h0.npz").occ
+    cells = keep_cells("half-z", house).reshape(-1)
+    assert 0 < cells.sum() < 256                                       # the house's lower half, not the cube's
+    observed = m.encode(observed_voxels(house, cells.reshape(8, 8, 8))).numpy()
+    assert (tok[:, cells] == observed[cells]).all()                    # the lower half, token for token
 
 
 def test_interpolate_takes_every_token_from_a_parent_and_is_reproducible(setup, tmp_path):

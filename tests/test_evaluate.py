@@ -121,6 +121,33 @@ def test_evaluate_refuses_bad_runs_and_keep(runs, tmp_path):
     assert not (tmp_path / "report").exists()          # no empty report folder left behind
 
 
+def test_a_half_is_half_of_the_design_not_of_the_design_space():
+    """A house stands on the cube's floor, so the cube's lower 24 m (token layers 0-3) held
+    all of it, and every completion was its reconstruction: TMD 0.0007 in the demo."""
+    from archcomplete.errors import OptionError
+
+    house = np.zeros((64, 64, 64), bool)
+    house[0:13, 22:42, 26:38] = True                # 9.75 m tall: token layers 0-1; y cells 2-5, x cells 3-4
+    z = keep_cells("half-z", house)
+    assert z[0].all() and not z[1:].any()           # the ground layer only: a prefix of the raster order
+    y = keep_cells("half-y", house)
+    assert y[:, :4].all() and not y[:, 4:].any()    # y cells 0-3: below the house and its cells 2 and 3
+    x = keep_cells("half-x", house)
+    assert x[:, :, :4].all() and not x[:, :, 4:].any()
+    tall = house.copy()
+    tall[13:20, 28:36, 28:36] = True                # a tower to 15 m: layers 0-2, whose lower half is layer 0
+    assert keep_cells("half-z", tall).sum() == 64
+    observed = observed_voxels(house, z)
+    assert observed.sum() == 8 * 20 * 12 and not observed[8:].any()
+    bungalow = house.copy()
+    bungalow[6:] = False                            # 4.5 m tall: token layer 0 only
+    with pytest.raises(OptionError, match="one token cell \\(6 m\\) deep in z, so it has no half to keep"):
+        keep_cells("half-z", bungalow)
+    with pytest.raises(OptionError, match="no mass voxels"):
+        keep_cells("half-x", np.zeros((64, 64, 64), bool))
+    assert keep_cells("1:3,0:8,0:8", house).sum() == 128       # a box is of the grid, whatever the design
+
+
 @pytest.mark.parametrize("keep", ["half-x", "half-y", "half-z", "0:2,3:8,1:4"])
 def test_completion_keeps_the_observed_tokens_exactly(keep):
     torch.manual_seed(0)
@@ -136,7 +163,7 @@ def test_completion_keeps_the_observed_tokens_exactly(keep):
 
 
 def test_keep_cells_and_observed_voxels():
-    assert keep_cells("half-x")[:, :, :4].all() and not keep_cells("half-x")[:, :, 4:].any()
+    assert keep_cells("half-x")[:, :, :4].all() and not keep_cells("half-x")[:, :, 4:].any()   # checked, no design
     assert keep_cells("half-z").reshape(-1)[:256].all() and not keep_cells("half-z").reshape(-1)[256:].any()
     with pytest.raises(ValueError, match="within 0:8"):
         keep_cells("0:9,0:8,0:8")
@@ -274,7 +301,7 @@ def test_sample_and_the_evaluation_share_the_top_k_and_the_completion_mask(runs,
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "s" / "samples.json").read_text())["top_k"] == EvalConfig().top_k == 100
     # the default observed part is the paper's: a prefix of the (z, y, x) token order
-    assert EvalConfig().keep == "half-z" and is_prefix(keep_cells(EvalConfig().keep))
+    assert EvalConfig().keep == "half-z" and is_prefix(keep_cells(EvalConfig().keep, _two_storeys()))
     house = tmp_path / "h.npz"
     res = runner.invoke(app, ["convert", f"{store}#0", "--out", str(house)])
     assert res.exit_code == 0, res.output
@@ -290,7 +317,13 @@ def test_sample_and_the_evaluation_share_the_top_k_and_the_completion_mask(runs,
 def test_which_masks_are_a_prefix_of_the_token_order(keep, prefix):
     from archcomplete.apps.completion import is_prefix
 
-    assert is_prefix(keep_cells(keep)) is prefix
+    assert is_prefix(keep_cells(keep, _two_storeys())) is prefix
+
+
+def _two_storeys() -> np.ndarray:
+    house = np.zeros((64, 64, 64), bool)
+    house[0:13, 16:48, 16:48] = True
+    return house
 
 
 def test_the_report_says_when_the_mask_is_not_a_prefix():
@@ -302,6 +335,9 @@ def test_the_report_says_when_the_mask_is_not_a_prefix():
                                              "tmd": 0.2}})
         assert ("not a prefix of the token order" in md) is (not prefix)
         assert ("a prefix of the token order, as the paper" in md) is prefix
+    md = markdown(base | {"completion": {"inputs": 1, "k": 2, "keep": "half-z", "prefix": True, "uhd": 0.1, "tmd": 0.2,
+                                         "input_rows": [4, 5, 6], "no_half_rows": [5, 6]}})
+    assert "2 of the 3 inputs are one token cell (6 m) deep along the halved axis" in md and "(rows 5, 6)" in md
 
 
 def test_the_report_shows_the_sampler_sweep_and_the_real_houses():

@@ -2,8 +2,9 @@
 ``archcomplete sample`` draws and what the evaluation measures come from the same settings.
 
 * top-k 100: the transformer samples among the 100 likeliest codes (paper §5.1).
-* ``half-z``: the observed part of a completion is the lower half of the design — a prefix of
-  the (z, y, x) token raster, as the paper's "prepend tokens for the partial input" has it.
+* ``half-z``: the observed part of a completion is the lower half of the design (of its own
+  token layers, not of the 48 m cube) — a prefix of the (z, y, x) token raster, as the
+  paper's "prepend tokens for the partial input" has it.
 """
 
 DEFAULT_TOP_K = 100

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from archcomplete.apps.completion import BLOCK, complete_tokens, keep_cells, observed_voxels
+from archcomplete.apps.completion import complete_tokens, keep_cells, observed_voxels, occupied_cells
 from archcomplete.apps.decoding import CLEANUP_PASSES, Progress, decode_designs, generate_batched
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
@@ -228,7 +228,7 @@ def sample(models: Models, n: int, top_k: int | None = DEFAULT_TOP_K, seed: int 
 
 def complete(models: Models, occ: np.ndarray, keep: str, n: int, top_k: int | None = DEFAULT_TOP_K,
              seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
-    cells = keep_cells(keep)
+    cells = keep_cells(keep, occ)
     tokens = models.encode(observed_voxels(occ, cells))
     ids = complete_tokens(models.gpt, tokens, cells, n, top_k, seed, models.progress)
     return models.decode(ids), ids
@@ -236,7 +236,7 @@ def complete(models: Models, occ: np.ndarray, keep: str, n: int, top_k: int | No
 
 def plan_cells(plan: np.ndarray) -> np.ndarray:
     """The token cells (8, 8, 8) holding the plan's voxels: the ones kept."""
-    cells = np.asarray(plan, bool).reshape(8, BLOCK, 8, BLOCK, 8, BLOCK).any(axis=(1, 3, 5))
+    cells = occupied_cells(plan)
     if not cells.any():
         raise OptionError("the plan is empty")
     return cells

@@ -133,9 +133,9 @@ def sample_cmd(
 def complete_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A partial design: mesh, IFC, .vox, .gox or npz.")],
     run: RunOpt = "pretrained",
-    keep: Annotated[str, typer.Option("--keep", help="half-z (the lower half: a prefix of the token order, as the "
-                                                     "paper), half-x, half-y or a token box Z0:Z1,Y0:Y1,X0:X1 "
-                                                     "(cells 0-8).")] = DEFAULT_KEEP,
+    keep: Annotated[str, typer.Option("--keep", help="half-z (the lower half of the design: a prefix of the token "
+                                                     "order, as the paper), half-x, half-y (halves of the design) "
+                                                     "or a token box Z0:Z1,Y0:Y1,X0:X1 of the grid (cells 0-8).")] = DEFAULT_KEEP,
     n: NOpt = 4, out: OutDirOpt = Path("completions"), top_k: TopKOpt = DEFAULT_TOP_K, seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
@@ -148,6 +148,7 @@ def complete_cmd(
     designs.keep_cells(keep)
     ups = _detail_runs(upsamplers, detail)
     occ = _design_input(input_spec)
+    designs.keep_cells(keep, occ)   # a half of this design, before the models load
     models = designs.Models(run, _reporter("complete"))
     grids, ids = designs.complete(models, occ, keep, n, top_k, seed)
     _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),

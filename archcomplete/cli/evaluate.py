@@ -31,8 +31,9 @@ def evaluate_cmd(
     completion_inputs: Annotated[int, typer.Option("--completion-inputs", min=0)] = DEFAULTS.completion_inputs,
     completions: Annotated[int, typer.Option("--completions", min=2,
                                              help="k completions per input.")] = DEFAULTS.completions,
-    keep: Annotated[str, typer.Option("--keep", help="Observed part: half-z (a prefix of the token order, as the "
-                                                     "paper), half-x, half-y or Z0:Z1,Y0:Y1,X0:X1.")] = DEFAULTS.keep,
+    keep: Annotated[str, typer.Option("--keep", help="Observed part: half-z (the lower half of each house: a "
+                                                     "prefix of the token order, as the paper), half-x, half-y "
+                                                     "(halves of the house) or Z0:Z1,Y0:Y1,X0:X1.")] = DEFAULTS.keep,
     top_k: TopKOpt = DEFAULTS.top_k,
     seed: SeedOpt = DEFAULTS.seed,
     memory: Annotated[bool, typer.Option("--memory", help="Add the training-memory table (paper Table 3).")] = False,

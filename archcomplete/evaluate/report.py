@@ -100,6 +100,10 @@ def _completion_md(c: dict) -> list[str]:
         observed = f"{observed} ({kind})"
     lines += _table(["inputs", "k", "observed", "UHD ↓", "TMD ↑"], [[c.get("inputs"), c.get("k"), observed,
                                                                      c.get("uhd"), c.get("tmd")]])
+    if c.get("no_half_rows"):
+        lines += ["", f"{len(c['no_half_rows'])} of the {len(c.get('input_rows', []))} inputs are one token cell (6 m) "
+                      f"deep along the halved axis, so they have no half to keep: they are left out (rows "
+                      f"{', '.join(str(r) for r in c['no_half_rows'])})."]
     if c.get("note"):
         lines += ["", c["note"] + "."]
     elif "prefix" in c and not c["prefix"]:

@@ -227,23 +227,30 @@ def _completion(ev: _Evaluation) -> None:
 
     cfg = ev.cfg
     ev.say(f"completion ({cfg.keep}, k = {cfg.completions})")
-    cells = keep_cells(cfg.keep)
     inputs = ev.unseen[:cfg.completion_inputs]
-    uhds, tmds = [], []
-    for j, house in enumerate(_grids(ev.store, inputs)):
+    uhds, tmds, no_half = [], [], []
+    shown = False
+    for j, (row, house) in enumerate(zip(inputs, _grids(ev.store, inputs))):
+        try:     # a half is the house's own: one a single token cell deep has none
+            cells = keep_cells(cfg.keep, house)
+        except OptionError:
+            no_half.append(row)
+            continue
         grids, _, _ = complete_grid(ev.gpt, ev.vq, house, cfg.keep, cfg.completions, cfg.top_k, cfg.seed + j,
                                     cfg.cleanup)
         partial = observed_voxels(house, cells)
         grids = [g for g in grids if g.any()]
-        if j == 0:
+        if not shown:
             save_views(ev.out, "completion", grids)
+            shown = True
         if not partial.any() or len(grids) < 2:
             continue
         pts = [sample_points(g, cfg.points, seed=cfg.seed + 7 * k) for k, g in enumerate(grids)]
         uhds.append(uhd(sample_points(partial, cfg.points, seed=cfg.seed), pts))
         tmds.append(tmd(pts))
-    ev.tables["completion"] = {"inputs": len(uhds), "k": cfg.completions, "keep": cfg.keep, "prefix": is_prefix(cells),
-                               "input_rows": inputs, "unseen_houses": len(ev.unseen),
+    ev.tables["completion"] = {"inputs": len(uhds), "k": cfg.completions, "keep": cfg.keep,
+                               "prefix": is_prefix(keep_cells(cfg.keep)),   # as the house's own half is
+                               "input_rows": inputs, "no_half_rows": no_half, "unseen_houses": len(ev.unseen),
                                "uhd": float(np.mean(uhds)) if uhds else None,
                                "tmd": float(np.mean(tmds)) if tmds else None}
     if not ev.unseen:
