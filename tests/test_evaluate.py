@@ -146,6 +146,12 @@ def test_a_half_is_half_of_the_design_not_of_the_design_space():
     with pytest.raises(OptionError, match="no mass voxels"):
         keep_cells("half-x", np.zeros((64, 64, 64), bool))
     assert keep_cells("1:3,0:8,0:8", house).sum() == 128       # a box is of the grid, whatever the design
+    given = keep_cells("input", bungalow)          # a partly modelled house, kept whole: its cells
+    assert given.sum() == 8 and given[0, 2:6, 3:5].all()
+    assert not keep_cells("input").any()            # checked only, without a design
+    from archcomplete.evaluate.config import EvalConfig
+    with pytest.raises(OptionError, match="keeps all of each house: the evaluation would complete nothing"):
+        EvalConfig(keep="input")
 
 
 @pytest.mark.parametrize("keep", ["half-x", "half-y", "half-z", "0:2,3:8,1:4"])

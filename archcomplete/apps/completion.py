@@ -5,7 +5,9 @@ the missing entries").
 
 A token covers an 8^3 block (6 m) of the 64^3 grid, so what is observed is given in token
 cells: ``half-z`` (the default) keeps the lower half of the design, ``half-x`` its low-x half,
-``half-y`` its low-y half, and ``Z0:Z1,Y0:Y1,X0:X1`` any box of cells of the grid. Only an
+``half-y`` its low-y half, ``input`` every cell that holds the design's voxels (a partially
+modelled house kept whole, as a plan's cells are), and ``Z0:Z1,Y0:Y1,X0:X1`` any box of cells
+of the grid. Only an
 observed part that is a prefix in raster order (``half-z``, or a box of whole lower layers)
 is the paper's "prepend the partial input's tokens": then every sampled token follows all
 observed ones. With any other mask some sampled tokens precede observed ones and cannot see
@@ -37,9 +39,17 @@ _AXIS_NAMES = "zyx"
 
 def keep_cells(keep: str, occ: np.ndarray | None = None) -> np.ndarray:
     """The observed token cells (8, 8, 8) bool [z, y, x] of a ``--keep`` value: a half of the
-    design ``occ`` (64^3) along its axis, or a box of the grid's cells. Without ``occ`` a half
-    is only checked (the cells returned are the grid's half), to refuse a bad value early."""
+    design ``occ`` (64^3) along its axis, the cells holding its voxels, or a box of the grid's
+    cells. Without ``occ`` a value is only checked (a half returns the grid's half, ``input``
+    no cell), to refuse a bad value early."""
     cells = np.zeros((LATENT,) * 3, bool)
+    if keep == "input":
+        if occ is None:
+            return cells
+        cells = occupied_cells(occ)
+        if not cells.any():
+            raise OptionError("the design has no mass voxels: there is nothing to keep")
+        return cells
     if keep in HALVES:
         axis = HALVES[keep]
         lo, end = 0, LATENT // 2
@@ -49,7 +59,8 @@ def keep_cells(keep: str, occ: np.ndarray | None = None) -> np.ndarray:
                 raise OptionError("the design has no mass voxels: there is nothing to keep half of")
             if spanned.size == 1:
                 raise OptionError(f"--keep {keep}: the design is one token cell (6 m) deep in {_AXIS_NAMES[axis]}, so "
-                                  "it has no half to keep; keep another half or a token box Z0:Z1,Y0:Y1,X0:X1")
+                                  "it has no half to keep; keep another half, its cells (input) or a token box "
+                                  "Z0:Z1,Y0:Y1,X0:X1")
             end = int(spanned[0]) + (int(spanned[-1]) - int(spanned[0]) + 1) // 2
         index = [slice(None)] * 3
         index[axis] = slice(lo, end)
@@ -58,7 +69,7 @@ def keep_cells(keep: str, occ: np.ndarray | None = None) -> np.ndarray:
     try:
         (z0, z1), (y0, y1), (x0, x1) = [tuple(int(v) for v in part.split(":")) for part in keep.split(",")]
     except ValueError:
-        raise OptionError(f"--keep must be half-x, half-y, half-z or a token box Z0:Z1,Y0:Y1,X0:X1 "
+        raise OptionError(f"--keep must be half-x, half-y, half-z, input or a token box Z0:Z1,Y0:Y1,X0:X1 "
                           f"(cells 0-8), got {keep!r}") from None
     if not (0 <= z0 < z1 <= LATENT and 0 <= y0 < y1 <= LATENT and 0 <= x0 < x1 <= LATENT):
         raise OptionError(f"the box {keep!r} must lie within 0:{LATENT} on every axis and not be empty")

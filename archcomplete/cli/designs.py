@@ -134,8 +134,10 @@ def complete_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="A partial design: mesh, IFC, .vox, .gox or npz.")],
     run: RunOpt = "pretrained",
     keep: Annotated[str, typer.Option("--keep", help="half-z (the lower half of the design: a prefix of the token "
-                                                     "order, as the paper), half-x, half-y (halves of the design) "
-                                                     "or a token box Z0:Z1,Y0:Y1,X0:X1 of the grid (cells 0-8).")] = DEFAULT_KEEP,
+                                                     "order, as the paper), half-x, half-y (halves of the design), "
+                                                     "input (every cell holding the design's voxels: a partly "
+                                                     "modelled house kept whole) or a token box Z0:Z1,Y0:Y1,X0:X1 "
+                                                     "of the grid (cells 0-8).")] = DEFAULT_KEEP,
     n: NOpt = 4, out: OutDirOpt = Path("completions"), top_k: TopKOpt = DEFAULT_TOP_K, seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
 ) -> None:
