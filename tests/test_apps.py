@@ -67,6 +67,8 @@ def test_complete_keeps_the_observed_half(setup, tmp_path):
     house = load_grid(root / "h0.npz").occ
     cells = keep_cells("half-z", house).reshape(-1)
     assert 0 < cells.sum() < 256                                       # the house's lower half, not the cube's
+    assert side["kept_cells"] == cells.sum() and side["input_voxels"] == house.sum()
+    assert 0 < side["observed_voxels"] < side["input_voxels"]           # what was kept, said beside the results
     observed = m.encode(observed_voxels(house, cells.reshape(8, 8, 8))).numpy()
     assert (tok[:, cells] == observed[cells]).all()                    # the lower half, token for token
 
