@@ -779,6 +779,11 @@ def test_unit_override_and_plausibility(tmp_path):
     parts = load_parts(tmp_path / "mm.obj", IngestConfig(unit="mm"))
     assert np.allclose(parts[0].mesh.extents, [12, 9, 6])
     assert len(load_parts(tmp_path / "mm.obj", IngestConfig(force=True))) == 1
+    inches = box(0, 0, 0, 394, 315, 118)                  # 10 x 8 x 3 m in inches, SketchUp's unit
+    _write_obj(tmp_path / "inches.obj", inches, header="# SketchUp")
+    with pytest.raises(InputError, match=r"inches.obj: house spans 394 m, outside the plausible 2-200 m; is it in "
+                                         r"inches \(10 m\) or centimetres \(3.94 m\)\? pass --unit in or --unit cm"):
+        load_parts(tmp_path / "inches.obj")                # centimetres alone were suggested: a 3.9 m house
     tiny = box(0, 0, 0, 0.5, 0.4, 0.3)
     _write_obj(tmp_path / "tiny.obj", tiny, header="# Rhino")
     with pytest.raises(InputError, match="outside the plausible"):

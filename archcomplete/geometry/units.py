@@ -21,6 +21,8 @@ UNIT_SCALE: dict[str, float] = {
 
 # A house smaller or larger than this (largest extent, metres) means a wrong unit.
 PLAUSIBLE_EXTENT_M = (2.0, 200.0)
+TYPICAL_EXTENT_M = 12.0       # a house's largest extent, to rank the units that make one plausible
+_UNIT_NAMES = {"mm": "millimetres", "cm": "centimetres", "in": "inches", "ft": "feet", "km": "kilometres"}
 
 # Rotation taking a Y-up, right-handed frame to Z-up: (x, y, z) -> (x, -z, y).
 Y_UP_TO_Z_UP = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
@@ -102,15 +104,16 @@ def check_plausible_extent(extent_m: float, path: Path | str, force: bool = Fals
         return
     from archcomplete.errors import InputError
 
+    # the units that make it a house, the likeliest first (the span nearest a house's 12 m),
+    # with the span each gives: a 10 m house in inches (SketchUp's unit) spans 394 units,
+    # which centimetres also make plausible (3.9 m), and the first plausible unit alone sent
+    # the user to --unit cm
+    units = ("mm", "cm", "in", "ft") if extent_m > hi else ("km",) if extent_m > 0 else ()
+    fits = sorted(((unit, extent_m * UNIT_SCALE[unit]) for unit in units if lo <= extent_m * UNIT_SCALE[unit] <= hi),
+                  key=lambda fit: abs(np.log(fit[1] / TYPICAL_EXTENT_M)))[:2]
     hint = ""
-    if extent_m > hi:
-        for unit in ("mm", "cm", "in", "ft"):
-            if lo <= extent_m * UNIT_SCALE[unit] <= hi:
-                hint = f"; is it in {unit}? pass --unit {unit}"
-                break
-    elif extent_m > 0:
-        for unit in ("km",):
-            if lo <= extent_m * UNIT_SCALE[unit] <= hi:
-                hint = f"; is it in {unit}? pass --unit {unit}"
+    if fits:
+        spans = " or ".join(f"{_UNIT_NAMES[unit]} ({span:.3g} m)" for unit, span in fits)
+        hint = f"; is it in {spans}? pass --unit {' or --unit '.join(unit for unit, _ in fits)}"
     raise InputError(path, f"house spans {extent_m:.4g} m, outside the plausible {lo:g}-{hi:g} m"
                            f"{hint} (or --force)")
