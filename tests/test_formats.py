@@ -228,7 +228,9 @@ def test_a_vox_model_becomes_a_design_on_the_floor():
     nz = np.argwhere(grid.occ)
     assert nz[:, 0].min() == 0                                   # resting on the floor
     assert abs((nz[:, 2].min() + nz[:, 2].max()) / 2 - 31.5) <= 1  # centred in x
-    with pytest.raises(InputError, match="does not fit the 64"):
+    with pytest.raises(InputError, match=r"maze2D.vox: a 125 x 125 x 1 model does not fit the 64\^3 design space "
+                                         r"\(64 voxels of 0.75 m a side\); drawn at finer voxels, it reads with "
+                                         r"archcomplete convert maze2D.vox --resolution N"):
         load_voxel_input(REAL / "vox" / "maze2D.vox")            # 125 x 125 voxels
     assert load_voxel_input(REAL / "vox" / "maze2D.vox", resolution=128).occ.sum() == 7938
 

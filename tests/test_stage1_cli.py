@@ -57,14 +57,38 @@ def test_sample_writes_grids_previews_and_parameters(runs, tmp_path):
     assert np.array_equal(load_grid(again / "sample_001.npz").occ, load_grid(tmp_path / "sample_001.npz").occ)
 
 
+def test_a_finer_grid_of_the_cube_is_or_pooled_to_the_design(runs, tmp_path):
+    """A detailed design or a model converted at its own voxel size (convert --resolution 256)
+    was refused by encode, reconstruct and every application ('a 128^3 grid; the VQGAN
+    takes 64^3'): it is now OR-pooled, as the dataset's coarse levels are made from its fine
+    ones, and the command says so."""
+    root, _, vq, gpt = runs
+    big = voxelize_parts(generate_house(0, 0)[0], 128)
+    save_grid(big, tmp_path / "big.npz")
+    save_grid(big.pooled(2), tmp_path / "pooled.npz")
+    said = {}
+    for name in ("big", "pooled"):
+        res = runner.invoke(app, ["encode", str(tmp_path / f"{name}.npz"), "--run", str(vq),
+                                  "--out", str(tmp_path / f"{name}.npy")])
+        assert res.exit_code == 0, res.output
+        said[name] = res.stderr
+    assert "big.npz: a 128^3 grid, OR-pooled to the 64^3 design" in said["big"] and "OR-pooled" not in said["pooled"]
+    assert np.array_equal(np.load(tmp_path / "big.npy"), np.load(tmp_path / "pooled.npy"))
+    res = runner.invoke(app, ["vary", str(tmp_path / "big.npz"), "--run", str(gpt), "--n", "1", "--out", str(tmp_path / "v")])
+    assert res.exit_code == 0, res.output
+    assert "big.npz: a 128^3 grid, OR-pooled to the 64^3 design (a voxel of 0.75 m is mass where any of its 2^3" \
+        in res.stderr
+
+
 def test_refusals_name_the_file(runs, tmp_path):
     root, store, vq, gpt = runs
     res = runner.invoke(app, ["reconstruct", str(root / "house.npz"), "--run", str(gpt), "--out", str(tmp_path / "x.npz")])
     assert res.exit_code == 1 and "a transformer checkpoint, expected vqgan" in res.stderr
-    big = voxelize_parts(generate_house(0, 0)[0], 128)
-    save_grid(big, tmp_path / "big.npz")
-    res = runner.invoke(app, ["encode", str(tmp_path / "big.npz"), "--run", str(vq)])
-    assert res.exit_code == 1 and "the VQGAN takes 64^3" in res.stderr
+    odd = np.zeros((96, 96, 96), bool)
+    odd[:4, 40:50, 40:50] = True
+    np.savez(tmp_path / "odd.npz", occ=odd, origin_m=np.zeros(3), pitch_m=np.float64(0.5))
+    res = runner.invoke(app, ["encode", str(tmp_path / "odd.npz"), "--run", str(vq)])
+    assert res.exit_code == 1 and "odd.npz: a 96^3 grid; designs are 64^3 (or a finer grid of the design cube" in res.stderr
     res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(vq), "--max-steps", "3"])
     assert res.exit_code == 2 and "--resume" in res.stderr
     res = runner.invoke(app, ["train", "vqgan", "--data", str(store), "--out", str(tmp_path / "r"), "--preset", "huge"])

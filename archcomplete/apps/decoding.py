@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from archcomplete.design_space import DESIGN_RESOLUTION
 from archcomplete.formats.tokens import read_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
 from archcomplete.voxels import regularise
@@ -60,18 +59,6 @@ def reconstruct(vqgan, grid: VoxelGrid) -> tuple[VoxelGrid, float]:
     """``grid`` (64^3) encoded and decoded again, in its own frame, and its IoU with ``grid``."""
     occ = vqgan.reconstruct_grids(grid.occ[None])[0]
     return VoxelGrid(occ, grid.origin_m, grid.pitch_m), voxel_iou(occ, grid.occ)
-
-
-def vqgan_grid(path: str | Path) -> VoxelGrid:
-    """The 64^3 grid of any voxel input (``apps.inputs``: npz, .vox/.gox, STORE.zarr#N, a
-    house file voxelised at 64^3), refusing other sizes (the VQGAN's input)."""
-    from archcomplete.apps.inputs import load_voxel_input
-    from archcomplete.errors import InputError
-
-    grid = load_voxel_input(path, 64)
-    if grid.resolution != DESIGN_RESOLUTION:
-        raise InputError(path, f"a {grid.resolution}^3 grid; the VQGAN takes {DESIGN_RESOLUTION}^3")
-    return grid
 
 
 def encode_design(vqgan, grid: VoxelGrid) -> np.ndarray:

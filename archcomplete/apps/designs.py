@@ -280,23 +280,21 @@ def vary(models: Models, a: np.ndarray | Path, swaps: int, n: int,
     return models.decode(ids), ids
 
 
-def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1) -> np.ndarray:
+def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1, say=None) -> np.ndarray:
     """A plan as a 64^3 design grid: a drawing (``plan_from_png``: PNG, JPEG, TIFF...), an npz of any flat
     [z, y, x] box (``plan_from_npz``), or anything else a design can be read from (.vox/.gox
     are placed on the floor, centred; a .vox written here where its design stood)."""
     from archcomplete.apps.drawings import DRAWING_SUFFIXES, is_drawing
-    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.apps.inputs import design_grid
 
     suffix = Path(str(spec)).suffix.lower()
     if is_drawing(spec):
         return plan_from_png(spec, scale_m, height)
     if suffix == ".npz" and "#" not in str(spec):
         return plan_from_npz(spec)
-    grid = load_voxel_input(spec, 64, also=f"a drawing ({', '.join(DRAWING_SUFFIXES)}), ")
+    grid = design_grid(spec, say, also=f"a drawing ({', '.join(DRAWING_SUFFIXES)}), ")
     from archcomplete.errors import InputError
 
-    if grid.resolution != 64:
-        raise InputError(spec, f"a {grid.resolution}^3 grid; a plan takes a 64^3 design or a drawing")
     if not grid.occ.any():
         raise InputError(spec, "the plan is empty: it has no mass voxels")
     return grid.occ

@@ -93,7 +93,7 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
                 grid = np.zeros((size,) * 3, bool)
                 grid[at[0]:at[0] + occ.shape[0], at[1]:at[1] + occ.shape[1], at[2]:at[2] + occ.shape[2]] = occ
                 return VoxelGrid.design(grid)
-        return VoxelGrid.design(place_on_floor(occ, size, path))
+        return VoxelGrid.design(_placed_model(occ, size, path, resolution))
     if suffix == ".gox":
         from archcomplete.formats.gox import gox_occupancy as read
     else:
@@ -107,9 +107,39 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
             lo, hi = nz.min(axis=0), nz.max(axis=0) + 1
             return occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], lo[::-1]
     occ, _ = read(path)
-    if resolution is None:
-        resolution = smallest_resolution_holding(max(occ.shape))
-    return VoxelGrid.design(place_on_floor(occ, resolution, path))
+    size = resolution or smallest_resolution_holding(max(occ.shape))
+    return VoxelGrid.design(_placed_model(occ, size, path, resolution))
+
+
+def _placed_model(occ: np.ndarray, size: int, path: Path, asked: int | None) -> np.ndarray:
+    """``place_on_floor``, saying how to read a model drawn at finer voxels than the grid's."""
+    if asked is not None and asked < RESOLUTIONS[-1] and max(occ.shape) > asked:
+        dz, dy, dx = occ.shape
+        raise InputError(path, f"a {dx} x {dy} x {dz} model does not fit the {asked}^3 design space ({asked} voxels "
+                               f"of {pitch_m(asked):g} m a side); drawn at finer voxels, it reads with archcomplete "
+                               f"convert {path.name} --resolution N --out MODEL.npz (N = 128, 256 or 512: voxels of "
+                               f"{pitch_m(128):g}, {pitch_m(256):g} or {pitch_m(512):g} m)")
+    return place_on_floor(occ, size, path)
+
+
+def design_grid(spec: str | Path, say=None, also: str = "") -> VoxelGrid:
+    """A 64^3 design from any voxel input, as the VQGAN and the applications take it. A finer
+    grid of the design cube (128^3 to 512^3: a detailed design, a model converted at its
+    own voxel size) is OR-pooled to 64^3, as the dataset's coarse levels are made from its
+    fine ones, and ``say`` is told so; a detailed design pools back to the design it came
+    from wherever its levels kept a fine voxel of each coarse one. ``also``: as for
+    ``load_voxel_input``."""
+    grid = load_voxel_input(spec, 64, also=also)
+    if grid.resolution == 64:
+        return grid
+    if grid.resolution in RESOLUTIONS and grid.resolution > 64:
+        factor = grid.resolution // 64
+        if say is not None:
+            say(f"{spec}: a {grid.resolution}^3 grid, OR-pooled to the 64^3 design (a voxel of 0.75 m is mass where "
+                f"any of its {factor}^3 voxels is)")
+        return grid.pooled(factor)
+    raise InputError(spec, f"a {grid.resolution}^3 grid; designs are 64^3 (or a finer grid of the design cube: "
+                           f"{', '.join(f'{r}^3' for r in RESOLUTIONS[1:])})")
 
 
 def _recorded_resolution(pitch: float | None) -> int | None:

@@ -64,6 +64,11 @@ def fail(message: str) -> None:
     err_console.print(f"error: {message}", markup=False)
 
 
+def note(line: str) -> None:
+    """A line on stderr about how an input was read (beside the command's own output)."""
+    err_console.print(line, markup=False, highlight=False)
+
+
 def progress_bar() -> Progress | LineProgress:
     """A bar on a terminal; in a log (stderr not a terminal, where the bar drew nothing), a
     line per task every 30 s once a command has taken that long (``cli/log_progress.py``)."""

@@ -10,7 +10,7 @@ import typer
 from rich.progress import TaskID
 
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
-from archcomplete.cli.common import SeedOpt, err_console, guard, out_console, progress_bar
+from archcomplete.cli.common import SeedOpt, err_console, guard, note, out_console, progress_bar
 from archcomplete.errors import OptionError
 from archcomplete.files import check_output_place, refuse_overwriting_input
 from archcomplete.voxels.regularise import CLEANUP_PASSES
@@ -60,14 +60,9 @@ def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
 
 
 def _design_input(spec: str):
-    from archcomplete.apps.inputs import load_voxel_input
+    from archcomplete.apps.inputs import design_grid
 
-    grid = load_voxel_input(spec, 64)
-    if grid.resolution != 64:
-        from archcomplete.errors import InputError
-
-        raise InputError(spec, f"a {grid.resolution}^3 grid; the applications take 64^3 designs")
-    return grid.occ
+    return design_grid(spec, say=note).occ
 
 
 def _parent_input(spec: str):
@@ -180,7 +175,7 @@ def plan_cmd(
     designs.refuse_replacing_inputs(out, "plan", [input_spec])
 
     ups = _detail_runs(upsamplers, detail)
-    plan_grid = designs.load_plan(input_spec, scale, height)
+    plan_grid = designs.load_plan(input_spec, scale, height, say=note)
     models = designs.Models(run, _reporter("plan"))
     grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
     _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from archcomplete.cli.common import GridOutputHelp, guard, out_console
+from archcomplete.cli.common import GridOutputHelp, guard, note, out_console
 from archcomplete.files import check_output_place
 
 commands = typer.Typer()
@@ -27,12 +27,13 @@ def encode_cmd(
     """Encode a 64^3 grid to its 512 tokens (z, y, x raster order)."""
     import numpy as np
 
-    from archcomplete.apps.decoding import encode_design, vqgan_grid
+    from archcomplete.apps.decoding import encode_design
+    from archcomplete.apps.inputs import design_grid
     from archcomplete.formats.tokens import write_tokens
     from archcomplete.train.inference import load_vqgan
 
     check_output_place(out, folder=False)   # never into a store; refused before the work
-    ids = encode_design(load_vqgan(run), vqgan_grid(grid_path))
+    ids = encode_design(load_vqgan(run), design_grid(grid_path, say=note))
     out = write_tokens(out, ids)
     out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens")
 
@@ -64,11 +65,12 @@ def reconstruct_cmd(
     out: Annotated[Path, typer.Option("--out", help=GridOutputHelp)] = Path("reconstruction.npz"),
 ) -> None:
     """Encode, decode and threshold a grid; print the IoU with the input."""
-    from archcomplete.apps.decoding import reconstruct, vqgan_grid
+    from archcomplete.apps.decoding import reconstruct
     from archcomplete.apps.export import check_grid_output, write_grid_output
+    from archcomplete.apps.inputs import design_grid
     from archcomplete.train.inference import load_vqgan
 
     check_grid_output(out, grid_path)
-    rec, iou = reconstruct(load_vqgan(run), vqgan_grid(grid_path))
+    rec, iou = reconstruct(load_vqgan(run), design_grid(grid_path, say=note))
     write_grid_output(rec, out, grid_path)
     out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")
