@@ -15,7 +15,7 @@ from archcomplete.apps.designs import plan_cells, plan_from_png, swap_mutation
 from archcomplete.cli import app
 from archcomplete.formats.vox import vox_occupancy, write_vox
 from archcomplete.geometry.procedural import generate_house
-from archcomplete.geometry.voxelize import voxelize_parts
+from archcomplete.geometry.voxelize import VoxelGrid, voxelize_parts
 from archcomplete.voxels.npz import load_grid, save_grid
 
 runner = CliRunner()
@@ -326,6 +326,30 @@ def test_results_chain_into_detail(setup, tmp_path):
     res = runner.invoke(app, ["sample", "--run", str(gpt), "--out", str(tmp_path), "--upsamplers", str(up1),
                               "--detail", "512"])
     assert res.exit_code != 0 and "needs upsampler level(s) 2, 3" in res.output
+
+
+def test_a_detailed_design_is_bred_again_pooled_back_to_its_design(setup, tmp_path):
+    """A detailed design (.zarr, .npz or a .vox that records its grid) was refused by every
+    application ('a 128^3 grid; the applications take 64^3 designs'). OR-pooled, it is the
+    design it was detailed from: the levels keep a fine voxel of every coarse one, and none
+    outside them."""
+    _, gpt, up1 = setup
+    from archcomplete.apps.inputs import design_grid
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:3, 20:30, 20:22] = occ[0:3, 20:22, 20:30] = True          # two small walls: few patches
+    save_grid(VoxelGrid.design(occ), tmp_path / "design.npz")
+    for out in ("fine.vox", "fine.npz", "fine.zarr"):
+        res = runner.invoke(app, ["detail", str(tmp_path / "design.npz"), "--upsamplers", str(up1), "--to", "128",
+                                  "--out", str(tmp_path / out)])
+        assert res.exit_code == 0, res.output
+        said = []
+        assert np.array_equal(design_grid(tmp_path / out, say=said.append).occ, occ), out
+        assert said == [f"{tmp_path / out}: a 128^3 grid, OR-pooled to the 64^3 design (a voxel of 0.75 m is mass "
+                        "where any of its 2^3 voxels is)"]
+    res = runner.invoke(app, ["vary", str(tmp_path / "fine.vox"), "--run", str(gpt), "--n", "1",
+                              "--out", str(tmp_path / "bred")])
+    assert res.exit_code == 0 and "fine.vox: a 128^3 grid, OR-pooled" in res.stderr, res.output
 
 
 def test_ifc_results_carry_their_provenance_and_voxelise_back(setup, tmp_path):

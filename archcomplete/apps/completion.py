@@ -7,11 +7,10 @@ A token covers an 8^3 block (6 m) of the 64^3 grid, so what is observed is given
 cells: ``half-z`` (the default) keeps the lower half of the design, ``half-x`` its low-x half,
 ``half-y`` its low-y half, ``input`` every cell that holds the design's voxels (a partially
 modelled house kept whole, as a plan's cells are), and ``Z0:Z1,Y0:Y1,X0:X1`` any box of cells
-of the grid. Only an
-observed part that is a prefix in raster order (``half-z``, or a box of whole lower layers)
-is the paper's "prepend the partial input's tokens": then every sampled token follows all
-observed ones. With any other mask some sampled tokens precede observed ones and cannot see
-them; ``is_prefix`` says which, and the report says so.
+of the grid. Only an observed part that is a prefix in raster order (``half-z``, or a box of
+whole lower layers) is the paper's "prepend the partial input's tokens": then every sampled
+token follows all observed ones. With any other mask some sampled tokens precede observed
+ones and cannot see them; ``is_prefix`` says which, and the report says so.
 
 A half is half of the design's own token cells along its axis (the paper's "block mask on
 half of" a house), not half of the 48 m design space: a house stands on the floor of the
@@ -52,7 +51,7 @@ def keep_cells(keep: str, occ: np.ndarray | None = None) -> np.ndarray:
         return cells
     if keep in HALVES:
         axis = HALVES[keep]
-        lo, end = 0, LATENT // 2
+        end = LATENT // 2
         if occ is not None:
             spanned = np.nonzero(occupied_cells(occ).any(axis=tuple(a for a in range(3) if a != axis)))[0]
             if spanned.size == 0:
@@ -63,7 +62,7 @@ def keep_cells(keep: str, occ: np.ndarray | None = None) -> np.ndarray:
                                   "Z0:Z1,Y0:Y1,X0:X1")
             end = int(spanned[0]) + (int(spanned[-1]) - int(spanned[0]) + 1) // 2
         index = [slice(None)] * 3
-        index[axis] = slice(lo, end)
+        index[axis] = slice(0, end)
         cells[tuple(index)] = True
         return cells
     try:

@@ -19,11 +19,13 @@ HOUSE_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".dae", ".ifc
 VOXEL_SUFFIXES = {".vox", ".gox", ".binvox"}
 
 
-def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None, also: str = "") -> VoxelGrid:
+def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None, also: str = "",
+                     finer: bool = False) -> VoxelGrid:
     """The grid ``spec`` names; house files are voxelised at ``resolution`` (None: 64), and
     .vox / .gox models placed in a ``resolution`` grid (None: the smallest of 64, 128, 256
     and 512 that holds them, so every model voxel stays one grid voxel). ``also`` names what
-    else the caller reads, for the refusal of an unsupported suffix."""
+    else the caller reads, for the refusal of an unsupported suffix; ``finer``: a .vox that
+    records a finer grid than ``resolution`` comes in that grid (to be pooled), not refused."""
     row = store_row(spec)
     if row is not None:
         return store_house(*row)
@@ -50,7 +52,7 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None,
 
         return load_grid(path)
     if suffix in VOXEL_SUFFIXES:
-        return voxel_file(path, resolution)
+        return voxel_file(path, resolution, finer)
     resolution = resolution or 64
     if suffix in HOUSE_SUFFIXES:
         from archcomplete.geometry.ingest import load_house
@@ -69,7 +71,7 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None,
                            f"STORE.zarr#N, or a house file ({', '.join(sorted(HOUSE_SUFFIXES))})")
 
 
-def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
+def voxel_file(path: str | Path, resolution: int | None = 64, finer: bool = False) -> VoxelGrid:
     """A MagicaVoxel or Goxel model as a design: one file voxel = one grid voxel (at 64^3,
     0.75 m), placed as every design is (centred in x and y, resting on the floor). A .vox
     written here records its grid's voxel size: that grid is the default, and another one
@@ -83,6 +85,8 @@ def voxel_file(path: str | Path, resolution: int | None = 64) -> VoxelGrid:
 
         occ, corner, pitch, placed = vox_design(path)
         recorded = _recorded_resolution(pitch)
+        if finer and recorded is not None and resolution is not None and recorded > resolution:
+            resolution = recorded     # a detail written as .vox, for design_grid to pool
         if recorded is not None and resolution not in (None, recorded):
             raise InputError(path, f"its voxels are {pitch:g} m (written from a {recorded}^3 grid); this takes a "
                                    f"{resolution}^3 grid of {pitch_m(resolution):g} m voxels")
@@ -124,12 +128,12 @@ def _placed_model(occ: np.ndarray, size: int, path: Path, asked: int | None) -> 
 
 def design_grid(spec: str | Path, say=None, also: str = "") -> VoxelGrid:
     """A 64^3 design from any voxel input, as the VQGAN and the applications take it. A finer
-    grid of the design cube (128^3 to 512^3: a detailed design, a model converted at its
-    own voxel size) is OR-pooled to 64^3, as the dataset's coarse levels are made from its
+    grid of the design cube (128^3 to 512^3: a detailed design, as .zarr, .npz or a .vox that
+    records its grid, or a model converted at its own voxel size) is OR-pooled to 64^3, as the dataset's coarse levels are made from its
     fine ones, and ``say`` is told so; a detailed design pools back to the design it came
     from wherever its levels kept a fine voxel of each coarse one. ``also``: as for
     ``load_voxel_input``."""
-    grid = load_voxel_input(spec, 64, also=also)
+    grid = load_voxel_input(spec, 64, also=also, finer=True)
     if grid.resolution == 64:
         return grid
     if grid.resolution in RESOLUTIONS and grid.resolution > 64:
