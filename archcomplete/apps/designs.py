@@ -281,9 +281,10 @@ def vary(models: Models, a: np.ndarray | Path, swaps: int, n: int,
 
 
 def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1, say=None) -> np.ndarray:
-    """A plan as a 64^3 design grid: a drawing (``plan_from_png``: PNG, JPEG, TIFF...), an npz of any flat
-    [z, y, x] box (``plan_from_npz``), or anything else a design can be read from (.vox/.gox
-    are placed on the floor, centred; a .vox written here where its design stood)."""
+    """A plan as a 64^3 design grid: a drawing (``plan_from_png``: PNG, JPEG, TIFF...), an
+    npz of any flat [z, y, x] box (``plan_from_npz``), or anything else a design can be read
+    from (``design_grid``: .vox/.gox are placed on the floor, centred; a .vox written here
+    where its design stood; a finer grid is pooled and ``say`` told so)."""
     from archcomplete.apps.drawings import DRAWING_SUFFIXES, is_drawing
     from archcomplete.apps.inputs import design_grid
 
@@ -325,8 +326,9 @@ def plan_from_npz(path: str | Path) -> np.ndarray:
 
 def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1,
                   threshold: int = 128) -> np.ndarray:
-    """A black-and-white plan drawing in any raster format (dark = wall; see apps/drawings.py)
-    at ``scale_m`` metres per pixel as a 64^3 grid: ``height`` voxel layers on the floor, centred in x and y."""
+    """A black-and-white plan drawing in any raster format (dark = wall; apps/drawings.py) at
+    ``scale_m`` metres per pixel as a 64^3 grid: ``height`` voxel layers on the floor, centred
+    in x and y. (Named for the format it first read.)"""
     from archcomplete.apps.drawings import read_drawing
     from archcomplete.apps.inputs import resample_any
     from archcomplete.errors import InputError
