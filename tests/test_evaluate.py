@@ -154,6 +154,25 @@ def test_a_half_is_half_of_the_design_not_of_the_design_space():
         EvalConfig(keep="input")
 
 
+def test_the_evaluation_passes_over_a_house_with_no_half_for_the_next(runs, tmp_path, monkeypatch):
+    """completion_inputs houses are completed whenever the store has them: a bungalow one
+    token layer tall is passed over, named, and the next unseen house taken."""
+    from archcomplete.evaluate import suite
+    from archcomplete.evaluate.config import EvalConfig
+    from archcomplete.train.inference import load_gpt, load_vqgan
+
+    _, store, vq, gpt = runs
+    bungalow = _two_storeys()
+    bungalow[6:] = False
+    houses = {10: _two_storeys(), 11: bungalow, 12: _two_storeys(), 13: _two_storeys()}
+    monkeypatch.setattr(suite, "_grids", lambda store, rows: [houses[int(r)] for r in rows])
+    ev = suite._Evaluation(EvalConfig(completion_inputs=2, completions=2, points=64), store, tmp_path, lambda m: None,
+                           load_gpt(gpt)[0], load_vqgan(vq), None, None, "", [10, 11, 12, 13], [10, 11, 12, 13])
+    suite._completion(ev)
+    c = ev.tables["completion"]
+    assert c["input_rows"] == [10, 12] and c["no_half_rows"] == [11]
+
+
 @pytest.mark.parametrize("keep", ["half-x", "half-y", "half-z", "0:2,3:8,1:4"])
 def test_completion_keeps_the_observed_tokens_exactly(keep):
     torch.manual_seed(0)
@@ -343,7 +362,7 @@ def test_the_report_says_when_the_mask_is_not_a_prefix():
         assert ("a prefix of the token order, as the paper" in md) is prefix
     md = markdown(base | {"completion": {"inputs": 1, "k": 2, "keep": "half-z", "prefix": True, "uhd": 0.1, "tmd": 0.2,
                                          "input_rows": [4, 5, 6], "no_half_rows": [5, 6]}})
-    assert "2 of the 3 inputs are one token cell (6 m) deep along the halved axis" in md and "(rows 5, 6)" in md
+    assert "2 unseen houses are one token cell (6 m) deep along the halved axis" in md and "(rows 5, 6 passed over)" in md
 
 
 def test_the_report_shows_the_sampler_sweep_and_the_real_houses():

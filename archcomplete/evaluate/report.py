@@ -101,9 +101,9 @@ def _completion_md(c: dict) -> list[str]:
     lines += _table(["inputs", "k", "observed", "UHD ↓", "TMD ↑"], [[c.get("inputs"), c.get("k"), observed,
                                                                      c.get("uhd"), c.get("tmd")]])
     if c.get("no_half_rows"):
-        lines += ["", f"{len(c['no_half_rows'])} of the {len(c.get('input_rows', []))} inputs are one token cell (6 m) "
-                      f"deep along the halved axis, so they have no half to keep: they are left out (rows "
-                      f"{', '.join(str(r) for r in c['no_half_rows'])})."]
+        lines += ["", f"{len(c['no_half_rows'])} unseen houses are one token cell (6 m) deep along the halved axis, "
+                      f"so they have no half to keep: the next ones were completed instead (rows "
+                      f"{', '.join(str(r) for r in c['no_half_rows'])} passed over)."]
     if c.get("note"):
         lines += ["", c["note"] + "."]
     elif "prefix" in c and not c["prefix"]:

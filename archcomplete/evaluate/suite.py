@@ -227,15 +227,20 @@ def _completion(ev: _Evaluation) -> None:
 
     cfg = ev.cfg
     ev.say(f"completion ({cfg.keep}, k = {cfg.completions})")
-    inputs = ev.unseen[:cfg.completion_inputs]
-    uhds, tmds, no_half = [], [], []
+    inputs: list[int] = []
+    no_half: list[int] = []
+    uhds, tmds = [], []
     shown = False
-    for j, (row, house) in enumerate(zip(inputs, _grids(ev.store, inputs))):
-        try:     # a half is the house's own: one a single token cell deep has none
+    for j, row in enumerate(ev.unseen):
+        if len(inputs) == cfg.completion_inputs:
+            break
+        (house,) = _grids(ev.store, [row])
+        try:     # a half is the house's own: one a single token cell deep has none, and the next is taken
             cells = keep_cells(cfg.keep, house)
         except OptionError:
             no_half.append(row)
             continue
+        inputs.append(row)
         grids, _, _ = complete_grid(ev.gpt, ev.vq, house, cfg.keep, cfg.completions, cfg.top_k, cfg.seed + j,
                                     cfg.cleanup)
         partial = observed_voxels(house, cells)
