@@ -362,7 +362,7 @@ def test_the_report_says_when_the_mask_is_not_a_prefix():
         assert ("a prefix of the token order, as the paper" in md) is prefix
     md = markdown(base | {"completion": {"inputs": 1, "k": 2, "keep": "half-z", "prefix": True, "uhd": 0.1, "tmd": 0.2,
                                          "input_rows": [4, 5, 6], "no_half_rows": [5, 6]}})
-    assert "2 unseen houses are one token cell (6 m) deep along the halved axis" in md and "(rows 5, 6 passed over)" in md
+    assert "2 unseen houses are one token cell (6 m) deep along the halved axis" in md and "were passed over (rows 5, 6)" in md
 
 
 def test_the_report_shows_the_sampler_sweep_and_the_real_houses():

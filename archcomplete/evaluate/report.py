@@ -102,8 +102,8 @@ def _completion_md(c: dict) -> list[str]:
                                                                      c.get("uhd"), c.get("tmd")]])
     if c.get("no_half_rows"):
         lines += ["", f"{len(c['no_half_rows'])} unseen houses are one token cell (6 m) deep along the halved axis, "
-                      f"so they have no half to keep: the next ones were completed instead (rows "
-                      f"{', '.join(str(r) for r in c['no_half_rows'])} passed over)."]
+                      f"so they have no half to keep and were passed over (rows "
+                      f"{', '.join(str(r) for r in c['no_half_rows'])})."]
     if c.get("note"):
         lines += ["", c["note"] + "."]
     elif "prefix" in c and not c["prefix"]:
