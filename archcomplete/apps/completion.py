@@ -109,16 +109,15 @@ def complete_tokens(gpt, tokens: torch.Tensor, cells: np.ndarray, n: int, top_k:
 
 
 @torch.no_grad()
-def complete_grid(gpt, vqgan, occ: np.ndarray, keep: str, n: int, top_k: int | None = None, seed: int = 0,
-                  cleanup_iterations: int = CLEANUP_PASSES) -> tuple[list[np.ndarray], torch.Tensor, np.ndarray]:
-    """(completed 64^3 grids, their tokens, the observed cells) of a 64^3 design."""
+def complete_grid(gpt, vqgan, occ: np.ndarray, cells: np.ndarray, n: int, top_k: int | None = None, seed: int = 0,
+                  cleanup_iterations: int = CLEANUP_PASSES) -> tuple[list[np.ndarray], torch.Tensor]:
+    """(completed 64^3 grids, their tokens) of a 64^3 design, its ``cells`` (``keep_cells``,
+    which the caller has already checked against the design) kept."""
     from archcomplete.apps.decoding import decode_designs
 
     occ = np.asarray(occ, bool)
     if occ.shape != (64, 64, 64):
         raise OptionError(f"completion takes a 64^3 grid, got {occ.shape}")
-    cells = keep_cells(keep, occ)
     tokens = vqgan.encode(torch.from_numpy(observed_voxels(occ, cells).astype(np.float32))[None, None])[0]
     ids = complete_tokens(gpt, tokens, cells, n, top_k, seed)
-    grids = decode_designs(vqgan, ids, cleanup_iterations)
-    return grids, ids, cells
+    return decode_designs(vqgan, ids, cleanup_iterations), ids

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from archcomplete.apps.completion import complete_tokens, keep_cells, observed_voxels, occupied_cells
+from archcomplete.apps.completion import complete_tokens, observed_voxels, occupied_cells
 from archcomplete.apps.decoding import CLEANUP_PASSES, Progress, decode_designs, generate_batched
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
@@ -226,9 +226,9 @@ def sample(models: Models, n: int, top_k: int | None = DEFAULT_TOP_K, seed: int 
     return models.decode(ids, cleanup_iterations), ids
 
 
-def complete(models: Models, occ: np.ndarray, keep: str, n: int, top_k: int | None = DEFAULT_TOP_K,
+def complete(models: Models, occ: np.ndarray, cells: np.ndarray, n: int, top_k: int | None = DEFAULT_TOP_K,
              seed: int = 0) -> tuple[list[np.ndarray], torch.Tensor]:
-    cells = keep_cells(keep, occ)
+    """Completions of ``occ`` with its ``cells`` (``keep_cells(keep, occ)``) kept."""
     tokens = models.encode(observed_voxels(occ, cells))
     ids = complete_tokens(models.gpt, tokens, cells, n, top_k, seed, models.progress)
     return models.decode(ids), ids

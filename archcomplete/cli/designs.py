@@ -138,19 +138,20 @@ def complete_cmd(
 ) -> None:
     """Shape completion: the observed part's tokens kept, the rest sampled."""
     from archcomplete.apps import designs
+    from archcomplete.apps.completion import keep_cells, observed_voxels
 
     check_output_place(out, folder=True)
     designs.refuse_replacing_inputs(out, "complete", [input_spec])
 
-    designs.keep_cells(keep)
+    keep_cells(keep)
     ups = _detail_runs(upsamplers, detail)
     occ = _design_input(input_spec)
-    cells = designs.keep_cells(keep, occ)   # a half of this design, before the models load
+    cells = keep_cells(keep, occ)   # a half of this design, before the models load
     models = designs.Models(run, _reporter("complete"))
-    grids, ids = designs.complete(models, occ, keep, n, top_k, seed)
+    grids, ids = designs.complete(models, occ, cells, n, top_k, seed)
     _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
                                           "keep": keep, "kept_cells": int(cells.sum()),
-                                          "observed_voxels": int(designs.observed_voxels(occ, cells).sum()),
+                                          "observed_voxels": int(observed_voxels(occ, cells).sum()),
                                           "input_voxels": int(occ.sum()), "n": n, "top_k": top_k, "seed": seed},
             ups, detail, ifc=ifc, progress=models.progress)
 

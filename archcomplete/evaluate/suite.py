@@ -241,8 +241,7 @@ def _completion(ev: _Evaluation) -> None:
             no_half.append(row)
             continue
         inputs.append(row)
-        grids, _, _ = complete_grid(ev.gpt, ev.vq, house, cfg.keep, cfg.completions, cfg.top_k, cfg.seed + j,
-                                    cfg.cleanup)
+        grids, _ = complete_grid(ev.gpt, ev.vq, house, cells, cfg.completions, cfg.top_k, cfg.seed + j, cfg.cleanup)
         partial = observed_voxels(house, cells)
         grids = [g for g in grids if g.any()]
         if not shown:
