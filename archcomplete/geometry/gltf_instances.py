@@ -18,6 +18,7 @@ import numpy as np
 import trimesh
 
 EXTENSION = "EXT_mesh_gpu_instancing"
+GLB_JSON_CHUNK, GLB_BIN_CHUNK = 0x4E4F534A, 0x004E4942     # a .glb's chunk types: "JSON", "BIN\0"
 
 _COMPONENTS = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
@@ -96,7 +97,7 @@ def glb_binary_chunk(path: Path) -> bytes:
         if len(head) < 8:
             return b""
         length, kind = struct.unpack("<II", head)
-        if kind != 0x004E4942:   # "BIN\0"
+        if kind != GLB_BIN_CHUNK:
             return b""
         data = fh.read(length)
     if len(data) < length:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from archcomplete.geometry.gltf_instances import GltfBuffers, glb_binary_chunk
+from archcomplete.geometry.gltf_instances import GLB_BIN_CHUNK, GLB_JSON_CHUNK, GltfBuffers, glb_binary_chunk
 
 _FLOAT = 5126
 
@@ -62,8 +62,8 @@ def with_float_positions(path: Path, tree: dict, indices: list[int]) -> bytes:
         return text
     text += b" " * (-len(text) % 4)
     binary = glb_binary_chunk(path)
-    chunks = struct.pack("<II", len(text), 0x4E4F534A) + text
+    chunks = struct.pack("<II", len(text), GLB_JSON_CHUNK) + text
     if binary:
         binary += b"\0" * (-len(binary) % 4)
-        chunks += struct.pack("<II", len(binary), 0x004E4942) + binary
+        chunks += struct.pack("<II", len(binary), GLB_BIN_CHUNK) + binary
     return b"glTF" + struct.pack("<II", 2, 12 + len(chunks)) + chunks

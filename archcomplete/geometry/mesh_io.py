@@ -15,7 +15,13 @@ import trimesh.resolvers
 
 from archcomplete.errors import InputError
 from archcomplete.geometry.design_frame import GLTF_EXTRAS_KEY, DesignFrame
-from archcomplete.geometry.gltf_instances import EXTENSION, GltfBuffers, instance_matrices, instancing_by_node
+from archcomplete.geometry.gltf_instances import (
+    EXTENSION,
+    GLB_JSON_CHUNK,
+    GltfBuffers,
+    instance_matrices,
+    instancing_by_node,
+)
 from archcomplete.geometry.gltf_positions import normalised_positions, with_float_positions
 from archcomplete.geometry.polygons import fan, triangulate
 
@@ -76,7 +82,7 @@ def gltf_tree(path: Path) -> dict | None:
         with open(path, "rb") as fh:
             if path.suffix.lower() == ".glb":
                 magic, _, _, length, kind = struct.unpack("<4sIIII", fh.read(20))
-                if magic != b"glTF" or kind != 0x4E4F534A or length > path.stat().st_size:
+                if magic != b"glTF" or kind != GLB_JSON_CHUNK or length > path.stat().st_size:
                     return None
                 text = fh.read(length)
             else:
