@@ -22,6 +22,7 @@ from archcomplete.cli.common import (
     fail,
     guard,
     ingest_config,
+    note,
     out_console,
     progress_bar,
 )
@@ -114,7 +115,7 @@ def data_build_cmd(
     for f in summary["failures"]:
         fail(f"{f['source']}: {f['reason']}")
     for w in summary["warnings"]:
-        err_console.print(f"{w['source']}: {w['warning']}", markup=False, highlight=False)
+        note(f"{w['source']}: {w['warning']}")
     if summary["houses_valid"] == 0:   # a store of no house trains nothing: not a success
         fail(f"{out}: no house was written: every source failed (above); fix them and build again with "
              "--replace-changed (the store records each failure)")

@@ -19,10 +19,10 @@ from archcomplete.cli.common import (
     UnitOpt,
     UpOpt,
     drop_set,
-    err_console,
     fail,
     guard,
     ingest_config,
+    note,
     out_console,
     progress_bar,
 )
@@ -96,8 +96,8 @@ def parts_cmd(
             fail(str(exc))
             failures += 1
             continue
-        for note in house.notes:
-            err_console.print(f"{path}: {note}", markup=False)
+        for line in house.notes:
+            note(f"{path}: {line}")
         for p in house.parts:
             row = {"name": p.name, "label": p.label, "faces": p.faces, "closed": p.closed,
                    "action": "dropped" if p.label in dropped else "kept"}
@@ -190,7 +190,7 @@ def voxelize_cmd(
                 msg += "; on the design grid the file records"
             out_console.print(msg, markup=False, highlight=False)
             for warning in house.warnings:
-                err_console.print(f"{path}: {warning}", markup=False, highlight=False)
+                note(f"{path}: {warning}")
             prog.advance(task)
     if failures:
         raise typer.Exit(1)
