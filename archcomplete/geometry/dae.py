@@ -17,9 +17,10 @@ import numpy as np
 
 from archcomplete.geometry.mesh_io import RawMesh
 from archcomplete.geometry.polygons import triangles_of
+from archcomplete.geometry.units import Y_UP_TO_Z_UP
 
 MAX_DEPTH = 64           # nodes within nodes, instance_node included: deeper is a cycle or hostile
-_TO_Z_UP = {"Z_UP": np.eye(3), "Y_UP": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])}   # y up as for glTF
+_TO_Z_UP = {"Z_UP": np.eye(3), "Y_UP": Y_UP_TO_Z_UP[:3, :3]}   # y up turned as for glTF
 
 
 @dataclass
@@ -75,23 +76,21 @@ class _Walker:
     def _add(self, primitive, matrix: np.ndarray, name: str, geometry, materials: dict) -> None:
         import collada
 
+        if not isinstance(primitive, (collada.triangleset.TriangleSet, collada.polylist.Polylist)):
+            return                                                     # lines: no surface
+        if not len(primitive.index):
+            return
+        vertices = np.asarray(primitive.vertex, np.float64).reshape(-1, 3)
         if isinstance(primitive, collada.triangleset.TriangleSet):
-            faces = np.asarray(primitive.vertex_index, np.int64).reshape(-1, 3) if len(primitive.index) else None
-        elif isinstance(primitive, collada.polylist.Polylist):         # <polylist> and <polygons>
-            if not len(primitive.index):
-                return
+            faces = np.asarray(primitive.vertex_index, np.int64).reshape(-1, 3)
+        else:                                                          # <polylist> and <polygons>
             flat = np.asarray(primitive.vertex_index, np.int64).reshape(-1)
             counts = np.asarray(primitive.vcounts, np.int64)
             if counts.sum() != len(flat) or (counts < 0).any():
                 raise ValueError(f"geometry {geometry.id}: its polygon counts do not match its indices")
-            polygons = np.split(flat, np.cumsum(counts)[:-1])
-            vertices = np.asarray(primitive.vertex, np.float64)
-            faces = triangles_of(vertices, polygons)
-        else:
-            return                                                     # lines: no surface
-        if faces is None or not len(faces):
+            faces = triangles_of(vertices, np.split(flat, np.cumsum(counts)[:-1]))
+        if not len(faces):
             return
-        vertices = np.asarray(primitive.vertex, np.float64).reshape(-1, 3)
         if faces.min() < 0 or faces.max() >= len(vertices):
             raise ValueError(f"geometry {geometry.id}: an index beyond its {len(vertices)} vertices")
         self.faces += len(faces)
