@@ -320,7 +320,8 @@ def test_results_chain_into_detail(setup, tmp_path):
     side = json.loads((tmp_path / "samples.json").read_text())
     import zarr
 
-    fine = zarr.open_group(side["detailed"][0], mode="r")["occupancy"][:]
+    assert side["detailed"] == ["sample_000_128.zarr"]          # names in the folder, as the results are
+    fine = zarr.open_group(str(tmp_path / side["detailed"][0]), mode="r")["occupancy"][:]
     assert fine.shape == (128,) * 3 and not (fine & ~occ.repeat(2, 0).repeat(2, 1).repeat(2, 2)).any()
     assert (tmp_path / "sample_000_128.png").exists()
     res = runner.invoke(app, ["sample", "--run", str(gpt), "--out", str(tmp_path), "--upsamplers", str(up1),
@@ -391,6 +392,52 @@ def test_ifc_results_carry_their_provenance_and_voxelise_back(setup, tmp_path):
         assert res.exit_code == 0 and "elements (" in res.stdout, res.output
         props = design_pset(tmp_path / "c.ifc")
         assert props["Application"] == app_name and props["Run"] == str(gpt) and props["Seed"] == 3
+
+
+def test_a_detailed_result_keeps_its_provenance_from_any_folder_and_once_moved(setup, tmp_path, monkeypatch):
+    """Results written into a folder named relative to the command's own: the sidecar listed
+    the detail result as that relative path (``designs/sample_000_128.zarr``), and the detail
+    result recorded its design so, and read from any other folder (or once the folder moved)
+    its IFC lost the design's application, run and seed."""
+    _, gpt, up1 = setup
+    import ifcopenshell
+    import ifcopenshell.util.element
+    import zarr
+
+    from archcomplete.apps.designs import write_results
+    from archcomplete.train.inference import load_upsampler
+
+    occ = np.zeros((64, 64, 64), bool)
+    occ[0:3, 20:30, 20:22] = True
+    (tmp_path / "work").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
+    write_results([occ], torch.zeros((1, 512), dtype=torch.long), "designs", "sample", {"run": str(gpt), "seed": 4},
+                  [load_upsampler(up1)], 128, sidecar_name="samples.json")
+    side = json.loads(Path("designs/samples.json").read_text())
+    assert side["results"] == ["sample_000.npz"] and side["detailed"] == ["sample_000_128.zarr"]
+    source = zarr.open_group("designs/sample_000_128.zarr", mode="r").attrs["source"]
+    assert source == str(tmp_path / "work" / "designs" / "sample_000.npz")
+
+    def converted_pset(spec):
+        res = runner.invoke(app, ["convert", spec, "--out", str(tmp_path / "c.ifc")])
+        assert res.exit_code == 0, res.output
+        model = ifcopenshell.open(str(tmp_path / "c.ifc"))
+        return ifcopenshell.util.element.get_psets(model.by_type("IfcBuilding")[0])["ArchComplete_Design"]
+
+    monkeypatch.chdir(tmp_path)                                   # read from another folder
+    props = converted_pset("work/designs/sample_000_128.zarr")
+    assert (props["Application"], props["Run"], props["Seed"]) == ("sample + detail", str(gpt), 4)
+    (tmp_path / "work" / "designs").rename(tmp_path / "moved")    # the folder moved: found beside it
+    props = converted_pset("moved/sample_000_128.zarr")
+    assert (props["Application"], props["Run"], props["Seed"]) == ("sample + detail", str(gpt), 4)
+    (tmp_path / "moved" / "samples.json").unlink()                # no sidecar lists it: nothing is guessed
+    props = converted_pset("moved/sample_000_128.zarr")
+    assert props["Application"] == "detail" and "Run" not in props
+    # a design detailed by the detail command records where its input is, not the path as typed
+    res = runner.invoke(app, ["detail", "moved/sample_000.npz", "--upsamplers", str(up1), "--to", "128",
+                              "--out", "h.zarr"])
+    assert res.exit_code == 0, res.output
+    assert zarr.open_group("h.zarr", mode="r").attrs["source"] == str(tmp_path / "moved" / "sample_000.npz")
 
 
 def test_a_second_run_replaces_the_first_runs_results(tmp_path):

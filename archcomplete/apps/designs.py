@@ -209,11 +209,11 @@ def _write_each(grids: list[np.ndarray], tokens: torch.Tensor, staging: Path, ou
             fine, stats = run_detail(grid, upsamplers, detail, seed=params.get("seed", 0) + i)
             meta = {"upsamplers": [str(r.path) for r in upsamplers], "fusion": "average",
                     "seed": params.get("seed", 0) + i, "levels": stats_table(stats)}
-            write_detail(fine, Path(f"{stem}_{detail}.zarr"), str(out / f"{name}.npz"), meta)
+            write_detail(fine, Path(f"{stem}_{detail}.zarr"), str((out / f"{name}.npz").resolve()), meta)
             export_grid(fine, Path(f"{stem}_{detail}.png"), title=f"{app} {i} at {detail}^3")
             if ifc and fine.occ.any():
                 export_grid(fine, Path(f"{stem}_{detail}.ifc"), provenance=detail_properties(meta, provenance))
-            details.append(str(out / f"{name}_{detail}.zarr"))
+            details.append(f"{name}_{detail}.zarr")    # a name in ``out``, as the results are
         if progress is not None:
             progress("writing results", i + 1, len(grids))
     return paths, details

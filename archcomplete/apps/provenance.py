@@ -26,6 +26,18 @@ def provenance_of(spec: str | Path) -> dict:
     return {"Application": "convert", "Source": text}
 
 
+def recorded_source(spec: str | Path) -> str:
+    """``spec`` as a detail result records its ``source``: a file's (or a store's, before
+    ``#N``) absolute path. A path as typed is relative to the folder the command ran in, so
+    the design's provenance was lost when the result was read from any other."""
+    text = str(spec)
+    store, sep, row = text.partition("#")
+    if sep and store.rstrip("/").endswith(".zarr"):
+        return f"{Path(store).resolve()}#{row}"
+    path = Path(text)
+    return str(path.resolve()) if path.exists() else text
+
+
 def application_properties(app: str, params: dict, index: int) -> dict:
     """The properties of result ``index`` of an application run with ``params`` (its sidecar)."""
     props = {"Application": app, "Result": int(index)}
@@ -80,9 +92,31 @@ def _detail_result(path: Path) -> dict:
         attrs = parse_json((path / "zarr.json").read_text()).get("attributes", {})
     except (OSError, ValueError, AttributeError):
         return {"Source": str(path)}
-    source = attrs.get("source") or ""
-    base = _design_file(Path(source)) if source.endswith(".npz") and Path(source).is_file() else {}
+    source = _detailed_design(path, str(attrs.get("source") or ""))
+    base = _design_file(source) if source is not None else {}
     return detail_properties(attrs, base) | {"Source": str(path)}
+
+
+def _detailed_design(store: Path, source: str) -> Path | None:
+    """The npz a detail result was made from: where its ``source`` says, or else (its results
+    folder moved, or a path recorded relative to another folder) the result beside it that
+    the sidecar there lists with this detail result."""
+    if not source.endswith(".npz"):
+        return None
+    if Path(source).is_file():
+        return Path(source)
+    beside = store.parent / Path(source).name
+    if not beside.is_file():
+        return None
+    for sidecar in sorted(store.parent.glob("*.json")):
+        try:
+            data = parse_json(sidecar.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and beside.name in (data.get("results") or []) and \
+                store.name in [Path(str(d)).name for d in data.get("detailed") or []]:
+            return beside
+    return None
 
 
 def _store_row(store: str, row: str) -> dict:

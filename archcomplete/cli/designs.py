@@ -254,9 +254,10 @@ def _write_detail_result(result, out: Path, source: str, meta: dict) -> None:
     it in a property set, any other format as ``convert`` writes it."""
     suffix = out.suffix.lower()
     if suffix in (".npz", ".zarr"):
+        from archcomplete.apps.provenance import recorded_source
         from archcomplete.store.detail import write_detail
 
-        write_detail(result, out, source, meta)
+        write_detail(result, out, recorded_source(source), meta)
     elif suffix == ".ifc":
         from archcomplete.apps.provenance import detail_properties, provenance_of
         from archcomplete.formats.ifc_export import write_ifc
