@@ -307,3 +307,57 @@ def test_an_output_that_is_the_input_is_refused_and_the_input_kept(tmp_path, rea
             "read from" in res.stderr, (args, res.output)
     assert {p: digest(p) for p in (house, grid)} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.npz", "house.ifc"]
+
+
+def test_every_command_that_takes_a_design_reads_a_house_file_in_its_unit(realdata, tmp_path):
+    """A house file in centimetres given to a design command was refused with "pass --unit
+    cm", an option that only voxelize, parts and data build had. Every command that takes a
+    design now reads a house file as voxelize does: --unit, --up and --force."""
+    import trimesh
+
+    house = trimesh.load(realdata / "mesh" / "kvkh_house.obj", force="mesh")
+    house.export(tmp_path / "m.obj")                      # the same writer for both: only the unit differs
+    house.apply_scale(100.0)
+    cm = tmp_path / "cm.obj"
+    house.export(cm)
+    res = runner.invoke(app, ["voxelize", str(tmp_path / "m.obj"), "--out", str(tmp_path / "m.npz")])
+    assert res.exit_code == 0, res.output
+    metres = load_grid(tmp_path / "m.npz").occ
+    assert metres.sum() == 417
+
+    res = runner.invoke(app, ["convert", str(cm), "--unit", "cm", "--out", str(tmp_path / "c.npz")])
+    assert res.exit_code == 0, res.output
+    assert np.array_equal(load_grid(tmp_path / "c.npz").occ, metres)
+    res = runner.invoke(app, ["convert", str(cm), "--unit", "cm", "--up", "z", "--out", str(tmp_path / "z.npz")])
+    assert res.exit_code == 0, res.output
+    assert not np.array_equal(load_grid(tmp_path / "z.npz").occ, metres)    # read Z up: on its side
+
+    missing = str(tmp_path / "no-run")     # the command reads its input, then stops at the run
+    out = str(tmp_path / "out")
+    commands = [["preview", str(cm), "--out", str(tmp_path / "p.png")],
+                ["cleanup", str(cm), "--out", str(tmp_path / "clean.npz")],
+                ["encode", str(cm), "--out", str(tmp_path / "t.npy")],
+                ["reconstruct", str(cm), "--out", str(tmp_path / "r.npz")],
+                ["complete", str(cm), "--keep", "half-x", "--run", missing, "--out", out],
+                ["plan", str(cm), "--run", missing, "--out", out],
+                ["interpolate", str(cm), str(tmp_path / "m.npz"), "--run", missing, "--out", out],
+                ["vary", str(cm), "--run", missing, "--out", out],
+                ["detail", str(cm), "--upsamplers", missing, "--to", "128", "--out", str(tmp_path / "d.zarr")]]
+    for args in commands:
+        res = runner.invoke(app, args)
+        assert res.exit_code == 1 and "pass --unit cm or --unit in (or --force)" in res.output, (args, res.output)
+        res = runner.invoke(app, [*args, "--unit", "cm"])
+        if missing in args:
+            assert res.exit_code == 1 and "no-run/checkpoint.pt: no such checkpoint" in res.output, (args, res.output)
+        else:
+            assert res.exit_code == 0, (args, res.output)
+    from archcomplete.voxels import cleanup
+
+    assert np.array_equal(load_grid(tmp_path / "clean.npz").occ, cleanup(metres))
+    res = runner.invoke(app, ["encode", str(tmp_path / "m.npz"), "--out", str(tmp_path / "tm.npy")])
+    assert res.exit_code == 0, res.output
+    assert np.array_equal(np.load(tmp_path / "t.npy"), np.load(tmp_path / "tm.npy"))
+    res = runner.invoke(app, ["vary", str(cm), "--unit", "cm", "--n", "1", "--out", out])   # the shipped models
+    assert res.exit_code == 0, res.output
+    sidecar = json.loads((tmp_path / "out" / "vary.json").read_text())
+    assert sidecar["unit"] == "cm" and "up" not in sidecar and "force" not in sidecar   # what was given, to read it again

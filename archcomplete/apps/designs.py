@@ -280,11 +280,13 @@ def vary(models: Models, a: np.ndarray | Path, swaps: int, n: int,
     return models.decode(ids), ids
 
 
-def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1, say=None) -> np.ndarray:
+def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1, say=None,
+              ingest=None) -> np.ndarray:
     """A plan as a 64^3 design grid: a drawing (``plan_from_png``: PNG, JPEG, TIFF...), an
     npz of any flat [z, y, x] box (``plan_from_npz``), or anything else a design can be read
     from (``design_grid``: .vox/.gox are placed on the floor, centred; a .vox written here
-    where its design stood; a finer grid is pooled and ``say`` told so)."""
+    where its design stood; a finer grid is pooled and ``say`` told so; a house file read as
+    ``ingest`` says)."""
     from archcomplete.apps.drawings import DRAWING_SUFFIXES, is_drawing
     from archcomplete.apps.inputs import design_grid
 
@@ -293,7 +295,7 @@ def load_plan(spec: str | Path, scale_m: float = DESIGN_PITCH_M, height: int = 1
         return plan_from_png(spec, scale_m, height)
     if suffix == ".npz" and "#" not in str(spec):
         return plan_from_npz(spec)
-    grid = design_grid(spec, say, also=f"a drawing ({', '.join(DRAWING_SUFFIXES)}), ")
+    grid = design_grid(spec, say, also=f"a drawing ({', '.join(DRAWING_SUFFIXES)}), ", ingest=ingest)
     from archcomplete.errors import InputError
 
     if not grid.occ.any():

@@ -126,14 +126,14 @@ def _placed_model(occ: np.ndarray, size: int, path: Path, asked: int | None) -> 
     return place_on_floor(occ, size, path)
 
 
-def design_grid(spec: str | Path, say=None, also: str = "") -> VoxelGrid:
+def design_grid(spec: str | Path, say=None, also: str = "", ingest=None) -> VoxelGrid:
     """A 64^3 design from any voxel input, as the VQGAN and the applications take it. A finer
     grid of the design cube (128^3 to 512^3: a detailed design, as .zarr, .npz or a .vox that
-    records its grid, or a model converted at its own voxel size) is OR-pooled to 64^3, as the dataset's coarse levels are made from its
-    fine ones, and ``say`` is told so; a detailed design pools back to the design it came
-    from wherever its levels kept a fine voxel of each coarse one. ``also``: as for
-    ``load_voxel_input``."""
-    grid = load_voxel_input(spec, 64, also=also, finer=True)
+    records its grid, or a model converted at its own voxel size) is OR-pooled to 64^3, as the
+    dataset's coarse levels are made from its fine ones, and ``say`` is told so; a detailed
+    design pools back to the design it came from wherever its levels kept a fine voxel of each
+    coarse one. ``also`` and ``ingest`` (how a house file is read): as for ``load_voxel_input``."""
+    grid = load_voxel_input(spec, 64, ingest, also=also, finer=True)
     if grid.resolution == 64:
         return grid
     if grid.resolution in RESOLUTIONS and grid.resolution > 64:

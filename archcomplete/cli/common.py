@@ -93,6 +93,18 @@ def ingest_config(config: Path | None, unit, up, force) -> tuple[IngestConfig, o
     return ing, cfg
 
 
+def house_ingest(unit: str | None, up: str, force: bool) -> IngestConfig:
+    """How a command that takes a design reads a house file given as one: ``--unit``, ``--up``
+    and ``--force`` as ``voxelize`` takes them (the refusal of an implausible size names them)."""
+    return ingest_config(None, unit, up, force)[0]
+
+
+def ingest_record(unit: str | None, up: str, force: bool) -> dict:
+    """The ``--unit``, ``--up`` and ``--force`` given (not their defaults), for a sidecar."""
+    return {k: v for k, v in (("unit", unit), ("up", None if up == "auto" else up), ("force", force or None))
+            if v is not None}
+
+
 def drop_set(cfg, drop: str | None, keep: str | None) -> frozenset[str]:
     return (frozenset(cfg.voxelize.drop) | parse_labels(drop)) - parse_labels(keep)
 

@@ -10,7 +10,19 @@ import typer
 from rich.progress import TaskID
 
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
-from archcomplete.cli.common import SeedOpt, err_console, guard, note, out_console, progress_bar
+from archcomplete.cli.common import (
+    ForceOpt,
+    SeedOpt,
+    UnitOpt,
+    UpOpt,
+    err_console,
+    guard,
+    house_ingest,
+    ingest_record,
+    note,
+    out_console,
+    progress_bar,
+)
 from archcomplete.errors import OptionError
 from archcomplete.files import check_output_place, refuse_overwriting_input
 from archcomplete.voxels.regularise import CLEANUP_PASSES
@@ -59,13 +71,13 @@ def _detail_runs(upsamplers: str | None, detail: int | None) -> list | None:
     return level_chain(load_upsamplers(upsamplers or "pretrained"), 64, detail)
 
 
-def _design_input(spec: str):
+def _design_input(spec: str, ingest=None):
     from archcomplete.apps.inputs import design_grid
 
-    return design_grid(spec, say=note).occ
+    return design_grid(spec, say=note, ingest=ingest).occ
 
 
-def _parent_input(spec: str):
+def _parent_input(spec: str, ingest=None):
     """A genetic operation's parent: a token file (``.npy``, checked here, before the models
     load, and against the codebook once they have) or any 64^3 design."""
     if spec.lower().endswith(".npy"):
@@ -73,7 +85,7 @@ def _parent_input(spec: str):
 
         read_tokens(spec, 1 << 15)   # int16 ids: the file's own faults, before minutes of loading
         return Path(spec)
-    return _design_input(spec)
+    return _design_input(spec, ingest)
 
 
 def _reporter(app: str):
@@ -135,6 +147,7 @@ def complete_cmd(
                                                      "of the grid (cells 0-8).")] = DEFAULT_KEEP,
     n: NOpt = 4, out: OutDirOpt = Path("completions"), top_k: TopKOpt = DEFAULT_TOP_K, seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Shape completion: the observed part's tokens kept, the rest sampled."""
     from archcomplete.apps import designs
@@ -145,14 +158,15 @@ def complete_cmd(
 
     keep_cells(keep)
     ups = _detail_runs(upsamplers, detail)
-    occ = _design_input(input_spec)
+    occ = _design_input(input_spec, house_ingest(unit, up, force))
     cells = keep_cells(keep, occ)   # a half of this design, before the models load
     models = designs.Models(run, _reporter("complete"))
     grids, ids = designs.complete(models, occ, cells, n, top_k, seed)
     _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
                                           "keep": keep, "kept_cells": int(cells.sum()),
                                           "observed_voxels": int(observed_voxels(occ, cells).sum()),
-                                          "input_voxels": int(occ.sum()), "n": n, "top_k": top_k, "seed": seed},
+                                          "input_voxels": int(occ.sum()), "n": n, "top_k": top_k, "seed": seed,
+                                          **ingest_record(unit, up, force)},
             ups, detail, ifc=ifc, progress=models.progress)
 
 
@@ -168,6 +182,7 @@ def plan_cmd(
     scale: Annotated[float, typer.Option("--scale", min=0.01, max=10.0, help="Drawings: metres per pixel.")] = 0.75,
     height: Annotated[int, typer.Option("--height", min=1, max=8, help="Drawings: voxel layers of the plan.")] = 1,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Plan-drawing completion: a plan on the floor of the design space, completed to houses."""
     from archcomplete.apps import designs
@@ -176,12 +191,13 @@ def plan_cmd(
     designs.refuse_replacing_inputs(out, "plan", [input_spec])
 
     ups = _detail_runs(upsamplers, detail)
-    plan_grid = designs.load_plan(input_spec, scale, height, say=note)
+    plan_grid = designs.load_plan(input_spec, scale, height, say=note, ingest=house_ingest(unit, up, force))
     models = designs.Models(run, _reporter("plan"))
     grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
     _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
                                       "kept_cells": int(cells.sum()), "n": n, "top_k": top_k, "seed": seed,
-                                      "scale_m": scale, "height": height}, ups, detail, ifc=ifc,
+                                      "scale_m": scale, "height": height, **ingest_record(unit, up, force)}, ups,
+            detail, ifc=ifc,
             progress=models.progress)
 
 
@@ -192,6 +208,7 @@ def interpolate_cmd(
     b: Annotated[str, typer.Argument(metavar="B", help="Second parent: a design or its .tokens.npy.")],
     run: RunOpt = "pretrained", n: NOpt = 4, out: OutDirOpt = Path("interpolations"), seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Genetic interpolation: uniform crossover (p = 0.5) of two designs' tokens."""
     from archcomplete.apps import designs
@@ -200,11 +217,13 @@ def interpolate_cmd(
     designs.refuse_replacing_inputs(out, "interpolate", [a, b])
 
     ups = _detail_runs(upsamplers, detail)
-    occ_a, occ_b = _parent_input(a), _parent_input(b)
+    ingest = house_ingest(unit, up, force)
+    occ_a, occ_b = _parent_input(a, ingest), _parent_input(b, ingest)
     models = designs.Models(run, _reporter("interpolate"))
     grids, ids = designs.interpolate(models, occ_a, occ_b, n, seed)
     _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs._sha(a),
-                                             "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5}, ups, detail,
+                                             "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5,
+                                             **ingest_record(unit, up, force)}, ups, detail,
             ifc=ifc, progress=models.progress)
 
 
@@ -215,6 +234,7 @@ def vary_cmd(
     run: RunOpt = "pretrained", swaps: Annotated[int, typer.Option("--swaps", min=1, max=100_000)] = 128,
     n: NOpt = 4, out: OutDirOpt = Path("variations"), seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Genetic variation: swap mutation of token pairs."""
     from archcomplete.apps import designs
@@ -223,11 +243,12 @@ def vary_cmd(
     designs.refuse_replacing_inputs(out, "vary", [a])
 
     ups = _detail_runs(upsamplers, detail)
-    occ = _parent_input(a)
+    occ = _parent_input(a, house_ingest(unit, up, force))
     models = designs.Models(run, _reporter("vary"))
     grids, ids = designs.vary(models, occ, swaps, n, seed)
     _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs._sha(a), "swaps": swaps, "n": n,
-                                      "seed": seed}, ups, detail, ifc=ifc, progress=models.progress)
+                                      "seed": seed, **ingest_record(unit, up, force)}, ups, detail, ifc=ifc,
+            progress=models.progress)
 
 
 def check_device(device: str) -> None:
@@ -294,6 +315,7 @@ def detail_cmd(
     preview: Annotated[Optional[Path], typer.Option("--preview", help="Also write a PNG preview.")] = None,
     device: Annotated[str, typer.Option("--device", help="cpu, cuda or cuda:N.")] = "cpu",
     ifc: Annotated[bool, typer.Option("--ifc", help="Also write the result as IFC4 beside OUT (OUT.ifc).")] = False,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Detail a coarse design: 64^3 -> 128^3 -> 256^3 -> 512^3 with the stage-2 levels."""
     from archcomplete.apps.export import check_grid_output, require_mass
@@ -312,7 +334,7 @@ def detail_cmd(
     for extra in extras:
         check_output_place(extra, folder=False)
         refuse_overwriting_input(extra, input_spec)
-    grid = load_voxel_input(input_spec, 64)
+    grid = load_voxel_input(input_spec, 64, house_ingest(unit, up, force))
     # an empty design details to an empty grid, which a model or surface cannot hold: refused
     # before the work
     for written in [suffix, ".ifc"] if ifc else [suffix]:

@@ -21,6 +21,7 @@ from archcomplete.cli.common import (
     drop_set,
     fail,
     guard,
+    house_ingest,
     ingest_config,
     note,
     out_console,
@@ -201,6 +202,7 @@ def voxelize_cmd(
 def preview_cmd(
     grid_path: Annotated[str, typer.Argument(metavar="INPUT", help=GRID_INPUT_HELP)],
     out: Annotated[Path, typer.Option("--out", help="Output PNG.")] = Path("preview.png"),
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Draw the three axis projections and two section cuts of a grid as a PNG."""
     from archcomplete.apps.inputs import load_voxel_input
@@ -210,7 +212,7 @@ def preview_cmd(
         raise OptionError(f"--out {out.name}: a preview is a PNG; give a name ending in .png")
     check_output_place(out, folder=False)   # never into a store; refused before the input is read
     refuse_overwriting_input(out, grid_path)
-    grid = load_voxel_input(grid_path, None)
+    grid = load_voxel_input(grid_path, None, house_ingest(unit, up, force))
     write_preview(grid, out, title=f"{Path(grid_path).name}: {grid.resolution}^3, {grid.pitch_m:.4g} m voxels")
     out_console.print(f"wrote {out}")
 
@@ -221,6 +223,7 @@ def cleanup_cmd(
     grid_path: Annotated[str, typer.Argument(metavar="INPUT", help=GRID_INPUT_HELP)],
     out: Annotated[Path, typer.Option("--out", help=GridOutputHelp)] = Path("clean.npz"),
     iterations: Annotated[int, typer.Option("--iterations", "-n", min=0, help="Clean-up passes (paper: 32).")] = CLEANUP_PASSES,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Remove floating and sticking voxels, keeping one-voxel columns (paper Algorithm 1)."""
     from archcomplete.apps.export import check_grid_output, write_grid_output
@@ -228,7 +231,7 @@ def cleanup_cmd(
     from archcomplete.voxels import cleanup
 
     check_grid_output(out, grid_path)
-    grid = load_voxel_input(grid_path, None)
+    grid = load_voxel_input(grid_path, None, house_ingest(unit, up, force))
     clean = cleanup(grid.occ, iterations=iterations)
     write_grid_output(type(grid)(clean, grid.origin_m, grid.pitch_m), out, grid_path)
     out_console.print(f"{grid_path} -> {out}: removed {int(grid.occ.sum() - clean.sum())} of "
@@ -243,6 +246,7 @@ def convert_cmd(
     smooth: Annotated[bool, typer.Option("--smooth", help="Meshes: marching cubes instead of voxel faces.")] = False,
     resolution: Annotated[Optional[int], typer.Option("--resolution", help="Grid for house files (64) and .vox/.gox "
                                                                            "models (default: the smallest that fits).")] = None,
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Convert between voxel grids, voxel-editor files, meshes and previews."""
     from archcomplete.apps.export import check_grid_output, export_grid, require_mass
@@ -252,7 +256,7 @@ def convert_cmd(
     if resolution is not None and resolution not in RESOLUTIONS:
         raise OptionError("--resolution must be 64, 128, 256 or 512")
     check_grid_output(out, input_spec)   # an unknown format was refused only after the input was read (an IFC: minutes)
-    grid = load_voxel_input(input_spec, resolution)
+    grid = load_voxel_input(input_spec, resolution, house_ingest(unit, up, force))
     suffix = out.suffix.lower()
     require_mass(grid, input_spec, suffix)
     written = None

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from archcomplete.cli.common import GridOutputHelp, guard, note, out_console
+from archcomplete.cli.common import ForceOpt, GridOutputHelp, UnitOpt, UpOpt, guard, house_ingest, note, out_console
 from archcomplete.files import check_output_place
 
 commands = typer.Typer()
@@ -23,6 +23,7 @@ def encode_cmd(
                                                                    "or a house file.")],
     run: RunOpt = "pretrained",
     out: Annotated[Path, typer.Option("--out", help="Output .npy of 512 token ids.")] = Path("tokens.npy"),
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Encode a 64^3 grid to its 512 tokens (z, y, x raster order)."""
     import numpy as np
@@ -33,7 +34,7 @@ def encode_cmd(
     from archcomplete.train.inference import load_vqgan
 
     check_output_place(out, folder=False)   # never into a store; refused before the work
-    ids = encode_design(load_vqgan(run), design_grid(grid_path, say=note))
+    ids = encode_design(load_vqgan(run), design_grid(grid_path, say=note, ingest=house_ingest(unit, up, force)))
     out = write_tokens(out, ids)
     out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens")
 
@@ -63,6 +64,7 @@ def reconstruct_cmd(
                                                                    "or a house file.")],
     run: RunOpt = "pretrained",
     out: Annotated[Path, typer.Option("--out", help=GridOutputHelp)] = Path("reconstruction.npz"),
+    unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Encode, decode and threshold a grid; print the IoU with the input."""
     from archcomplete.apps.decoding import reconstruct
@@ -71,6 +73,6 @@ def reconstruct_cmd(
     from archcomplete.train.inference import load_vqgan
 
     check_grid_output(out, grid_path)
-    rec, iou = reconstruct(load_vqgan(run), design_grid(grid_path, say=note))
+    rec, iou = reconstruct(load_vqgan(run), design_grid(grid_path, say=note, ingest=house_ingest(unit, up, force)))
     write_grid_output(rec, out, grid_path)
     out_console.print(f"{grid_path} -> {out}: IoU {iou:.3f}")
