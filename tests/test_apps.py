@@ -134,6 +134,17 @@ def test_genetic_operations_take_a_results_token_file_as_it_is(setup, tmp_path):
     res = runner.invoke(app, ["interpolate", str(bad), str(parent), "--run", str(gpt), "--out", str(tmp_path / "no")])
     assert res.exit_code == 1 and "bad.tokens.npy: ids range 4000..4000; the codebook holds 0.." in res.output
     assert not (tmp_path / "no").exists()
+    # every application's sidecar names the VQGAN its tokens are codes of; tokens of another
+    # VQGAN (here the tiny run's, given to the shipped transformer) are refused, not bred to noise
+    ours = Models(gpt).vqgan_run
+    assert json.loads((tmp_path / "gen1" / "vary.json").read_text())["vqgan_run"] == ours
+    assert json.loads((tmp_path / "cross" / "interpolate.json").read_text())["vqgan_run"] == ours
+    res = runner.invoke(app, ["vary", str(parent), "--out", str(tmp_path / "no")])
+    assert res.exit_code == 1 and f"vary_000.tokens.npy: its tokens are codes of the VQGAN {ours} (vary.json), " \
+        "not of pretrained:vqgan" in res.output and "give its design vary_000.npz instead" in res.output, res.output
+    assert not (tmp_path / "no").exists()
+    res = runner.invoke(app, ["vary", str(tmp_path / "gen1" / "vary_000.npz"), "--n", "1", "--out", str(tmp_path / "ok")])
+    assert res.exit_code == 0, res.output                              # its design is encoded by the shipped VQGAN
 
 
 def test_plan_keeps_the_plan_tokens(setup, tmp_path):

@@ -64,17 +64,26 @@ def detail_properties(meta: dict, base: dict | None = None) -> dict:
     return props
 
 
-def _design_file(path: Path) -> dict:
-    """An npz result: its sidecar's parameters when a JSON beside it lists it, else the
-    grid file's own ``source``."""
+def result_sidecar(path: Path) -> tuple[Path, dict] | None:
+    """The sidecar beside an application's npz result that lists it (its file and data), if any."""
     for sidecar in sorted(path.parent.glob("*.json")):
         try:
             data = parse_json(sidecar.read_text())
         except (OSError, ValueError):
             continue
         if isinstance(data, dict) and isinstance(data.get("results"), list) and path.name in data["results"]:
-            return application_properties(str(data.get("app", "")), data, data["results"].index(path.name)) | \
-                {"Source": str(path)}
+            return sidecar, data
+    return None
+
+
+def _design_file(path: Path) -> dict:
+    """An npz result: its sidecar's parameters when a JSON beside it lists it, else the
+    grid file's own ``source``."""
+    found = result_sidecar(path)
+    if found is not None:
+        data = found[1]
+        return application_properties(str(data.get("app", "")), data, data["results"].index(path.name)) | \
+            {"Source": str(path)}
     props = {"Source": str(path)}
     try:
         import numpy as np

@@ -166,7 +166,7 @@ def complete_cmd(
                                           "keep": keep, "kept_cells": int(cells.sum()),
                                           "observed_voxels": int(observed_voxels(occ, cells).sum()),
                                           "input_voxels": int(occ.sum()), "n": n, "top_k": top_k, "seed": seed,
-                                          **ingest_record(unit, up, force)},
+                                          "vqgan_run": models.vqgan_run, **ingest_record(unit, up, force)},
             ups, detail, ifc=ifc, progress=models.progress)
 
 
@@ -196,8 +196,8 @@ def plan_cmd(
     grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
     _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
                                       "kept_cells": int(cells.sum()), "n": n, "top_k": top_k, "seed": seed,
-                                      "scale_m": scale, "height": height, **ingest_record(unit, up, force)}, ups,
-            detail, ifc=ifc,
+                                      "scale_m": scale, "height": height, "vqgan_run": models.vqgan_run,
+                                      **ingest_record(unit, up, force)}, ups, detail, ifc=ifc,
             progress=models.progress)
 
 
@@ -223,8 +223,8 @@ def interpolate_cmd(
     grids, ids = designs.interpolate(models, occ_a, occ_b, n, seed)
     _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs._sha(a),
                                              "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5,
-                                             **ingest_record(unit, up, force)}, ups, detail,
-            ifc=ifc, progress=models.progress)
+                                             "vqgan_run": models.vqgan_run, **ingest_record(unit, up, force)},
+            ups, detail, ifc=ifc, progress=models.progress)
 
 
 @commands.command("vary")
@@ -247,8 +247,8 @@ def vary_cmd(
     models = designs.Models(run, _reporter("vary"))
     grids, ids = designs.vary(models, occ, swaps, n, seed)
     _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs._sha(a), "swaps": swaps, "n": n,
-                                      "seed": seed, **ingest_record(unit, up, force)}, ups, detail, ifc=ifc,
-            progress=models.progress)
+                                      "seed": seed, "vqgan_run": models.vqgan_run, **ingest_record(unit, up, force)},
+            ups, detail, ifc=ifc, progress=models.progress)
 
 
 def check_device(device: str) -> None:
