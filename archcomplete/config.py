@@ -11,8 +11,11 @@ A config file has one table per section, e.g.::
     label = "wall"
 
     [voxelize]
-    resolution = 128
+    resolution = 128       # voxelize's grid when -r is not given (data build refuses it)
     drop = ["door", "window", "ground", "space", "opening", "furniture"]
+
+Each setting is checked by its type (``archcomplete.settings``), so a wrong one is one line
+naming it.
 """
 
 from __future__ import annotations
@@ -25,12 +28,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from archcomplete.errors import InputError, OptionError
+from archcomplete.errors import InputError, OptionError, parse_yaml
 from archcomplete.files import read_config_text
 from archcomplete.geometry.ingest_config import IngestConfig
-from archcomplete.geometry.labels import LabelRule
 from archcomplete.geometry.part import LABELS
 from archcomplete.geometry.voxelize_config import VoxelizeConfig
+from archcomplete.settings import from_data
 
 
 @dataclass(frozen=True)
@@ -63,9 +66,7 @@ def load_config(path: str | Path | None) -> Config:
     text = read_config_text(path)
     try:
         if path.suffix.lower() in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text) or {}
+            data = parse_yaml(text) or {}
         else:
             data = tomllib.loads(text)
     except Exception as exc:  # parser errors of either format
@@ -74,15 +75,10 @@ def load_config(path: str | Path | None) -> Config:
         raise InputError(path, "config must be a table of sections")
     unknown = set(data) - {"ingest", "voxelize"}
     if unknown:
-        raise InputError(path, f"unknown config sections: {', '.join(sorted(unknown))}")
-    try:
-        ingest = dict(data.get("ingest", {}))
-        ingest["label_rules"] = tuple(LabelRule(**r) for r in ingest.get("label_rules", ()))
-        vox = dict(data.get("voxelize", {}))
-        if "drop" in vox:
-            vox["drop"] = frozenset(vox["drop"])
-        return Config(ingest=IngestConfig(**ingest), voxelize=VoxelizeConfig(**vox))
-    except (TypeError, ValueError) as exc:
+        raise InputError(path, f"unknown config sections: {', '.join(sorted(map(str, unknown)))}")
+    try:   # every setting checked by its type: a wrong kind was a traceback, or taken as it was
+        return from_data(Config, data)
+    except ValueError as exc:   # also the settings' own OptionErrors (an unknown unit, label or regex)
         raise InputError(path, f"bad config: {exc}") from None
 
 

@@ -32,6 +32,32 @@ def first_line(exc: BaseException, limit: int | None = 120) -> str:
     return line if limit is None else line[:limit]
 
 
+YAML_MAX_VALUES = 100_000   # a config is a page of settings; the check costs milliseconds
+
+
+def parse_yaml(text: str):
+    """``yaml.safe_load``, refusing (``ValueError``) a document whose aliases expand it past
+    ``YAML_MAX_VALUES`` values. A few hundred bytes of aliases of aliases (the "billion
+    laughs") load as a small graph of shared lists, which every reader then walks as billions
+    of values: a 500-byte ``--overrides`` file hung ``train`` printing its refusal."""
+    import yaml
+
+    data = yaml.safe_load(text)
+    seen, stack = 0, [data]
+    while stack:
+        value = stack.pop()
+        seen += 1
+        if seen > YAML_MAX_VALUES:
+            raise ValueError(f"it expands to over {YAML_MAX_VALUES} values (aliases of aliases); a config is a "
+                             "page of settings")
+        if isinstance(value, dict):
+            stack.extend(value.keys())
+            stack.extend(value.values())
+        elif isinstance(value, (list, tuple, set, frozenset)):
+            stack.extend(value)
+    return data
+
+
 def parse_json(text: str | bytes):
     """``json.loads``, with JSON nested too deeply for the parser (a damaged or hostile file:
     ``[[[[...`` 100,000 deep) raised as the ``ValueError`` every other malformed JSON is,

@@ -361,3 +361,63 @@ def test_every_command_that_takes_a_design_reads_a_house_file_in_its_unit(realda
     assert res.exit_code == 0, res.output
     sidecar = json.loads((tmp_path / "out" / "vary.json").read_text())
     assert sidecar["unit"] == "cm" and "up" not in sidecar and "force" not in sidecar   # what was given, to read it again
+
+
+BILLION_LAUGHS = ('[&l0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"], '
+                  + ", ".join(f"&l{i} [{', '.join([f'*l{i - 1}'] * 9)}]" for i in range(1, 9)) + "]")
+
+
+@pytest.mark.parametrize("text, message", [
+    ("ingest:\n  unit: 5\n", "bad config: ingest.unit must be text, got 5"),              # was a traceback
+    ("ingest:\n  force: 'no'\n", "bad config: ingest.force must be true or false, got 'no'"),   # was true
+    ("ingest:\n  label_rules: [5]\n", "bad config: ingest.label_rules must be a table of settings, got 5"),
+    ("ingest:\n  max_faces: 1e9\n", "bad config: ingest.max_faces must be an integer, got '1e9'"),
+    ("voxelize:\n  drop: door\n", "bad config: voxelize.drop must be a list, got 'door'"),   # was "labels d, o, r"
+    ("voxelize:\n  fill: 3\n", "bad config: unknown setting voxelize.fill"),
+    ("voxelize:\n  touch: false\n", "bad config: touch (mass where a part's surface touches a voxel) is how"),
+    ("voxelize:\n  design_space_m: 40\n", "bad config: design_space_m is the 48 m design space"),
+    ("ingest:\n  unit: " + BILLION_LAUGHS + "\n", "it expands to over 100000 values (aliases of aliases)"),
+])
+def test_a_config_file_is_read_setting_by_setting(tmp_path, text, message):
+    """Each setting of the ingest and voxelisation config is checked by its type, in one line
+    naming it: a number for the unit was a traceback, ``force: 'no'`` forced, a 400-byte file
+    of aliases of aliases expanded to billions of values."""
+    import trimesh
+
+    glb = tmp_path / "box.glb"
+    glb.write_bytes(trimesh.Scene(trimesh.creation.box(extents=[6, 4, 3])).export(file_type="glb"))
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(text)
+    res = runner.invoke(app, ["voxelize", str(glb), "--config", str(cfg), "--out", str(tmp_path / "b.npz")])
+    assert res.exit_code == 1 and f"{cfg}: " in res.stderr and message in res.stderr, res.output
+    assert len(res.stderr.strip().splitlines()) == 1 and len(res.stderr) < 400
+    assert not (tmp_path / "b.npz").exists()
+
+
+def test_the_configs_resolution_is_voxelizes_and_no_other_commands(tmp_path):
+    """[voxelize] resolution was read and not used: voxelize made 64^3 grids whatever it said."""
+    import trimesh
+
+    glb = tmp_path / "box.glb"
+    glb.write_bytes(trimesh.Scene(trimesh.creation.box(extents=[6, 4, 3])).export(file_type="glb"))
+    cfg = tmp_path / "fine.toml"
+    cfg.write_text("[voxelize]\nresolution = 128\n")
+    for extra, size in (([], 128), (["-r", "64"], 64)):          # the option wins over the config
+        res = runner.invoke(app, ["voxelize", str(glb), "--config", str(cfg), *extra, "--out", str(tmp_path / "g.npz")])
+        assert res.exit_code == 0, res.output
+        assert load_grid(tmp_path / "g.npz").occ.shape == (size,) * 3
+    res = runner.invoke(app, ["data", "build", str(glb), "--config", str(cfg), "--out", str(tmp_path / "ds.zarr")])
+    assert res.exit_code == 1 and "[voxelize] resolution = 128 is voxelize's grid" in res.stderr, res.output
+    assert not (tmp_path / "ds.zarr").exists()
+
+
+def test_training_overrides_of_aliases_of_aliases_are_refused_at_once(tmp_path):
+    """A 400-byte --overrides file hung train: its aliases expand to billions of values."""
+    from archcomplete.errors import InputError
+    from archcomplete.train.config_file import read_overrides
+
+    bomb = tmp_path / "over.yaml"
+    bomb.write_text("vqgan:\n  lr: " + BILLION_LAUGHS + "\n")
+    assert bomb.stat().st_size < 500
+    with pytest.raises(InputError, match=r"over.yaml: not valid YAML \(it expands to over 100000 values"):
+        read_overrides(bomb)

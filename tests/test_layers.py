@@ -21,7 +21,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 # (layer, module prefixes); the longest prefix that matches a module decides its layer
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("base", ("archcomplete", "archcomplete.errors", "archcomplete.design_space", "archcomplete.files")),
+    ("base", ("archcomplete", "archcomplete.errors", "archcomplete.design_space", "archcomplete.files",
+              "archcomplete.settings")),
     ("geometry", ("archcomplete.geometry", "archcomplete.config", "archcomplete.realdata")),
     ("voxels/formats", ("archcomplete.voxels", "archcomplete.formats")),
     ("dataset/store", ("archcomplete.store", "archcomplete.dataset")),

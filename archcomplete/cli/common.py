@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from archcomplete.cli.log_progress import LineProgress
-from archcomplete.config import load_config, parse_labels
+from archcomplete.config import Config, load_config, parse_labels
 from archcomplete.errors import InputError, OptionError
 from archcomplete.geometry.ingest_config import IngestConfig
 from archcomplete.seeds import SEED_MAX
@@ -78,7 +78,7 @@ def progress_bar() -> Progress | LineProgress:
                     TimeElapsedColumn(), console=err_console, transient=False)
 
 
-def ingest_config(config: Path | None, unit, up, force) -> tuple[IngestConfig, object]:
+def ingest_config(config: Path | None, unit, up, force) -> tuple[IngestConfig, Config]:
     cfg = load_config(config)
     ing = cfg.ingest
     overrides = {}

@@ -26,7 +26,7 @@ from archcomplete.cli.common import (
     out_console,
     progress_bar,
 )
-from archcomplete.errors import OptionError
+from archcomplete.errors import InputError, OptionError
 
 commands = typer.Typer()
 data_app = typer.Typer(no_args_is_help=True, help="The training dataset: a schema'd, sharded Zarr store.")
@@ -93,6 +93,9 @@ def data_build_cmd(
     if overwrite and replace_changed:
         raise OptionError("--overwrite (always replace) and --replace-changed (replace only another build) exclude each other")
     ing, cfg = ingest_config(config, unit, up, force)
+    if config is not None and cfg.voxelize.resolution != 64:
+        raise InputError(config, f"[voxelize] resolution = {cfg.voxelize.resolution} is voxelize's grid; a store's "
+                                 "houses are 64^3 and its chunks 8^3 to 64^3 (the paper's), so data build takes none")
     build_cfg = BuildConfig(augment=augment, free_angle=free_angle, houses_per_shard=houses_per_shard, seed=seed,
                             drop=tuple(sorted(drop_set(cfg, drop, keep))), ingest=ing)
     with progress_bar() as prog:

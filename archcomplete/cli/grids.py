@@ -124,7 +124,8 @@ def parts_cmd(
 def voxelize_cmd(
     inputs: Annotated[list[Path], typer.Argument(help="House files to voxelise, or folders of them (searched "
                                                       "recursively, as data build does).")],
-    resolution: Annotated[int, typer.Option("--resolution", "-r", help="64, 128, 256 or 512 over the 48 m cube.")] = 64,
+    resolution: Annotated[Optional[int], typer.Option("--resolution", "-r", help="64, 128, 256 or 512 over the 48 m "
+                                                                             "cube (default: the config's, or 64).")] = None,
     out: Annotated[Path, typer.Option("--out", help="OUT.npz for one input, or a folder for several.")] = Path("voxels"),
     preview: Annotated[bool, typer.Option("--preview", help="Also write a PNG preview beside each npz.")] = False,
     unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
@@ -138,9 +139,10 @@ def voxelize_cmd(
     from archcomplete.voxels.npz import save_grid
     from archcomplete.voxels.preview import write_preview
 
-    if resolution not in RESOLUTIONS:
+    if resolution is not None and resolution not in RESOLUTIONS:
         raise OptionError(f"--resolution must be one of {', '.join(map(str, RESOLUTIONS))}")
     ing, cfg = ingest_config(config, unit, up, force)
+    resolution = resolution or cfg.voxelize.resolution   # the config's was read and not used
     dropped = drop_set(cfg, drop, keep)
     given = inputs
     inputs, failures = house_inputs(given)

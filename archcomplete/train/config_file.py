@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import types
-import typing
 from pathlib import Path
 
-from archcomplete.errors import InputError, first_line, parse_json
+from archcomplete.errors import InputError, first_line, parse_json, parse_yaml
 from archcomplete.files import make_folder, read_config_text
+from archcomplete.settings import from_data
 from archcomplete.train.config import TrainConfig
 
 FILE_NAME = "train-config.json"
@@ -65,9 +64,7 @@ def read_overrides(path: str | Path) -> dict:
     suffix = path.suffix.lower()
     try:
         if suffix in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text) or {}
+            data = parse_yaml(text) or {}
         elif suffix == ".toml":
             data = tomllib.loads(text)
         elif suffix == ".json":
@@ -112,54 +109,4 @@ def _merged(base: dict, changes: dict, where: str) -> dict:
 
 def config_from_dict(data: dict) -> TrainConfig:
     """The TrainConfig of ``config_dict``'s data; ValueError naming a bad or unknown setting."""
-    return _build(TrainConfig, data, "")
-
-
-def _build(cls, data: dict, where: str):
-    if not isinstance(data, dict):
-        raise ValueError(f"{where or 'config'} must be an object")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        more = f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""
-        raise ValueError(f"unknown setting {where}{unknown[0]}{more}")
-    values = {k: _value(hints[k], v, f"{where}{k}") for k, v in data.items()}
-    try:
-        return cls(**values)
-    except TypeError as exc:   # a required field missing
-        raise ValueError(f"{where.rstrip('.') or 'config'}: {exc}") from None
-
-
-def _value(hint, value, where: str):
-    if dataclasses.is_dataclass(hint):
-        return _build(hint, value, where + ".")
-    origin = typing.get_origin(hint)
-    args = typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        return _value(inner[0], value, where) if len(inner) == 1 else value
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{where} must be a list, got {value!r}")
-        item = args[0] if args else None
-        return tuple(_value(item, v, where) if item not in (None, Ellipsis) else v for v in value)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"{where} must be true or false, got {value!r}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{where} must be an integer, got {value!r}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{where} must be a number, got {value!r}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise ValueError(f"{where} must be text, got {value!r}")
-        return value
-    return value
+    return from_data(TrainConfig, data)
