@@ -441,6 +441,12 @@ CASES = [
         b'<library_nodes><node id="L" name="Loop"><instance_node url="#L"/></node></library_nodes>'
         b'<library_visual_scenes><visual_scene id="S"><node id="A"><instance_node url="#L"/></node></visual_scene>'
         b'</library_visual_scenes><scene><instance_visual_scene url="#S"/></scene></COLLADA>'))),
+    ("dae-instances-doubling", HOUSE, _write("doubling.dae", (   # 2^30 placements from 3 kB
+        b'<?xml version="1.0"?><COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">'
+        b'<library_nodes>' + b"".join(f'<node id="L{i}"><instance_node url="#L{i + 1}"/><instance_node url="#L{i + 1}"/>'
+                                      f'</node>'.encode() for i in range(30)) + b'<node id="L30"/></library_nodes>'
+        b'<library_visual_scenes><visual_scene id="S"><node id="A"><instance_node url="#L0"/></node></visual_scene>'
+        b'</library_visual_scenes><scene><instance_visual_scene url="#S"/></scene></COLLADA>'))),
     ("10GB-file.obj", HOUSE, _sparse_10gb_obj),
     ("folder.obj", HOUSE, _folder_obj),
     ("unsupported.fbx", HOUSE, _write("house.fbx", b"Kaydara FBX Binary  \x00")),
@@ -460,6 +466,13 @@ CASES = [
     ("vox-scene-cycle", VOXELS, _write("cycle.vox", _vox(_vchunk(b"SIZE", struct.pack("<iii", 2, 2, 2))
                                                          + _vchunk(b"XYZI", struct.pack("<i", 1) + bytes(4))
                                                          + _vchunk(b"nGRP", struct.pack("<ii", 0, 0) + struct.pack("<ii", 1, 0))))),
+    ("vox-groups-sharing-groups", VOXELS, _write("shared.vox", _vox(   # 2^40 paths from 1 kB
+        _vchunk(b"SIZE", struct.pack("<iii", 1, 1, 1)) + _vchunk(b"XYZI", struct.pack("<i", 1) + bytes([0, 0, 0, 1]))
+        + _vchunk(b"nTRN", struct.pack("<iiiiiii", 0, 0, 1, -1, 0, 1, 0))
+        + b"".join(_vchunk(b"nGRP", struct.pack("<iiiii", i, 0, 2, i + 1, i + 1)) for i in range(1, 41))
+        + _vchunk(b"nTRN", struct.pack("<ii", 41, 1) + struct.pack("<i", 7) + b"_hidden" + struct.pack("<i", 1) + b"1"
+                  + struct.pack("<iiiii", 42, -1, 0, 1, 0))
+        + _vchunk(b"nSHP", struct.pack("<iiiii", 42, 0, 1, 0, 0))))),
     # .gox
     ("gox-wrong-magic", VOXELS, _write("magic.gox", b"XOG " + struct.pack("<i", 2))),
     ("gox-truncated-chunk", VOXELS, _write("cut.gox", _gox(b"BL16" + struct.pack("<i", 1000) + b"\x89PNG"))),

@@ -263,10 +263,13 @@ def _place(nodes: dict, models: list[VoxModel], r: _Reader,
     what it holds, as the editor's own exports leave it (a reference or a sketch); the
     second value counts them."""
     out = []
-    hidden_count = 0
+    hidden_count = visits = 0
     stack = [(0, np.eye(3, dtype=int), np.zeros(3, int), frozenset())]
     while stack:
         nid, R, t, seen = stack.pop()
+        visits += 1
+        if visits > MAX_NODES:   # a tree visits each node once; groups sharing groups double with each level
+            r.fail(f"the scene graph reaches more than {MAX_NODES} nodes (groups that share their children)")
         if nid in seen:
             r.fail(f"the scene graph has a cycle through node {nid}")
         if nid not in nodes:

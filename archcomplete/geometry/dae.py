@@ -20,6 +20,7 @@ from archcomplete.geometry.polygons import triangles_of
 from archcomplete.geometry.units import Y_UP_TO_Z_UP
 
 MAX_DEPTH = 64           # nodes within nodes, instance_node included: deeper is a cycle or hostile
+MAX_VISITS = 250_000     # nodes placed, instances counted: 30 nodes each instancing the next twice are 2^30
 _TO_Z_UP = {"Z_UP": np.eye(3), "Y_UP": Y_UP_TO_Z_UP[:3, :3]}   # y up turned as for glTF
 
 
@@ -56,13 +57,17 @@ class _Walker:
     def __init__(self, max_faces: int, to_metres_z_up: np.ndarray):
         self.max_faces, self.frame = max_faces, to_metres_z_up
         self.meshes: list[RawMesh] = []
-        self.faces = 0
+        self.faces = self.visits = 0
 
     def visit(self, node, matrix: np.ndarray, name: str, depth: int) -> None:
         import collada
 
         if depth > MAX_DEPTH:
             raise ValueError(f"nodes nested more than {MAX_DEPTH} deep (an instance_node cycle?)")
+        self.visits += 1
+        if self.visits > MAX_VISITS:
+            raise ValueError(f"the scene places more than {MAX_VISITS} nodes (nodes that instance a node "
+                             "more than once, within each other)")
         if isinstance(node, collada.scene.GeometryNode):
             materials = {m.symbol: getattr(m.target, "name", None) or getattr(m.target, "id", "") or ""
                          for m in node.materials}
