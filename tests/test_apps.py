@@ -449,6 +449,12 @@ def test_a_detailed_result_keeps_its_provenance_from_any_folder_and_once_moved(s
                               "--out", "h.zarr"])
     assert res.exit_code == 0, res.output
     assert zarr.open_group("h.zarr", mode="r").attrs["source"] == str(tmp_path / "moved" / "sample_000.npz")
+    # a detail taken on from a detail result carries the design's provenance through both
+    (tmp_path / "moved" / "samples.json").write_text(json.dumps(side))
+    res = runner.invoke(app, ["detail", "moved/sample_000_128.zarr", "--to", "256", "--out", "h256.zarr"])
+    assert res.exit_code == 0, res.output
+    props = converted_pset("h256.zarr")
+    assert (props["Application"], props["Run"], props["Seed"]) == ("sample + detail + detail", str(gpt), 4)
 
 
 def test_a_second_run_replaces_the_first_runs_results(tmp_path):

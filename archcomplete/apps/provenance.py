@@ -96,13 +96,21 @@ def _design_file(path: Path) -> dict:
     return props
 
 
-def _detail_result(path: Path) -> dict:
+def _detail_result(path: Path, depth: int = 0) -> dict:
+    """A detail result's provenance on top of its design's: an npz result's, or, for a
+    detail of a detail (128^3 taken on to 512^3), that detail result's, and so on down."""
     try:
         attrs = parse_json((path / "zarr.json").read_text()).get("attributes", {})
     except (OSError, ValueError, AttributeError):
         return {"Source": str(path)}
-    source = _detailed_design(path, str(attrs.get("source") or ""))
-    base = _design_file(source) if source is not None else {}
+    recorded = str(attrs.get("source") or "")
+    source = _detailed_design(path, recorded)
+    if source is not None:
+        base = _design_file(source)
+    elif recorded.endswith(".zarr") and Path(recorded).is_dir() and depth < 3:   # 64 -> 128 -> 256 -> 512
+        base = _detail_result(Path(recorded), depth + 1)
+    else:
+        base = {}
     return detail_properties(attrs, base) | {"Source": str(path)}
 
 
