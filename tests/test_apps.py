@@ -145,6 +145,12 @@ def test_genetic_operations_take_a_results_token_file_as_it_is(setup, tmp_path):
     assert not (tmp_path / "no").exists()
     res = runner.invoke(app, ["vary", str(tmp_path / "gen1" / "vary_000.npz"), "--n", "1", "--out", str(tmp_path / "ok")])
     assert res.exit_code == 0, res.output                              # its design is encoded by the shipped VQGAN
+    res = runner.invoke(app, ["decode", str(tmp_path / "ok" / "vary_000.tokens.npy"), "--out", str(tmp_path / "d.npz")])
+    assert res.exit_code == 0, res.output                              # pretrained names the VQGAN pretrained:vqgan
+    res = runner.invoke(app, ["decode", str(parent), "--out", str(tmp_path / "d.npz")])
+    assert res.exit_code == 1 and "its tokens are codes of the VQGAN" in res.output, res.output
+    res = runner.invoke(app, ["decode", str(parent), "--run", ours, "--out", str(tmp_path / "d.npz")])
+    assert res.exit_code == 0, res.output
 
 
 def test_plan_keeps_the_plan_tokens(setup, tmp_path):

@@ -57,31 +57,12 @@ class Models:
         tokens gives other tokens (46 % and 11 % of a plan's two results' tokens came back),
         so a lineage bred from its token files does not drift through re-encoding."""
         if isinstance(parent, Path):
+            from archcomplete.apps.provenance import refuse_tokens_of_another_vqgan
             from archcomplete.formats.tokens import read_tokens
 
-            self._refuse_another_codebook(parent)
+            refuse_tokens_of_another_vqgan(parent, self.vqgan_run, f"which the run {self.run} samples with")
             return torch.from_numpy(read_tokens(parent, self.vq.shape.codebook_size).astype(np.int64))
         return self.encode(parent)
-
-    def _refuse_another_codebook(self, tokens: Path) -> None:
-        """A result's token file whose sidecar names another VQGAN than this transformer's:
-        its ids index another codebook, and bred as they are they decode to noise."""
-        from archcomplete.apps.provenance import result_sidecar
-        from archcomplete.errors import InputError
-
-        name = tokens.name
-        if not name.endswith(".tokens.npy"):
-            return
-        design = name.removesuffix(".tokens.npy") + ".npz"
-        found = result_sidecar(tokens.with_name(design))
-        if found is None:
-            return
-        sidecar, data = found
-        theirs = data.get("vqgan_run")
-        if theirs is not None and str(theirs) != str(self.vqgan_run):
-            raise InputError(tokens, f"its tokens are codes of the VQGAN {theirs} ({sidecar.name}), not of "
-                                     f"{self.vqgan_run}, which the run {self.run} samples with; give its design "
-                                     f"{design} instead, which is encoded")
 
     def decode(self, ids: torch.Tensor, cleanup_iterations: int = CLEANUP_PASSES) -> list[np.ndarray]:
         return decode_designs(self.vq, ids, cleanup_iterations, self.progress)

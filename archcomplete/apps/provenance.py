@@ -76,6 +76,26 @@ def result_sidecar(path: Path) -> tuple[Path, dict] | None:
     return None
 
 
+def refuse_tokens_of_another_vqgan(tokens: Path, vqgan_run: str, whose: str) -> None:
+    """Refuse an application result's token file whose sidecar names another VQGAN than
+    ``vqgan_run`` (``whose``: what uses it): its ids index another codebook, and bred or
+    decoded as they are they make noise. A token file without a sidecar is taken as it is."""
+    from archcomplete.errors import InputError
+    from archcomplete.pretrained import run_folder
+
+    name = Path(tokens).name
+    if not name.endswith(".tokens.npy"):
+        return
+    design = name.removesuffix(".tokens.npy") + ".npz"
+    found = result_sidecar(Path(tokens).with_name(design))
+    theirs = found[1].get("vqgan_run") if found is not None else None
+    if found is None or theirs is None:
+        return
+    if run_folder(str(theirs), "vqgan").resolve() != run_folder(str(vqgan_run), "vqgan").resolve():
+        raise InputError(tokens, f"its tokens are codes of the VQGAN {theirs} ({found[0].name}), not of "
+                                 f"{vqgan_run}, {whose}; give its design {design} instead, which is encoded")
+
+
 def _design_file(path: Path) -> dict:
     """An npz result: its sidecar's parameters when a JSON beside it lists it, else the
     grid file's own ``source``."""

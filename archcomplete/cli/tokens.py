@@ -49,9 +49,11 @@ def decode_cmd(
     """Decode 512 tokens to a 64^3 grid (threshold 0.5)."""
     from archcomplete.apps.decoding import decode_token_file
     from archcomplete.apps.export import check_grid_output, write_grid_output
+    from archcomplete.apps.provenance import refuse_tokens_of_another_vqgan
     from archcomplete.train.inference import load_vqgan
 
     check_grid_output(out, tokens)
+    refuse_tokens_of_another_vqgan(tokens, run, "the run given")
     grid = decode_token_file(load_vqgan(run), tokens)
     write_grid_output(grid, out, tokens)
     out_console.print(f"{tokens} -> {out}: {int(grid.occ.sum())} mass voxels")
