@@ -143,16 +143,9 @@ def _detailed_design(store: Path, source: str) -> Path | None:
     if Path(source).is_file():
         return Path(source)
     beside = store.parent / Path(source).name
-    if not beside.is_file():
-        return None
-    for sidecar in sorted(store.parent.glob("*.json")):
-        try:
-            data = parse_json(sidecar.read_text())
-        except (OSError, ValueError):
-            continue
-        if isinstance(data, dict) and beside.name in (data.get("results") or []) and \
-                store.name in [Path(str(d)).name for d in data.get("detailed") or []]:
-            return beside
+    found = result_sidecar(beside) if beside.is_file() else None
+    if found is not None and store.name in [Path(str(d)).name for d in found[1].get("detailed") or []]:
+        return beside
     return None
 
 
