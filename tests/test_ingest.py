@@ -458,6 +458,21 @@ def test_a_gltf_with_gpu_instances_reads_every_instance(tmp_path):
         load_house(tmp_path / "cut.glb")
     with pytest.raises(InputError, match=r"columns.glb: its EXT_mesh_gpu_instancing instances hold more than 50 "):
         load_house(tmp_path / "columns.glb", IngestConfig(max_faces=50))
+    # an accessor without data is zeros of the count it claims: 5 million instances claimed in
+    # a few bytes had their 640 MB of placements made before the limit was checked
+    import tracemalloc
+
+    tree, data = _instanced(glb, {"TRANSLATION": translation})
+    tree["accessors"][-1] = {"count": 5 * 10 ** 6, "componentType": 5126, "type": "VEC3"}
+    (tmp_path / "claimed.glb").write_bytes(_glb(tree, data))
+    tracemalloc.start()
+    try:
+        with pytest.raises(InputError, match=r"claimed.glb: its EXT_mesh_gpu_instancing instances hold more than "):
+            load_house(tmp_path / "claimed.glb", IngestConfig(force=True))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 300e6, peak      # trimesh's own zeros (60 MB), not the placements
 
 
 def test_mm_ifc_gives_metres(realdata):

@@ -105,11 +105,23 @@ def glb_binary_chunk(path: Path) -> bytes:
     return data
 
 
-def instance_matrices(buffers: GltfBuffers, extension: dict) -> np.ndarray:
-    """(k, 4, 4) placements of a node's instances in the node's frame: T * R * S."""
+class TooManyInstances(ValueError):
+    """A node's instances number more than the caller takes."""
+
+
+def instance_matrices(buffers: GltfBuffers, extension: dict, max_count: int | None = None) -> np.ndarray:
+    """(k, 4, 4) placements of a node's instances in the node's frame: T * R * S. More than
+    ``max_count`` raise ``TooManyInstances`` before any is read: an accessor with no data is
+    zeros of the count it claims, so a 1 kB file claimed 20 million instances in 2.7 GB."""
     attributes = extension.get("attributes") if isinstance(extension, dict) else None
     if not isinstance(attributes, dict) or not set(attributes) & set(_ATTRIBUTES):
         raise ValueError(f"{EXTENSION} on a node names none of TRANSLATION, ROTATION, SCALE")
+    accessors = buffers.tree.get("accessors", [])
+    for name, index in attributes.items():
+        if name in _ATTRIBUTES and isinstance(index, int) and 0 <= index < len(accessors) and max_count is not None:
+            claimed = accessors[index].get("count", 0)
+            if isinstance(claimed, int) and claimed > max_count:
+                raise TooManyInstances(f"{claimed} instances")
     values = {name: buffers.accessor(index, _ATTRIBUTES[name])
               for name, index in attributes.items() if name in _ATTRIBUTES}
     counts = {len(v) for v in values.values()}

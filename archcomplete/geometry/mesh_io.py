@@ -19,6 +19,7 @@ from archcomplete.geometry.gltf_instances import (
     EXTENSION,
     GLB_JSON_CHUNK,
     GltfBuffers,
+    TooManyInstances,
     instance_matrices,
     instancing_by_node,
 )
@@ -210,10 +211,14 @@ def read_mesh_file(path: Path, max_faces: int = 20_000_000) -> tuple[list[RawMes
         vertices = np.asarray(geom.vertices, dtype=np.float64)
         faces = np.asarray(geom.faces, dtype=np.int64)
         if buffers is not None and node in instanced:
-            placements = instance_matrices(buffers, instanced[node])
+            too_many = InputError(path, f"its {EXTENSION} instances hold more than {max_faces} triangles")
+            try:   # counted from the claim, before the placements are made
+                placements = instance_matrices(buffers, instanced[node], (max_faces - faces_read) // len(faces))
+            except TooManyInstances:
+                raise too_many from None
             faces_read += len(placements) * len(faces)
             if faces_read > max_faces:
-                raise InputError(path, f"its {EXTENSION} instances hold more than {max_faces} triangles")
+                raise too_many
             vertices, faces = _copies(vertices, faces, placements)
         if transform is not None and not np.allclose(transform, np.eye(4)):
             vertices = trimesh.transform_points(vertices, transform)
