@@ -157,6 +157,34 @@ def _ifc_no_geometry(d):
     return d / "empty.ifc"
 
 
+def _ifc_maps_of_maps(d):
+    """A wall of 30 mapped representations, each placing the one below twice: 2^30 boxes in 7 kB."""
+    import ifcopenshell.api as api
+
+    f = api.run("project.create_file", version="IFC4")
+    project = api.run("root.create_entity", f, ifc_class="IfcProject", name="P")
+    api.run("unit.assign_unit", f)
+    ctx = api.run("context.add_context", f, context_type="Model")
+    body = api.run("context.add_context", f, context_type="Model", context_identifier="Body",
+                   target_view="MODEL_VIEW", parent=ctx)
+    site = api.run("root.create_entity", f, ifc_class="IfcSite", name="S")
+    api.run("aggregate.assign_object", f, relating_object=project, products=[site])
+    wall = api.run("root.create_entity", f, ifc_class="IfcWall", name="W")
+    api.run("spatial.assign_container", f, relating_structure=site, products=[wall])
+    rep = api.run("geometry.add_wall_representation", f, context=body, length=1, height=1, thickness=0.2)
+    origin = f.createIfcAxis2Placement3D(f.createIfcCartesianPoint((0.0, 0.0, 0.0)))
+    moves = [f.createIfcCartesianTransformationOperator3D(None, None, f.createIfcCartesianPoint((x, 0.0, 0.0)), 1.0)
+             for x in (0.0, 0.5)]
+    for _ in range(30):
+        source = f.createIfcRepresentationMap(origin, rep)
+        rep = f.createIfcShapeRepresentation(body, "Body", "MappedRepresentation",
+                                             [f.createIfcMappedItem(source, m) for m in moves])
+    wall.Representation = f.createIfcProductDefinitionShape(None, None, [rep])
+    api.run("geometry.edit_object_placement", f, product=wall)
+    f.write(str(d / "maps.ifc"))
+    return d / "maps.ifc"
+
+
 def _ifc_only_annotation(d):
     """Nothing but a 30 m section box (an IfcAnnotation): no building mass at all."""
     import ifcopenshell.api as api
@@ -456,6 +484,7 @@ CASES = [
     ("wrong-magic.ifc", HOUSE, _ifc_wrong_magic),
     ("ifc-no-geometry", HOUSE, _ifc_no_geometry),
     ("ifc-only-a-section-box", HOUSE, _ifc_only_annotation),
+    ("ifc-maps-of-maps", HOUSE, _ifc_maps_of_maps),
     # .vox
     ("vox-wrong-magic", VOXELS, _write("magic.vox", b"RIFF" + bytes(60))),
     ("vox-truncated", VOXELS, _write("cut.vox", _vox(_vchunk(b"SIZE", struct.pack("<iii", 2, 2, 2)))[:-5])),

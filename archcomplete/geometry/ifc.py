@@ -47,6 +47,38 @@ NON_MASS_REPRESENTATIONS = frozenset({"Box", "Axis", "FootPrint", "Annotation", 
                                       "Clearance", "CoG", "Lighting", "Survey"})
 
 
+# a representation's geometric items once its mapped items are expanded: maps of maps each
+# placed twice double with every level, and the geometry kernel makes every copy
+MAX_PLACED_ITEMS = 1_000_000
+MAX_MAP_DEPTH = 32
+
+
+def check_mapped_items(model) -> None:
+    """Refuse (``ValueError``) a file whose mapped representations expand past
+    ``MAX_PLACED_ITEMS`` items or nest past ``MAX_MAP_DEPTH``: a 7 kB file of 30 maps, each
+    placing the one below twice, is 2^30 solids, and the geometry iterator hung making them.
+    Counted once per representation, so the check is as quick as reading the file."""
+    counts: dict[int, int] = {}
+
+    def items_of(rep, depth: int) -> int:
+        if rep.id() in counts:
+            return counts[rep.id()]
+        if depth > MAX_MAP_DEPTH:
+            raise ValueError(f"mapped representations nested more than {MAX_MAP_DEPTH} deep (a map of itself?)")
+        total = 0
+        for item in rep.Items or ():
+            source = getattr(item, "MappingSource", None) if item.is_a("IfcMappedItem") else None
+            total += items_of(source.MappedRepresentation, depth + 1) if source is not None else 1
+            total = min(total, MAX_PLACED_ITEMS + 1)
+        counts[rep.id()] = total
+        return total
+
+    for rep in model.by_type("IfcShapeRepresentation"):
+        if items_of(rep, 0) > MAX_PLACED_ITEMS:
+            raise ValueError(f"representation #{rep.id()} places more than {MAX_PLACED_ITEMS} geometric items "
+                             "through its mapped items (maps of maps, each placed more than once)")
+
+
 def non_physical_elements(model) -> dict:
     """{element: why} for every product with a representation that is not building mass: by
     class, or because all its representations are of non-mass kinds (identifier, else its
@@ -91,6 +123,7 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
 
     _check_complete(path)
     model = ifcopenshell.open(str(path))
+    check_mapped_items(model)
     frame = design_frame(model)
     settings = ifcopenshell.geom.settings()
     settings.set(settings.USE_WORLD_COORDS, True)
