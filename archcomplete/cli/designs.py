@@ -103,11 +103,14 @@ def _reporter(app: str):
     return report
 
 
-def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, sidecar=None, ifc: bool = False,
-            progress=None) -> None:
+def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, models, sidecar=None,
+            ifc: bool = False) -> None:
+    """Write the results of ``models``' run; the sidecar names their VQGAN, whose codes the
+    results' tokens are (``provenance.refuse_tokens_of_another_vqgan`` reads it)."""
     from archcomplete.apps.designs import write_results
 
-    write_results(grids, ids, out, app_name, params, ups, detail, sidecar_name=sidecar, ifc=ifc, progress=progress)
+    write_results(grids, ids, out, app_name, {**params, "vqgan_run": models.vqgan_run}, ups, detail,
+                  sidecar_name=sidecar, ifc=ifc, progress=models.progress)
     empty = sum(1 for g in grids if not g.any())
     out_console.print(f"wrote {len(grids)} {app_name} result{'' if len(grids) == 1 else 's'} to {out}"
                       + (f" ({empty} empty)" if empty else ""),
@@ -131,8 +134,8 @@ def sample_cmd(
     models = designs.Models(run, _reporter("sample"))
     grids, ids = designs.sample(models, n, top_k, seed, cleanup_iterations)
     _finish("sample", grids, ids, out, {"run": str(run), "n": n, "top_k": top_k, "seed": seed,
-                                        "cleanup": cleanup_iterations, "vqgan_run": models.vqgan_run}, ups, detail,
-            sidecar="samples.json", ifc=ifc, progress=models.progress)
+                                        "cleanup": cleanup_iterations}, ups, detail, models,
+            sidecar="samples.json", ifc=ifc)
 
 
 @commands.command("complete")
@@ -166,8 +169,7 @@ def complete_cmd(
                                           "keep": keep, "kept_cells": int(cells.sum()),
                                           "observed_voxels": int(observed_voxels(occ, cells).sum()),
                                           "input_voxels": int(occ.sum()), "n": n, "top_k": top_k, "seed": seed,
-                                          "vqgan_run": models.vqgan_run, **ingest_record(unit, up, force)},
-            ups, detail, ifc=ifc, progress=models.progress)
+                                          **ingest_record(unit, up, force)}, ups, detail, models, ifc=ifc)
 
 
 @commands.command("plan")
@@ -196,9 +198,8 @@ def plan_cmd(
     grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
     _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
                                       "kept_cells": int(cells.sum()), "n": n, "top_k": top_k, "seed": seed,
-                                      "scale_m": scale, "height": height, "vqgan_run": models.vqgan_run,
-                                      **ingest_record(unit, up, force)}, ups, detail, ifc=ifc,
-            progress=models.progress)
+                                      "scale_m": scale, "height": height,
+                                      **ingest_record(unit, up, force)}, ups, detail, models, ifc=ifc)
 
 
 @commands.command("interpolate")
@@ -223,8 +224,7 @@ def interpolate_cmd(
     grids, ids = designs.interpolate(models, occ_a, occ_b, n, seed)
     _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs._sha(a),
                                              "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5,
-                                             "vqgan_run": models.vqgan_run, **ingest_record(unit, up, force)},
-            ups, detail, ifc=ifc, progress=models.progress)
+                                             **ingest_record(unit, up, force)}, ups, detail, models, ifc=ifc)
 
 
 @commands.command("vary")
@@ -247,8 +247,8 @@ def vary_cmd(
     models = designs.Models(run, _reporter("vary"))
     grids, ids = designs.vary(models, occ, swaps, n, seed)
     _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs._sha(a), "swaps": swaps, "n": n,
-                                      "seed": seed, "vqgan_run": models.vqgan_run, **ingest_record(unit, up, force)},
-            ups, detail, ifc=ifc, progress=models.progress)
+                                      "seed": seed, **ingest_record(unit, up, force)}, ups, detail, models,
+            ifc=ifc)
 
 
 def check_device(device: str) -> None:
