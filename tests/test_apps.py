@@ -54,11 +54,11 @@ def _check_outputs(folder: Path, app_name: str, n: int) -> dict:
 
 def test_complete_keeps_the_observed_half(setup, tmp_path):
     root, gpt, _ = setup
-    res = runner.invoke(app, ["complete", str(root / "h0.npz"), "--run", str(gpt), "--keep", "half-z", "--n", "2",
+    res = runner.invoke(app, ["complete", str(root / "h0.npz"), "--run", str(gpt), "--keep", "Half-Z", "--n", "2",
                               "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
     side = _check_outputs(tmp_path, "complete", 2)
-    assert side["keep"] == "half-z" and side["input_sha256"]
+    assert side["keep"] == "half-z" and side["input_sha256"]           # recorded as the value it names
     tok = _tokens(tmp_path, "complete")
     from archcomplete.apps.completion import keep_cells, observed_voxels
     from archcomplete.apps.designs import Models

@@ -42,7 +42,9 @@ def test_evaluate_writes_the_report_with_the_papers_tables(runs, tmp_path):
     assert 0 <= u["cov"] <= 1 and 0 <= u["nna"] <= 1 and u["mmd"] >= 0
     assert tables["completion"]["k"] == 2 and tables["reconstruction"]["houses"] == 3
     md = (tmp_path / "report.md").read_text()
-    assert "COV (%)" in md and "UHD" in md and "TMD" in md
+    assert "COV (%)" in md and "MMD" in md
+    # no house is unseen (trained without --holdout): Table 2 says why it is not measured, not a row of dashes
+    assert "No house of this store is unseen by both the transformer and its VQGAN" in md and "| – | – |" not in md
     # 1-NNA beside what one distribution scores at 4 samples against 3 references (not 50 %)
     assert u["nna_ideal"] == pytest.approx(18 / 42) and " | 42.86 |" in md
     html = (tmp_path / "report.html").read_text()
@@ -79,7 +81,7 @@ def test_novelty_searches_the_store_the_transformer_trained_on(runs, store2, tmp
     novelty = json.loads((tmp_path / "tables.json").read_text())["novelty"]
     assert novelty["training_houses"] == 3 and set(novelty["nearest_row"]) <= {0, 1, 2}
     assert novelty["training_set"] == f"the transformer's training houses (in {store})"
-    assert "UHD –, TMD – on 0 unseen houses" in res.stdout     # houses 0 and 1 are the runs' own sources
+    assert "; completion not measured" in res.stdout     # houses 0 and 1 are the runs' own sources
     reconstruction = json.loads((tmp_path / "tables.json").read_text())["reconstruction"]
     assert reconstruction["references_seen_in_training"] == 2  # by source, though the rows are another store's
     assert reconstruction["heldout_note"].startswith("no house of this store is unseen by the VQGAN run: it, or ")
@@ -146,12 +148,14 @@ def test_a_half_is_half_of_the_design_not_of_the_design_space():
     with pytest.raises(OptionError, match="no mass voxels"):
         keep_cells("half-x", np.zeros((64, 64, 64), bool))
     assert keep_cells("1:3,0:8,0:8", house).sum() == 128       # a box is of the grid, whatever the design
+    assert (keep_cells("HALF-X", house) == x).all() and keep_cells(" 1:3, 0:8, 0:8", house).sum() == 128
     given = keep_cells("input", bungalow)          # a partly modelled house, kept whole: its cells
     assert given.sum() == 8 and given[0, 2:6, 3:5].all()
     assert not keep_cells("input").any()            # checked only, without a design
     from archcomplete.evaluate.config import EvalConfig
     with pytest.raises(OptionError, match="keeps all of each house: the evaluation would complete nothing"):
-        EvalConfig(keep="input")
+        EvalConfig(keep="Input")
+    assert EvalConfig(keep="Half-Y").keep == "half-y"          # as its tables and the report's protocol line read it
 
 
 def test_the_evaluation_passes_over_a_house_with_no_half_for_the_next(runs, tmp_path, monkeypatch):
@@ -271,7 +275,12 @@ def test_the_set_metrics_compare_with_unseen_houses_as_the_papers_test_set(heldo
     assert tables["unconditional"]["refs"] == 3
     from archcomplete.evaluate.report import write_report
 
-    assert "References: unseen houses" in write_report(tables, tmp_path / "eval")["markdown"].read_text()
+    md = write_report(tables, tmp_path / "eval")["markdown"].read_text()
+    assert "References: unseen houses" in md
+    # no completion asked for: the report says so, not a row of dashes
+    assert tables["completion"]["note"] == "no input was asked for (--completion-inputs 0): completion is not measured"
+    section = md.split("## Shape completion of unseen houses (paper Table 2)")[1].split("\n## ")[0]
+    assert "No input was asked for (--completion-inputs 0)" in section and "| inputs |" not in section
 
 
 def test_a_run_without_heldout_houses_says_so_instead_of_a_heldout_row(runs, tmp_path):
@@ -285,6 +294,7 @@ def test_a_run_without_heldout_houses_says_so_instead_of_a_heldout_row(runs, tmp
     tables = json.loads((tmp_path / "tables.json").read_text())
     assert "heldout_houses" not in tables["reconstruction"] and "heldout_note" in tables["reconstruction"]
     assert tables["completion"]["inputs"] == 0 and "not measured" in tables["completion"]["note"]
+    assert "; completion not measured" in res.stdout and "on 0 unseen houses" not in res.stdout
     md = (tmp_path / "report.md").read_text()
     assert "No held-out row" in md and "unseen houses" in md
     assert "never seen" not in md
@@ -376,3 +386,20 @@ def test_the_report_shows_the_sampler_sweep_and_the_real_houses():
                    "real_houses": real})
     assert "| 3 | **0.83** | 0.7 | 0.6 |" in md
     assert "| ifc/A.ifc | 0.81 | 0.61 | 0.35 | 0.93 | 0.44 | 0.0020 | 2.5 |" in md
+
+
+def test_the_report_names_shipped_runs_as_pretrained_and_others_as_given(tmp_path):
+    """A shipped transformer names its VQGAN ``pretrained:vqgan``; the report names the
+    transformer the same way, not by its folder inside the installed package."""
+    from archcomplete.evaluate.report import markdown
+    from archcomplete.pretrained import SHIPPED, run_name
+
+    assert run_name(SHIPPED / "transformer") == "pretrained:transformer"
+    assert run_name(f"{SHIPPED / 'upsampler2'}/") == "pretrained:upsampler2"
+    assert run_name("pretrained:vqgan") == "pretrained:vqgan"
+    assert run_name(tmp_path / "transformer") == str(tmp_path / "transformer")    # a run of one's own: its path
+    md = markdown({"transformer_run": str(SHIPPED / "transformer"), "vqgan_run": "pretrained:vqgan", "store": "s.zarr"})
+    assert "Transformer `pretrained:transformer`, VQGAN `pretrained:vqgan`, store `s.zarr`." in md
+    measured = {"inputs": 2, "k": 10, "keep": "half-z", "prefix": True, "uhd": 0.05, "tmd": 0.005}
+    md = markdown({"transformer_run": "gpt", "vqgan_run": "vq", "store": "s.zarr", "completion": measured})
+    assert "| inputs | k | observed | UHD ↓ | TMD ↑ |" in md and "| 2 | 10 | half-z (a prefix of the token order" in md

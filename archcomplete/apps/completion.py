@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from archcomplete.apps.defaults import keep_value
 from archcomplete.errors import OptionError
 from archcomplete.voxels.regularise import CLEANUP_PASSES
 from archcomplete.voxels.subdivision import subdivided
@@ -41,6 +42,7 @@ def keep_cells(keep: str, occ: np.ndarray | None = None) -> np.ndarray:
     design ``occ`` (64^3) along its axis, the cells holding its voxels, or a box of the grid's
     cells. Without ``occ`` a value is only checked (a half returns the grid's half, ``input``
     no cell), to refuse a bad value early."""
+    keep = keep_value(keep)
     cells = np.zeros((LATENT,) * 3, bool)
     if keep == "input":
         if occ is None:

@@ -9,3 +9,9 @@
 
 DEFAULT_TOP_K = 100
 DEFAULT_KEEP = "half-z"
+
+
+def keep_value(keep: str) -> str:
+    """A ``--keep`` value as the sidecars and tables record it: ``HALF-Z`` and ``0:4, 0:8, 0:8``
+    name what ``half-z`` and ``0:4,0:8,0:8`` do."""
+    return "".join(str(keep).split()).lower()

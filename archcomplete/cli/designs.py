@@ -155,10 +155,12 @@ def complete_cmd(
     """Shape completion: the observed part's tokens kept, the rest sampled."""
     from archcomplete.apps import designs
     from archcomplete.apps.completion import keep_cells, observed_voxels
+    from archcomplete.apps.defaults import keep_value
 
     check_output_place(out, folder=True)
     designs.refuse_replacing_inputs(out, "complete", [input_spec])
 
+    keep = keep_value(keep)
     keep_cells(keep)
     ups = _detail_runs(upsamplers, detail)
     occ = _design_input(input_spec, house_ingest(unit, up, force))

@@ -40,10 +40,12 @@ def evaluate_cmd(
 ) -> None:
     """The paper's metrics (COV, MMD, 1-NNA; UHD, TMD; novelty; IoU) as a Markdown + HTML report."""
     from archcomplete.apps.completion import keep_cells
+    from archcomplete.apps.defaults import keep_value
     from archcomplete.evaluate.report import write_report
     from archcomplete.evaluate.runs import paper_memory_table, runs_to_evaluate
     from archcomplete.evaluate.suite import evaluate_models
 
+    keep = keep_value(keep)
     keep_cells(keep)   # refuse a bad --keep before any work
     gpt_run, ups = runs_to_evaluate(runs)
     cfg = dataclasses.replace(DEFAULTS, samples=samples, refs=refs, points=points, completion_inputs=completion_inputs,
@@ -59,9 +61,9 @@ def evaluate_cmd(
     def g(v) -> str:     # a figure, or a dash where there was nothing to measure it on
         return "–" if v is None else f"{v:.4g}"
 
+    completion = (f"UHD {g(c['uhd'])}, TMD {g(c['tmd'])} on {c['inputs']} unseen house{'' if c['inputs'] == 1 else 's'}"
+                  if c["uhd"] is not None else "completion not measured")
     out_console.print(f"COV {100 * u.get('cov', float('nan')):.1f} %, MMD {g(u.get('mmd'))}, "
                       f"1-NNA {100 * u.get('nna', float('nan')):.1f} % (ideal {100 * u.get('nna_ideal', float('nan')):.1f} %; "
-                      f"{u.get('empty', 0)} of {u.get('samples', 0)} "
-                      f"samples empty); UHD {g(c['uhd'])}, TMD {g(c['tmd'])} on {c['inputs']} unseen house{'' if c['inputs'] == 1 else 's'}",
-                      markup=False)
+                      f"{u.get('empty', 0)} of {u.get('samples', 0)} samples empty); {completion}", markup=False)
     out_console.print(f"report: {paths['markdown']} and {paths['html']}", markup=False)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
+from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K, keep_value
 from archcomplete.errors import OptionError
 from archcomplete.seeds import check_seed
 from archcomplete.voxels.regularise import CLEANUP_PASSES
@@ -29,6 +29,7 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
+        object.__setattr__(self, "keep", keep_value(self.keep))   # HALF-Z is half-z, as on the command line
         if self.keep == "input":   # every cell of an unseen house kept: its "completions" reconstruct it
             raise OptionError("--keep input keeps all of each house: the evaluation would complete nothing; keep a "
                               "half or a token box")

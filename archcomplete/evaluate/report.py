@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 from archcomplete.files import make_folder
+from archcomplete.pretrained import run_name
 
 
 def _fmt(v, digits: int = 4) -> str:
@@ -30,7 +31,8 @@ def _table(header: list[str], rows: list[list]) -> list[str]:
 
 def markdown(tables: dict) -> str:
     lines = ["# ArchComplete evaluation", "",
-             f"Transformer `{tables['transformer_run']}`, VQGAN `{tables['vqgan_run']}`, store `{tables['store']}`.", ""]
+             f"Transformer `{run_name(tables['transformer_run'])}`, VQGAN `{run_name(tables['vqgan_run'])}`, "
+             f"store `{tables['store']}`.", ""]
     sp = tables.get("splits")
     if sp:
         lines += [f"Trained on: transformer — {sp['transformer']}; VQGAN — {sp['vqgan']}. Held-out figures "
@@ -98,14 +100,15 @@ def _completion_md(c: dict) -> list[str]:
     if "prefix" in c:
         kind = "a prefix of the token order, as the paper" if c["prefix"] else "not a prefix of the token order"
         observed = f"{observed} ({kind})"
-    lines += _table(["inputs", "k", "observed", "UHD ↓", "TMD ↑"], [[c.get("inputs"), c.get("k"), observed,
-                                                                     c.get("uhd"), c.get("tmd")]])
+    if c.get("uhd") is not None or not c.get("note"):   # a row of dashes says less than the note
+        lines += _table(["inputs", "k", "observed", "UHD ↓", "TMD ↑"], [[c.get("inputs"), c.get("k"), observed,
+                                                                         c.get("uhd"), c.get("tmd")]])
     if c.get("no_half_rows"):
         lines += ["", f"{len(c['no_half_rows'])} unseen houses are one token cell (6 m) deep along the halved axis, "
                       f"so they have no half to keep and were passed over (rows "
                       f"{', '.join(str(r) for r in c['no_half_rows'])})."]
     if c.get("note"):
-        lines += ["", c["note"] + "."]
+        lines += ["", c["note"][0].upper() + c["note"][1:] + "."]
     elif "prefix" in c and not c["prefix"]:
         lines += ["", f"With {c.get('keep')} observed, some sampled tokens come before observed ones in the raster "
                       "order and do not see them: this is not the paper's protocol (half-z is)."]

@@ -257,10 +257,17 @@ def _completion(ev: _Evaluation) -> None:
                                "input_rows": inputs, "no_half_rows": no_half, "unseen_houses": len(ev.unseen),
                                "uhd": float(np.mean(uhds)) if uhds else None,
                                "tmd": float(np.mean(tmds)) if tmds else None}
-    if not ev.unseen:
-        ev.tables["completion"]["note"] = ("no house of this store is unseen by both the transformer and its VQGAN "
-                                           "(train them with --holdout K): completion of unseen shapes is not "
-                                           "measured")
+    note = None
+    if not cfg.completion_inputs:
+        note = "no input was asked for (--completion-inputs 0): completion is not measured"
+    elif not ev.unseen:
+        note = ("no house of this store is unseen by both the transformer and its VQGAN (train them with --holdout "
+                "K): completion of unseen shapes is not measured")
+    elif not uhds:
+        note = (f"none of the {len(inputs) + len(no_half)} unseen houses tried gave a half to keep and two non-empty "
+                "completions: completion is not measured")
+    if note:
+        ev.tables["completion"]["note"] = note
 
 
 def _reconstruction(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int]) -> None:

@@ -47,6 +47,18 @@ def run_folder(spec: str | Path, model: str) -> Path:
     return Path(spec)
 
 
+def run_name(run: str | Path) -> str:
+    """How a report names a run: a shipped model's folder as ``pretrained:NAME`` (as a shipped
+    transformer names its VQGAN), any other run as given."""
+    try:
+        folder = Path(run).resolve()
+    except (OSError, RuntimeError, ValueError):
+        return str(run)
+    if folder.parent == SHIPPED and folder.name in MODELS:
+        return f"{PRETRAINED}:{folder.name}"
+    return str(run)
+
+
 def upsampler_folders(spec: str) -> list[Path]:
     """The runs of an ``--upsamplers`` list: comma-separated folders, ``pretrained`` (the three
     shipped levels) or ``pretrained:upsamplerN`` entries."""
