@@ -325,12 +325,21 @@ def test_an_exported_mesh_records_its_grid_and_reads_back_on_it(tmp_path):
         assert np.array_equal(back.occ, occ) and np.allclose(back.origin_m, grid.origin_m), suffix
         coarse = load_voxel_input(tmp_path / f"d{suffix}", 64)          # another resolution: the same cube
         assert np.allclose(coarse.origin_m, grid.origin_m) and coarse.pitch_m == 0.75, suffix
+        recorded = load_voxel_input(tmp_path / f"d{suffix}", None)     # none asked (convert, preview, cleanup)
+        assert np.array_equal(recorded.occ, occ) and recorded.pitch_m == 0.375, suffix   # its own grid, as a .vox
     assert "design grid 128^3 at 0.375 m, origin 3.0 -1.5 0.0 m" in (tmp_path / "d.obj").read_text().splitlines()[0]
     house = load_house(tmp_path / "d.obj", IngestConfig(up="z"))           # read otherwise than written (Y up)
     assert house.design_frame is None and any("ignored the design grid" in n for n in house.notes)
     text = (tmp_path / "d.obj").read_text().replace("written by archcomplete", "written by a user", 1)
     (tmp_path / "edited.obj").write_text(text)                                 # not our header: no frame
     assert load_house(tmp_path / "edited.obj").design_frame is None
+    assert load_voxel_input(tmp_path / "edited.obj", None).resolution == 64      # no record: the default grid
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    res = CliRunner().invoke(app, ["convert", str(tmp_path / "d.ply"), "--out", str(tmp_path / "d.npz")])
+    assert res.exit_code == 0 and "d.ply -> " in res.output and ": 128^3 at 0.375 m, 1846 mass voxels" in res.output
 
 
 @needs_real

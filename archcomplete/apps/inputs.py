@@ -21,7 +21,8 @@ VOXEL_SUFFIXES = {".vox", ".gox", ".binvox"}
 
 def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None, also: str = "",
                      finer: bool = False) -> VoxelGrid:
-    """The grid ``spec`` names; house files are voxelised at ``resolution`` (None: 64), and
+    """The grid ``spec`` names; house files are voxelised at ``resolution`` (None: the grid a
+    file archcomplete wrote records, else 64), and
     .vox / .gox models placed in a ``resolution`` grid (None: the smallest of 64, 128, 256
     and 512 that holds them, so every model voxel stays one grid voxel). ``also`` names what
     else the caller reads, for the refusal of an unsupported suffix; ``finer``: a .vox that
@@ -53,12 +54,12 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None,
         return load_grid(path)
     if suffix in VOXEL_SUFFIXES:
         return voxel_file(path, resolution, finer)
-    resolution = resolution or 64
     if suffix in HOUSE_SUFFIXES:
         from archcomplete.geometry.ingest import load_house
         from archcomplete.geometry.voxelize import voxelize_house
 
         house = load_house(path, ingest)
+        resolution = resolution or _recorded_design_resolution(house.design_frame) or 64
         try:
             grid = voxelize_house(house, resolution)
         except ValueError as exc:   # e.g. every part dropped
@@ -144,6 +145,16 @@ def design_grid(spec: str | Path, say=None, also: str = "", ingest=None) -> Voxe
         return grid.pooled(factor)
     raise InputError(spec, f"a {grid.resolution}^3 grid; designs are 64^3 (or a finer grid of the design cube: "
                            f"{', '.join(f'{r}^3' for r in RESOLUTIONS[1:])})")
+
+
+def _recorded_design_resolution(frame) -> int | None:
+    """The design-space grid a house file archcomplete wrote records (its ``DesignFrame``): a
+    detail exported at 512^3 reads back at 512^3 unless another grid is asked for, as a .vox
+    does. None: no record, or one of another cube."""
+    if frame is None:
+        return None
+    recorded = _recorded_resolution(frame.pitch_m)
+    return recorded if recorded == frame.resolution else None
 
 
 def _recorded_resolution(pitch: float | None) -> int | None:

@@ -246,8 +246,9 @@ def convert_cmd(
     input_spec: Annotated[str, typer.Argument(metavar="INPUT", help="npz, .vox, .gox, OUT.zarr, STORE.zarr#N or a house file.")],
     out: Annotated[Path, typer.Option("--out", help="OUT.npz, .zarr, .vox, .glb, .obj, .ply, .ifc or .png.")],
     smooth: Annotated[bool, typer.Option("--smooth", help="Meshes: marching cubes instead of voxel faces.")] = False,
-    resolution: Annotated[Optional[int], typer.Option("--resolution", help="Grid for house files (64) and .vox/.gox "
-                                                                           "models (default: the smallest that fits).")] = None,
+    resolution: Annotated[Optional[int], typer.Option("--resolution", help="Grid for house files (default: 64, or the "
+                                                                           "grid a file archcomplete wrote records) and "
+                                                                           ".vox/.gox models (the smallest that fits).")] = None,
     unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,
 ) -> None:
     """Convert between voxel grids, voxel-editor files, meshes and previews."""
