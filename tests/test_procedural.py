@@ -28,6 +28,20 @@ def test_house_i_does_not_depend_on_how_many_are_generated(tmp_path):
     assert (tmp_path / "many" / "houses.json").exists()
 
 
+def test_generating_into_a_folder_again_replaces_the_houses_it_wrote(tmp_path):
+    """Three houses, then two of another seed into the same folder: the folder holds the two
+    its manifest lists (a data build of it took all five), and a file of the user's stays."""
+    import json
+
+    out = tmp_path / "houses"
+    generate_houses(3, 0, out)
+    (out / "house_mine.glb").write_bytes(b"not ours")
+    again = generate_houses(2, 5, out)
+    assert sorted(p.name for p in out.glob("*.glb")) == ["house_0005_0000.glb", "house_0005_0001.glb",
+                                                         "house_mine.glb"]
+    assert [s["file"] for s in json.loads((out / "houses.json").read_text())] == [p.name for p in again]
+
+
 def test_labels_and_names_survive_the_glb_round_trip(tmp_path):
     parts, _ = generate_house(4, 0)
     path = tmp_path / "h.glb"
