@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 import zarr
 
+from archcomplete.apps.inputs import store_house
 from archcomplete.dataset.build import BuildConfig, run_build
+from archcomplete.errors import InputError
 from archcomplete.geometry.procedural import generate_house
 from archcomplete.geometry.voxelize import voxelize_parts
 from archcomplete.store import open_dataset
@@ -93,6 +95,18 @@ def test_killed_build_resumes_to_the_same_store(clean, tmp_path):
     assert len(done_shards(out)) < 5
     assert zarr.open_group(str(out)).attrs["complete"] is False
     assert validate_store(out) != []  # an unfinished store does not pass as complete
+    # an analyst's view and a design taken from it: refused, not read as empty houses
+    built = sorted(done_shards(out))
+    total = N_PROCEDURAL * 2 // 2                               # 10 houses, 2 a shard
+    with pytest.raises(InputError, match=f"its build has not finished \\({len(built)} of {total} shards built; "
+                                         "the rest read as empty houses\\): run the same data build command"):
+        open_dataset(out)
+    partial = open_dataset(out, complete=False)
+    assert partial.attrs["complete"] is False and bool(partial["house_valid"][2 * built[0]])
+    unbuilt = 2 * min(set(range(total)) - set(built))           # the first house of a shard not marked complete
+    with pytest.raises(InputError, match=f"#{unbuilt}: house {unbuilt} is not built yet"):
+        store_house(out, unbuilt)
+    assert store_house(out, 2 * built[0]).occ.any()
     summary = run_build([], out, N_PROCEDURAL, CFG, workers=1)
     assert summary["complete"]
     _assert_same(clean, out)

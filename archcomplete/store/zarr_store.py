@@ -16,6 +16,7 @@ import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zarr
@@ -186,10 +187,42 @@ def store_fingerprint(path: str | Path) -> str:
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def open_dataset(path: str | Path):
-    """An xarray view of the store: lazy arrays with their dimension names and attributes."""
+def unbuilt_shards(path: str | Path, root: zarr.Group | None = None) -> list[int]:
+    """The shards of the store's plan without a completion marker: a build killed, failed or
+    still running. Their rows read as empty, invalid houses."""
+    root = root if root is not None else open_root(path)
+    return sorted(set(range(_shard_count(root))) - done_shards(path))
+
+
+def houses_per_shard(root: zarr.Group) -> int:
+    attrs: dict[str, Any] = dict(root.attrs)
+    return max(1, int(attrs.get("houses_per_shard", 1)))
+
+
+def _shard_count(root: zarr.Group) -> int:
+    attrs: dict[str, Any] = dict(root.attrs)
+    return -(-int(attrs.get("n_houses", 0)) // houses_per_shard(root))
+
+
+def incomplete_build(path: str | Path, root: zarr.Group | None = None) -> str | None:
+    """Why the store is not a finished build, in words (None when it is one)."""
+    root = root if root is not None else open_root(path)
+    if root.attrs.get("complete") is True:
+        return None
+    total, missing = _shard_count(root), unbuilt_shards(path, root)
+    return (f"its build has not finished ({total - len(missing)} of {total} shards built; the rest read as empty "
+            "houses): run the same data build command again to finish it")
+
+
+def open_dataset(path: str | Path, complete: bool = True):
+    """An xarray view of the store: lazy arrays with their dimension names and attributes.
+    A store whose build has not finished is refused unless ``complete`` is False, to look at
+    the rows built so far: those of the shards ``unbuilt_shards`` does not name (a row of one
+    it names may be empty or partly written)."""
     import xarray as xr
 
-    open_root(path)  # refuse what is not a dataset store
+    root = open_root(path)  # refuse what is not a dataset store
+    if complete and (why := incomplete_build(path, root)) is not None:
+        raise InputError(path, f"{why}, or open it with complete=False to read the rows built so far")
     loc = Location(path)
     return xr.open_zarr(loc.store_like(), consolidated=False, zarr_format=3, mask_and_scale=False, **loc.zarr_kwargs())
