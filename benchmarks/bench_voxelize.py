@@ -10,7 +10,7 @@ closed part's bounding box), the speed ratios, and IoU against the baseline.
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
 from pathlib import Path
 
@@ -81,7 +81,10 @@ def report(name: str, parts) -> None:
 
 
 def main() -> None:
-    real = Path(sys.argv[1]) if len(sys.argv) > 1 else REALDATA / "ifc" / "AC20-FZK-Haus.ifc"
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("house", nargs="?", type=Path, default=REALDATA / "ifc" / "AC20-FZK-Haus.ifc",
+                        help="a house file (default: FZK-Haus from ../shared/realdata)")
+    real = parser.parse_args().house
     if real.exists():
         report(f"real house {real.name}", load_parts(real))
     else:

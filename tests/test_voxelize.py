@@ -158,3 +158,16 @@ def test_centre_rule_agrees_with_trimesh_contains_on_a_rotated_solid():
     inside = np.zeros(len(idx), bool)
     inside[near] = mesh.contains(centres[near])
     assert np.array_equal(g.occ.reshape(-1), inside)
+
+
+def test_the_voxeliser_benchmark_answers_help_instead_of_running(monkeypatch, capsys):
+    """``bench_voxelize.py --help`` took '--help' for a house file, said none was there and ran
+    the benchmark; it prints its usage now, as every other benchmark does."""
+    import sys
+
+    from conftest import benchmark
+
+    monkeypatch.setattr(sys, "argv", ["bench_voxelize.py", "--help"])
+    with pytest.raises(SystemExit) as stop:
+        benchmark("bench_voxelize").main()
+    assert stop.value.code == 0 and "usage: bench_voxelize.py [-h] [house]" in capsys.readouterr().out
