@@ -269,8 +269,19 @@ def test_the_set_metrics_compare_with_unseen_houses_as_the_papers_test_set(heldo
     build_store(other, 3, BuildConfig(houses_per_shard=3, seed=9))
     from archcomplete.evaluate.suite import EvalConfig, evaluate_models
 
+    views = tmp_path / "eval" / "views"             # what an earlier evaluation of 8 samples and completions left
+    views.mkdir(parents=True)
+    for name in ("sample_007.npz", "sample_007.png", "completion_000.npz", "completion_000.png"):
+        (views / name).write_bytes(b"earlier")
+    (tmp_path / "eval" / "novelty_pairs.png").write_bytes(b"earlier")
+    (tmp_path / "eval" / "notes.txt").write_text("mine")
     tables = evaluate_models(gpt, other, tmp_path / "eval", EvalConfig(samples=3, refs=3, points=64,
                                                                          completion_inputs=0, completions=2))
+    kept = tables["samples"]["generated"] - tables["samples"]["empty"]
+    assert sorted(p.name for p in views.glob("*.npz")) == [f"sample_{i:03d}.npz" for i in range(kept)]
+    assert not (views / "completion_000.png").exists() and (tmp_path / "eval" / "notes.txt").read_text() == "mine"
+    pairs = tmp_path / "eval" / "novelty_pairs.png"
+    assert not pairs.exists() or pairs.read_bytes() != b"earlier"      # this run's figure, or none
     assert tables["references"]["rows"] == [0, 1, 2] and tables["references"]["kind"].startswith("unseen houses")
     assert tables["unconditional"]["refs"] == 3
     from archcomplete.evaluate.report import write_report

@@ -226,6 +226,27 @@ def to_html(md: str, title: str = "ArchComplete evaluation", images: Path | None
 VIEWS_DIR = "views"
 
 
+# what an evaluation writes into its folder beside views/ (write_report's three, the figures)
+EVALUATION_FILES = ("report.md", "report.html", "tables.json", "samples.png", "novelty.png", "novelty_pairs.png",
+                    "novelty_top5_cd.npy")
+
+
+def clear_earlier_evaluation(out: str | Path) -> None:
+    """Remove what an earlier evaluation left in ``out``: its report, figures and the designs of
+    ``views/``. Left there, a second run with fewer samples or no completion showed the first
+    run's designs in its report.html as its own. Other files stay."""
+    import re
+
+    out = Path(out)
+    for name in EVALUATION_FILES:
+        (out / name).unlink(missing_ok=True)
+    views = out / VIEWS_DIR
+    if views.is_dir():
+        for f in views.iterdir():
+            if re.fullmatch(r"(sample|completion)_\d{3}\.(npz|png)", f.name):
+                f.unlink()
+
+
 def save_views(out: str | Path, name: str, grids: list) -> None:
     """Save the designs the report shows in 3D: ``views/{name}_{i:03d}.npz`` and its PNG."""
 

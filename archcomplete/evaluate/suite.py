@@ -95,6 +95,9 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     if len(refs) < 2:
         raise OptionError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
     make_folder(out)
+    from archcomplete.evaluate.report import clear_earlier_evaluation
+
+    clear_earlier_evaluation(out)   # this run's report shows this run's designs only
     ev.tables = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
                  "store": str(store), "splits": {"transformer": describe(gpt_split, ev.fingerprint),
                                                  "vqgan": describe(vq_split, ev.fingerprint)},
