@@ -16,9 +16,22 @@ runner = CliRunner()
 
 def test_the_tour_voxelises_procedural_and_real_houses_into_a_valid_store(realdata, tmp_path):
     out = tmp_path / "tour"
+    # an earlier tour of 2 procedural houses and FZK-Haus wrote here: what this one does not write again goes
+    earlier = ["house_0000_0000", "house_0000_0001", "real_ifc_AC20-FZK-Haus"]
+    for folder, suffix in (("voxels", "npz"), ("previews", "png")):
+        (out / folder).mkdir(parents=True)
+        for name in earlier:
+            for r in (64, 256):
+                (out / folder / f"{name}_{r}.{suffix}").write_bytes(b"earlier")
+    (out / "summary.json").write_text(json.dumps({"houses": [{"name": name} for name in earlier]}))
+    (out / "previews" / "notes.png").write_bytes(b"mine")
     res = runner.invoke(app, ["tour", "--n", "1", "--realdata", str(realdata / "mesh"), "--out", str(out)])
     assert res.exit_code == 0, res.output
     summary = json.loads((out / "summary.json").read_text())
+    assert sorted(p.name for p in (out / "previews").iterdir()) == sorted(
+        [f"{row['name']}_{r}.png" for row in summary["houses"] for r in (64, 256)] + ["notes.png"])
+    assert sorted(p.stem for p in (out / "voxels").iterdir()) == sorted(
+        f"{row['name']}_{r}" for row in summary["houses"] for r in (64, 256))
     names = [row["name"] for row in summary["houses"]]
     assert names == ["house_0000_0000", "real_kvkh_house", "real_sketchfab_low_poly_simple_house_scene"]
     for row in summary["houses"]:
