@@ -94,3 +94,22 @@ def test_a_ground_terrace_beside_a_hollow_box_survives_and_a_floating_voxel_goes
     g[0, 0, 12] = True                            # alone on the ground at the y = 0 face: {1, 1, 2}
     assert variation(g)[:, 0, 0, 12].tolist() == [1, 1, 2]
     assert np.array_equal(cleanup(g, iterations=32), house)
+
+
+def test_the_passes_on_the_mass_box_equal_the_passes_on_the_whole_grid():
+    """``cleanup`` runs its passes on the mass's bounding box grown by a voxel (58 s and 3.5 GB
+    for a detailed 512^3 design on the whole grid, 4.3 s and 0.5 GB on its box): the result
+    is the whole grid's, pass for pass, also where mass meets the grid's faces."""
+    from conftest import benchmark
+
+    whole_grid = benchmark("bench_cleanup").whole_grid      # the passes on every voxel, as benchmarks/ times them
+    rng = np.random.default_rng(7)
+    for k in range(12):
+        g = np.zeros((24, 20, 28), bool)
+        lo = rng.integers(0, 6, 3) if k % 2 else np.zeros(3, int)      # every other grid on the faces
+        hi = np.array(g.shape) - (rng.integers(0, 6, 3) if k % 3 else 0)
+        g[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = rng.random(tuple(hi - lo)) < 0.55
+        g[0, 0, 0] = g[-1, -1, -1] = k % 4 == 0                          # lone voxels in the grid's corners
+        for iterations in (1, 3, 32):
+            assert np.array_equal(cleanup(g, iterations), whole_grid(g, iterations)), (k, iterations)
+    assert not cleanup(np.zeros((8, 8, 8), bool)).any()

@@ -50,9 +50,27 @@ def cleanup(occ: np.ndarray, iterations: int = CLEANUP_PASSES) -> np.ndarray:
     if iterations < 0:
         raise ValueError("iterations must be >= 0")
     out = occ.copy()
+    box = _mass_box(out)
+    if box is None:
+        return out
+    view = out[box]       # the passes run on the mass's box (a house fills a tenth of a 512^3 grid): the same result
     for _ in range(iterations):
-        drop = removable(out)
+        drop = removable(view)
         if not drop.any():
             break
-        out &= ~drop
+        view &= ~drop
     return out
+
+
+def _mass_box(occ: np.ndarray) -> tuple[slice, ...] | None:
+    """The mass's bounding box grown by one voxel, within the grid (None: no mass). A pass
+    reads only an occupied voxel's face neighbours, so every one of them is inside it, and
+    where the box meets a face of the grid the face rule is the same; only voxels are
+    removed, so the box holds the mass at every pass."""
+    box = []
+    for axis in range(3):
+        filled = np.flatnonzero(occ.any(axis=tuple(a for a in range(3) if a != axis)))
+        if not filled.size:
+            return None
+        box.append(slice(max(int(filled[0]) - 1, 0), min(int(filled[-1]) + 2, occ.shape[axis])))
+    return tuple(box)
