@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, parse_json
 
 
 def make_folder(folder: str | Path) -> Path:
@@ -233,6 +233,23 @@ def sha256_of(path: str | Path) -> str:
 
 
 CONFIG_MAX_BYTES = 1 << 20   # a config is a page of text; a large file given as one was read whole (1 GB: 11 s, 2.3 GB)
+
+
+def listed_names(manifest: str | Path, key: str, rows: str | None = None) -> set[str]:
+    """The names under ``key`` in the rows of a JSON manifest an earlier run wrote (a list of
+    objects, or such a list under ``rows`` of an object): what the next run there may replace.
+    Only plain names of the manifest's folder count, so no row reaches outside it; a missing,
+    unreadable or foreign manifest lists nothing."""
+    try:
+        data = parse_json(Path(manifest).read_text())
+    except (OSError, ValueError):
+        return set()
+    if rows is not None:
+        data = data.get(rows) if isinstance(data, dict) else None
+    if not isinstance(data, list):
+        return set()
+    names = {row.get(key) for row in data if isinstance(row, dict)}
+    return {x for x in names if isinstance(x, str) and x and Path(x).name == x}
 
 
 def read_bytes_bounded(path: str | Path, limit: int, kind: str) -> bytes:

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from archcomplete.errors import InputError
-from archcomplete.files import check_output_place, write_text_atomic
+from archcomplete.files import check_output_place, listed_names, write_text_atomic
 from archcomplete.geometry.ingest import load_house
 from archcomplete.geometry.procedural import generate_houses
 from archcomplete.geometry.voxelize import voxelize_parts
@@ -29,7 +29,7 @@ def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
     out = check_output_place(out, folder=True)   # never inside a store; nothing written yet
     root = realdata_folder(realdata)     # a folder given by mistake is refused before anything is written
     real = real_house_files(root)
-    earlier = _summary_names(out / "summary.json")   # what an earlier tour here wrote, replaced below
+    earlier = listed_names(out / "summary.json", "name", rows="houses")   # an earlier tour's houses, replaced below
     step = progress or (lambda done, total, what: None)
     step(0, n, "generating procedural houses")
     procedural = generate_houses(n, seed, out / "houses",
@@ -66,16 +66,6 @@ def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
                       out / "previews" / f"{name}_64.png", out / "previews" / f"{name}_256.png"):
             stale.unlink(missing_ok=True)
     return summary
-
-
-def _summary_names(path: Path) -> set[str]:
-    """The house names an earlier tour's ``summary.json`` lists (none if it is missing or not one)."""
-    try:
-        rows = json.loads(path.read_text()).get("houses", [])
-    except (OSError, ValueError, AttributeError):
-        return set()
-    names = {row.get("name") for row in rows if isinstance(row, dict)} if isinstance(rows, list) else set()
-    return {x for x in names if isinstance(x, str) and x and Path(x).name == x}
 
 
 def real_name(path: Path, root: Path | None) -> str:

@@ -40,6 +40,8 @@ def test_generating_into_a_folder_again_replaces_the_houses_it_wrote(tmp_path):
     assert sorted(p.name for p in out.glob("*.glb")) == ["house_0005_0000.glb", "house_0005_0001.glb",
                                                          "house_mine.glb"]
     assert [s["file"] for s in json.loads((out / "houses.json").read_text())] == [p.name for p in again]
+    (out / "houses.json").write_text("[" * 100_000)      # a damaged manifest lists nothing: no traceback
+    assert [p.name for p in generate_houses(1, 5, out)] == ["house_0005_0000.glb"]
 
 
 def test_labels_and_names_survive_the_glb_round_trip(tmp_path):

@@ -26,7 +26,7 @@ import shapely.geometry as sg
 import shapely.ops
 import trimesh
 
-from archcomplete.files import make_folder, write_bytes_atomic, write_text_atomic
+from archcomplete.files import listed_names, make_folder, write_bytes_atomic, write_text_atomic
 from archcomplete.geometry.part import Part
 from archcomplete.geometry.units import Z_UP_TO_Y_UP
 
@@ -533,7 +533,7 @@ def generate_houses(n: int, seed: int, out: Path, progress=None) -> list[Path]:
     holds the houses its manifest describes: a data build of it takes those and no others."""
     out = Path(out)
     make_folder(out)
-    earlier = _manifest_files(out / MANIFEST)
+    earlier = {x for x in listed_names(out / MANIFEST, "file") if x.startswith("house_") and x.endswith(".glb")}
     paths, specs = [], []
     for i in range(n):
         parts, spec = generate_house(seed, i)
@@ -547,15 +547,3 @@ def generate_houses(n: int, seed: int, out: Path, progress=None) -> list[Path]:
     for name in earlier - {p.name for p in paths}:    # after the manifest: an interrupted run keeps the old set
         (out / name).unlink(missing_ok=True)
     return paths
-
-
-def _manifest_files(manifest: Path) -> set[str]:
-    """The house files a manifest lists (plain names of this folder); none if it is missing or
-    not one of ours."""
-    try:
-        specs = json.loads(manifest.read_text())
-    except (OSError, ValueError):
-        return set()
-    names = {s.get("file") for s in specs if isinstance(s, dict)} if isinstance(specs, list) else set()
-    return {x for x in names if isinstance(x, str) and x.startswith("house_") and x.endswith(".glb") and
-            Path(x).name == x}
