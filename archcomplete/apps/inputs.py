@@ -194,7 +194,7 @@ def resample_any(occ: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
 
 def store_house(store: str | Path, row: str | int) -> VoxelGrid:
     """House ``row`` of a dataset store as a 64^3 grid at the design cube's frame."""
-    from archcomplete.store.zarr_store import decoding, houses_per_shard, incomplete_build, open_root, unbuilt_shards
+    from archcomplete.store.zarr_store import decoding, incomplete_build, open_root, shard_plan
 
     root = open_root(store)
     name = f"{store}#{row}"
@@ -205,8 +205,8 @@ def store_house(store: str | Path, row: str | int) -> VoxelGrid:
     n = root["houses"].shape[0]
     if not 0 <= i < n:
         raise InputError(name, f"no house {i}: the store holds {n}")
-    if (why := incomplete_build(store, root)) is not None and i // houses_per_shard(root) in unbuilt_shards(store, root):
-        raise InputError(name, f"house {i} is not built yet (its shard is not marked complete): {why}")
+    if (unfinished := incomplete_build(store, root)) is not None and i // shard_plan(root)[1] in unfinished[1]:
+        raise InputError(name, f"house {i} is not built yet (its shard is not marked complete): {unfinished[0]}")
     if not bool(root["house_valid"][i]):
         raise InputError(name, "that house failed to build (house_valid is false)")
     with decoding(store, f"house row {i}"):

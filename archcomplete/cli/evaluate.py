@@ -40,13 +40,11 @@ def evaluate_cmd(
 ) -> None:
     """The paper's metrics (COV, MMD, 1-NNA; UHD, TMD; novelty; IoU) as a Markdown + HTML report."""
     from archcomplete.apps.completion import keep_cells
-    from archcomplete.apps.defaults import keep_value
     from archcomplete.evaluate.report import write_report
     from archcomplete.evaluate.runs import paper_memory_table, runs_to_evaluate
     from archcomplete.evaluate.suite import evaluate_models
 
-    keep = keep_value(keep)
-    keep_cells(keep)   # refuse a bad --keep before any work
+    keep_cells(keep)   # refuse a bad --keep before any work (it and EvalConfig read HALF-Z as half-z)
     gpt_run, ups = runs_to_evaluate(runs)
     cfg = dataclasses.replace(DEFAULTS, samples=samples, refs=refs, points=points, completion_inputs=completion_inputs,
                               completions=completions, keep=keep, top_k=top_k, seed=seed)

@@ -85,9 +85,9 @@ def validate_store(path: str | Path, sample: int = 256, seed: int = 0) -> list[s
             problems.append(f"{spec.name}: chunks {a['chunks']} do not align with {hps} houses per shard")
     if attrs["n_chunks"] != n * CHUNKS_PER_HOUSE:
         problems.append(f"attributes: n_chunks {attrs['n_chunks']} != n_houses x {CHUNKS_PER_HOUSE}")
-    from archcomplete.store.zarr_store import done_shards
+    from archcomplete.store.zarr_store import unbuilt_shards
 
-    missing = sorted(set(range(-(-n // hps))) - done_shards(path))
+    missing = unbuilt_shards(path, n, hps)
     if missing:
         problems.append(f"store: shards {missing[:10]}{' ...' if len(missing) > 10 else ''} are not complete")
     elif not attrs.get("complete"):

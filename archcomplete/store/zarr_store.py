@@ -187,31 +187,29 @@ def store_fingerprint(path: str | Path) -> str:
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def unbuilt_shards(path: str | Path, root: zarr.Group | None = None) -> list[int]:
-    """The shards of the store's plan without a completion marker: a build killed, failed or
-    still running. Their rows read as empty, invalid houses."""
-    root = root if root is not None else open_root(path)
-    return sorted(set(range(_shard_count(root))) - done_shards(path))
-
-
-def houses_per_shard(root: zarr.Group) -> int:
+def shard_plan(root: zarr.Group) -> tuple[int, int]:
+    """(houses, houses per shard) the store was planned with."""
     attrs: dict[str, Any] = dict(root.attrs)
-    return max(1, int(attrs.get("houses_per_shard", 1)))
+    return int(attrs.get("n_houses", 0)), max(1, int(attrs.get("houses_per_shard", 1)))
 
 
-def _shard_count(root: zarr.Group) -> int:
-    attrs: dict[str, Any] = dict(root.attrs)
-    return -(-int(attrs.get("n_houses", 0)) // houses_per_shard(root))
+def unbuilt_shards(path: str | Path, houses: int, per_shard: int) -> list[int]:
+    """The shards of the plan without a completion marker: a build killed, failed or still
+    running. Their rows read as empty, invalid houses."""
+    return sorted(set(range(-(-houses // per_shard))) - done_shards(path))
 
 
-def incomplete_build(path: str | Path, root: zarr.Group | None = None) -> str | None:
-    """Why the store is not a finished build, in words (None when it is one)."""
+def incomplete_build(path: str | Path, root: zarr.Group | None = None) -> tuple[str, list[int]] | None:
+    """(why the store is not a finished build, in words; its unbuilt shards), or None when it
+    is one (its markers are then not listed)."""
     root = root if root is not None else open_root(path)
     if root.attrs.get("complete") is True:
         return None
-    total, missing = _shard_count(root), unbuilt_shards(path, root)
+    houses, per_shard = shard_plan(root)
+    missing = unbuilt_shards(path, houses, per_shard)
+    total = -(-houses // per_shard)
     return (f"its build has not finished ({total - len(missing)} of {total} shards built; the rest read as empty "
-            "houses): run the same data build command again to finish it")
+            "houses): run the same data build command again to finish it"), missing
 
 
 def open_dataset(path: str | Path, complete: bool = True):
@@ -222,7 +220,7 @@ def open_dataset(path: str | Path, complete: bool = True):
     import xarray as xr
 
     root = open_root(path)  # refuse what is not a dataset store
-    if complete and (why := incomplete_build(path, root)) is not None:
-        raise InputError(path, f"{why}, or open it with complete=False to read the rows built so far")
+    if complete and (unfinished := incomplete_build(path, root)) is not None:
+        raise InputError(path, f"{unfinished[0]}, or open it with complete=False to read the rows built so far")
     loc = Location(path)
     return xr.open_zarr(loc.store_like(), consolidated=False, zarr_format=3, mask_and_scale=False, **loc.zarr_kwargs())
