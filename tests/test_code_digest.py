@@ -6,6 +6,7 @@ keys see the build's code; and a training step runs with the very config its key
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -90,6 +91,47 @@ def test_pipeline_keys_see_the_code(package_copy):
           "total += float(loss.detach()) / max(1, len(micro))")
     after = keys()
     assert {s for s in before if before[s] != after[s]} == {"upsampler2"}
+
+
+PIPELINE_STEPS = ("vqgan", "encode", "transformer", "upsampler1", "upsampler2", "upsampler3", "evaluate", "designs")
+
+
+def test_a_dag_process_running_a_copy_of_the_code_keys_and_trains_that_copy(tmp_path):
+    """The retrain DAG run from a copy of the code (on ``PYTHONPATH``, as a worker runs a
+    deployment from its working directory): its process keys every step on the copy it imports,
+    so an edit of the upsampler recipe there changes the upsampler steps' keys and no other, and
+    the trainers it launches import that copy too. That a changed key retrains its step and what
+    reads its checkpoint, and takes the rest from the cache, is the deployed DAG's third run
+    (tests/test_deploy.py)."""
+    import subprocess
+    import sys
+
+    src = tmp_path / "src"
+    for pkg in ("archcomplete", "flows"):
+        shutil.copytree(PACKAGE.parent / pkg, src / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    script = (
+        "import json, subprocess, sys; import archcomplete; from flows.launch import training_env, torchrun_command; "
+        "from flows.pipeline import step_key; "
+        "cmd = torchrun_command(['--help'])[:1] + ['-c', 'import archcomplete; print(archcomplete.__file__)']; "
+        "trainer = subprocess.run(cmd, env=training_env(threads=1), capture_output=True, text=True, check=True); "
+        f"print(json.dumps({{'package': archcomplete.__file__, 'trainer': trainer.stdout.strip(), "
+        f"'keys': {{s: step_key(s, store='fp') for s in {PIPELINE_STEPS!r}}}}}))")
+    env = dict(os.environ, PYTHONPATH=str(src))
+
+    def run() -> dict:
+        res = subprocess.run([sys.executable, "-c", script], cwd=src, env=env, capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 0, res.stderr[-3000:]
+        return json.loads(res.stdout.strip().splitlines()[-1])
+
+    before = run()
+    copy = str(src / "archcomplete" / "__init__.py")
+    assert before["package"] == before["trainer"] == copy
+    _edit(src / "archcomplete" / "train" / "upsampler.py", '"patch_pairs": len(self.data),',
+          '"patch_pairs": len(self.data), "ema_decay": self.d.ema_decay,')
+    after = run()
+    changed = {s for s in PIPELINE_STEPS if before["keys"][s] != after["keys"][s]}
+    assert changed == {"upsampler1", "upsampler2", "upsampler3"}
 
 
 def test_the_build_plan_and_shard_keys_see_the_build_code(package_copy, tmp_path):
