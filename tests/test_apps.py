@@ -654,14 +654,18 @@ def test_the_gallery_of_a_large_run_shows_a_bounded_page(tmp_path, monkeypatch):
     assert "The first 2 designs in this folder by name (it holds 3 grid files;" in page
 
 
-def test_an_inputs_sha_is_of_the_file_it_names_a_hash_in_its_name_or_not(tmp_path):
+def test_an_inputs_sha_is_of_the_file_it_names_a_hash_in_its_name_or_not(tmp_path, store1):
     """The sidecars' input_sha256 split every input at '#', as for STORE.zarr#N: a design file
-    named h#2.npz was recorded with no digest. One rule (files.store_row) reads both now."""
+    named h#2.npz was recorded with no digest. One rule (files.store_row) reads both now. A
+    store row records its store's content hash (it recorded "": a store rebuilt with other
+    houses under the same name completed the same way on paper)."""
     import hashlib
 
     from archcomplete.apps.designs import _sha
+    from archcomplete.store.zarr_store import store_fingerprint
 
     (tmp_path / "h#2.npz").write_bytes(b"design")
     assert _sha(tmp_path / "h#2.npz") == hashlib.sha256(b"design").hexdigest()
-    (tmp_path / "ds.zarr").mkdir()
-    assert _sha(f"{tmp_path / 'ds.zarr'}#3") == ""          # a store row: the store is a folder, no digest
+    assert _sha(f"{store1}#0") == store_fingerprint(store1) and len(_sha(f"{store1}#0")) == 64
+    (tmp_path / "result.zarr").mkdir()
+    assert _sha(tmp_path / "result.zarr") == ""            # a folder that is not a store row: no digest
