@@ -24,7 +24,7 @@ from pathlib import Path
 # fine-tuning steps from the shipped weights (the finetune preset) within the demo's time on 2 cores
 FINETUNE_STEPS = {"vqgan": 150, "transformer": 100, "upsampler1": 60, "upsampler2": 60, "upsampler3": 60}
 # --from-scratch: tiny-preset step counts that keep the demo within its time on 2 CPU cores
-DEMO_STEPS = {"vqgan": 200, "transformer": 150, "upsampler1": 150, "upsampler2": 120, "upsampler3": 60}
+DEMO_STEPS = {"vqgan": 200, "transformer": 150, "upsampler1": 150, "upsampler2": 600, "upsampler3": 60}
 # the procedural houses' seed: the shipped weights trained on seed 0's houses, so a fine-tuned
 # run has seen those too and none of them could be held out (train/split.py); seed 1's are new
 DEMO_SEED = 1

@@ -257,10 +257,15 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
 # paper: a full-resolution U-Net (every level's network sees the fine voxels), four resolutions,
 # 12.3 M parameters: larger than the DECOR-GAN-style baseline (10.1 M), as the paper says its is
 PAPER_UNET = UNetShape(base=32, mults=(1, 2, 4, 4), res_blocks=2)
-# tiny: full resolution too, on 2 CPU cores in minutes; level 3 on 16^3 -> 32^3 patches (see cpu)
+# tiny: full resolution too, on 2 CPU cores in minutes; level 2 on 8^3 -> 16^3 crops (as cpu's),
+# level 3 on 16^3 -> 32^3 (see cpu). Level 2 on whole 16^3 -> 32^3 chunks cost ~4 s a step: 120
+# steps (9.7 min) detailed 24 whole held-out chunks of 2 unseen procedural houses to IoU 0.770
+# against subdivision's 0.680; on 8^3 crops a step costs ~0.6 s, and 600 steps (6 min) reached
+# 0.777-0.785 with each overlap and fusion (benchmarks/bench_levels.py's fold_rows; 10 houses, seed 0)
 TINY_UNETS = {1: UNetShape(base=16, mults=(1, 2), res_blocks=1),
               2: UNetShape(base=16, mults=(1, 2), res_blocks=1),
               3: UNetShape(base=8, mults=(1, 2), res_blocks=1)}
+TINY_PATCH = {2: 8, 3: 16}
 PRESETS[("upsampler", "paper")] = TrainConfig("upsampler", "paper", batch_size=32, epochs=256, max_steps=10 ** 8,
                                               ckpt_every=5000, log_every=100, ddpm=UpsamplerTrain(shape=PAPER_UNET))
 # tiny samples as the cpu preset does (x0 prediction, one DDIM step): on 2 held-out procedural
@@ -320,7 +325,7 @@ def upsampler_preset(name: str, level: int) -> TrainConfig:
     cfg = preset("upsampler", name)
     if name == "tiny":
         return cfg.replace(ddpm=dataclasses.replace(cfg.ddpm, level=level, shape=TINY_UNETS[level],
-                                                    patch=16 if level == 3 else None))
+                                                    patch=TINY_PATCH.get(level)))
     if name == "cpu":
         length = {k: v for k, v in CPU_LEVELS[level].items() if k != "patch"}
         return cfg.replace(**length, ddpm=dataclasses.replace(cfg.ddpm, level=level, shape=CPU_UNETS[level],
