@@ -153,6 +153,37 @@ def test_genetic_operations_take_a_results_token_file_as_it_is(setup, tmp_path):
     assert res.exit_code == 0, res.output
 
 
+def test_encodes_tokens_name_their_vqgan_and_another_vqgans_runs_refuse_them(setup, tmp_path):
+    """``encode``'s token file recorded nothing of its VQGAN, so ``decode`` or ``vary`` with a
+    run of another VQGAN took its ids as their own codes and made noise. Its sidecar
+    (``NAME.npy.json``) names the VQGAN, the input and the input's sha256 now: another VQGAN
+    refuses the file in one line, its own takes it, and encoding again rewrites the record."""
+    from archcomplete.apps.designs import Models
+    from archcomplete.files import sha256_of
+
+    root, gpt, _ = setup
+    ours = Models(gpt).vqgan_run
+    tokens, record = tmp_path / "t.npy", tmp_path / "t.npy.json"
+    res = runner.invoke(app, ["encode", str(root / "h0.npz"), "--run", str(ours), "--out", str(tokens)])
+    assert res.exit_code == 0 and "its VQGAN recorded in t.npy.json" in res.output, res.output
+    side = json.loads(record.read_text())
+    assert side["vqgan_run"] == str(Path(ours).resolve()) and side["results"] == ["t.npy"]
+    assert side["input"] == str(root / "h0.npz") and side["input_sha256"] == sha256_of(root / "h0.npz")
+    res = runner.invoke(app, ["decode", str(tokens), "--out", str(tmp_path / "d.npz")])      # the shipped VQGAN
+    assert res.exit_code == 1 and f"t.npy: its tokens are codes of the VQGAN {Path(ours).resolve()} (t.npy.json), " \
+        "not of pretrained" in res.output and f"encode {root / 'h0.npz'} again with --run pretrained" in res.output, \
+        res.output
+    assert not (tmp_path / "d.npz").exists()
+    res = runner.invoke(app, ["vary", str(tokens), "--n", "1", "--out", str(tmp_path / "no")])  # the shipped GPT's
+    assert res.exit_code == 1 and "its tokens are codes of the VQGAN" in res.output and not (tmp_path / "no").exists()
+    res = runner.invoke(app, ["vary", str(tokens), "--run", str(gpt), "--n", "1", "--out", str(tmp_path / "v")])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["encode", str(root / "h0.npz"), "--out", str(tokens)])          # now the shipped one
+    assert res.exit_code == 0 and json.loads(record.read_text())["vqgan_run"] == "pretrained:vqgan", res.output
+    res = runner.invoke(app, ["decode", str(tokens), "--out", str(tmp_path / "d.npz")])
+    assert res.exit_code == 0, res.output
+
+
 def test_plan_keeps_the_plan_tokens(setup, tmp_path):
     root, gpt, _ = setup
     plan = np.zeros((40, 40), bool)

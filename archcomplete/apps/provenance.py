@@ -76,24 +76,58 @@ def result_sidecar(path: Path) -> tuple[Path, dict] | None:
     return None
 
 
+def encode_sidecar_path(tokens: Path) -> Path:
+    """Where ``encode`` records the VQGAN of the token file ``tokens``: ``NAME.npy.json``."""
+    return Path(tokens).with_name(Path(tokens).name + ".json")
+
+
+def write_encode_sidecar(tokens: Path, vqgan_run: str, input_spec: str, input_sha256: str) -> Path:
+    """Record beside ``encode``'s token file which VQGAN's codes it holds (and what it encoded),
+    so that a run of another VQGAN refuses it as it refuses an application's tokens."""
+    import json
+
+    from archcomplete.files import replacing
+
+    path = encode_sidecar_path(tokens)
+    record = {"app": "encode", "results": [Path(tokens).name], "vqgan_run": str(vqgan_run), "input": input_spec,
+              "input_sha256": input_sha256}
+    with replacing(path, suffix=".tmp.json") as tmp:
+        tmp.write_text(json.dumps(record, indent=1) + "\n")
+    return path
+
+
+def _encode_sidecar(tokens: Path) -> tuple[Path, dict] | None:
+    path = encode_sidecar_path(tokens)
+    try:
+        data = parse_json(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if isinstance(data, dict) and data.get("app") == "encode" and Path(tokens).name in (data.get("results") or []):
+        return path, data
+    return None
+
+
 def refuse_tokens_of_another_vqgan(tokens: Path, vqgan_run: str, whose: str) -> None:
-    """Refuse an application result's token file whose sidecar names another VQGAN than
-    ``vqgan_run`` (``whose``: what uses it): its ids index another codebook, and bred or
+    """Refuse a token file whose sidecar (an application's, or ``encode``'s) names another VQGAN
+    than ``vqgan_run`` (``whose``: what uses it): its ids index another codebook, and bred or
     decoded as they are they make noise. A token file without a sidecar is taken as it is."""
     from archcomplete.errors import InputError
     from archcomplete.pretrained import run_folder
 
     name = Path(tokens).name
-    if not name.endswith(".tokens.npy"):
-        return
-    design = name.removesuffix(".tokens.npy") + ".npz"
-    found = result_sidecar(Path(tokens).with_name(design))
+    found = _encode_sidecar(Path(tokens))
+    if found is not None:
+        advice = f"encode {found[1].get('input', 'its design')} again with --run {vqgan_run}"
+    elif name.endswith(".tokens.npy"):
+        design = name.removesuffix(".tokens.npy") + ".npz"
+        found = result_sidecar(Path(tokens).with_name(design))
+        advice = f"give its design {design} instead, which is encoded"
     theirs = found[1].get("vqgan_run") if found is not None else None
     if found is None or theirs is None:
         return
     if run_folder(str(theirs), "vqgan").resolve() != run_folder(str(vqgan_run), "vqgan").resolve():
         raise InputError(tokens, f"its tokens are codes of the VQGAN {theirs} ({found[0].name}), not of "
-                                 f"{vqgan_run}, {whose}; give its design {design} instead, which is encoded")
+                                 f"{vqgan_run}, {whose}; {advice}")
 
 
 def _design_file(path: Path) -> dict:

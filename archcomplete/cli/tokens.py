@@ -29,14 +29,21 @@ def encode_cmd(
     import numpy as np
 
     from archcomplete.apps.decoding import encode_design
+    from archcomplete.apps.designs import _sha
     from archcomplete.apps.inputs import design_grid
-    from archcomplete.formats.tokens import write_tokens
+    from archcomplete.apps.provenance import encode_sidecar_path, write_encode_sidecar
+    from archcomplete.formats.tokens import tokens_path, write_tokens
+    from archcomplete.pretrained import run_folder, run_name
     from archcomplete.train.inference import load_vqgan
 
     check_output_place(out, folder=False)   # never into a store; refused before the work
     ids = encode_design(load_vqgan(run), design_grid(grid_path, say=note, ingest=house_ingest(unit, up, force)))
+    encode_sidecar_path(tokens_path(out)).unlink(missing_ok=True)   # no earlier run's record beside new tokens
     out = write_tokens(out, ids)
-    out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens")
+    vqgan = run_name(run_folder(run, "vqgan").resolve())   # pretrained:vqgan, or the run's absolute path
+    sidecar = write_encode_sidecar(out, vqgan, grid_path, _sha(grid_path))
+    out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens "
+                      f"(its VQGAN recorded in {sidecar.name})")
 
 
 @commands.command("decode")

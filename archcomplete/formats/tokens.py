@@ -13,12 +13,17 @@ from archcomplete.files import replacing
 TOKENS = 512   # an 8^3 latent
 
 
-def write_tokens(path: str | Path, ids) -> Path:
-    """The ids as int16 ``.npy``, written whole or not at all; as ``np.save`` does, ``.npy`` is
-    appended to a name without it. Returns the path written."""
+def tokens_path(path: str | Path) -> Path:
+    """The file ``write_tokens(path, ...)`` writes: as ``np.save`` does, ``.npy`` is appended to
+    a name without it."""
     path = Path(path)
-    if path.suffix != ".npy":
-        path = path.with_name(path.name + ".npy")
+    return path if path.suffix == ".npy" else path.with_name(path.name + ".npy")
+
+
+def write_tokens(path: str | Path, ids) -> Path:
+    """The ids as int16 ``.npy``, written whole or not at all, at ``tokens_path(path)``.
+    Returns the path written."""
+    path = tokens_path(path)
     with replacing(path, suffix=".tmp.npy") as tmp:   # np.save appends .npy to a name without it
         np.save(tmp, np.asarray(ids).astype(np.int16))
     return path
