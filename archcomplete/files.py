@@ -232,6 +232,16 @@ def sha256_of(path: str | Path) -> str:
     return h.hexdigest()
 
 
+def folder_sha256(folder: str | Path) -> str:
+    """One sha256 of a folder's files, their paths relative to it and their contents in sorted
+    order: the digest of a detail result, a Zarr folder with no single file to hash."""
+    folder = Path(folder)
+    h = hashlib.sha256()
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        h.update(path.relative_to(folder).as_posix().encode() + b"\0" + bytes.fromhex(sha256_of(path)))
+    return h.hexdigest()
+
+
 CONFIG_MAX_BYTES = 1 << 20   # a config is a page of text; a large file given as one was read whole (1 GB: 11 s, 2.3 GB)
 
 

@@ -689,7 +689,8 @@ def test_an_inputs_sha_is_of_the_file_it_names_a_hash_in_its_name_or_not(tmp_pat
     """The sidecars' input_sha256 split every input at '#', as for STORE.zarr#N: a design file
     named h#2.npz was recorded with no digest. One rule (files.store_row) reads both now. A
     store row records its store's content hash (it recorded "": a store rebuilt with other
-    houses under the same name completed the same way on paper)."""
+    houses under the same name completed the same way on paper), and a detail result the digest
+    of its files."""
     import hashlib
 
     from archcomplete.apps.designs import _sha
@@ -698,5 +699,14 @@ def test_an_inputs_sha_is_of_the_file_it_names_a_hash_in_its_name_or_not(tmp_pat
     (tmp_path / "h#2.npz").write_bytes(b"design")
     assert _sha(tmp_path / "h#2.npz") == hashlib.sha256(b"design").hexdigest()
     assert _sha(f"{store1}#0") == store_fingerprint(store1) and len(_sha(f"{store1}#0")) == 64
-    (tmp_path / "result.zarr").mkdir()
-    assert _sha(tmp_path / "result.zarr") == ""            # a folder that is not a store row: no digest
+    # a detail result (a Zarr folder) records the digest of its files: another grid, another digest
+    from archcomplete.store.detail import write_detail
+
+    grid = VoxelGrid.design(np.zeros((128, 128, 128), bool))
+    grid.occ[:4, 10:20, 10:20] = True
+    write_detail(grid, tmp_path / "a.zarr", "h.npz", {})
+    write_detail(grid, tmp_path / "b.zarr", "h.npz", {})
+    assert len(_sha(tmp_path / "a.zarr")) == 64 and _sha(tmp_path / "a.zarr") == _sha(tmp_path / "b.zarr")
+    grid.occ[5, 15, 15] = True
+    write_detail(grid, tmp_path / "c.zarr", "h.npz", {})
+    assert _sha(tmp_path / "c.zarr") != _sha(tmp_path / "a.zarr")

@@ -26,7 +26,7 @@ from archcomplete.apps.decoding import CLEANUP_PASSES, Progress, decode_designs,
 from archcomplete.apps.defaults import DEFAULT_TOP_K
 from archcomplete.design_space import DESIGN_PITCH_M, DESIGN_SPACE_M
 from archcomplete.errors import OptionError
-from archcomplete.files import input_path, make_folder, sha256_of, store_row
+from archcomplete.files import folder_sha256, input_path, make_folder, sha256_of, store_row
 from archcomplete.formats.tokens import write_tokens
 from archcomplete.geometry.voxelize import VoxelGrid
 
@@ -71,13 +71,16 @@ class Models:
 def _sha(path: str | Path) -> str:
     """The sha256 of the file an input names. A store row (``STORE.zarr#N``) records its store's
     content hash instead (``store_fingerprint``: the build's plan and summary), so a store rebuilt
-    with other houses under the same name is told apart; it recorded "" before. A folder: ""."""
+    with other houses under the same name is told apart, and a detail result (a Zarr folder) the
+    digest of its files (``folder_sha256``); both recorded "" before."""
     row = store_row(path)
     if row:
         from archcomplete.store.zarr_store import store_fingerprint
 
         return store_fingerprint(row[0])
     p = input_path(path)
+    if p.is_dir():
+        return folder_sha256(p)
     return sha256_of(p) if p.is_file() else ""
 
 
