@@ -47,10 +47,11 @@ def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
         name = path.stem if kind == "procedural" else real_name(path, root)
         g256 = voxelize_parts(house.parts, 256)
         g64 = g256.pooled(4)
-        save_grid(g64, out / "voxels" / f"{name}_64.npz", source=str(path), source_sha256=house.sha256)
-        save_grid(g256, out / "voxels" / f"{name}_256.npz", source=str(path), source_sha256=house.sha256)
-        write_preview(g256, out / "previews" / f"{name}_256.png", title=f"{path.name} at 256^3 (0.1875 m)")
-        write_preview(g64, out / "previews" / f"{name}_64.png", title=f"{path.name} at 64^3 (0.75 m)")
+        files = house_files(out, name)
+        save_grid(g64, files["grid_64"], source=str(path), source_sha256=house.sha256)
+        save_grid(g256, files["grid_256"], source=str(path), source_sha256=house.sha256)
+        write_preview(g256, files["preview_256"], title=f"{path.name} at 256^3 (0.1875 m)")
+        write_preview(g64, files["preview_64"], title=f"{path.name} at 64^3 (0.75 m)")
         rows.append({"name": name, "source": kind, "file": str(path), "sha256": house.sha256,
                      "kept": len(g256.report.kept), "dropped": len(g256.report.dropped),
                      "surface_only": len(g256.report.surface_only),
@@ -62,10 +63,15 @@ def run_tour(out: Path, n: int = 8, seed: int = 0, realdata: Path | None = None,
     summary = {"out": str(out), "houses": rows, "failures": failures, "dataset": dataset}
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=1))
     for name in earlier - {row["name"] for row in rows}:   # an earlier tour's houses that this one did not write
-        for stale in (out / "voxels" / f"{name}_64.npz", out / "voxels" / f"{name}_256.npz",
-                      out / "previews" / f"{name}_64.png", out / "previews" / f"{name}_256.png"):
+        for stale in house_files(out, name).values():
             stale.unlink(missing_ok=True)
     return summary
+
+
+def house_files(out: Path, name: str) -> dict[str, Path]:
+    """The files the tour writes for house ``name`` (and so those it replaces of an earlier tour)."""
+    return {"grid_64": out / "voxels" / f"{name}_64.npz", "grid_256": out / "voxels" / f"{name}_256.npz",
+            "preview_64": out / "previews" / f"{name}_64.png", "preview_256": out / "previews" / f"{name}_256.png"}
 
 
 def real_name(path: Path, root: Path | None) -> str:
