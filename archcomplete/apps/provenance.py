@@ -64,14 +64,23 @@ def detail_properties(meta: dict, base: dict | None = None) -> dict:
     return props
 
 
+def _listing(sidecar: Path, name: str) -> dict | None:
+    """The data of the JSON sidecar ``sidecar`` when its ``results`` list ``name``, else None
+    (no such file, unreadable, or another's)."""
+    try:
+        data = parse_json(sidecar.read_text())
+    except (OSError, ValueError):
+        return None
+    if isinstance(data, dict) and isinstance(data.get("results"), list) and name in data["results"]:
+        return data
+    return None
+
+
 def result_sidecar(path: Path) -> tuple[Path, dict] | None:
     """The sidecar beside an application's npz result that lists it (its file and data), if any."""
     for sidecar in sorted(path.parent.glob("*.json")):
-        try:
-            data = parse_json(sidecar.read_text())
-        except (OSError, ValueError):
-            continue
-        if isinstance(data, dict) and isinstance(data.get("results"), list) and path.name in data["results"]:
+        data = _listing(sidecar, path.name)
+        if data is not None:
             return sidecar, data
     return None
 
@@ -97,14 +106,10 @@ def write_encode_sidecar(tokens: Path, vqgan_run: str, input_spec: str, input_sh
 
 
 def _encode_sidecar(tokens: Path) -> tuple[Path, dict] | None:
+    """``encode``'s record of the token file ``tokens`` (its file and data), if any."""
     path = encode_sidecar_path(tokens)
-    try:
-        data = parse_json(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if isinstance(data, dict) and data.get("app") == "encode" and Path(tokens).name in (data.get("results") or []):
-        return path, data
-    return None
+    data = _listing(path, Path(tokens).name)
+    return (path, data) if data is not None and data.get("app") == "encode" else None
 
 
 def refuse_tokens_of_another_vqgan(tokens: Path, vqgan_run: str, whose: str) -> None:
