@@ -273,12 +273,14 @@ class PrefectStack:
                         *extra, cwd=cwd)
 
     def run_deployment(self, deployment: str, params: dict) -> uuid.UUID:
-        """``prefect deployment run DEPLOYMENT --param k=v ...``; the new flow run's id."""
-        args = [f"{k}={json.dumps(v)}" for k, v in params.items()]
-        out = self.cli("deployment", "run", deployment, *[a for p in args for a in ("--param", p)])
-        m = re.search(r"UUID: ([0-9a-f-]{36})", out)
-        assert m, f"no flow run id in:\n{out}"
-        return uuid.UUID(m.group(1))
+        """A flow run of DEPLOYMENT with ``params``, as ``prefect deployment run`` makes one (the
+        server checks them against the deployment's schema); its id. Through the client: the
+        CLI costs a Prefect import (about 4 s of CPU) a run."""
+        with self.client() as c:
+            dep = c.read_deployment_by_name(deployment)
+            unknown = set(params) - set(dep.parameter_openapi_schema.get("properties", {}))
+            assert not unknown, f"{deployment} takes no parameters {sorted(unknown)}"    # as the CLI refuses them
+            return c.create_flow_run_from_deployment(dep.id, parameters=params).id
 
     def wait(self, run_id: uuid.UUID, timeout: float = 300):
         """The flow run once final; a failure with its logs unless it COMPLETED."""
@@ -394,7 +396,10 @@ def test_data_build_deployment_runs_on_a_process_worker_then_hits_the_cache(pref
 
     # the retrain deployment on a GPU pool with no worker: the trigger schedules it, nothing runs it
     gpu_pool = "archcomplete-test-gpu"
-    stack.cli("work-pool", "create", gpu_pool, "--type", "process", "--overwrite")
+    from prefect.client.schemas.actions import WorkPoolCreate
+
+    with stack.client() as c:
+        c.create_work_pool(WorkPoolCreate(name=gpu_pool, type="process"), overwrite=True)
     stack.deploy("retrain", "--pool", gpu_pool)
     trigger = {"retrain_deployment": "archcomplete-retrain/retrain", "retrain_parameters": {"preset": "tiny"}}
     second = stack.run_deployment_and_wait("data-build/data-build", params | trigger)
@@ -414,9 +419,11 @@ def test_data_build_deployment_runs_on_a_process_worker_then_hits_the_cache(pref
 
 @pytest.mark.slow
 def test_pipeline_deployment_runs_the_dag_then_takes_each_step_from_the_cache(prefect_stack, tmp_path):
-    """The whole DAG deployed from prefect.yaml runs on the process worker; run again, every
-    step is Cached; with one level's config changed, that level (and the evaluation that
-    reads it) retrains, nothing else."""
+    """The whole DAG deployed from prefect.yaml runs on the process worker; run again with one
+    level's config changed, that level (and the evaluation that reads it) retrains, and every
+    other step is Cached. (That an unchanged step keeps its key is
+    tests/test_code_digest.py's and tests/test_flow_commands.py's; a run of the same config
+    would only show it again, at 25 s.)"""
     from archcomplete.store.validate import validate_store
     from archcomplete.train.checkpoint import load_checkpoint
     from flows.pipeline import MODELS
@@ -452,12 +459,9 @@ def test_pipeline_deployment_runs_the_dag_then_takes_each_step_from_the_cache(pr
         for suffix in (".glb", ".vox", ".png", ".npz"):
             assert (out / "designs" / f"sample_000{suffix}").stat().st_size > 0
 
-    second = stack.run_deployment_and_wait("archcomplete-pipeline/pipeline", params, timeout=300)
-    assert steps_of(second) == {n: "Cached" for n in names}
-    assert load_checkpoint(out / "runs" / "upsampler2" / "checkpoint.pt")["step"] == 2
-
+    # run again with one level's config changed: every other step from the cache
     changed = params | {"steps": {**params["steps"], "upsampler2": 3}}
-    third = stack.run_deployment_and_wait("archcomplete-pipeline/pipeline", changed, timeout=300)
+    second = stack.run_deployment_and_wait("archcomplete-pipeline/pipeline", changed, timeout=300)
     expected = {n: "Cached" for n in names} | {"train-upsampler2": "Completed", "evaluate-models": "Completed"}
-    assert steps_of(third) == expected
+    assert steps_of(second) == expected
     assert load_checkpoint(out / "runs" / "upsampler2" / "checkpoint.pt")["step"] == 3
