@@ -57,8 +57,15 @@ def test_flow_builds_its_shards_on_an_existing_dask_cluster(harness, tmp_path):
 
 
 @pytest.mark.slow
-def test_stage1_flow_trains_encodes_and_trains(harness, store2, tmp_path):
+def test_stage1_flow_trains_encodes_and_trains_then_the_evaluate_flow_publishes_its_report(harness, store2, tmp_path):
+    """One stage-1 flow run (VQGAN, encoding, transformer), then the evaluate flow on what it
+    trained: a training subprocess costs ~6 s before its first step, so they share the runs."""
+    import asyncio
+
+    from prefect.client.orchestration import get_client
+
     from archcomplete.train.checkpoint import load_checkpoint
+    from flows import evaluate as eval_flow
     from flows import train as train_flow
 
     store = store2
@@ -69,6 +76,16 @@ def test_stage1_flow_trains_encodes_and_trains(harness, store2, tmp_path):
     assert vq["step"] == 2 and gpt["step"] == 2
     assert gpt["metadata"]["vqgan_run"] == str((tmp_path / "runs" / "vqgan").resolve())
     assert runs["transformer"].endswith("transformer")
+
+    paths = eval_flow.evaluate(runs["transformer"], str(store), str(tmp_path / "eval"),
+                               config={"samples": 2, "refs": 2, "points": 64, "completion_inputs": 1, "completions": 2})
+    assert paths["markdown"].endswith("report.md")
+
+    async def latest():
+        async with get_client() as client:
+            return await client.read_latest_artifacts()
+    keys = {a.key for a in asyncio.run(latest())}
+    assert {"evaluation-report", "evaluation-metrics"} <= keys
 
 
 @pytest.mark.slow
@@ -123,28 +140,6 @@ def test_the_train_flow_refuses_a_bad_start_before_anything_trains(tmp_path, mon
     with pytest.raises(OptionError, match=r"the finetune preset continues a trained run"):
         Start().check("finetune", ["vqgan"])
     Start("pretrained").check("finetune", ["vqgan", "transformer", "upsampler1", "upsampler2", "upsampler3"])
-
-
-@pytest.mark.slow
-def test_evaluate_flow_publishes_the_report(harness, store2, tmp_path):
-    import asyncio
-
-    from prefect.client.orchestration import get_client
-
-    from flows import evaluate as eval_flow
-    from flows import train as train_flow
-
-    store = store2
-    runs = train_flow.train_stage1(str(store), str(tmp_path / "runs"), preset="tiny", vqgan_steps=1, transformer_steps=1)
-    paths = eval_flow.evaluate(runs["transformer"], str(store), str(tmp_path / "eval"),
-                               config={"samples": 2, "refs": 2, "points": 64, "completion_inputs": 1, "completions": 2})
-    assert paths["markdown"].endswith("report.md")
-
-    async def latest():
-        async with get_client() as client:
-            return await client.read_latest_artifacts()
-    keys = {a.key for a in asyncio.run(latest())}
-    assert {"evaluation-report", "evaluation-metrics"} <= keys
 
 
 @pytest.mark.slow
