@@ -178,18 +178,9 @@ def test_the_bucket_reads_back_as_the_docs_say(built):
 
 
 @pytest.mark.slow
-def test_a_tiny_run_trains_from_the_bucket(built, tmp_path):
-    run = tmp_path / "vq"
-    res = runner.invoke(app, ["train", "vqgan", "--data", URL, "--preset", "tiny", "--max-steps", "2",
-                              "--out", str(run)])
-    assert res.exit_code == 0, res.output
-    steps = [json.loads(line).get("step") for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    assert max(s for s in steps if s is not None) == 2
-    assert any(run.glob("*.pt"))
-
-
-@pytest.mark.slow
 def test_the_pipelines_retrain_runs_from_the_bucket(built, prefect_harness, tmp_path):
+    from archcomplete.train.checkpoint import load_checkpoint
+    from flows.launch import read_metrics
     from flows.pipeline import retrain
 
     out = tmp_path / "retrain"
@@ -200,8 +191,9 @@ def test_the_pipelines_retrain_runs_from_the_bucket(built, prefect_harness, tmp_
     assert result["data"] == URL
     assert [r["step"] for r in result["steps"]] == ["train-vqgan", "encode-dataset", "train-transformer",
                                                     "train-upsampler1", "evaluate-models"]
-    for name in ("vqgan", "transformer", "upsampler1"):
-        assert any((out / "runs" / name).glob("*.pt")), name
+    for name, steps in (("vqgan", 2), ("transformer", 2), ("upsampler1", 1)):   # each trained from the bucket
+        assert load_checkpoint(out / "runs" / name / "checkpoint.pt")["step"] == steps, name
+        assert read_metrics(out / "runs" / name)[-1]["step"] == steps, name
     tables = json.loads((out / "evaluation" / "tables.json").read_text())
     assert tables["store"] == URL and tables["reconstruction"]["houses"] == 2
     assert (out / "evaluation" / "report.html").exists() and (out / "pipeline.json").exists()
