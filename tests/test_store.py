@@ -25,14 +25,14 @@ from archcomplete.store.validate import validate_store
 from archcomplete.store.zarr_store import done_shards
 
 CFG = BuildConfig(augment=2, houses_per_shard=2, seed=1)
-N_PROCEDURAL = 5  # x 2 augmentations = 10 houses in 5 shards
+N_PROCEDURAL = 3  # x 2 augmentations = 6 houses in 3 shards (each build of them costs ~10 s)
 
 
 @pytest.fixture(scope="module")
 def clean(tmp_path_factory):
     out = tmp_path_factory.mktemp("clean") / "ds.zarr"
     summary = run_build([], out, N_PROCEDURAL, CFG, workers=1)
-    assert summary["complete"] and summary["houses_valid"] == 10 and summary["chunks_written"] == 1000
+    assert summary["complete"] and summary["houses_valid"] == 6 and summary["chunks_written"] == 600
     return out
 
 
@@ -56,15 +56,15 @@ def _assert_same(a, b):
 def test_store_round_trip_against_the_schema(clean):
     assert validate_store(clean, sample=1000) == []
     ds = open_dataset(clean)
-    assert ds["houses"].dims == ("house", "z", "y", "x") and ds.sizes["house"] == 10
-    assert ds["l16"].shape == (1000, 16, 16, 16) and ds["l64"].dtype == bool
+    assert ds["houses"].dims == ("house", "z", "y", "x") and ds.sizes["house"] == 6
+    assert ds["l16"].shape == (600, 16, 16, 16) and ds["l64"].dtype == bool
     assert ds.attrs["voxel_size_m"]["l64"] == 0.09375 and ds.attrs["complete"] is True
     # house 2 is procedural house 1 as modelled (augmentation 0): its 64^3 grid is the voxeliser's
     assert ds["house_source"].values[2] == "procedural:1:1" and int(ds["house_aug_id"][2]) == 0
     parts, _ = generate_house(1, 1)
     expected = voxelize_parts(parts, 512, drop=CFG.drop).pooled(8).occ
     assert np.array_equal(ds["houses"][2].values, expected)
-    assert (ds["chunk_house"].values == np.repeat(np.arange(10), 100)).all()
+    assert (ds["chunk_house"].values == np.repeat(np.arange(6), 100)).all()
     # aug 1 is a rigid turn: same mass up to the jitter's re-pooling, and its transform is rigid
     t = ds["house_transform"].values[3]
     assert np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3))
@@ -86,18 +86,18 @@ def test_killed_build_resumes_to_the_same_store(clean, tmp_path):
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None:
-        if out.exists() and 1 <= len(done_shards(out)) < 5:
+        if out.exists() and 1 <= len(done_shards(out)) < 3:
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the build finished before it could be killed"
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    assert len(done_shards(out)) < 5
+    assert len(done_shards(out)) < 3
     assert zarr.open_group(str(out)).attrs["complete"] is False
     assert validate_store(out) != []  # an unfinished store does not pass as complete
     # an analyst's view and a design taken from it: refused, not read as empty houses
     built = sorted(done_shards(out))
-    total = N_PROCEDURAL * 2 // 2                               # 10 houses, 2 a shard
+    total = N_PROCEDURAL * 2 // 2                               # 6 houses, 2 a shard
     with pytest.raises(InputError, match=f"its build has not finished \\({len(built)} of {total} shards built; "
                                          "the rest read as empty houses\\): run the same data build command"):
         open_dataset(out)
@@ -414,15 +414,15 @@ def test_a_store_copied_in_part_or_damaged_fails_validation(clean, tmp_path):
     part = tmp_path / "part.zarr"
     shutil.copytree(clean, part)
     (part / "houses" / "c" / "2" / "0" / "0" / "0").unlink()      # shard 2's houses
-    (part / "l32" / "c" / "4" / "0" / "0" / "0").unlink()
+    (part / "l32" / "c" / "1" / "0" / "0" / "0").unlink()
     assert validate_store(part) == [
         "houses: the stored data of shard(s) [2] is missing although the shard holds valid houses: the store was "
         "copied or written in part; copy it again, or build it again (data build --overwrite)",
-        "l32: the stored data of shard(s) [4] is missing although the shard holds valid houses: the store was "
+        "l32: the stored data of shard(s) [1] is missing although the shard holds valid houses: the store was "
         "copied or written in part; copy it again, or build it again (data build --overwrite)"]
     damaged = tmp_path / "damaged.zarr"
     shutil.copytree(clean, damaged)
-    shard = damaged / "houses" / "c" / "4" / "0" / "0" / "0"        # houses 8 and 9
+    shard = damaged / "houses" / "c" / "1" / "0" / "0" / "0"        # houses 2 and 3
     raw = bytearray(shard.read_bytes())
     raw[: len(raw) // 2] = b"\xff" * (len(raw) // 2)
     shard.write_bytes(bytes(raw))
@@ -433,8 +433,8 @@ def test_a_store_copied_in_part_or_damaged_fails_validation(clean, tmp_path):
 
     houses = StoreHouses(damaged, validate=False)      # what a training reads, past the sampled check
     assert houses[0].sum() > 0
-    with pytest.raises(InputError, match=r"damaged.zarr: house row 8 cannot be decoded \(.*\): the store is damaged"):
-        houses[8]
+    with pytest.raises(InputError, match=r"damaged.zarr: house row 2 cannot be decoded \(.*\): the store is damaged"):
+        houses[2]
     res = CliRunner().invoke(app, ["convert", f"{part}#4", "--out", str(tmp_path / "h.npz")])
     assert res.exit_code == 1 and "part.zarr#4: a valid house without mass: its stored data is missing" in \
         " ".join(res.output.split()), res.output
