@@ -30,6 +30,26 @@ def pytest_collection_modifyitems(session, config, items):
     items.sort(key=lambda item: item.module.__name__ not in slow)   # stable: the order within stays
 
 
+# modules whose tests share a session fixture that costs ~25 s a worker (the Prefect test
+# server): under ``--dist loadscope`` they are one scope, so one worker starts it once
+SHARED_SCOPES = {"tests/test_flows.py": "prefect-server", "tests/test_s3.py": "prefect-server"}
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """``--dist loadscope`` (the README's test command), with the modules of SHARED_SCOPES run
+    by one worker: pytest-xdist makes session fixtures once per worker, not once a session."""
+    if config.getvalue("dist") != "loadscope":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class SharedScopes(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            scope = super()._split_scope(nodeid)
+            return SHARED_SCOPES.get(scope, scope)
+
+    return SharedScopes(config, log)
+
+
 def benchmark(name: str):
     """The script ``benchmarks/NAME.py`` as a module: a test that checks a benchmark's claim in
     short runs the benchmark's own code."""
