@@ -22,12 +22,19 @@ if os.environ.get("PYTEST_XDIST_WORKER"):   # under pytest-xdist: one torch thre
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """The modules that hold a test marked slow run first, each module's tests kept together
-    (so a module's fixtures are made once). pytest-xdist hands tests out in this order: a
-    minutes-long test at the end of the list ran alone while the other worker sat idle, about
-    100 s of the suite's wall time on 2 cores."""
+    """The modules that hold a test marked slow run first, then the others by their number of
+    tests, most first; each module's tests kept together (so a module's fixtures are made
+    once). pytest-xdist hands the modules out in this order (``pytest_xdist_make_scheduler``
+    below turns off its own reordering, by test count alone, which put the two one-test
+    quality checks of about 55 s each last): a minutes-long test at the end of the list ran
+    alone while the other worker sat idle, about 100 s of the suite's wall time on 2 cores."""
     slow = {item.module.__name__ for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.module.__name__ not in slow)   # stable: the order within stays
+    size: dict[str, int] = {}
+    for item in items:
+        size[item.module.__name__] = size.get(item.module.__name__, 0) + 1
+    # stable: the order within a module stays
+    items.sort(key=lambda item: (item.module.__name__ not in slow, 0 if item.module.__name__ in slow else
+                                 -size[item.module.__name__]))
 
 
 # modules whose tests share a session fixture that costs ~25 s a worker (the Prefect test
@@ -41,6 +48,8 @@ def pytest_xdist_make_scheduler(config, log):
     if config.getvalue("dist") != "loadscope":
         return None
     from xdist.scheduler import LoadScopeScheduling
+
+    config.option.loadscopereorder = False       # the order pytest_collection_modifyitems made
 
     class SharedScopes(LoadScopeScheduling):
         def _split_scope(self, nodeid: str) -> str:
