@@ -28,13 +28,16 @@ def pytest_collection_modifyitems(session, config, items):
     below turns off its own reordering, by test count alone, which put the two one-test
     quality checks of about 55 s each last): a minutes-long test at the end of the list ran
     alone while the other worker sat idle, about 100 s of the suite's wall time on 2 cores."""
+    from collections import Counter
+
     slow = {item.module.__name__ for item in items if item.get_closest_marker("slow")}
-    size: dict[str, int] = {}
-    for item in items:
-        size[item.module.__name__] = size.get(item.module.__name__, 0) + 1
-    # stable: the order within a module stays
-    items.sort(key=lambda item: (item.module.__name__ not in slow, 0 if item.module.__name__ in slow else
-                                 -size[item.module.__name__]))
+    size = Counter(item.module.__name__ for item in items)
+
+    def rank(item) -> tuple[int, int]:
+        module = item.module.__name__
+        return (0, 0) if module in slow else (1, -size[module])
+
+    items.sort(key=rank)   # stable: the order within a module stays
 
 
 # modules whose tests share a session fixture that costs ~25 s a worker (the Prefect test
