@@ -693,12 +693,12 @@ def test_an_inputs_sha_is_of_the_file_it_names_a_hash_in_its_name_or_not(tmp_pat
     of its files."""
     import hashlib
 
-    from archcomplete.apps.designs import _sha
+    from archcomplete.apps.designs import input_sha256
     from archcomplete.store.zarr_store import store_fingerprint
 
     (tmp_path / "h#2.npz").write_bytes(b"design")
-    assert _sha(tmp_path / "h#2.npz") == hashlib.sha256(b"design").hexdigest()
-    assert _sha(f"{store1}#0") == store_fingerprint(store1) and len(_sha(f"{store1}#0")) == 64
+    assert input_sha256(tmp_path / "h#2.npz") == hashlib.sha256(b"design").hexdigest()
+    assert input_sha256(f"{store1}#0") == store_fingerprint(store1) and len(input_sha256(f"{store1}#0")) == 64
     # a detail result (a Zarr folder) records the digest of its files: another grid, another digest
     from archcomplete.store.detail import write_detail
 
@@ -706,7 +706,8 @@ def test_an_inputs_sha_is_of_the_file_it_names_a_hash_in_its_name_or_not(tmp_pat
     grid.occ[:4, 10:20, 10:20] = True
     write_detail(grid, tmp_path / "a.zarr", "h.npz", {})
     write_detail(grid, tmp_path / "b.zarr", "h.npz", {})
-    assert len(_sha(tmp_path / "a.zarr")) == 64 and _sha(tmp_path / "a.zarr") == _sha(tmp_path / "b.zarr")
+    digest = input_sha256(tmp_path / "a.zarr")
+    assert len(digest) == 64 and digest == input_sha256(tmp_path / "b.zarr")
     grid.occ[5, 15, 15] = True
     write_detail(grid, tmp_path / "c.zarr", "h.npz", {})
-    assert _sha(tmp_path / "c.zarr") != _sha(tmp_path / "a.zarr")
+    assert input_sha256(tmp_path / "c.zarr") != input_sha256(tmp_path / "a.zarr")

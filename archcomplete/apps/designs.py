@@ -68,7 +68,7 @@ class Models:
         return decode_designs(self.vq, ids, cleanup_iterations, self.progress)
 
 
-def _sha(path: str | Path) -> str:
+def input_sha256(path: str | Path) -> str:
     """The sha256 of the file an input names. A store row (``STORE.zarr#N``) records its store's
     content hash instead (``store_fingerprint``: the build's plan and summary), so a store rebuilt
     with other houses under the same name is told apart, and a detail result (a Zarr folder) the

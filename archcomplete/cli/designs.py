@@ -167,8 +167,9 @@ def complete_cmd(
     cells = keep_cells(keep, occ)   # a half of this design, before the models load
     models = designs.Models(run, _reporter("complete"))
     grids, ids = designs.complete(models, occ, cells, n, top_k, seed)
-    _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
-                                          "keep": keep, "kept_cells": int(cells.sum()),
+    _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec,
+                                          "input_sha256": designs.input_sha256(input_spec), "keep": keep,
+                                          "kept_cells": int(cells.sum()),
                                           "observed_voxels": int(observed_voxels(occ, cells).sum()),
                                           "input_voxels": int(occ.sum()), "n": n, "top_k": top_k, "seed": seed,
                                           **ingest_record(unit, up, force)}, ups, detail, models, ifc=ifc)
@@ -198,8 +199,9 @@ def plan_cmd(
     plan_grid = designs.load_plan(input_spec, scale, height, say=note, ingest=house_ingest(unit, up, force))
     models = designs.Models(run, _reporter("plan"))
     grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
-    _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec, "input_sha256": designs._sha(input_spec),
-                                      "kept_cells": int(cells.sum()), "n": n, "top_k": top_k, "seed": seed,
+    _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec,
+                                      "input_sha256": designs.input_sha256(input_spec), "kept_cells": int(cells.sum()),
+                                      "n": n, "top_k": top_k, "seed": seed,
                                       "scale_m": scale, "height": height,
                                       **ingest_record(unit, up, force)}, ups, detail, models, ifc=ifc)
 
@@ -224,8 +226,8 @@ def interpolate_cmd(
     occ_a, occ_b = _parent_input(a, ingest), _parent_input(b, ingest)
     models = designs.Models(run, _reporter("interpolate"))
     grids, ids = designs.interpolate(models, occ_a, occ_b, n, seed)
-    _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs._sha(a),
-                                             "b_sha256": designs._sha(b), "n": n, "seed": seed, "p": 0.5,
+    _finish("interpolate", grids, ids, out, {"run": str(run), "a": a, "b": b, "a_sha256": designs.input_sha256(a),
+                                             "b_sha256": designs.input_sha256(b), "n": n, "seed": seed, "p": 0.5,
                                              **ingest_record(unit, up, force)}, ups, detail, models, ifc=ifc)
 
 
@@ -248,8 +250,8 @@ def vary_cmd(
     occ = _parent_input(a, house_ingest(unit, up, force))
     models = designs.Models(run, _reporter("vary"))
     grids, ids = designs.vary(models, occ, swaps, n, seed)
-    _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs._sha(a), "swaps": swaps, "n": n,
-                                      "seed": seed, **ingest_record(unit, up, force)}, ups, detail, models,
+    _finish("vary", grids, ids, out, {"run": str(run), "a": a, "a_sha256": designs.input_sha256(a), "swaps": swaps,
+                                      "n": n, "seed": seed, **ingest_record(unit, up, force)}, ups, detail, models,
             ifc=ifc)
 
 

@@ -29,7 +29,7 @@ def encode_cmd(
     import numpy as np
 
     from archcomplete.apps.decoding import encode_design
-    from archcomplete.apps.designs import _sha
+    from archcomplete.apps.designs import input_sha256
     from archcomplete.apps.inputs import design_grid
     from archcomplete.apps.provenance import encode_sidecar_path, write_encode_sidecar
     from archcomplete.formats.tokens import tokens_path, write_tokens
@@ -41,7 +41,7 @@ def encode_cmd(
     encode_sidecar_path(tokens_path(out)).unlink(missing_ok=True)   # no earlier run's record beside new tokens
     out = write_tokens(out, ids)
     vqgan = run_name(run_folder(run, "vqgan").resolve())   # pretrained:vqgan, or the run's absolute path
-    sidecar = write_encode_sidecar(out, vqgan, grid_path, _sha(grid_path))
+    sidecar = write_encode_sidecar(out, vqgan, grid_path, input_sha256(grid_path))
     out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens "
                       f"(its VQGAN recorded in {sidecar.name})")
 
