@@ -204,7 +204,9 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
     ("vqgan", "paper"): TrainConfig("vqgan", "paper", batch_size=4, epochs=128, max_steps=10 ** 7, ckpt_every=1000),
     # tiny: overfits 2 houses to IoU > 0.95 in 300 steps (~2.5 CPU minutes, on the training box:
     # half the step time of whole grids); the discriminator joins after that (joining at step
-    # 200 cost ~0.1 IoU at step 300)
+    # 200 cost ~0.1 IoU at step 300). It keeps the 2.5D term (beta 10, the random VGG at 32^2),
+    # which the cpu preset drops: after 100 steps on the 2 houses 159 codes were in use with it
+    # and 79 without (IoU 0.557 / 0.666 against 0.533 / 0.721); the term doubles the step time
     ("vqgan", "tiny"): TrainConfig("vqgan", "tiny", batch_size=2, max_steps=300, ckpt_every=50, log_every=10,
                                    vqgan=VQGANTrain(shape=TINY_VQGAN, disc_channels=8, disc_start=300,
                                                     pos_weight=2.0, lr=1e-3, perceptual_weights="random",
@@ -212,7 +214,15 @@ PRESETS: dict[tuple[str, str], TrainConfig] = {
     # cpu: sized for 2 CPU cores in bf16 (benchmarks/bench_precision.py); see CPU_VQGAN above. 34
     # epochs (23800 steps on 1400 houses) of cosine 1e-3 -> 5e-5 ended with held-out IoU 0.838 and
     # training batches ~0.05 above it; the 8000-step cooldown (a second cosine from 3e-4 on turned
-    # and mirrored houses) took it to 0.857, and the real houses from 0.734 to 0.751
+    # and mirrored houses) took it to 0.857, and the real houses from 0.734 to 0.751.
+    # Eq. 2's 2.5D and adversarial terms are off: beta 0, and the discriminator would join at step
+    # 32000, after the run's 31800. Neither measured better, and each costs time. Measured on a
+    # proxy of this preset: its network; 2800 steps of the cosine 1e-3 -> 5e-5, no cooldown; fp32,
+    # seed 0; 220 procedural training houses, 20 held out whole (`train vqgan --preset cpu
+    # --max-steps 2800 --holdout 20 --overrides`). Held-out IoU was 0.633 with neither term. With the
+    # 2.5D term (beta 10) it was 0.638, +0.006 +- 0.016 paired (95 %), at 1.46x the step time. With
+    # the discriminator from step 1400 it was 0.643, +0.010 +- 0.011, at 1.14x. The real houses
+    # measured 0.597 / 0.579 / 0.602 (benchmarks/bench_realdata.py)
     ("vqgan", "cpu"): TrainConfig("vqgan", "cpu", batch_size=2, epochs=34, max_steps=32_000, ckpt_every=500,
                                   log_every=50, cooldown_steps=8_000,
                                   vqgan=VQGANTrain(shape=CPU_VQGAN, disc_channels=16, disc_start=32_000, beta=0.0,
