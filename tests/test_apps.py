@@ -698,7 +698,8 @@ def test_an_inputs_sha_is_of_the_file_it_names_a_hash_in_its_name_or_not(tmp_pat
 
     (tmp_path / "h#2.npz").write_bytes(b"design")
     assert input_sha256(tmp_path / "h#2.npz") == hashlib.sha256(b"design").hexdigest()
-    assert input_sha256(f"{store1}#0") == store_fingerprint(store1) and len(input_sha256(f"{store1}#0")) == 64
+    row = input_sha256(f"{store1}#0")
+    assert row == store_fingerprint(store1) and len(row) == 64
     # a detail result (a Zarr folder) records the digest of its files: another grid, another digest
     from archcomplete.store.detail import write_detail
 
