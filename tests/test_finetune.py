@@ -180,9 +180,10 @@ def test_patch_on_the_command_line_wins_over_the_sources(store, tmp_path):
                                   "RUN|pretrained, or another --preset to train from nothing")
 
 
-def test_a_resume_is_refused_only_for_another_network(tmp_path):
+def test_a_resume_is_refused_only_for_another_network_or_diffusion(tmp_path):
     """What a resumed run may change is its schedule (a cooldown, more steps, how often codes
-    restart); what shapes its weights it may not, for every model."""
+    restart, a level's sampler); what shapes its weights it may not, for every model, nor
+    what a level's network predicts and on which patch."""
     from archcomplete.train.config import preset
     from archcomplete.train.init import check_resumable
 
@@ -197,3 +198,22 @@ def test_a_resume_is_refused_only_for_another_network(tmp_path):
     deeper = dataclasses.replace(gpt.gpt, shape=dataclasses.replace(gpt.gpt.shape, n_layer=gpt.gpt.shape.n_layer + 1))
     with pytest.raises(InputError, match=r"gpt.shape.n_layer \d+ in the run, \d+ in this config.*--config "):
         check_resumable(gpt.replace(gpt=deeper), {"config": dataclasses.asdict(gpt)}, path)
+    # a level keeps what its network predicts, its noise schedule and its patch; its sampler may change
+    level = upsampler_preset("cpu", 2)                      # x0 prediction, patch 8 of the 16-voxel chunk
+    run = {"config": dataclasses.asdict(level)}
+    check_resumable(level.replace(max_steps=7, ddpm=dataclasses.replace(level.ddpm, sample_steps=5, lr=0.0)), run, path)
+    for change, said in (({"prediction": "eps"}, "ddpm.prediction x0 in the run, eps in this config"),
+                         ({"schedule": "cosine"}, "ddpm.schedule linear in the run, cosine in this config"),
+                         ({"timesteps": 500}, "ddpm.timesteps 1000 in the run, 500 in this config"),
+                         ({"patch": 16}, "ddpm.patch 8 in the run, 16 in this config"),
+                         ({"patch": None}, "ddpm.patch 8 in the run, 16 in this config")):   # None: the chunk
+        with pytest.raises(InputError, match=r"^.*checkpoint.pt: holds a run of other diffusion settings \("
+                                             + said + r"\); .*--config .*, or start a new run from its weights "
+                                             r"with --init-from$"):
+            check_resumable(level.replace(ddpm=dataclasses.replace(level.ddpm, **change)), run, path)
+    whole = level.replace(ddpm=dataclasses.replace(level.ddpm, patch=None))   # the whole chunk, named or not
+    check_resumable(whole.replace(ddpm=dataclasses.replace(level.ddpm, patch=16)), {"config": dataclasses.asdict(whole)},
+                    path)
+    del run["config"]["ddpm"]["prediction"]                 # a run from before x0 prediction existed: eps
+    with pytest.raises(InputError, match="ddpm.prediction eps in the run, x0 in this config"):
+        check_resumable(level, run, path)

@@ -256,16 +256,18 @@ def test_upsampler_resume_equals_an_uninterrupted_run(runs, tmp_path):
     last = lambda run: json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])  # noqa: E731
     assert last(whole)["step"] == last(parts)["step"] == 4 and last(whole)["loss"] == last(parts)["loss"]
 
-    # a resume with another network (a wrong --preset or --level) is one line, and the run is kept
+    # a resume with another network (a wrong --preset or --level) or another --patch is one line,
+    # and the run is kept
     before = (parts / "checkpoint.pt").read_bytes()
-    for wrong, said in ((["--level", "1", "--preset", "cpu"], "ddpm.shape.base 16 in the run, 32 in this config"),
-                        (["--level", "2"], "ddpm.level 1 in the run, 2 in this config")):
+    for wrong, said in ((["--level", "1", "--preset", "cpu"], "another network (ddpm.shape.base 16 in the run, 32 in"),
+                        (["--level", "2"], "another network (ddpm.level 1 in the run, 2 in this config"),
+                        (["--level", "1", "--patch", "4"], "other diffusion settings (ddpm.patch 8 in the run, 4 in")):
         res = runner.invoke(app, ["train", "upsampler", *wrong, "--data", str(store), "--out", str(parts),
                                   "--max-steps", "5", "--resume"])
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
         assert res.exit_code == 1 and len(lines) == 1 and "Traceback" not in res.output, res.output
-        assert lines[0].startswith(f"error: {parts / 'checkpoint.pt'}: holds a run of another network (") and \
-            said in lines[0] and f"--config {parts / 'config.json'}" in lines[0], lines
+        assert lines[0].startswith(f"error: {parts / 'checkpoint.pt'}: holds a run of {said}") and \
+            f"--config {parts / 'config.json'}" in lines[0], lines
     assert (parts / "checkpoint.pt").read_bytes() == before
     res = runner.invoke(app, ["train", "upsampler", "--level", "1", "--data", str(store), "--out", str(parts),
                               "--max-steps", "5", "--resume", "--config", str(parts / "config.json")])

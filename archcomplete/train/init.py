@@ -6,8 +6,8 @@ shape) and, for a stage-2 level, the diffusion settings its weights were trained
 come from the preset it runs. A fully convolutional level's weights fit any patch, so
 ``train upsampler --patch`` wins over the source's patch (fine-tuning at more context).
 Only weights are taken: the optimisers start fresh, and the run records where it started
-(path and sha256). A resumed run, likewise, keeps the network it was started in
-(``check_resumable``).
+(path and sha256). A resumed run, likewise, keeps the network it was started in, and a level
+its prediction, noise schedule and patch (``check_resumable``).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from archcomplete.models.unet3d import UNetShape
 from archcomplete.models.vqgan import VQGANShape
 from archcomplete.pretrained import run_folder
 from archcomplete.train.checkpoint import load_checkpoint
-from archcomplete.train.config import TrainConfig
+from archcomplete.train.config import TrainConfig, UpsamplerTrain
 from archcomplete.train.split import METADATA_KEY
 
 CHECKPOINT = "checkpoint.pt"
@@ -95,15 +95,34 @@ def _network(model: str, config: dict) -> dict:
     return flat
 
 
+def _diffusion(config: dict) -> dict:
+    """A level's settings that give its weights' output its meaning (what it predicts, on which
+    noise schedule) and the coarse patch edge it trains on, flat; a run from before a setting
+    existed has its default."""
+    d = config["ddpm"]
+    flat = {f"ddpm.{k}": d.get(k, getattr(UpsamplerTrain, k)) for k in ("prediction", "schedule", "timesteps")}
+    flat["ddpm.patch"] = UpsamplerTrain(level=d["level"], patch=d.get("patch")).coarse_size
+    return flat
+
+
 def check_resumable(cfg: TrainConfig, state: dict, path: Path) -> None:
     """Refuse, in one line, to resume a run with a config of another network (a wrong --preset
-    or --level): its weights would not load, or would train on another level's patches."""
+    or --level): its weights would not load, or would train on another level's patches. A level
+    also keeps its diffusion settings and its patch: a resume that changed what the network
+    predicts would train it towards another target from the step it stopped at, and one at
+    another patch would leave a run that records one patch and trained on two (a new run from
+    its weights, ``--init-from``, may take another patch)."""
     had, wants = _network(cfg.model, state["config"]), _network(cfg.model, dataclasses.asdict(cfg))
     differ = [k for k in wants if had.get(k) != wants[k]]
+    what = "another network"
+    if not differ and cfg.model == "upsampler":
+        had, wants = _diffusion(state["config"]), _diffusion(dataclasses.asdict(cfg))
+        differ, what = [k for k in wants if had[k] != wants[k]], "other diffusion settings"
     if differ:
         said = "; ".join(f"{k} {had.get(k)} in the run, {wants[k]} in this config" for k in differ)
-        raise InputError(path, f"holds a run of another network ({said}); resume it with the settings it was "
-                               f"started with (--config {path.parent / 'config.json'})")
+        fresh = ", or start a new run from its weights with --init-from" if what != "another network" else ""
+        raise InputError(path, f"holds a run of {what} ({said}); resume it with the settings it was "
+                               f"started with (--config {path.parent / 'config.json'}){fresh}")
 
 
 def check_same_data(state: dict, metadata: dict, path: Path) -> None:
