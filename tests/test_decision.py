@@ -13,6 +13,7 @@ import torch
 from archcomplete.errors import OptionError
 from archcomplete.models.diffusion import Sampler, keep_one_child, linear_schedule, subdivide
 from archcomplete.train.config import UpsamplerTrain
+from archcomplete.train.inference import load_upsampler
 from archcomplete.upsample.evaluate import sample_patches, sample_states, sampler_label
 from archcomplete.upsample.level import upsample_level
 from archcomplete.voxels.decision import decided_state, iou_cut
@@ -87,6 +88,12 @@ def test_decisions_are_checked_and_named():
         Sampler("ddim", 1, decision="mode")
     with pytest.raises(OptionError, match="sample_decision"):
         UpsamplerTrain(sample_decision="mode")
+    with pytest.raises(OptionError, match="steps must be >= 1, got 0"):
+        Sampler("ddim", 0)
+    run = load_upsampler("pretrained:upsampler1")
+    assert run.sampler_with(eta=0.5) == Sampler("ddim", run.train.sample_steps, 0.5, run.train.sample_decision)
+    with pytest.raises(OptionError, match="steps must be >= 1, got 0"):   # 0 is not "the run's own"
+        run.sampler_with(steps=0)
     assert sampler_label(Sampler("ddim", 1, decision="iou")) == "ddim-1-iou"
     assert sampler_label(Sampler("ddim", 10, 1.0, decision="iou")) == "ddim-10-eta1-iou"
     assert sampler_label(Sampler("ddim", 10, 1.0)) == "ddim-10-eta1"

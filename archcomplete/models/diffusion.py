@@ -181,6 +181,8 @@ class Sampler:
     def __post_init__(self) -> None:
         if self.kind not in ("ddim", "ddpm"):
             raise OptionError(f"unknown sampler {self.kind!r} (ddim or ddpm)")
+        if self.steps < 1:   # here, not at the first patch: a sampler is made before minutes of work
+            raise OptionError(f"steps must be >= 1, got {self.steps}")
         if self.eta < 0:
             raise OptionError("eta must be >= 0")
         if self.decision not in DECISIONS:

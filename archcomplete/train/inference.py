@@ -71,7 +71,7 @@ class UpsamplerRun:
         """The run's own sampler with the settings given (not None) in place of its own: what
         ``--steps``/``--eta``/``--decision`` make of it."""
         t = self.train
-        return Sampler(kind, steps or t.sample_steps, t.sample_eta if eta is None else eta,
+        return Sampler(kind, t.sample_steps if steps is None else steps, t.sample_eta if eta is None else eta,
                        t.sample_decision if decision is None else decision)
 
     def denoiser(self):
