@@ -3,6 +3,7 @@ process with the doubled batch, checkpoints refused when they are not ours."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -139,6 +140,22 @@ def test_a_run_resumes_only_on_the_houses_it_trained_on(store, store2, tmp_path)
         check_same_data(gpt, {"vqgan_run": "/r/other", "vqgan_sha256": "b"}, run / "checkpoint.pt")
     check_same_data(gpt, {"vqgan_run": "/elsewhere/vq", "vqgan_sha256": "a"}, run / "checkpoint.pt")  # a copy
     check_same_data({"metadata": {}}, {"split": {"fingerprint": "x", "rows": [1]}}, run / "checkpoint.pt")  # no split
+    # a resume that would train other parts (--trains), and a checkpoint whose optimiser state
+    # fits no group of this run's (a setting check_resumable does not know of): one line each, the run kept
+    frozen = dataclasses.replace(MICRO.vqgan, trains="decoder", shape=dataclasses.replace(MICRO.vqgan.shape,
+                                                                                            restart_every=0))
+    with pytest.raises(InputError, match=r"holds a run of other trained parts \(vqgan.trains all in the run, decoder "
+                                         r"in this config\); .*, or start a new run from its weights with --init-from"):
+        train(vqgan_recipe(store), MICRO.replace(vqgan=frozen), run, resume=True, progress=False)
+    state = load_checkpoint(run / "checkpoint.pt", "vqgan")
+    state["optimizers"]["vqgan"]["param_groups"][0]["params"].pop()
+    save_checkpoint(run / "checkpoint.pt", {k: v for k, v in state.items() if k != "format"})
+    before = (run / "checkpoint.pt").read_bytes()
+    with pytest.raises(InputError, match=r"checkpoint.pt: its optimiser state 'vqgan' does not fit the run this "
+                                         r"config makes \(loaded state dict contains a parameter group .*\); resume "
+                                         r"it with the settings it was started with \(--config .*config.json\)$"):
+        train(vqgan_recipe(store), MICRO, run, resume=True, progress=False)
+    assert (run / "checkpoint.pt").read_bytes() == before
 
 
 def _ddp_worker(rank: int, world: int, port: int, store: str, run: str) -> None:

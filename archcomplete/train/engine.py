@@ -24,7 +24,7 @@ from typing import Protocol
 import torch
 import torch.distributed as dist
 
-from archcomplete.errors import OptionError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.files import make_folder, refuse_inside_store, remove_stale_temporaries, write_text_atomic
 from archcomplete.folder_lock import folder_lock
 from archcomplete.models import precision as numerics
@@ -125,12 +125,20 @@ class Engine:
         return {**meta, METADATA_KEY: {**meta[METADATA_KEY], "inherited": inherited}}
 
     def restore(self, state: dict) -> None:
-        for k, m in self.recipe.modules.items():
-            _unwrap(m).load_state_dict(state["modules"][k])
-        for k, o in self.recipe.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
-        for k, s in self.recipe.schedulers.items():
-            s.load_state_dict(state["schedulers"][k])
+        """The checkpoint's weights, optimiser and generator states into this run. A state that
+        does not fit the recipe (a setting ``init.check_resumable`` does not know of) is refused
+        in one line naming the checkpoint and the part, not a torch traceback."""
+        parts = [("module", k, _unwrap(m), "modules") for k, m in self.recipe.modules.items()] + \
+                [("optimiser", k, o, "optimizers") for k, o in self.recipe.optimizers.items()] + \
+                [("scheduler", k, s, "schedulers") for k, s in self.recipe.schedulers.items()]
+        for what, name, part, key in parts:
+            try:
+                part.load_state_dict(state[key][name])
+            except (KeyError, RuntimeError, ValueError) as e:
+                said = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+                raise InputError(self.run / CHECKPOINT, f"its {what} state {name!r} does not fit the run this config "
+                                 f"makes ({said}); resume it with the settings it was started with "
+                                 f"(--config {self.run / 'config.json'})") from e
         torch.set_rng_state(state["rng"]["torch"])
         if self.device.type == "cuda" and len(state["rng"]["cuda"]):
             torch.cuda.set_rng_state(state["rng"]["cuda"])

@@ -6,8 +6,8 @@ shape) and, for a stage-2 level, the diffusion settings its weights were trained
 come from the preset it runs. A fully convolutional level's weights fit any patch, so
 ``train upsampler --patch`` wins over the source's patch (fine-tuning at more context).
 Only weights are taken: the optimisers start fresh, and the run records where it started
-(path and sha256). A resumed run, likewise, keeps the network it was started in, and a level
-its prediction, noise schedule and patch (``check_resumable``).
+(path and sha256). A resumed run, likewise, keeps the network it was started in, a level
+its prediction, noise schedule and patch, and a VQGAN the parts it trains (``check_resumable``).
 """
 
 from __future__ import annotations
@@ -105,19 +105,30 @@ def _diffusion(config: dict) -> dict:
     return flat
 
 
+def _trained_parts(config: dict) -> dict:
+    """The parts of a VQGAN its optimiser trains (``trains``): the optimiser state it saved fits those only."""
+    return {"vqgan.trains": config["vqgan"].get("trains", "all")}
+
+
+# beyond its network, what a resumed run of each model keeps: (what the refusal calls it, the settings)
+_KEPT_ON_RESUME = {"upsampler": ("other diffusion settings", _diffusion), "vqgan": ("other trained parts", _trained_parts)}
+
+
 def check_resumable(cfg: TrainConfig, state: dict, path: Path) -> None:
     """Refuse, in one line, to resume a run with a config of another network (a wrong --preset
     or --level): its weights would not load, or would train on another level's patches. A level
     also keeps its diffusion settings and its patch: a resume that changed what the network
     predicts would train it towards another target from the step it stopped at, and one at
-    another patch would leave a run that records one patch and trained on two (a new run from
-    its weights, ``--init-from``, may take another patch)."""
+    another patch would leave a run that records one patch and trained on two. A VQGAN keeps
+    the parts it trains (``--trains``), which its saved optimiser state is shaped by. A new
+    run from the weights (``--init-from``) may change any of these but the network."""
     had, wants = _network(cfg.model, state["config"]), _network(cfg.model, dataclasses.asdict(cfg))
     differ = [k for k in wants if had.get(k) != wants[k]]
     what = "another network"
-    if not differ and cfg.model == "upsampler":
-        had, wants = _diffusion(state["config"]), _diffusion(dataclasses.asdict(cfg))
-        differ, what = [k for k in wants if had[k] != wants[k]], "other diffusion settings"
+    if not differ and cfg.model in _KEPT_ON_RESUME:
+        what, kept = _KEPT_ON_RESUME[cfg.model]
+        had, wants = kept(state["config"]), kept(dataclasses.asdict(cfg))
+        differ = [k for k in wants if had[k] != wants[k]]
     if differ:
         said = "; ".join(f"{k} {had.get(k)} in the run, {wants[k]} in this config" for k in differ)
         fresh = ", or start a new run from its weights with --init-from" if what != "another network" else ""
