@@ -153,6 +153,48 @@ def test_genetic_operations_take_a_results_token_file_as_it_is(setup, tmp_path):
     assert res.exit_code == 0, res.output
 
 
+def test_a_transformer_samples_with_the_vqgan_it_learnt_found_beside_it_once_moved(store2, tmp_path):
+    """A transformer run records its VQGAN's path and checkpoint sha256. A runs folder copied to
+    another machine keeps its VQGAN beside the transformer, not at the recorded path: it is found
+    there by its sha256. A VQGAN trained on since would decode the same tokens to other shapes,
+    and a missing one was a bare "no such checkpoint" of its path: each is one line naming the
+    transformer, and nothing is written."""
+    import shutil
+
+    from conftest import train_cli
+
+    from archcomplete.apps.designs import Models
+    from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
+
+    made = tmp_path / "trained-here" / "runs"
+    train_cli("vqgan", "--data", store2, "--out", made / "vqgan", "--max-steps", "1")
+    train_cli("transformer", "--data", store2, "--vqgan", made / "vqgan", "--out", made / "transformer",
+              "--max-steps", "1")
+    assert Models(made / "transformer").vqgan_run == str((made / "vqgan").resolve())
+    there = shutil.move(made, tmp_path / "copied-there")            # the recorded path is gone
+    assert Models(there / "transformer").vqgan_run == str(there / "vqgan")
+    res = runner.invoke(app, ["sample", "--run", str(there / "transformer"), "--n", "1", "--out", str(tmp_path / "s")])
+    assert res.exit_code == 0 and json.loads((tmp_path / "s" / "samples.json").read_text())["vqgan_run"] == \
+        str(there / "vqgan"), res.output
+    state = load_checkpoint(there / "vqgan" / "checkpoint.pt", "vqgan")   # the VQGAN trained on since
+    state["step"] += 1
+    state["modules"]["vqgan"]["quantizer.codebook.weight"] += 1.0
+    save_checkpoint(there / "vqgan" / "checkpoint.pt", {k: v for k, v in state.items() if k != "format"})
+    said = f"error: {there / 'transformer' / 'checkpoint.pt'}: its tokens are codes of the VQGAN run " \
+           f"{(made / 'vqgan').resolve()} (sha256 "
+    for gone in (False, True):
+        if gone:
+            shutil.rmtree(there / "vqgan")
+        res = runner.invoke(app, ["sample", "--run", str(there / "transformer"), "--n", "1",
+                                  "--out", str(tmp_path / f"no{gone}")])
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert res.exit_code == 1 and len(lines) == 1 and lines[0].startswith(said), res.output
+        assert (f"and {there / 'vqgan'} has changed since (trained on or again): its samples would decode to other "
+                "shapes; train the transformer again on it" in lines[0]) != gone and \
+            (f"it is not there, nor beside the transformer as {there / 'vqgan'}: copy" in lines[0]) == gone, lines
+        assert not (tmp_path / f"no{gone}").exists()
+
+
 def test_encodes_tokens_name_their_vqgan_and_another_vqgans_runs_refuse_them(setup, tmp_path):
     """``encode``'s token file recorded nothing of its VQGAN, so ``decode`` or ``vary`` with a
     run of another VQGAN took its ids as their own codes and made noise. Its sidecar

@@ -37,12 +37,46 @@ def load_vqgan(run: str | Path, device: str | torch.device = "cpu") -> VQGAN:
 
 
 def load_gpt(run: str | Path, device: str | torch.device = "cpu") -> tuple[MiniGPT, dict]:
-    """The transformer and its checkpoint metadata (which names its VQGAN run); ``pretrained``
-    names the shipped one."""
-    state = load_checkpoint(run_folder(run, "transformer") / CHECKPOINT, kind="transformer")
+    """The transformer and its checkpoint metadata, whose ``vqgan_run`` is the VQGAN run to
+    sample with (``transformers_vqgan``: found and checked); ``pretrained`` names the shipped one."""
+    folder = run_folder(run, "transformer")
+    state = load_checkpoint(folder / CHECKPOINT, kind="transformer")
     model = MiniGPT(_shape(GPTShape, state["config"]["gpt"]["shape"]))
     model.load_state_dict(state["modules"]["gpt"])
-    return model.to(device).eval(), state["metadata"]
+    meta = dict(state["metadata"])
+    meta["vqgan_run"] = transformers_vqgan(folder, meta)
+    return model.to(device).eval(), meta
+
+
+def transformers_vqgan(folder: Path, meta: dict) -> str:
+    """The VQGAN run whose tokens the transformer in ``folder`` learnt, as its checkpoint records
+    it (``meta``: the run's path and its checkpoint's sha256). It is looked for where it was, then
+    beside the transformer under the same name (a runs folder copied to another machine), then
+    as the shipped VQGAN (a run trained on it in another install), and taken only with the
+    sha256 the transformer recorded: a VQGAN trained on since decodes the same tokens to other
+    shapes, with no sign in the samples. The shipped transformer names the shipped VQGAN, which
+    ships with it; a run from before the sha256 was recorded names its VQGAN unchecked."""
+    from archcomplete.files import sha256_of
+    from archcomplete.pretrained import run_name
+
+    recorded, digest = str(meta["vqgan_run"]), meta.get("vqgan_sha256")
+    if not digest or run_name(folder).startswith(PRETRAINED):
+        return recorded
+    where = run_folder(recorded, "vqgan")
+    places = [where, folder.parent / where.name, shipped_run("vqgan")]
+    present = [p for p in dict.fromkeys(places) if (p / CHECKPOINT).is_file()]
+    for place in present:
+        if sha256_of(place / CHECKPOINT) == digest:
+            return recorded if place == where else str(place)
+    said = f"its tokens are codes of the VQGAN run {recorded} (sha256 {digest[:12]}) as it was when it trained"
+    changed = [p for p in present if p == where or p != places[2]]   # the run by its name, with another checkpoint
+    if changed:
+        raise InputError(folder / CHECKPOINT, f"{said}, and {changed[0]} has changed since (trained on or again): "
+                                              "its samples would decode to other shapes; train the transformer again "
+                                              f"on it (train transformer --vqgan {changed[0]}) or put back the VQGAN "
+                                              "it trained on")
+    raise InputError(folder / CHECKPOINT, f"{said}, and it is not there, nor beside the transformer as {places[1]}: "
+                                          "copy the VQGAN run with the transformer (a runs folder moves whole)")
 
 
 @dataclass

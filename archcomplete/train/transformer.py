@@ -80,12 +80,14 @@ class transformer_recipe:   # noqa: N801 (a recipe factory, called as the other 
 
     @cached_property
     def _chosen(self) -> tuple[Path, Split, dict]:   # once: a resume asks for it before the recipe is built
-        from archcomplete.pretrained import run_folder
+        from archcomplete.pretrained import run_folder, run_name
         from archcomplete.train.runs import checkpoint_digest
 
         vqgan = run_folder(self.vqgan_run, "vqgan")   # ``pretrained``: the shipped VQGAN
         chosen = as_split(self.store, self.split)
-        meta = {"vqgan_run": str(vqgan.resolve()), "vqgan_sha256": checkpoint_digest(vqgan), "store": str(self.store),
+        # the shipped VQGAN by name (``pretrained:vqgan``), not by the place this install keeps it
+        meta = {"vqgan_run": run_name(vqgan.resolve()), "vqgan_sha256": checkpoint_digest(vqgan),
+                "store": str(self.store),
                 "houses": len(chosen.positions), METADATA_KEY: chosen.to_dict()}
         return vqgan, chosen, meta
 
