@@ -238,7 +238,7 @@ def sample_designs(key: str, transformer: str, out: str, n: int, seed: int, top_
     chosen = by_mass[:detail_designs] if detail_designs is not None else None
     ups = [load_upsampler(r) for r in upsamplers] if detail_to else None
     paths = write_results(grids, ids, out, "sample", {"run": transformer, "n": n, "top_k": top_k, "seed": seed,
-                                                      "vqgan_run": models.vqgan_run},
+                                                      **models.provenance()},
                           ups, detail_to, sidecar_name="samples.json", detail_only=chosen, ifc=True)
     return {"designs": out, "files": sorted(p.name for p in Path(out).iterdir() if not p.name.startswith(".")),
             "results": [str(p) for p in paths], "seconds": round(time.monotonic() - t0, 1)}

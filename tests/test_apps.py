@@ -156,9 +156,10 @@ def test_genetic_operations_take_a_results_token_file_as_it_is(setup, tmp_path):
 def test_a_transformer_samples_with_the_vqgan_it_learnt_found_beside_it_once_moved(store2, tmp_path):
     """A transformer run records its VQGAN's path and checkpoint sha256. A runs folder copied to
     another machine keeps its VQGAN beside the transformer, not at the recorded path: it is found
-    there by its sha256. A VQGAN trained on since would decode the same tokens to other shapes,
-    and a missing one was a bare "no such checkpoint" of its path: each is one line naming the
-    transformer, and nothing is written."""
+    there by its sha256, and the token files made before the move are still its codes. A VQGAN
+    trained on since would decode the same tokens to other shapes, and a missing one was a bare
+    "no such checkpoint" of its path: each is one line naming the transformer (or the token
+    file), and nothing is written."""
     import shutil
 
     from conftest import train_cli
@@ -171,15 +172,27 @@ def test_a_transformer_samples_with_the_vqgan_it_learnt_found_beside_it_once_mov
     train_cli("transformer", "--data", store2, "--vqgan", made / "vqgan", "--out", made / "transformer",
               "--max-steps", "1")
     assert Models(made / "transformer").vqgan_run == str((made / "vqgan").resolve())
+    res = runner.invoke(app, ["sample", "--run", str(made / "transformer"), "--n", "1", "--out", str(tmp_path / "s0")])
+    assert res.exit_code == 0, res.output
     there = shutil.move(made, tmp_path / "copied-there")            # the recorded path is gone
     assert Models(there / "transformer").vqgan_run == str(there / "vqgan")
     res = runner.invoke(app, ["sample", "--run", str(there / "transformer"), "--n", "1", "--out", str(tmp_path / "s")])
-    assert res.exit_code == 0 and json.loads((tmp_path / "s" / "samples.json").read_text())["vqgan_run"] == \
-        str(there / "vqgan"), res.output
+    side = json.loads((tmp_path / "s" / "samples.json").read_text())
+    assert res.exit_code == 0 and side["vqgan_run"] == str(there / "vqgan"), res.output
+    assert side["vqgan_sha256"] == json.loads((tmp_path / "s0" / "samples.json").read_text())["vqgan_sha256"]
+    res = runner.invoke(app, ["vary", str(tmp_path / "s0" / "sample_000.tokens.npy"), "--run", str(there / "transformer"),
+                              "--n", "1", "--out", str(tmp_path / "v")])   # made by the same VQGAN elsewhere
+    assert res.exit_code == 0, res.output
     state = load_checkpoint(there / "vqgan" / "checkpoint.pt", "vqgan")   # the VQGAN trained on since
     state["step"] += 1
     state["modules"]["vqgan"]["quantizer.codebook.weight"] += 1.0
     save_checkpoint(there / "vqgan" / "checkpoint.pt", {k: v for k, v in state.items() if k != "format"})
+    res = runner.invoke(app, ["decode", str(tmp_path / "s" / "sample_000.tokens.npy"), "--run", str(there / "vqgan"),
+                              "--out", str(tmp_path / "d.npz")])   # its tokens are codes of the VQGAN as it was
+    assert res.exit_code == 1 and not (tmp_path / "d.npz").exists(), res.output
+    assert f"sample_000.tokens.npy: its tokens are codes of the VQGAN {there / 'vqgan'} as it was when they were " \
+           f"made (checkpoint sha256 {side['vqgan_sha256'][:12]}, samples.json), and it has changed since (sha256 " \
+           in res.stderr, res.output
     said = f"error: {there / 'transformer' / 'checkpoint.pt'}: its tokens are codes of the VQGAN run " \
            f"{(made / 'vqgan').resolve()} (sha256 "
     for gone in (False, True):

@@ -43,6 +43,14 @@ class Models:
         self.gpt, meta = load_gpt(run)
         self.vqgan_run = meta["vqgan_run"]
         self.vq = load_vqgan(self.vqgan_run)
+        from archcomplete.pretrained import run_folder
+        from archcomplete.train.runs import checkpoint_digest
+
+        self.vqgan_sha256 = checkpoint_digest(run_folder(self.vqgan_run, "vqgan"))   # results' sidecars record it
+
+    def provenance(self) -> dict:
+        """What a result's sidecar records of the VQGAN its tokens are codes of: the run and its checkpoint's sha256."""
+        return {"vqgan_run": self.vqgan_run, "vqgan_sha256": self.vqgan_sha256}
 
     @torch.no_grad()
     def encode(self, occ: np.ndarray) -> torch.Tensor:
@@ -60,7 +68,8 @@ class Models:
             from archcomplete.apps.provenance import refuse_tokens_of_another_vqgan
             from archcomplete.formats.tokens import read_tokens
 
-            refuse_tokens_of_another_vqgan(parent, self.vqgan_run, f"which the run {self.run} samples with")
+            refuse_tokens_of_another_vqgan(parent, self.vqgan_run, f"which the run {self.run} samples with",
+                                           self.vqgan_sha256)
             return torch.from_numpy(read_tokens(parent, self.vq.shape.codebook_size).astype(np.int64))
         return self.encode(parent)
 

@@ -90,16 +90,18 @@ def encode_sidecar_path(tokens: Path) -> Path:
     return Path(tokens).with_name(Path(tokens).name + ".json")
 
 
-def write_encode_sidecar(tokens: Path, vqgan_run: str, input_spec: str, input_sha256: str) -> Path:
-    """Record beside ``encode``'s token file which VQGAN's codes it holds (and what it encoded),
-    so that a run of another VQGAN refuses it as it refuses an application's tokens."""
+def write_encode_sidecar(tokens: Path, vqgan_run: str, input_spec: str, input_sha256: str,
+                         vqgan_sha256: str | None = None) -> Path:
+    """Record beside ``encode``'s token file which VQGAN's codes it holds (its run and checkpoint
+    sha256) and what it encoded, so that a run of another VQGAN refuses it as it refuses an
+    application's tokens."""
     import json
 
     from archcomplete.files import replacing
 
     path = encode_sidecar_path(tokens)
-    record = {"app": "encode", "results": [Path(tokens).name], "vqgan_run": str(vqgan_run), "input": input_spec,
-              "input_sha256": input_sha256}
+    record = {"app": "encode", "results": [Path(tokens).name], "vqgan_run": str(vqgan_run),
+              "vqgan_sha256": vqgan_sha256, "input": input_spec, "input_sha256": input_sha256}
     with replacing(path, suffix=".tmp.json") as tmp:
         tmp.write_text(json.dumps(record, indent=1) + "\n")
     return path
@@ -112,10 +114,13 @@ def _encode_sidecar(tokens: Path) -> tuple[Path, dict] | None:
     return (path, data) if data is not None and data.get("app") == "encode" else None
 
 
-def refuse_tokens_of_another_vqgan(tokens: Path, vqgan_run: str, whose: str) -> None:
+def refuse_tokens_of_another_vqgan(tokens: Path, vqgan_run: str, whose: str, vqgan_sha256: str | None = None) -> None:
     """Refuse a token file whose sidecar (an application's, or ``encode``'s) names another VQGAN
     than ``vqgan_run`` (``whose``: what uses it): its ids index another codebook, and bred or
-    decoded as they are they make noise. A token file without a sidecar is taken as it is."""
+    decoded as they are they make noise. A sidecar that records its VQGAN's checkpoint sha256
+    is judged by it, given ``vqgan_sha256`` (the same VQGAN copied elsewhere is the same; one
+    trained on since, in the same place, is another); else by the run's place. A token file
+    without a sidecar is taken as it is."""
     from archcomplete.errors import InputError
     from archcomplete.pretrained import run_folder
 
@@ -130,7 +135,16 @@ def refuse_tokens_of_another_vqgan(tokens: Path, vqgan_run: str, whose: str) -> 
     theirs = found[1].get("vqgan_run") if found is not None else None
     if found is None or theirs is None:
         return
-    if run_folder(str(theirs), "vqgan").resolve() != run_folder(str(vqgan_run), "vqgan").resolve():
+    their_sha = found[1].get("vqgan_sha256")
+    same_place = run_folder(str(theirs), "vqgan").resolve() == run_folder(str(vqgan_run), "vqgan").resolve()
+    if their_sha and vqgan_sha256:
+        if their_sha == vqgan_sha256:
+            return
+        if same_place:
+            raise InputError(tokens, f"its tokens are codes of the VQGAN {theirs} as it was when they were made "
+                                     f"(checkpoint sha256 {their_sha[:12]}, {found[0].name}), and it has changed "
+                                     f"since (sha256 {vqgan_sha256[:12]}), {whose}; {advice}")
+    if not same_place:
         raise InputError(tokens, f"its tokens are codes of the VQGAN {theirs} ({found[0].name}), not of "
                                  f"{vqgan_run}, {whose}; {advice}")
 

@@ -109,7 +109,7 @@ def _finish(app_name: str, grids, ids, out: Path, params: dict, ups, detail, mod
     results' tokens are (``provenance.refuse_tokens_of_another_vqgan`` reads it)."""
     from archcomplete.apps.designs import write_results
 
-    write_results(grids, ids, out, app_name, {**params, "vqgan_run": models.vqgan_run}, ups, detail,
+    write_results(grids, ids, out, app_name, {**params, **models.provenance()}, ups, detail,
                   sidecar_name=sidecar, ifc=ifc, progress=models.progress)
     empty = sum(1 for g in grids if not g.any())
     out_console.print(f"wrote {len(grids)} {app_name} result{'' if len(grids) == 1 else 's'} to {out}"

@@ -35,13 +35,15 @@ def encode_cmd(
     from archcomplete.formats.tokens import tokens_path, write_tokens
     from archcomplete.pretrained import run_folder, run_name
     from archcomplete.train.inference import load_vqgan
+    from archcomplete.train.runs import checkpoint_digest
 
     check_output_place(out, folder=False)   # never into a store; refused before the work
     ids = encode_design(load_vqgan(run), design_grid(grid_path, say=note, ingest=house_ingest(unit, up, force)))
     encode_sidecar_path(tokens_path(out)).unlink(missing_ok=True)   # no earlier run's record beside new tokens
     out = write_tokens(out, ids)
     vqgan = run_name(run_folder(run, "vqgan").resolve())   # pretrained:vqgan, or the run's absolute path
-    sidecar = write_encode_sidecar(out, vqgan, grid_path, input_sha256(grid_path))
+    sidecar = write_encode_sidecar(out, vqgan, grid_path, input_sha256(grid_path),
+                                   checkpoint_digest(run_folder(run, "vqgan")))
     out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens "
                       f"(its VQGAN recorded in {sidecar.name})")
 
@@ -57,10 +59,12 @@ def decode_cmd(
     from archcomplete.apps.decoding import decode_token_file
     from archcomplete.apps.export import check_grid_output, write_grid_output
     from archcomplete.apps.provenance import refuse_tokens_of_another_vqgan
+    from archcomplete.pretrained import run_folder
     from archcomplete.train.inference import load_vqgan
+    from archcomplete.train.runs import checkpoint_digest
 
     check_grid_output(out, tokens)
-    refuse_tokens_of_another_vqgan(tokens, run, "the run given")
+    refuse_tokens_of_another_vqgan(tokens, run, "the run given", checkpoint_digest(run_folder(run, "vqgan")))
     grid = decode_token_file(load_vqgan(run), tokens)
     write_grid_output(grid, out, tokens)
     out_console.print(f"{tokens} -> {out}: {int(grid.occ.sum())} mass voxels")
