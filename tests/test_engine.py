@@ -158,6 +158,28 @@ def test_a_run_resumes_only_on_the_houses_it_trained_on(store, store2, tmp_path)
     assert (run / "checkpoint.pt").read_bytes() == before
 
 
+def test_a_run_resumed_in_another_precision_records_both(store, tmp_path):
+    """A run may be resumed on other hardware, where ``auto`` picks another precision: its
+    checkpoint and its model card record each stretch ([first step, precision]), not only the
+    last one."""
+    from archcomplete.train.export import export_run
+
+    run = tmp_path / "run"
+    train(vqgan_recipe(store), MICRO.replace(precision="fp32"), run, max_steps=2, progress=False)
+    assert load_checkpoint(run / "checkpoint.pt", "vqgan")["precisions"] == [[0, "fp32"]]
+    train(vqgan_recipe(store), MICRO.replace(precision="bf16"), run, max_steps=3, resume=True, progress=False)
+    train(vqgan_recipe(store), MICRO.replace(precision="bf16"), run, max_steps=4, resume=True, progress=False)
+    state = load_checkpoint(run / "checkpoint.pt", "vqgan")
+    assert state["step"] == 4 and state["precision"] == "bf16"
+    assert state["precisions"] == [[0, "fp32"], [2, "bf16"]]
+    card = json.loads((export_run(run, tmp_path / "shipped", {"model": "vqgan"}).parent / "card.json").read_text())
+    assert card["precision"] == "bf16" and card["precisions"] == [[0, "fp32"], [2, "bf16"]]
+    old = {k: v for k, v in state.items() if k not in ("format", "precisions")}   # a run from before the record
+    save_checkpoint(run / "checkpoint.pt", old)
+    train(vqgan_recipe(store), MICRO.replace(precision="fp32"), run, max_steps=5, resume=True, progress=False)
+    assert load_checkpoint(run / "checkpoint.pt", "vqgan")["precisions"] == [[0, "bf16"], [4, "fp32"]]
+
+
 def _ddp_worker(rank: int, world: int, port: int, store: str, run: str) -> None:
     os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port),
                       LOCAL_RANK=str(rank))

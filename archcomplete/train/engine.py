@@ -95,6 +95,8 @@ class Engine:
         self.micro = per_rank // cfg.grad_accum
         self.step = 0
         self.precision = numerics.resolve(cfg.precision, device)   # what this run computes in
+        self.precisions = [[0, self.precision]]   # [first step, precision] of each stretch: a run resumed
+                                                  # on other hardware may have computed in two
         self.init_from: dict | None = None                           # the run it started from, if any
         self.inherited: tuple[str, ...] | None = ()   # the sources those weights had seen (split.py)
         self.doing = "starting"       # what a fault interrupted, for its one-line report
@@ -106,6 +108,7 @@ class Engine:
             "step": self.step,
             "config": json.loads(json.dumps(asdict(self.cfg), default=str)),
             "precision": self.precision,
+            "precisions": self.precisions,
             "init_from": self.init_from,
             "metadata": self.metadata(),
             "modules": {k: _unwrap(m).state_dict() for k, m in self.recipe.modules.items()},
@@ -143,6 +146,10 @@ class Engine:
         if self.device.type == "cuda" and len(state["rng"]["cuda"]):
             torch.cuda.set_rng_state(state["rng"]["cuda"])
         self.step = int(state["step"])
+        had = state.get("precisions") or ([[0, state["precision"]]] if state.get("precision") else [])
+        self.precisions = [list(x) for x in had] or [[0, self.precision]]
+        if self.precisions[-1][1] != self.precision:   # resumed in another precision: the record keeps both
+            self.precisions.append([self.step, self.precision])
         self.init_from = state.get("init_from")
         recorded = (state.get("metadata") or {}).get(METADATA_KEY)
         self.inherited = Split.from_dict(recorded).inherited if recorded else ()

@@ -66,6 +66,7 @@ def export_run(run: str | Path, folder: str | Path, card: dict, vqgan_ref: str |
                                                  if k != "format"})
     full = {"model": card.get("model"), "kind": state["kind"], "steps": state["step"],
             "precision": state.get("precision"), "parameters": parameter_count(state),
+            **({"precisions": state["precisions"]} if len(state.get("precisions") or []) > 1 else {}),
             "sha256": sha256_of(path), "bytes": path.stat().st_size,
             "source_run": str(Path(run).resolve()), "source_sha256": sha256_of(Path(run) / CHECKPOINT),
             "machine": machine(), **card}
@@ -96,7 +97,7 @@ def card_markdown(card: dict) -> str:
         if card.get(key):
             lines += [str(card[key]), ""]
     lines += ["| | |", "|---|---|"]
-    for key in ("preset", "steps", "parameters", "precision", "seed", "wall_s", "data", "training_houses",
+    for key in ("preset", "steps", "parameters", "precision", "precisions", "seed", "wall_s", "data", "training_houses",
                 "heldout", "machine", "sha256", "bytes"):
         if key in card:
             value = card[key]
