@@ -25,6 +25,7 @@ def _tracked(folder: str) -> set[str]:
     return {line for line in out.splitlines() if line}
 
 
+@pytest.mark.slow
 def test_the_wheel_holds_the_package_and_samples_with_the_shipped_models_on_its_own(tmp_path):
     import shutil
 
