@@ -22,6 +22,8 @@ from prefect.artifacts import create_markdown_artifact, create_table_artifact
 from archcomplete.faults import Fault
 from flows.executables import console_script
 
+STOP_WITH_PARENT = Path(__file__).with_name("stop_with_parent.py")
+
 
 def torchrun_command(args: list[str], nproc_per_node: int = 1) -> list[str]:
     """The command line of one training run; torchrun (standalone rendezvous) when N > 1."""
@@ -56,8 +58,10 @@ def launch(args: list[str], nproc_per_node: int = 1, devices: str | None = None,
     cmd = torchrun_command(args, nproc_per_node)
     log = get_run_logger()
     log.info("launching %s%s", " ".join(cmd), f" on CUDA_VISIBLE_DEVICES={devices}" if devices is not None else "")
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=training_env(devices, threads, nproc_per_node, thread_share))
+    env = training_env(devices, threads, nproc_per_node, thread_share) | {"ARCHCOMPLETE_LAUNCHER_PID": str(os.getpid())}
+    # stopped at a checkpoint if this process dies outright (flows/stop_with_parent.py)
+    proc = subprocess.Popen([sys.executable, str(STOP_WITH_PARENT), *cmd], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env)
     tail: deque[str] = deque(maxlen=200)
     for line in proc.stdout:
         if line.strip():

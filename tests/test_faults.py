@@ -224,6 +224,44 @@ def test_a_killed_trainer_is_one_line_naming_its_run_and_checkpoint(tmp_path, mo
     assert launch_mod.killed_by(1, [stopped, ""]) == "SIGINT"   # a trainer that stopped at a checkpoint
 
 
+@pytest.mark.parametrize("guarded", [True, False])
+def test_a_trainer_whose_launcher_dies_outright_gets_the_sigterm_it_stops_on(tmp_path, guarded):
+    """A flow run's process killed outright (SIGKILL after Prefect's grace period, the OOM
+    killer) left its trainer running unsupervised. Started as ``launch`` starts it, through
+    flows/stop_with_parent.py, the trainer gets SIGTERM when its launcher dies: the signal the
+    engine stops on at a checkpoint. Without it (the second case) the trainer runs on."""
+    import signal
+    import time
+
+    guard = Path(__file__).resolve().parents[1] / "flows" / "stop_with_parent.py"
+    got = tmp_path / "got"
+    trainer = ("import pathlib, signal, sys, time; "
+               f"signal.signal(signal.SIGTERM, lambda *a: (pathlib.Path({str(got)!r}).write_text('SIGTERM'), "
+               "sys.exit(0))); print('ready', flush=True); time.sleep(30)")
+    cmd = [sys.executable, "-c", trainer]
+    launcher = ("import os, subprocess, sys, time; "
+                f"p = subprocess.Popen({([sys.executable, str(guard)] if guarded else []) + cmd!r}, "
+                "env={**os.environ, 'ARCHCOMPLETE_LAUNCHER_PID': str(os.getpid())}, stdout=subprocess.PIPE, text=True); "
+                "p.stdout.readline(); print(p.pid, flush=True); time.sleep(30)")
+    proc = subprocess.Popen([sys.executable, "-c", launcher], stdout=subprocess.PIPE, text=True)
+    child = int(proc.stdout.readline())          # the trainer is up and has its handler
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 10
+    while guarded and not got.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    try:
+        if guarded:
+            assert got.read_text() == "SIGTERM"
+        else:
+            time.sleep(0.5)
+            os.kill(child, 0)                     # still running, with no one reading its output
+            assert not got.exists()
+    finally:
+        if not guarded:
+            os.kill(child, signal.SIGKILL)
+
+
 def test_causes_are_found_through_the_exception_chain():
     import errno
 
