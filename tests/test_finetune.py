@@ -217,3 +217,33 @@ def test_a_resume_is_refused_only_for_another_network_or_diffusion(tmp_path):
     del run["config"]["ddpm"]["prediction"]                 # a run from before x0 prediction existed: eps
     with pytest.raises(InputError, match="ddpm.prediction eps in the run, x0 in this config"):
         check_resumable(level, run, path)
+
+
+def test_a_transformer_fine_tuned_on_another_vqgans_codes_is_warned(store2, tiny_stage1, tmp_path):
+    """A transformer learns one VQGAN's codes. Fine-tuned on the tokens of a VQGAN with another
+    encoder or codebook (one trained from scratch), it starts from weights that read them as
+    other shapes: one warning line, and the run trains. The tokens of a VQGAN that trained its
+    decoder only (the demo's) are its codes: no warning, though its checkpoint differs."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+    from archcomplete.train.checkpoint import save_checkpoint
+    from archcomplete.train.init import other_codes
+
+    vq, _ = tiny_stage1
+    res = CliRunner().invoke(app, ["train", "transformer", "--data", str(store2), "--preset", "finetune",
+                                   "--max-steps", "1", "--init-from", "pretrained", "--vqgan", str(vq),
+                                   "--out", str(tmp_path / "other")])
+    warned = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
+    assert res.exit_code == 0 and warned == [
+        f"warning: the transformer pretrained learnt the codes of the VQGAN pretrained:vqgan, and {vq} encodes "
+        "houses to other codes (another encoder or codebook): the weights this run starts from read its tokens as "
+        "other shapes; start from a transformer of its codes, or from none"], res.output
+    assert other_codes("pretrained", "pretrained") is None
+    state = load_checkpoint(run_folder("pretrained", "vqgan") / "checkpoint.pt", "vqgan")
+    weights = state["modules"]["vqgan"]
+    for part in ("decoder", "encoder"):             # a decoder trained on, then an encoder
+        changed = next(k for k in weights if k.startswith(f"{part}.") and weights[k].is_floating_point())
+        weights[changed] = weights[changed] + 1.0
+        save_checkpoint(tmp_path / part / "checkpoint.pt", {k: v for k, v in state.items() if k != "format"})
+        assert (other_codes("pretrained", tmp_path / part) is None) == (part == "decoder")

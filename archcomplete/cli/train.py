@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from archcomplete.cli.common import DataOpt, guard, out_console
+from archcomplete.cli.common import DataOpt, guard, note, out_console
 from archcomplete.errors import InputError, OptionError
 from archcomplete.seeds import SEED_MAX
 from archcomplete.store.hold import StoreHold
@@ -153,6 +153,12 @@ def train_transformer_cmd(
 
     cfg = _with_options(run_config("transformer", preset_name, config_file, overrides=overrides), max_steps, seed,
                         ckpt_every, log_every, precision)
+    if init_from is not None and not (resume and (out / "checkpoint.pt").exists()):   # said once, as the run starts
+        from archcomplete.train.init import other_codes
+
+        said = other_codes(init_from, vqgan)
+        if said:
+            note(f"warning: {said}")
     with StoreHold(data, exclusive=False):   # no data build replaces the store under the run
         metrics = train(transformer_recipe(str(data), str(vqgan), str(out), _split(data, holdout)), cfg, out,
                         resume=resume, init_from=init_from)

@@ -160,6 +160,32 @@ def check_same_data(state: dict, metadata: dict, path: Path) -> None:
                                "trained on, or start a new run from its weights with --init-from")
 
 
+def other_codes(init_from: str | Path, vqgan_run: str | Path) -> str | None:
+    """Why a transformer started from ``init_from`` would read ``vqgan_run``'s tokens as other
+    shapes, or None. A transformer learns one VQGAN's codes: those its encoder and codebook make
+    (a VQGAN that trained its decoder only, the demo's, keeps them). Another VQGAN's tokens are
+    other codes, and fine-tuning on them starts from weights that mean nothing for them. None
+    as well where the source's VQGAN is not at hand to compare."""
+    import torch
+
+    from archcomplete.train.inference import transformers_vqgan
+
+    path = run_folder(init_from, "transformer") / CHECKPOINT
+    state = load_checkpoint(path, kind="transformer")
+    try:
+        theirs = transformers_vqgan(path.parent, state.get("metadata") or {})
+    except (InputError, KeyError):
+        return None
+    a = load_checkpoint(run_folder(theirs, "vqgan") / CHECKPOINT, kind="vqgan")["modules"]["vqgan"]
+    b = load_checkpoint(run_folder(vqgan_run, "vqgan") / CHECKPOINT, kind="vqgan")["modules"]["vqgan"]
+    coding = [k for k in a if k.startswith("encoder.") or k == "quantizer.codebook.weight"]
+    if all(k in b and a[k].shape == b[k].shape and torch.equal(a[k].float(), b[k].float()) for k in coding):
+        return None
+    return (f"the transformer {init_from} learnt the codes of the VQGAN {theirs}, and {vqgan_run} encodes houses to "
+            "other codes (another encoder or codebook): the weights this run starts from read its tokens as other "
+            "shapes; start from a transformer of its codes, or from none")
+
+
 def load_weights(modules: dict, state: dict, path: Path) -> None:
     """The source's weights into the recipe's modules; a module the source lacks starts from
     the one it has instead (a shipped level keeps only its EMA: the network starts from it)."""
