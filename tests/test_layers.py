@@ -29,8 +29,8 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("models", ("archcomplete.models",)),
     ("train/upsample", ("archcomplete.train", "archcomplete.upsample", "archcomplete.pretrained")),
     ("apps/evaluate", ("archcomplete.apps", "archcomplete.evaluate", "archcomplete.viewer", "archcomplete.tour")),
-    # entry points: a __main__ is a command line (torchrun -m archcomplete.train)
-    ("flows/cli", ("archcomplete.cli", "archcomplete.train.__main__", "flows")),
+    # entry points: a __main__ is a command line (torchrun -m archcomplete.train, python -m archcomplete)
+    ("flows/cli", ("archcomplete.cli", "archcomplete.__main__", "archcomplete.train.__main__", "flows")),
 ]
 RANK = {name: i for i, (name, _) in enumerate(LAYERS)}
 
