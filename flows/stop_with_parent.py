@@ -22,7 +22,8 @@ PR_SET_PDEATHSIG = 1
 
 def stop_with_parent(parent: int) -> bool:
     """Ask for SIGTERM when ``parent`` (the process that started this one) dies; False if it
-    already has (this process now belongs to another) or the request is not possible here."""
+    already has (this process now belongs to another). True where the request is not possible
+    (not Linux, or a sandbox without ``prctl``): the command then runs as it did before."""
     if not sys.platform.startswith("linux"):
         return True
     try:
