@@ -41,12 +41,8 @@ class Models:
 
         self.run, self.progress = str(run), progress   # progress: what the applications report on long runs
         self.gpt, meta = load_gpt(run)
-        self.vqgan_run = meta["vqgan_run"]
+        self.vqgan_run, self.vqgan_sha256 = meta["vqgan_run"], meta["vqgan_sha256"]   # results' sidecars record both
         self.vq = load_vqgan(self.vqgan_run)
-        from archcomplete.pretrained import run_folder
-        from archcomplete.train.runs import checkpoint_digest
-
-        self.vqgan_sha256 = checkpoint_digest(run_folder(self.vqgan_run, "vqgan"))   # results' sidecars record it
 
     def provenance(self) -> dict:
         """What a result's sidecar records of the VQGAN its tokens are codes of: the run and its checkpoint's sha256."""

@@ -41,9 +41,9 @@ def encode_cmd(
     ids = encode_design(load_vqgan(run), design_grid(grid_path, say=note, ingest=house_ingest(unit, up, force)))
     encode_sidecar_path(tokens_path(out)).unlink(missing_ok=True)   # no earlier run's record beside new tokens
     out = write_tokens(out, ids)
-    vqgan = run_name(run_folder(run, "vqgan").resolve())   # pretrained:vqgan, or the run's absolute path
-    sidecar = write_encode_sidecar(out, vqgan, grid_path, input_sha256(grid_path),
-                                   checkpoint_digest(run_folder(run, "vqgan")))
+    folder = run_folder(run, "vqgan")
+    vqgan = run_name(folder.resolve())   # pretrained:vqgan, or the run's absolute path
+    sidecar = write_encode_sidecar(out, vqgan, grid_path, input_sha256(grid_path), checkpoint_digest(folder))
     out_console.print(f"{grid_path} -> {out}: {len(np.unique(ids))} distinct codes of 512 tokens "
                       f"(its VQGAN recorded in {sidecar.name})")
 

@@ -37,37 +37,39 @@ def load_vqgan(run: str | Path, device: str | torch.device = "cpu") -> VQGAN:
 
 
 def load_gpt(run: str | Path, device: str | torch.device = "cpu") -> tuple[MiniGPT, dict]:
-    """The transformer and its checkpoint metadata, whose ``vqgan_run`` is the VQGAN run to
-    sample with (``transformers_vqgan``: found and checked); ``pretrained`` names the shipped one."""
+    """The transformer and its checkpoint metadata, whose ``vqgan_run`` and ``vqgan_sha256``
+    are the VQGAN run to sample with and its checkpoint's sha256 (``transformers_vqgan``: found
+    and checked); ``pretrained`` names the shipped one."""
     folder = run_folder(run, "transformer")
     state = load_checkpoint(folder / CHECKPOINT, kind="transformer")
     model = MiniGPT(_shape(GPTShape, state["config"]["gpt"]["shape"]))
     model.load_state_dict(state["modules"]["gpt"])
     meta = dict(state["metadata"])
-    meta["vqgan_run"] = transformers_vqgan(folder, meta)
+    meta["vqgan_run"], meta["vqgan_sha256"] = transformers_vqgan(folder, meta)
     return model.to(device).eval(), meta
 
 
-def transformers_vqgan(folder: Path, meta: dict) -> str:
-    """The VQGAN run whose tokens the transformer in ``folder`` learnt, as its checkpoint records
-    it (``meta``: the run's path and its checkpoint's sha256). It is looked for where it was, then
-    beside the transformer under the same name (a runs folder copied to another machine), then
-    as the shipped VQGAN (a run trained on it in another install), and taken only with the
-    sha256 the transformer recorded: a VQGAN trained on since decodes the same tokens to other
-    shapes, with no sign in the samples. The shipped transformer names the shipped VQGAN, which
-    ships with it; a run from before the sha256 was recorded names its VQGAN unchecked."""
-    from archcomplete.files import sha256_of
+def transformers_vqgan(folder: Path, meta: dict) -> tuple[str, str]:
+    """The VQGAN run whose tokens the transformer in ``folder`` learnt, and the sha256 of its
+    checkpoint, as the transformer's checkpoint records them (``meta``). It is looked for where
+    it was, then beside the transformer under the same name (a runs folder copied to another
+    machine), then as the shipped VQGAN (a run trained on it in another install), and taken
+    only with the sha256 the transformer recorded: a VQGAN trained on since decodes the same
+    tokens to other shapes, with no sign in the samples. The shipped transformer names the
+    shipped VQGAN, which ships with it, and a run from before the sha256 was recorded names its
+    VQGAN: both are taken unchecked, with the sha256 of the checkpoint there."""
     from archcomplete.pretrained import run_name
+    from archcomplete.train.runs import checkpoint_digest
 
     recorded, digest = str(meta["vqgan_run"]), meta.get("vqgan_sha256")
-    if not digest or run_name(folder).startswith(PRETRAINED):
-        return recorded
     where = run_folder(recorded, "vqgan")
+    if not digest or run_name(folder).startswith(PRETRAINED):   # unchecked: the sha256 of what is there
+        return recorded, checkpoint_digest(where)
     places = [where, folder.parent / where.name, shipped_run("vqgan")]
     present = [p for p in dict.fromkeys(places) if (p / CHECKPOINT).is_file()]
     for place in present:
-        if sha256_of(place / CHECKPOINT) == digest:
-            return recorded if place == where else str(place)
+        if checkpoint_digest(place) == digest:
+            return (recorded if place == where else str(place)), digest
     said = f"its tokens are codes of the VQGAN run {recorded} (sha256 {digest[:12]}) as it was when it trained"
     changed = [p for p in present if p == where or p != places[2]]   # the run by its name, with another checkpoint
     if changed:

@@ -173,7 +173,7 @@ def other_codes(init_from: str | Path, vqgan_run: str | Path) -> str | None:
     path = run_folder(init_from, "transformer") / CHECKPOINT
     state = load_checkpoint(path, kind="transformer")
     try:
-        theirs = transformers_vqgan(path.parent, state.get("metadata") or {})
+        theirs, _ = transformers_vqgan(path.parent, state.get("metadata") or {})
     except (InputError, KeyError):
         return None
     a = load_checkpoint(run_folder(theirs, "vqgan") / CHECKPOINT, kind="vqgan")["modules"]["vqgan"]
