@@ -188,11 +188,14 @@ def _ddp_worker(rank: int, world: int, port: int, store: str, run: str) -> None:
     torch.distributed.destroy_process_group()
 
 
-def test_two_gloo_processes_match_one_process_with_the_doubled_batch(store, tmp_path):
+def test_two_gloo_processes_match_one_process_with_the_doubled_batch(store, tmp_path, capfd):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     mp.start_processes(_ddp_worker, args=(2, port, store, str(tmp_path / "ddp")), nprocs=2, start_method="spawn")
+    # the VQGAN's rank-local buffers are asked for as this torch asks (train/data_parallel.py), not
+    # by the deprecated broadcast_buffers=False, whose FutureWarning each rank printed per module
+    assert "FutureWarning" not in capfd.readouterr().err
     single = tmp_path / "single"   # like with like: fp32 both (bf16 rounds the two splits apart by ~5e-4)
     train(vqgan_recipe(store), MICRO.replace(batch_size=2, max_steps=3, precision="fp32"), single, progress=False)
     for ra, rb in zip(_losses(tmp_path / "ddp"), _losses(single)):

@@ -14,6 +14,7 @@ import torch
 from archcomplete.errors import InputError, OptionError
 from archcomplete.models.transformer import MiniGPT
 from archcomplete.train.config import TrainConfig
+from archcomplete.train.data_parallel import data_parallel
 from archcomplete.train.split import METADATA_KEY, Split, as_split
 
 
@@ -44,9 +45,7 @@ class TransformerRecipe:
         return self.meta
 
     def wrap_ddp(self, device: torch.device) -> None:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-
-        self.model = self.modules["gpt"] = DDP(self.model, device_ids=[device.index] if device.type == "cuda" else None)
+        self.model = self.modules["gpt"] = data_parallel(self.model, device)
 
     def batch(self, indices: list[int], device: torch.device) -> torch.Tensor:
         return self.tokens[indices].to(device)

@@ -19,6 +19,7 @@ from archcomplete.models.unet3d import UNet3D
 from archcomplete.seeds import torch_seed
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.data import StorePatchPairs, crop_pairs
+from archcomplete.train.data_parallel import data_parallel
 from archcomplete.train.split import METADATA_KEY, Split, as_split
 
 
@@ -47,9 +48,7 @@ class UpsamplerRecipe:
                 "store": self.data.path, "patch_pairs": len(self.data), METADATA_KEY: self.split.to_dict()}
 
     def wrap_ddp(self, device: torch.device) -> None:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-
-        self.model = self.modules["unet"] = DDP(self.model, device_ids=[device.index] if device.type == "cuda" else None)
+        self.model = self.modules["unet"] = data_parallel(self.model, device)
 
     def batch(self, indices: list[int], device: torch.device):
         coarse, fine = self.data.many(indices)

@@ -19,6 +19,7 @@ from archcomplete.train.augment import draw_turn, turn, turned_bounds
 from archcomplete.train.box import Box, bounds_box
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.data import StoreHouses
+from archcomplete.train.data_parallel import data_parallel
 from archcomplete.train.split import METADATA_KEY, Split, as_split
 
 
@@ -89,11 +90,8 @@ class VQGANRecipe:
                 "houses": len(self.data), METADATA_KEY: self.split.to_dict(), "training_box": box}
 
     def wrap_ddp(self, device: torch.device) -> None:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-
-        ids = [device.index] if device.type == "cuda" else None
-        self.model = self.modules["vqgan"] = DDP(self.model, device_ids=ids, broadcast_buffers=False)
-        self.disc = self.modules["disc"] = DDP(self.disc, device_ids=ids, broadcast_buffers=False)
+        self.model = self.modules["vqgan"] = data_parallel(self.model, device, sync_buffers_in_forward=False)
+        self.disc = self.modules["disc"] = data_parallel(self.disc, device, sync_buffers_in_forward=False)
 
     def plan(self, indices: list[int], step: int = 0) -> StepPlan:
         """The box of a step, from its whole (global) batch (the batch's own with box_per_batch),
