@@ -104,6 +104,8 @@ def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", proc
     replaces a store of other inputs and resumes one of the same. With ``retrain_deployment``
     (e.g. ``archcomplete-retrain/retrain``) a valid store then triggers that deployment."""
     cfg = lib.BuildConfig(augment=augment, seed=seed, houses_per_shard=houses_per_shard)
+    if dask_address:    # one line now, not a retried timeout per shard once the store exists
+        lib.connect_scheduler(dask_address).close()
     with StoreHold(out, exclusive=True) as hold:   # one writer, and no reader, while it is built
         store, shards = plan_store(list(sources or []), out, procedural, cfg, overwrite)
         lib.hold_prepared(hold, store, [job for shard in shards for job in shard], cfg)

@@ -337,6 +337,34 @@ def test_build_on_an_existing_scheduler_by_address(clean, tmp_path):
     _assert_same(clean, out)
 
 
+def test_a_scheduler_address_that_is_wrong_or_silent_is_refused_in_one_line_before_the_store_exists(tmp_path):
+    """A mistyped --dask-address ended in Dask's traceback, and one where nothing listened in
+    "the connection to a Dask worker or scheduler was lost" 30 s later; both after the store
+    was made. The data-build flow would have tried each shard three times."""
+    import socket
+
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+    from archcomplete.dataset.build import connect_scheduler
+    from archcomplete.errors import OptionError
+    from flows.data import data_build
+
+    out = tmp_path / "ds.zarr"
+    res = CliRunner().invoke(app, ["data", "build", "--procedural", "1", "--dask-address", "127.0.0.1", "--out", str(out)])
+    assert res.exit_code == 2 and res.stderr.strip().splitlines() == [
+        "error: Dask scheduler 127.0.0.1: missing port number in address '127.0.0.1' "
+        "(an address reads tcp://HOST:PORT)"], res.stderr
+    with pytest.raises(OptionError, match="unknown address scheme 'http'"):
+        data_build.fn(out=str(out), procedural=1, dask_address="http://127.0.0.1:8787")
+    assert not out.exists()
+    with socket.socket() as s:           # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(OptionError, match=rf"tcp://127.0.0.1:{port}: nothing answered there within 1 s; start"):
+        connect_scheduler(f"tcp://127.0.0.1:{port}", timeout_s=1)
+
+
 def test_two_build_clusters_at_once_listen_on_loopback_only_and_not_on_8787():
     """The scheduler of a build's cluster serves HTTP even without a dashboard: on 8787 it made
     a second build beside the first warn that the port was taken."""

@@ -25,7 +25,7 @@ from archcomplete import __version__
 from archcomplete.dataset.augment import Augmentation, apply_to_grid, apply_to_points, draw_augmentations
 from archcomplete.dataset.pyramid import chunk_origins, crop_pyramid, sample_surface_points
 from archcomplete.design_space import DESIGN_RESOLUTION, DESIGN_SPACE_M, FINE_PITCH_M, pitch_m
-from archcomplete.errors import InputError, OptionError
+from archcomplete.errors import InputError, OptionError, first_line
 from archcomplete.files import replacing_folder, require_folder_place, sha256_of
 from archcomplete.geometry.ingest import IngestConfig, house_sources
 from archcomplete.geometry.part import DEFAULT_DROP
@@ -437,14 +437,19 @@ def run_build(sources: Sequence[str | Path], out: str | Path, procedural: int = 
     if not jobs:
         raise OptionError("nothing to build: give SOURCE files or folders, or --procedural N")
     where = f"store {out}"
-    with StoreHold(out, exclusive=True) as hold:   # one writer, and no reader, while it is built
-        with fault_context(where, "creating the store", RESUME_ADVICE):
-            store = prepare_store(out, jobs, cfg, overwrite)
-            hold_prepared(hold, store, jobs, cfg)
-        shards = shards_of(jobs, cfg.houses_per_shard)
-        stats = run_shards(store, shards, cfg, workers, dask_address, progress)
-        with fault_context(where, "finalising the store", RESUME_ADVICE):
-            return finalize_store(store, stats)
+    client = connect_scheduler(dask_address) if dask_address else None   # before the store exists
+    try:
+        with StoreHold(out, exclusive=True) as hold:   # one writer, and no reader, while it is built
+            with fault_context(where, "creating the store", RESUME_ADVICE):
+                store = prepare_store(out, jobs, cfg, overwrite)
+                hold_prepared(hold, store, jobs, cfg)
+            shards = shards_of(jobs, cfg.houses_per_shard)
+            stats = run_shards(store, shards, cfg, workers, client, progress)
+            with fault_context(where, "finalising the store", RESUME_ADVICE):
+                return finalize_store(store, stats)
+    finally:
+        if client is not None:
+            client.close()
 
 
 RESUME_ADVICE = ("fix that (free space, permissions, the connection) and run the same command again: the build "
@@ -466,20 +471,38 @@ def local_cluster(workers: int):
                         silence_logs=logging.CRITICAL)
 
 
+SCHEDULER_TIMEOUT_S = 30   # Dask's own default for a connection
+
+
+def connect_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S):
+    """A Dask client of the scheduler at ``address``, or one line (``OptionError``) saying why
+    not. Asked before anything is written: a mistyped address ended in Dask's traceback, and
+    one that did not answer in "the connection ... was lost", each after the store was made."""
+    from dask.distributed import Client
+
+    try:
+        return Client(address, timeout=timeout_s)
+    except ValueError as exc:       # Dask's parse of the address: no port, an unknown scheme
+        raise OptionError(f"Dask scheduler {address}: {first_line(exc)} (an address reads tcp://HOST:PORT)") \
+            from exc
+    except (OSError, TimeoutError) as exc:
+        raise OptionError(f"Dask scheduler {address}: nothing answered there within {timeout_s:g} s; start the "
+                          "scheduler or correct the address (the store was not touched)") from exc
+
+
 def run_shards(store: str, shards: Sequence[Sequence[HouseJob]], cfg: BuildConfig, workers: int,
-               dask_address: str | None, progress: Callable[[int, int], None] | None = None) -> list[dict]:
-    """One Dask task per shard (so one writer per shard), results gathered as they finish."""
+               client=None, progress: Callable[[int, int], None] | None = None) -> list[dict]:
+    """One Dask task per shard (so one writer per shard), results gathered as they finish; on
+    ``client``'s cluster, or on a local cluster of ``workers`` processes started for them."""
     from dask.distributed import Client, as_completed
 
     from archcomplete.faults import fault_context
 
     step = progress or (lambda done, total: None)
-    cluster = None
-    if dask_address:
-        client = Client(dask_address)
-    else:
+    cluster = own_client = None
+    if client is None:
         cluster = local_cluster(workers)
-        client = Client(cluster)
+        client = own_client = Client(cluster)
     try:
         futures = {client.submit(build_shard, store, s_i, list(jobs), cfg, key=f"shard-{s_i}-{store}", pure=False): s_i
                    for s_i, jobs in enumerate(shards)}
@@ -491,6 +514,7 @@ def run_shards(store: str, shards: Sequence[Sequence[HouseJob]], cfg: BuildConfi
             step(k, len(futures))
         return results
     finally:
-        client.close()
+        if own_client is not None:
+            own_client.close()
         if cluster is not None:
             cluster.close()
