@@ -32,6 +32,11 @@ def first_line(exc: BaseException, limit: int | None = 120) -> str:
     return line if limit is None else line[:limit]
 
 
+def a_or_an(word: str) -> str:
+    """``word`` after its article, for refusals that name a kind: "an upsampler", "a vqgan"."""
+    return f"{'an' if word[:1].lower() in ('a', 'e', 'i', 'o', 'u') else 'a'} {word}"
+
+
 YAML_MAX_VALUES = 100_000   # a config is a page of settings; the check costs milliseconds
 
 

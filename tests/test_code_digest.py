@@ -193,6 +193,22 @@ def test_a_bad_config_file_is_one_line(tmp_path, change, message):
     assert str(info.value).startswith(f"{path}: ") and "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize("model, expected, message", [
+    ("upsampler1", "vqgan", "an upsampler config, expected vqgan"),   # it said "a upsampler config"
+    ("vqgan", "upsampler", "a vqgan config, expected upsampler"),
+])
+def test_another_models_config_file_is_refused_by_its_kind(tmp_path, model, expected, message):
+    from archcomplete.errors import InputError
+    from archcomplete.train.config_file import read_train_config
+    from flows.pipeline import resolved_config
+
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(resolved_config(model, "tiny", None)))
+    with pytest.raises(InputError) as info:
+        read_train_config(path, expected)
+    assert str(info.value) == f"{path}: {message}"
+
+
 def test_a_spurious_ast_recursion_error_is_parsed_again(tmp_path, monkeypatch):
     """CPython 3.11 can fail a parse made while another thread parses (python/cpython#106905):
     a flow's step keys must not fail with it."""

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, a_or_an
 from archcomplete.files import replacing
 
 FORMAT = "archcomplete.checkpoint/1"
@@ -48,8 +48,7 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
         raise InputError(path, "not an archcomplete checkpoint")
     if kind is not None and state.get("kind") != kind:
         found = str(state.get("kind"))
-        raise InputError(path, f"{'an' if found[:1] in ('a', 'e', 'i', 'o', 'u') else 'a'} {found} checkpoint, "
-                               f"expected {kind}")
+        raise InputError(path, f"{a_or_an(found)} checkpoint, expected {kind}")
     return state
 
 

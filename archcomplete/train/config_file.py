@@ -13,7 +13,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from archcomplete.errors import InputError, first_line, parse_json, parse_yaml
+from archcomplete.errors import InputError, a_or_an, first_line, parse_json, parse_yaml
 from archcomplete.files import make_folder, read_config_text
 from archcomplete.settings import from_data
 from archcomplete.train.config import TrainConfig
@@ -50,7 +50,7 @@ def read_train_config(path: str | Path, model: str | None = None) -> TrainConfig
     except ValueError as exc:
         raise InputError(path, str(exc)) from None
     if model is not None and cfg.model != model:
-        raise InputError(path, f"a {cfg.model} config, expected {model}")
+        raise InputError(path, f"{a_or_an(cfg.model)} config, expected {model}")
     return cfg
 
 
