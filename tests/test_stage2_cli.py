@@ -194,8 +194,8 @@ def test_refusals_name_the_problem(runs, tmp_path):
     # a device this machine has not: one line before the models load (was torch's AssertionError)
     absent = [("tpu", "--device must be cpu, cuda or cuda:N, got 'tpu'")]
     if not torch.cuda.is_available():
-        absent.append(("cuda", "--device cuda: this machine has no CUDA device (or torch was built without CUDA); "
-                               "use --device cpu"))
+        absent += [(name, f"--device {name}: this machine has no CUDA device (or torch was built without CUDA); "
+                          "use --device cpu") for name in ("cuda", "cuda:1")]   # cuda:1 was named "cuda"
     for device, said in absent:
         res = runner.invoke(app, ["detail", house, "--upsamplers", str(ups[0]), "--to", "128", "--device", device,
                                   "--out", str(tmp_path / "x.npz")])

@@ -268,8 +268,8 @@ def check_device(device: str) -> None:
     if match[1] == "cuda":
         count = torch.cuda.device_count() if torch.cuda.is_available() else 0
         if count == 0:
-            raise OptionError("--device cuda: this machine has no CUDA device (or torch was built without CUDA); "
-                              "use --device cpu")
+            raise OptionError(f"--device {device}: this machine has no CUDA device (or torch was built without "
+                              "CUDA); use --device cpu")
         if match[2] is not None and int(match[2]) >= count:
             raise OptionError(f"--device {device}: this machine has {count} CUDA device(s), cuda:0 to cuda:{count - 1}")
 
