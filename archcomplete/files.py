@@ -154,7 +154,7 @@ def replacing_folder(target: str | Path, tmp_name: str | None = None) -> Iterato
     tmp = target.with_name(tmp_name or f"{target.name}.tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     if tmp_name is None:
-        _remove_dead_writers_folders(target)
+        remove_dead_writers_folders(target)
     try:
         yield tmp
         if target.exists():
@@ -165,7 +165,7 @@ def replacing_folder(target: str | Path, tmp_name: str | None = None) -> Iterato
         raise
 
 
-def _remove_dead_writers_folders(target: Path) -> None:
+def remove_dead_writers_folders(target: Path) -> None:
     """Remove the ``TARGET.tmpPID`` folders of writers that no longer run (a detail result at
     512^3 killed with SIGKILL or by the OOM killer: no clean-up ran, and the next writer's
     PID differs). A folder whose PID is alive is left: it may be another writer's."""

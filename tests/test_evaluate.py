@@ -311,6 +311,39 @@ def test_a_run_without_heldout_houses_says_so_instead_of_a_heldout_row(runs, tmp
     assert "never seen" not in md
 
 
+def test_an_interrupted_evaluation_leaves_the_earlier_one_as_it_was(runs, tmp_path, monkeypatch):
+    """An evaluation cleared its folder's earlier report and figures as it started, so a Ctrl-C
+    in its minutes of sampling left the folder with neither. Its files now wait in a hidden
+    folder until it is done; a killed one's leftover is removed by the next."""
+    import dataclasses
+
+    import archcomplete.evaluate.suite as suite
+    from archcomplete.evaluate.report import write_report
+
+    _, store, _, gpt = runs
+    out = tmp_path / "eval"
+    cfg = suite.EvalConfig(samples=2, refs=2, points=64, completion_inputs=0, completions=2)
+    write_report(suite.evaluate_models(gpt, store, out, cfg), out)
+    (out / "notes.txt").write_text("mine")
+    earlier = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert {"report.md", "report.html", "tables.json", "samples.png"} <= {str(p) for p in earlier}
+
+    def interrupted(ev, refs, ref_rows):
+        assert (ev.out / "samples.png").is_file() and ev.out.parent == out   # this run's figures, staged
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(suite, "_reconstruction", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        suite.evaluate_models(gpt, store, out, dataclasses.replace(cfg, samples=3))
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == earlier
+    assert not list(out.glob(".evaluation*"))
+    monkeypatch.undo()
+    (out / ".evaluation.tmp999999999" / "views").mkdir(parents=True)     # SIGKILLed: no clean-up ran
+    tables = suite.evaluate_models(gpt, store, out, dataclasses.replace(cfg, samples=3))
+    assert tables["samples"]["generated"] == 3 and not list(out.glob(".evaluation*"))
+    assert not (out / "report.md").exists() and (out / "notes.txt").read_text() == "mine"   # write_report's, next
+
+
 def test_empty_samples_are_counted_not_dropped(runs, tmp_path, monkeypatch):
     """Every other sample made empty at the clean-up: the report gives the empty rate, and
     the set metrics count all samples (the drop-empties variant beside them)."""

@@ -10,9 +10,13 @@ from __future__ import annotations
 import base64
 import html
 import json
+import os
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
-from archcomplete.files import make_folder
+from archcomplete.files import make_folder, remove_dead_writers_folders
 from archcomplete.pretrained import run_name
 
 
@@ -245,6 +249,34 @@ def clear_earlier_evaluation(out: str | Path) -> None:
         for f in views.iterdir():
             if re.fullmatch(r"(sample|completion)_\d{3}\.(npz|png)", f.name):
                 f.unlink()
+
+
+STAGE_NAME = ".evaluation"   # the running evaluation's folder inside its report folder: .evaluation.tmpPID
+
+
+@contextmanager
+def staged_evaluation(out: str | Path) -> Iterator[Path]:
+    """A hidden folder inside ``out`` for the figures and views of the evaluation the block
+    runs. When the block ends they replace the earlier evaluation's (``clear_earlier_evaluation``);
+    when it raises or is interrupted they are removed, and the earlier evaluation stays as it
+    was. Cleared at the start instead, a Ctrl-C in the minutes of sampling left the folder
+    without its report. The report itself is written afterwards (``write_report``)."""
+    out = make_folder(out)
+    remove_dead_writers_folders(out / STAGE_NAME)      # a killed evaluation's (SIGKILL: no clean-up ran)
+    stage = out / f"{STAGE_NAME}.tmp{os.getpid()}"
+    shutil.rmtree(stage, ignore_errors=True)
+    (stage / VIEWS_DIR).mkdir(parents=True)
+    try:
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    clear_earlier_evaluation(out)
+    make_folder(out / VIEWS_DIR)
+    for f in sorted(stage.rglob("*")):
+        if f.is_file():
+            os.replace(f, out / f.relative_to(stage))
+    shutil.rmtree(stage)
 
 
 def save_views(out: str | Path, name: str, grids: list) -> None:

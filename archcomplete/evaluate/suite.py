@@ -14,7 +14,7 @@ import numpy as np
 
 from archcomplete.errors import InputError, OptionError
 from archcomplete.evaluate.config import EvalConfig
-from archcomplete.files import check_output_place, make_folder
+from archcomplete.files import check_output_place
 from archcomplete.models.transformer import MiniGPT
 from archcomplete.models.vqgan import VQGAN
 from archcomplete.train.split import Split
@@ -94,19 +94,20 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     refs = _grids(store, ref_rows)
     if len(refs) < 2:
         raise OptionError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
-    make_folder(out)
-    from archcomplete.evaluate.report import clear_earlier_evaluation
+    from archcomplete.evaluate.report import staged_evaluation
 
-    clear_earlier_evaluation(out)   # this run's report shows this run's designs only
-    ev.tables = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
-                 "store": str(store), "splits": {"transformer": describe(gpt_split, ev.fingerprint),
-                                                 "vqgan": describe(vq_split, ev.fingerprint)},
-                 "references": {"kind": ref_kind, "rows": ref_rows}}
-    _unconditional(ev, refs, ref_rows)
-    _completion(ev)
-    _reconstruction(ev, refs, ref_rows)
-    if upsamplers:
-        _upsamplers(ev, upsamplers)
+    # this run's report shows this run's designs only, and the earlier ones stay until it is done
+    with staged_evaluation(out) as stage:
+        ev.out = stage
+        ev.tables = {"config": asdict(cfg), "transformer_run": str(transformer_run), "vqgan_run": meta["vqgan_run"],
+                     "store": str(store), "splits": {"transformer": describe(gpt_split, ev.fingerprint),
+                                                     "vqgan": describe(vq_split, ev.fingerprint)},
+                     "references": {"kind": ref_kind, "rows": ref_rows}}
+        _unconditional(ev, refs, ref_rows)
+        _completion(ev)
+        _reconstruction(ev, refs, ref_rows)
+        if upsamplers:
+            _upsamplers(ev, upsamplers)
     return ev.tables
 
 
