@@ -16,7 +16,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from archcomplete.files import make_folder, remove_dead_writers_folders
+from archcomplete.files import make_folder, remove_dead_writers_folders, write_text_atomic
 from archcomplete.pretrained import run_name
 
 
@@ -308,8 +308,9 @@ def write_report(tables: dict, out: str | Path, designs: str | Path | None = Non
              "those of the sample sheet, the completions those of the first completion input"
              + (f"; the designs and detailed designs are those in {designs}" if designs else "") + ".")
     page = embed_gallery(to_html(md, images=out), cards, "Designs in 3D", intro)
-    paths["markdown"].write_text(md + (f"\n{len(cards)} designs are shown as interactive 3D models in report.html.\n"
-                                       if cards else ""))
-    paths["html"].write_text(page)
-    paths["tables"].write_text(json.dumps(tables, indent=1, default=str))
+    # each file whole or as it was: the pipeline writes the report again once its designs exist
+    write_text_atomic(paths["tables"], json.dumps(tables, indent=1, default=str))
+    write_text_atomic(paths["html"], page)
+    write_text_atomic(paths["markdown"], md + (f"\n{len(cards)} designs are shown as interactive 3D models in "
+                                               "report.html.\n" if cards else ""))
     return paths
