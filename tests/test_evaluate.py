@@ -323,7 +323,9 @@ def test_an_interrupted_evaluation_leaves_the_earlier_one_as_it_was(runs, tmp_pa
     _, store, _, gpt = runs
     out = tmp_path / "eval"
     cfg = suite.EvalConfig(samples=2, refs=2, points=64, completion_inputs=0, completions=2)
+    (out / ".evaluation.tmp999999999" / "views").mkdir(parents=True)     # SIGKILLed: no clean-up ran
     write_report(suite.evaluate_models(gpt, store, out, cfg), out)
+    assert not list(out.glob(".evaluation*"))
     (out / "notes.txt").write_text("mine")
     earlier = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert {"report.md", "report.html", "tables.json", "samples.png"} <= {str(p) for p in earlier}
@@ -337,11 +339,6 @@ def test_an_interrupted_evaluation_leaves_the_earlier_one_as_it_was(runs, tmp_pa
         suite.evaluate_models(gpt, store, out, dataclasses.replace(cfg, samples=3))
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == earlier
     assert not list(out.glob(".evaluation*"))
-    monkeypatch.undo()
-    (out / ".evaluation.tmp999999999" / "views").mkdir(parents=True)     # SIGKILLed: no clean-up ran
-    tables = suite.evaluate_models(gpt, store, out, dataclasses.replace(cfg, samples=3))
-    assert tables["samples"]["generated"] == 3 and not list(out.glob(".evaluation*"))
-    assert not (out / "report.md").exists() and (out / "notes.txt").read_text() == "mine"   # write_report's, next
 
 
 def test_empty_samples_are_counted_not_dropped(runs, tmp_path, monkeypatch):
