@@ -215,6 +215,32 @@ def test_checkpoints_of_other_kinds_or_corrupt_are_refused(tmp_path):
         load_checkpoint(tmp_path / "foreign.pt")
 
 
+def test_weights_that_do_not_fit_their_model_are_refused_naming_the_first_mismatch(tmp_path):
+    """A transformer checkpoint whose weights did not fit its model ended in torch's traceback,
+    and the VQGAN's refusal quoted only torch's first line, which names the class."""
+    from archcomplete.pretrained import run_folder
+    from archcomplete.train.inference import load_gpt, load_vqgan
+
+    for kind, key, load in (("transformer", "gpt", load_gpt), ("vqgan", "vqgan", load_vqgan)):
+        run = tmp_path / kind
+        shutil.copytree(run_folder("pretrained", kind), run)
+        state = load_checkpoint(run / "checkpoint.pt", kind)
+        weights = state["modules"][key]
+        first = next(iter(weights))
+        shape = list(weights[first].shape)
+        weights[first] = torch.zeros(2)
+        if kind == "vqgan":
+            weights["decoder.extra"] = torch.zeros(1)
+        save_checkpoint(run / "checkpoint.pt", {k: v for k, v in state.items() if k != "format"})
+        mismatch = (f"size mismatch for {first}: copying a param with shape torch.Size([2]) from checkpoint, the "
+                    f"shape in current model is torch.Size({shape})")
+        if kind == "vqgan":         # torch lists the unexpected key first; the line says one more follows
+            mismatch = 'Unexpected key(s) in state_dict: "decoder.extra" (and 1 more)'
+        with pytest.raises(InputError) as info:
+            load(run)
+        assert str(info.value) == f"{run / 'checkpoint.pt'}: weights do not fit the model ({mismatch})"
+
+
 def test_a_store_that_fails_validation_is_refused_before_training(store, tmp_path):
     import shutil
 

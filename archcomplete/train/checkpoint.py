@@ -25,6 +25,20 @@ def save_checkpoint(path: str | Path, state: dict) -> Path:
     return path
 
 
+def why_it_does_not_fit(exc: BaseException, limit: int = 160) -> str:
+    """A refusal of ``load_state_dict`` (or of a model's settings) in one line. torch's own
+    first line only names the model ("Error(s) in loading state_dict for VQGAN:"), so this is
+    its first mismatch, and how many more it lists."""
+    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+    if not lines:
+        return type(exc).__name__
+    if lines[0].startswith("Error(s) in loading state_dict") and len(lines) > 1:
+        first = lines[1].rstrip(". ")
+        first = first if len(first) <= limit else first[:limit] + "..."
+        return first + (f" (and {len(lines) - 2} more)" if len(lines) > 2 else "")
+    return lines[0][:limit]
+
+
 def existing_checkpoint(path: str | Path) -> Path:
     """``path``, refused in one line when no checkpoint file is there."""
     path = Path(path)

@@ -28,7 +28,7 @@ from archcomplete.errors import InputError, OptionError
 from archcomplete.files import make_folder, refuse_inside_store, remove_stale_temporaries, write_text_atomic
 from archcomplete.folder_lock import folder_lock
 from archcomplete.models import precision as numerics
-from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
+from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint, why_it_does_not_fit
 from archcomplete.train.config import TrainConfig
 from archcomplete.train.split import METADATA_KEY, Split, inherited_from
 from archcomplete.train.stopping import stop_on_signal
@@ -138,9 +138,8 @@ class Engine:
             try:
                 part.load_state_dict(state[key][name])
             except (KeyError, RuntimeError, ValueError) as e:
-                said = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
                 raise InputError(self.run / CHECKPOINT, f"its {what} state {name!r} does not fit the run this config "
-                                 f"makes ({said}); resume it with the settings it was started with "
+                                 f"makes ({why_it_does_not_fit(e)}); resume it with the settings it was started with "
                                  f"(--config {self.run / 'config.json'})") from e
         torch.set_rng_state(state["rng"]["torch"])
         if self.device.type == "cuda" and len(state["rng"]["cuda"]):

@@ -15,7 +15,7 @@ from archcomplete.models.transformer import GPTShape, MiniGPT
 from archcomplete.models.unet3d import UNet3D, UNetShape
 from archcomplete.models.vqgan import VQGAN, VQGANShape
 from archcomplete.pretrained import PRETRAINED, UPSAMPLERS, run_folder, shipped_run, upsampler_folders
-from archcomplete.train.checkpoint import load_checkpoint
+from archcomplete.train.checkpoint import load_checkpoint, why_it_does_not_fit
 from archcomplete.train.config import UpsamplerTrain
 from archcomplete.train.engine import CHECKPOINT
 
@@ -32,7 +32,7 @@ def load_vqgan(run: str | Path, device: str | torch.device = "cpu") -> VQGAN:
     try:
         model.load_state_dict(state["modules"]["vqgan"])
     except RuntimeError as exc:
-        raise InputError(Path(run) / CHECKPOINT, f"weights do not fit the model ({str(exc).splitlines()[0]})") from None
+        raise InputError(Path(run) / CHECKPOINT, f"weights do not fit the model ({why_it_does_not_fit(exc)})") from None
     return model.to(device).eval()
 
 
@@ -43,7 +43,10 @@ def load_gpt(run: str | Path, device: str | torch.device = "cpu") -> tuple[MiniG
     folder = run_folder(run, "transformer")
     state = load_checkpoint(folder / CHECKPOINT, kind="transformer")
     model = MiniGPT(_shape(GPTShape, state["config"]["gpt"]["shape"]))
-    model.load_state_dict(state["modules"]["gpt"])
+    try:
+        model.load_state_dict(state["modules"]["gpt"])
+    except RuntimeError as exc:    # it was torch's traceback
+        raise InputError(folder / CHECKPOINT, f"weights do not fit the model ({why_it_does_not_fit(exc)})") from None
     meta = dict(state["metadata"])
     meta["vqgan_run"], meta["vqgan_sha256"] = transformers_vqgan(folder, meta)
     return model.to(device).eval(), meta
@@ -137,7 +140,7 @@ def load_upsampler(run: str | Path, device: str | torch.device = "cpu") -> Upsam
         model = UNet3D(train.shape)
         model.load_state_dict(state["modules"]["ema"])
     except (TypeError, ValueError, RuntimeError, KeyError) as exc:
-        raise InputError(path, f"weights or settings do not fit the model ({str(exc).splitlines()[0]})") from None
+        raise InputError(path, f"weights or settings do not fit the model ({why_it_does_not_fit(exc)})") from None
     return UpsamplerRun(Path(run), model.to(device).eval(), train, make_schedule(train.schedule, train.timesteps))
 
 

@@ -21,7 +21,7 @@ from archcomplete.models.transformer import GPTShape
 from archcomplete.models.unet3d import UNetShape
 from archcomplete.models.vqgan import VQGANShape
 from archcomplete.pretrained import run_folder
-from archcomplete.train.checkpoint import load_checkpoint
+from archcomplete.train.checkpoint import load_checkpoint, why_it_does_not_fit
 from archcomplete.train.config import TrainConfig, UpsamplerTrain
 from archcomplete.train.split import METADATA_KEY
 
@@ -198,4 +198,4 @@ def load_weights(modules: dict, state: dict, path: Path) -> None:
         try:
             net.load_state_dict(source)
         except RuntimeError as exc:
-            raise InputError(path, f"its {name} weights do not fit ({str(exc).splitlines()[0]})") from None
+            raise InputError(path, f"its {name} weights do not fit ({why_it_does_not_fit(exc)})") from None
