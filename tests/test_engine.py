@@ -217,7 +217,8 @@ def test_checkpoints_of_other_kinds_or_corrupt_are_refused(tmp_path):
 
 def test_weights_that_do_not_fit_their_model_are_refused_naming_the_first_mismatch(tmp_path):
     """A transformer checkpoint whose weights did not fit its model ended in torch's traceback,
-    and the VQGAN's refusal quoted only torch's first line, which names the class."""
+    and the VQGAN's refusal quoted only torch's first line, which names the class. A checkpoint
+    without its settings or weights ended in a KeyError's, in every command that read it."""
     from archcomplete.pretrained import run_folder
     from archcomplete.train.inference import load_gpt, load_vqgan
 
@@ -238,7 +239,15 @@ def test_weights_that_do_not_fit_their_model_are_refused_naming_the_first_mismat
             mismatch = 'Unexpected key(s) in state_dict: "decoder.extra" (and 1 more)'
         with pytest.raises(InputError) as info:
             load(run)
-        assert str(info.value) == f"{run / 'checkpoint.pt'}: weights do not fit the model ({mismatch})"
+        assert str(info.value) == f"{run / 'checkpoint.pt'}: weights or settings do not fit the model ({mismatch})"
+    # a checkpoint cut down to its marks, and one whose settings lack the model's part: one line, not a KeyError
+    save_checkpoint(run / "checkpoint.pt", {"kind": "vqgan", "step": 1})
+    with pytest.raises(InputError, match=r"checkpoint.pt: an incomplete vqgan checkpoint \(no config, modules, "
+                                         r"metadata\); it was not written whole by archcomplete$"):
+        load_vqgan(run)
+    save_checkpoint(run / "checkpoint.pt", {k: v for k, v in state.items() if k != "format"} | {"config": {}})
+    with pytest.raises(InputError, match=r"weights or settings do not fit the model \(it has no 'vqgan'\)$"):
+        load_vqgan(run)
 
 
 def test_a_store_that_fails_validation_is_refused_before_training(store, tmp_path):

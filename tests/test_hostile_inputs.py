@@ -384,6 +384,12 @@ def _ckpt_other_kind(path):
     torch.save({"format": "archcomplete.checkpoint/1", "kind": "vqgan"}, path)
 
 
+def _ckpt_hollow(path):      # our marks, none of a run's parts: every reader raised a KeyError
+    import torch
+
+    torch.save({"format": "archcomplete.checkpoint/1", "kind": "transformer", "step": 3}, path)
+
+
 def _ckpt_not_ours(path):
     import torch
 
@@ -557,6 +563,7 @@ CASES = [
     ("checkpoint-random-bytes", CKPT, _run(_ckpt_random)),
     ("checkpoint-other-kind", CKPT, _run(_ckpt_other_kind)),
     ("checkpoint-not-ours", CKPT, _run(_ckpt_not_ours)),
+    ("checkpoint-hollow", CKPT, _run(_ckpt_hollow)),
     # configs
     ("config-toml-syntax", GOOD_GLB, _text("bad.toml", "[ingest\nunit = 'm'\n")),
     ("config-unknown-section", GOOD_GLB, _text("sections.toml", "[training]\nsteps = 3\n")),

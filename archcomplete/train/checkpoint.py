@@ -29,14 +29,13 @@ def why_it_does_not_fit(exc: BaseException, limit: int = 160) -> str:
     """A refusal of ``load_state_dict`` (or of a model's settings) in one line. torch's own
     first line only names the model ("Error(s) in loading state_dict for VQGAN:"), so this is
     its first mismatch, and how many more it lists."""
+    if isinstance(exc, KeyError) and exc.args:     # a setting or part the checkpoint lacks
+        return f"it has no {exc.args[0]!r}"
     lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
-    if not lines:
-        return type(exc).__name__
-    if lines[0].startswith("Error(s) in loading state_dict") and len(lines) > 1:
-        first = lines[1].rstrip(". ")
-        first = first if len(first) <= limit else first[:limit] + "..."
-        return first + (f" (and {len(lines) - 2} more)" if len(lines) > 2 else "")
-    return lines[0][:limit]
+    if len(lines) > 1 and lines[0].startswith("Error(s) in loading state_dict"):
+        more = f" (and {len(lines) - 2} more)" if len(lines) > 2 else ""
+        return _first_line(RuntimeError(lines[1].rstrip(". ")), limit) + more
+    return _first_line(exc, limit)
 
 
 def existing_checkpoint(path: str | Path) -> Path:
@@ -63,10 +62,18 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
     if kind is not None and state.get("kind") != kind:
         found = str(state.get("kind"))
         raise InputError(path, f"{a_or_an(found)} checkpoint, expected {kind}")
+    if kind is not None:    # what every reader of a run takes from it: a KeyError's traceback without
+        missing = [key for key, type_ in _PARTS.items() if not isinstance(state.get(key), type_)]
+        if missing:
+            raise InputError(path, f"an incomplete {kind} checkpoint (no {', '.join(missing)}); it was not written "
+                                   "whole by archcomplete")
     return state
 
 
-def _first_line(exc: Exception, limit: int = 160) -> str:
+_PARTS = {"step": int, "config": dict, "modules": dict, "metadata": dict}   # in every run's and shipped checkpoint
+
+
+def _first_line(exc: BaseException, limit: int = 160) -> str:
     text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()
     line = text.splitlines()[0] if text else exc.__class__.__name__
     return line if len(line) <= limit else line[:limit - 3] + "..."

@@ -19,6 +19,9 @@ from archcomplete.train.checkpoint import load_checkpoint, why_it_does_not_fit
 from archcomplete.train.config import UpsamplerTrain
 from archcomplete.train.engine import CHECKPOINT
 
+# what building a model from a checkpoint's settings and loading its weights raise when they do not fit
+UNFIT = (KeyError, TypeError, ValueError, RuntimeError)
+
 
 def _shape(cls, d: dict):
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
@@ -28,11 +31,12 @@ def load_vqgan(run: str | Path, device: str | torch.device = "cpu") -> VQGAN:
     """A VQGAN run's model; ``pretrained`` names the shipped one (archcomplete.pretrained)."""
     run = run_folder(run, "vqgan")
     state = load_checkpoint(Path(run) / CHECKPOINT, kind="vqgan")
-    model = VQGAN(_shape(VQGANShape, state["config"]["vqgan"]["shape"]))
     try:
+        model = VQGAN(_shape(VQGANShape, state["config"]["vqgan"]["shape"]))
         model.load_state_dict(state["modules"]["vqgan"])
-    except RuntimeError as exc:
-        raise InputError(Path(run) / CHECKPOINT, f"weights do not fit the model ({why_it_does_not_fit(exc)})") from None
+    except UNFIT as exc:
+        raise InputError(Path(run) / CHECKPOINT, f"weights or settings do not fit the model "
+                                                 f"({why_it_does_not_fit(exc)})") from None
     return model.to(device).eval()
 
 
@@ -42,11 +46,12 @@ def load_gpt(run: str | Path, device: str | torch.device = "cpu") -> tuple[MiniG
     and checked); ``pretrained`` names the shipped one."""
     folder = run_folder(run, "transformer")
     state = load_checkpoint(folder / CHECKPOINT, kind="transformer")
-    model = MiniGPT(_shape(GPTShape, state["config"]["gpt"]["shape"]))
     try:
+        model = MiniGPT(_shape(GPTShape, state["config"]["gpt"]["shape"]))
         model.load_state_dict(state["modules"]["gpt"])
-    except RuntimeError as exc:    # it was torch's traceback
-        raise InputError(folder / CHECKPOINT, f"weights do not fit the model ({why_it_does_not_fit(exc)})") from None
+    except UNFIT as exc:    # it was torch's traceback
+        raise InputError(folder / CHECKPOINT, f"weights or settings do not fit the model "
+                                              f"({why_it_does_not_fit(exc)})") from None
     meta = dict(state["metadata"])
     meta["vqgan_run"], meta["vqgan_sha256"] = transformers_vqgan(folder, meta)
     return model.to(device).eval(), meta
@@ -139,7 +144,7 @@ def load_upsampler(run: str | Path, device: str | torch.device = "cpu") -> Upsam
         train = UpsamplerTrain(**d)
         model = UNet3D(train.shape)
         model.load_state_dict(state["modules"]["ema"])
-    except (TypeError, ValueError, RuntimeError, KeyError) as exc:
+    except UNFIT as exc:
         raise InputError(path, f"weights or settings do not fit the model ({why_it_does_not_fit(exc)})") from None
     return UpsamplerRun(Path(run), model.to(device).eval(), train, make_schedule(train.schedule, train.timesteps))
 
