@@ -238,7 +238,7 @@ def test_folder_outputs_inside_a_zarr_store_are_refused_before_any_work(realdata
     assert [p.name for p in store.iterdir()] == ["zarr.json"]
 
 
-def test_progress_in_a_log_is_a_line_every_30_s_once_a_command_runs_that_long():
+def test_progress_in_a_log_is_a_line_every_30_s_once_a_task_runs_that_long():
     """In a log (stderr not a terminal) the progress bar drew nothing: a 6-minute data build
     said nothing until it ended. A short command still writes no progress line."""
     import io
@@ -267,6 +267,10 @@ def test_progress_in_a_log_is_a_line_every_30_s_once_a_command_runs_that_long():
     prog.update(slow, completed=10)                           # done: its last line at once
     now[0] = 200
     prog.update(slow, completed=10)                           # and nothing after it
+    late = prog.add_task("distances", total=4)                # a short step of a long command: no line
+    for k in range(1, 5):
+        now[0] += 1
+        prog.update(late, completed=k)
     assert buffer.getvalue().splitlines() == ["building shards: 2/10, 31 s", "building shards: 6/10, 62 s",
                                               "building shards: 10/10, 70 s"]
 

@@ -358,9 +358,16 @@ def test_empty_samples_are_counted_not_dropped(runs, tmp_path, monkeypatch):
     _, store, _, gpt = runs
     from archcomplete.evaluate.suite import EvalConfig, evaluate_models
 
+    counted: dict[str, list[tuple[int, int]]] = {}    # the long steps' progress: what, then (done, total)
     tables = evaluate_models(gpt, store, tmp_path, EvalConfig(samples=4, refs=3, points=64, completion_inputs=0,
-                                                              completions=2))
+                                                              completions=2),
+                             count=lambda what, done, total: counted.setdefault(what, []).append((done, total)))
     assert tables["samples"]["empty"] >= 2 and tables["samples"]["empty_rate"] == tables["samples"]["empty"] / 4
+    kept = 4 - tables["samples"]["empty"]
+    assert {what: steps[-1] for what, steps in counted.items()} == {
+        "sampling tokens": (4, 4), "decoding and cleaning up": (4, 4),
+        "distances, references to references": (3, 3), "distances, samples to references": (kept + 3, kept + 3),
+        "distances, samples to samples": (kept, kept)}
     u = tables["unconditional"]
     assert u["samples"] == 4 and u["empty"] == tables["samples"]["empty"]
     if "unconditional_nonempty" in tables:

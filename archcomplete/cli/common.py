@@ -5,12 +5,13 @@ options several groups take, and ``guard``, which turns bad files and bad option
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 from archcomplete.cli.log_progress import LineProgress
 from archcomplete.config import Config, load_config, parse_labels
@@ -71,11 +72,23 @@ def note(line: str) -> None:
 
 def progress_bar() -> Progress | LineProgress:
     """A bar on a terminal; in a log (stderr not a terminal, where the bar drew nothing), a
-    line per task every 30 s once a command has taken that long (``cli/log_progress.py``)."""
+    line per task every 30 s once that task has taken that long (``cli/log_progress.py``)."""
     if not err_console.is_terminal:
         return LineProgress(err_console)
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeElapsedColumn(), console=err_console, transient=False)
+
+
+def counting(prog: Progress | LineProgress) -> Callable[[str, int, int], None]:
+    """A ``(what, done, total)`` callback (``apps.decoding.Progress``) that shows each ``what``
+    as its own task of ``prog`` (``progress_bar``), made when it is first reported."""
+    tasks: dict[str, TaskID] = {}
+
+    def count(what: str, done: int, total: int) -> None:
+        if what not in tasks:
+            tasks[what] = prog.add_task(what, total=total)
+        prog.update(tasks[what], completed=done)
+    return count
 
 
 def ingest_config(config: Path | None, unit, up, force) -> tuple[IngestConfig, Config]:

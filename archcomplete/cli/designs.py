@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import TaskID
 
 from archcomplete.apps.defaults import DEFAULT_KEEP, DEFAULT_TOP_K
 from archcomplete.cli.common import (
@@ -15,6 +14,7 @@ from archcomplete.cli.common import (
     SeedOpt,
     UnitOpt,
     UpOpt,
+    counting,
     err_console,
     guard,
     house_ingest,
@@ -353,12 +353,10 @@ def detail_cmd(
             err_console.print(f"note: --eta has no effect on level {level}: it samples in one DDIM step, which "
                               "ends at the clean grid; give --steps 2 or more for stochastic detail", markup=False)
     with progress_bar() as prog:
-        tasks: dict[int, TaskID] = {}
+        count = counting(prog)
 
         def report(level: int, done: int, total: int) -> None:
-            if level not in tasks:
-                tasks[level] = prog.add_task(f"level {level}", total=total)
-            prog.update(tasks[level], completed=done)
+            count(f"level {level}", done, total)
 
         result, stats = detail(grid, runs, to, lambda run: samplers[run.level], fusion, batch, seed, not dense, device,
                                report, overlap)

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from archcomplete.cli.common import SeedOpt, err_console, guard, out_console
+from archcomplete.cli.common import SeedOpt, counting, err_console, guard, out_console, progress_bar
 from archcomplete.cli.designs import TopKOpt
 from archcomplete.evaluate.config import DEFAULTS
 
@@ -48,8 +48,10 @@ def evaluate_cmd(
     gpt_run, ups = runs_to_evaluate(runs)
     cfg = dataclasses.replace(DEFAULTS, samples=samples, refs=refs, points=points, completion_inputs=completion_inputs,
                               completions=completions, keep=keep, top_k=top_k, seed=seed)
-    tables = evaluate_models(gpt_run, data, out, cfg, ups,
-                             progress=lambda msg: err_console.print(f"evaluate: {msg}", markup=False))
+    with progress_bar() as prog:   # a bar on a terminal; in a log, a line every 30 s of the long steps
+        tables = evaluate_models(gpt_run, data, out, cfg, ups,
+                                 progress=lambda msg: err_console.print(f"evaluate: {msg}", markup=False),
+                                 count=counting(prog))
     if memory:
         tables["memory"] = paper_memory_table(lambda msg: err_console.print(f"memory: {msg}", markup=False))
     paths = write_report(tables, out)

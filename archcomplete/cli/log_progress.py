@@ -2,9 +2,10 @@
 `data build --procedural 1500` (6 minutes), `voxelize` of a folder and `detail --to 512` of a
 real house said nothing until they ended, under a scheduler or with `2> build.log` alike.
 
-A command that takes long writes one plain line per task every ``every_s`` seconds, then a
-last one when the task completes. A command that ends sooner writes none, so short commands
-stay quiet and their output is what it was.
+A task that takes long writes one plain line every ``every_s`` seconds of its own, then a
+last one when it completes. A task that ends sooner writes none, so short commands stay quiet
+and their output is what it was, and so do the short steps of a long one (the evaluation's
+distances among 4 references wrote their first and last line in one second, 80 s in).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ class _Task:
     description: str
     total: float | None
     completed: float = 0.0
+    added_at: float = 0.0
     said_at: float | None = None     # when its last line was written (None: never)
     finished: bool = False
 
@@ -42,7 +44,7 @@ class LineProgress:
 
     def add_task(self, description: str, total: float | None = 100.0, **_) -> TaskID:
         task = TaskID(len(self.tasks))
-        self.tasks[task] = _Task(description, total)
+        self.tasks[task] = _Task(description, total, added_at=self.clock())
         return task
 
     def advance(self, task_id: TaskID, advance: float = 1) -> None:
@@ -61,7 +63,7 @@ class LineProgress:
             task.completed += advance
         now = self.clock()
         done = task.total is not None and task.completed >= task.total
-        last = task.said_at if task.said_at is not None else self.start
+        last = task.said_at if task.said_at is not None else task.added_at
         if task.finished or (now - last < self.every_s and not (done and task.said_at is not None)):
             return
         task.said_at, task.finished = now, done

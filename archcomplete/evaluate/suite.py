@@ -67,15 +67,18 @@ class _Evaluation:
     fingerprint: str
     valid: list[int]
     unseen: list[int]
+    count: Callable[[str, int, int], None] = lambda what, done, total: None   # the long steps' progress
     tables: dict = field(default_factory=dict)
 
 
 def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | Path, cfg: EvalConfig = EvalConfig(),
                     upsamplers: Sequence[str | Path] | None = None,
-                    progress: Callable[[str], None] | None = None) -> dict:
+                    progress: Callable[[str], None] | None = None,
+                    count: Callable[[str, int, int], None] | None = None) -> dict:
     """Every table of the report. Held-out figures are computed only on houses the runs in
     question never saw, by the splits their checkpoints record (``train/split.py``); a run
-    without held-out houses gets a note instead of a held-out row."""
+    without held-out houses gets a note instead of a held-out row. ``progress`` hears each
+    section as it starts, ``count`` (what, done, total) the minutes of sampling and distances."""
     from archcomplete.store.zarr_store import store_fingerprint
     from archcomplete.train.data import valid_houses
     from archcomplete.train.inference import load_gpt, load_vqgan
@@ -90,6 +93,8 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
         if gpt_split is not None and vq_split is not None else []
     ev = _Evaluation(cfg, store, out, progress or (lambda msg: None), gpt, vq, gpt_split, vq_split,
                      store_fingerprint(store), [int(r) for r in valid], unseen)
+    if count is not None:
+        ev.count = count
     ref_rows, ref_kind = _reference_rows(ev)
     refs = _grids(store, ref_rows)
     if len(refs) < 2:
@@ -133,7 +138,8 @@ def _unconditional(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int])
 
     cfg, tables, out = ev.cfg, ev.tables, ev.out
     ev.say(f"sampling {cfg.samples} shapes")
-    samples = decode_designs(ev.vq, generate_batched(ev.gpt, cfg.samples, cfg.seed, top_k=cfg.top_k), cfg.cleanup)
+    ids = generate_batched(ev.gpt, cfg.samples, cfg.seed, ev.count, top_k=cfg.top_k)
+    samples = decode_designs(ev.vq, ids, cfg.cleanup, ev.count)
     kept = [g for g in samples if g.any()]
     empty = len(samples) - len(kept)
     tables["samples"] = {"generated": len(samples), "empty": empty, "empty_rate": empty / max(1, len(samples))}
@@ -144,9 +150,14 @@ def _unconditional(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int])
 
     ev.say("COV, MMD, 1-NNA")
     # the three CD matrices once, over the non-empty samples; the empty ones count as matching nothing
-    rr = pairwise_chamfer(ref_pts)
-    sr = pairwise_chamfer(gen_pts, ref_pts) if gen_pts else np.zeros((0, len(ref_pts)))
-    ss = pairwise_chamfer(gen_pts) if gen_pts else np.zeros((0, 0))
+    def counting(what: str):
+        return lambda done, total: ev.count(what, done, total)
+
+    rr = pairwise_chamfer(ref_pts, progress=counting("distances, references to references"))
+    sr = pairwise_chamfer(gen_pts, ref_pts, counting("distances, samples to references")) if gen_pts \
+        else np.zeros((0, len(ref_pts)))
+    ss = pairwise_chamfer(gen_pts, progress=counting("distances, samples to samples")) if gen_pts \
+        else np.zeros((0, 0))
     tables["unconditional"] = mmd_cov_1nna_from(sr, ss, rr, empty_samples=empty)
     if not gen_pts:
         return
