@@ -407,6 +407,10 @@ def test_validate_checks_a_detail_result_against_its_own_schema(tmp_path):
         f"attributes: mass_voxels {int(occ.sum()) + 1}, but occupancy holds {int(occ.sum())}"]
     res = CliRunner().invoke(app, ["validate", str(out)])
     assert res.exit_code == 1 and res.stderr.splitlines()[0] == "invalid: attributes: 'fusion' is a required property"
+    # one house of a store, as the applications take it: "invalid: ...: no such store" before
+    res = CliRunner().invoke(app, ["validate", f"{out}#3"])
+    assert res.exit_code == 2 and res.stderr.strip() == (f"error: {out}#3 names house 3 of {out}; validate checks a "
+                                                         f"whole store: archcomplete validate {out}"), res.output
 
 
 def test_a_build_beyond_one_store_is_refused_before_it_plans(tmp_path, monkeypatch):

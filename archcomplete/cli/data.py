@@ -133,8 +133,13 @@ def validate_cmd(
 ) -> None:
     """Check a store's metadata, shapes, dtypes, chunking and containment; name what is wrong."""
     from archcomplete.faults import fault_context
+    from archcomplete.files import store_row
     from archcomplete.store.validate import validate_store
 
+    row = store_row(store)
+    if row is not None and not Path(store).exists():    # it said "no such store"
+        raise OptionError(f"{store} names house {row[1]} of {row[0]}; validate checks a whole store: "
+                          f"archcomplete validate {row[0]}")
     with fault_context(f"store {store}", "reading", "fix that (the connection, permissions) and run it again"):
         problems = validate_store(store, sample=sample)
     for p in problems:
