@@ -181,6 +181,7 @@ def export_all(runs: dict, package: Path, tables: dict, sweep: dict, chosen: dic
     """The runs of ``names`` into ``package`` with their cards. The other shipped levels keep
     their weights and cards, but take the whole-house figures, which the three levels make together."""
     from archcomplete.evaluate.realdata import summary
+    from archcomplete.files import write_text_atomic
     from archcomplete.train.export import card_markdown, export_run
 
     real = summary(real_rows) if real_rows else {}
@@ -195,9 +196,9 @@ def export_all(runs: dict, package: Path, tables: dict, sweep: dict, chosen: dic
         kept = json.loads((package / name / "card.json").read_text())
         whole = {k: v for k, v in model_figures(name, tables, {}, real).items() if k.startswith("real_houses_512_")}
         kept["figures"] = {**kept.get("figures", {}), **whole}
-        (package / name / "card.json").write_text(json.dumps(kept, indent=1, default=str) + "\n")
-        (package / name / "card.md").write_text(card_markdown(kept))
-    (package / "real_houses.json").write_text(json.dumps({"rows": real_rows, "summary": real}, indent=1) + "\n")
+        write_text_atomic(package / name / "card.json", json.dumps(kept, indent=1, default=str) + "\n")
+        write_text_atomic(package / name / "card.md", card_markdown(kept))
+    write_text_atomic(package / "real_houses.json", json.dumps({"rows": real_rows, "summary": real}, indent=1) + "\n")
     return written
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from archcomplete.files import sha256_of
+from archcomplete.files import sha256_of, write_text_atomic
 from archcomplete.train.checkpoint import load_checkpoint, save_checkpoint
 
 SHIPPED_MODULES = {"vqgan": ("vqgan",), "transformer": ("gpt",), "upsampler": ("ema",)}
@@ -70,8 +70,9 @@ def export_run(run: str | Path, folder: str | Path, card: dict, vqgan_ref: str |
             "sha256": sha256_of(path), "bytes": path.stat().st_size,
             "source_run": str(Path(run).resolve()), "source_sha256": sha256_of(Path(run) / CHECKPOINT),
             "machine": machine(), **card}
-    (folder / "card.json").write_text(json.dumps(full, indent=1, default=str) + "\n")
-    (folder / "card.md").write_text(card_markdown(full))
+    # each whole or as it was: a card cut short by an interrupt failed every reader of the shipped runs
+    write_text_atomic(folder / "card.json", json.dumps(full, indent=1, default=str) + "\n")
+    write_text_atomic(folder / "card.md", card_markdown(full))
     return path
 
 
