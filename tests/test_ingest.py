@@ -613,6 +613,24 @@ def test_an_ifc_element_whose_geometry_cannot_be_made_is_named_not_lost_unseen(t
         in res.stderr and (tmp_path / "w.npz").exists()
 
 
+def test_an_ifc_house_reads_in_the_files_order_so_its_store_chunks_repeat(realdata):
+    """The geometry iterator's threads hand shapes over as each is done, so an IFC house came in
+    another order at almost every read, and with its faces its surface samples: the 100 chunks
+    of a store built twice from the same IFC houses differed (3 builds, 3 stores)."""
+    import ifcopenshell
+
+    from archcomplete.dataset.pyramid import sample_surface_points
+    from archcomplete.geometry.ifc import read_ifc_file
+
+    path = realdata / "ifc" / "BasicHouse.ifc"     # 10 shapes: none of 6 reads was in order before
+    model = ifcopenshell.open(str(path))
+    ids = [model.by_guid(s.global_id).id() for s in read_ifc_file(path, Labeller())[0]]
+    assert ids == sorted(ids) and len(ids) == 10
+    houses = [load_house(path) for _ in range(2)]
+    a, b = (sample_surface_points(trimesh.util.concatenate([p.mesh for p in h.parts]), 100, seed=3) for h in houses)
+    assert [p.name for p in houses[0].parts] == [p.name for p in houses[1].parts] and np.array_equal(a, b)
+
+
 def test_ifc_labels_from_classes_and_aggregates(realdata):
     house = load_house(realdata / "ifc" / "AC20-FZK-Haus.ifc")
     fzk = Counter(p.label for p in house.parts)

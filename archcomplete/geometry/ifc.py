@@ -134,7 +134,7 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
     skip = non_physical_elements(model)
     iterator = ifcopenshell.geom.iterator(settings, model, _threads(), geometry_library=library,
                                           exclude=list(skip) or None)
-    shapes: list[IfcShape] = []
+    by_id: dict[int, IfcShape] = {}
     made: set[int] = set()
     if iterator.initialize():
         while True:
@@ -144,10 +144,14 @@ def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, 
             faces = np.asarray(shape.geometry.faces, dtype=np.int64).reshape(-1, 3)
             element = model.by_id(shape.id)
             if len(faces):
-                shapes.append(IfcShape(verts, faces, element.is_a(), element.Name or "",
-                                       element.GlobalId, ifc_label(element, labeller)))
+                by_id[shape.id] = IfcShape(verts, faces, element.is_a(), element.Name or "",
+                                           element.GlobalId, ifc_label(element, labeller))
             if not iterator.next():
                 break
+    # in the file's order: the iterator's threads hand the shapes over as each one is done, so the
+    # house's faces came in another order each time, and with them its surface samples and the
+    # store's chunks (a store of the same IFC house was another store at every build)
+    shapes = [by_id[i] for i in sorted(by_id)]
     # the iterator leaves out, with only a line in its own log, an element whose geometry it
     # cannot make (a zero-depth extrusion, a boolean that fails): a wall gone without a word
     unmade = [e for e in model.by_type("IfcProduct") if getattr(e, "Representation", None) is not None
