@@ -34,7 +34,7 @@ def why_it_does_not_fit(exc: BaseException, limit: int = 160) -> str:
     lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
     if len(lines) > 1 and lines[0].startswith("Error(s) in loading state_dict"):
         more = f" (and {len(lines) - 2} more)" if len(lines) > 2 else ""
-        return _first_line(RuntimeError(lines[1].rstrip(". ")), limit) + more
+        return _cut(lines[1].rstrip(". "), limit) + more
     return _first_line(exc, limit)
 
 
@@ -75,7 +75,10 @@ _PARTS = {"step": int, "config": dict, "modules": dict, "metadata": dict}   # in
 
 def _first_line(exc: BaseException, limit: int = 160) -> str:
     text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()
-    line = text.splitlines()[0] if text else exc.__class__.__name__
+    return _cut(text.splitlines()[0] if text else exc.__class__.__name__, limit)
+
+
+def _cut(line: str, limit: int) -> str:
     return line if len(line) <= limit else line[:limit - 3] + "..."
 
 

@@ -23,6 +23,11 @@ from archcomplete.train.engine import CHECKPOINT
 UNFIT = (KeyError, TypeError, ValueError, RuntimeError)
 
 
+def _unfit(path: Path, exc: BaseException) -> InputError:
+    """The one line for a checkpoint whose settings or weights do not make its model (``UNFIT``)."""
+    return InputError(path, f"weights or settings do not fit the model ({why_it_does_not_fit(exc)})")
+
+
 def _shape(cls, d: dict):
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
@@ -35,8 +40,7 @@ def load_vqgan(run: str | Path, device: str | torch.device = "cpu") -> VQGAN:
         model = VQGAN(_shape(VQGANShape, state["config"]["vqgan"]["shape"]))
         model.load_state_dict(state["modules"]["vqgan"])
     except UNFIT as exc:
-        raise InputError(Path(run) / CHECKPOINT, f"weights or settings do not fit the model "
-                                                 f"({why_it_does_not_fit(exc)})") from None
+        raise _unfit(Path(run) / CHECKPOINT, exc) from None
     return model.to(device).eval()
 
 
@@ -50,8 +54,7 @@ def load_gpt(run: str | Path, device: str | torch.device = "cpu") -> tuple[MiniG
         model = MiniGPT(_shape(GPTShape, state["config"]["gpt"]["shape"]))
         model.load_state_dict(state["modules"]["gpt"])
     except UNFIT as exc:    # it was torch's traceback
-        raise InputError(folder / CHECKPOINT, f"weights or settings do not fit the model "
-                                              f"({why_it_does_not_fit(exc)})") from None
+        raise _unfit(folder / CHECKPOINT, exc) from None
     meta = dict(state["metadata"])
     meta["vqgan_run"], meta["vqgan_sha256"] = transformers_vqgan(folder, meta)
     return model.to(device).eval(), meta
@@ -145,7 +148,7 @@ def load_upsampler(run: str | Path, device: str | torch.device = "cpu") -> Upsam
         model = UNet3D(train.shape)
         model.load_state_dict(state["modules"]["ema"])
     except UNFIT as exc:
-        raise InputError(path, f"weights or settings do not fit the model ({why_it_does_not_fit(exc)})") from None
+        raise _unfit(path, exc) from None
     return UpsamplerRun(Path(run), model.to(device).eval(), train, make_schedule(train.schedule, train.timesteps))
 
 
