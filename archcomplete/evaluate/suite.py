@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -150,13 +151,10 @@ def _unconditional(ev: _Evaluation, refs: list[np.ndarray], ref_rows: list[int])
 
     ev.say("COV, MMD, 1-NNA")
     # the three CD matrices once, over the non-empty samples; the empty ones count as matching nothing
-    def counting(what: str):
-        return lambda done, total: ev.count(what, done, total)
-
-    rr = pairwise_chamfer(ref_pts, progress=counting("distances, references to references"))
-    sr = pairwise_chamfer(gen_pts, ref_pts, counting("distances, samples to references")) if gen_pts \
+    rr = pairwise_chamfer(ref_pts, progress=partial(ev.count, "distances, references to references"))
+    sr = pairwise_chamfer(gen_pts, ref_pts, partial(ev.count, "distances, samples to references")) if gen_pts \
         else np.zeros((0, len(ref_pts)))
-    ss = pairwise_chamfer(gen_pts, progress=counting("distances, samples to samples")) if gen_pts \
+    ss = pairwise_chamfer(gen_pts, progress=partial(ev.count, "distances, samples to samples")) if gen_pts \
         else np.zeros((0, 0))
     tables["unconditional"] = mmd_cov_1nna_from(sr, ss, rr, empty_samples=empty)
     if not gen_pts:
