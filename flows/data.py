@@ -60,6 +60,8 @@ def build_shard(store: str, shard: int, jobs: list, cfg: lib.BuildConfig, dask_a
         if dask_address:
             from dask.distributed import Client
 
+            # a Client that fails to connect leaves its loop thread to the garbage collector
+            lib.check_scheduler(dask_address, kept="the shards written so far are kept")
             with Client(dask_address) as client:
                 return client.submit(lib.build_shard, store, shard, jobs, cfg, pure=False).result()
         return lib.build_shard(store, shard, jobs, cfg)
@@ -105,7 +107,7 @@ def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", proc
     (e.g. ``archcomplete-retrain/retrain``) a valid store then triggers that deployment."""
     cfg = lib.BuildConfig(augment=augment, seed=seed, houses_per_shard=houses_per_shard)
     if dask_address:    # one line now, not a retried timeout per shard once the store exists
-        lib.connect_scheduler(dask_address).close()
+        lib.check_scheduler(dask_address)
     with StoreHold(out, exclusive=True) as hold:   # one writer, and no reader, while it is built
         store, shards = plan_store(list(sources or []), out, procedural, cfg, overwrite)
         lib.hold_prepared(hold, store, [job for shard in shards for job in shard], cfg)

@@ -337,20 +337,24 @@ def test_build_on_an_existing_scheduler_by_address(clean, tmp_path):
     _assert_same(clean, out)
 
 
-def test_a_scheduler_address_that_is_wrong_or_silent_is_refused_in_one_line_before_the_store_exists(tmp_path):
+def test_a_scheduler_address_that_is_wrong_or_silent_is_refused_in_one_line_before_the_store_exists(tmp_path, monkeypatch):
     """A mistyped --dask-address ended in Dask's traceback, and one where nothing listened in
     "the connection to a Dask worker or scheduler was lost" 30 s later; both after the store
-    was made. The data-build flow would have tried each shard three times."""
+    was made. The data-build flow would have tried each shard three times. Each refusal also
+    left a failed Client's event-loop thread behind, which the garbage collector closed later
+    from another thread: that stalled the next cluster's start past Dask's 10 s."""
     import socket
+    import threading
 
     from typer.testing import CliRunner
 
     from archcomplete.cli import app
     from archcomplete.dataset.build import connect_scheduler
     from archcomplete.errors import OptionError
-    from flows.data import data_build
+    from flows.data import build_shard, data_build
 
     out = tmp_path / "ds.zarr"
+    threads = set(threading.enumerate())
     res = CliRunner().invoke(app, ["data", "build", "--procedural", "1", "--dask-address", "127.0.0.1", "--out", str(out)])
     assert res.exit_code == 2 and res.stderr.strip().splitlines() == [
         "error: Dask scheduler 127.0.0.1: missing port number in address '127.0.0.1' "
@@ -363,6 +367,10 @@ def test_a_scheduler_address_that_is_wrong_or_silent_is_refused_in_one_line_befo
         port = s.getsockname()[1]
     with pytest.raises(OptionError, match=rf"tcp://127.0.0.1:{port}: nothing answered there within 1 s; start"):
         connect_scheduler(f"tcp://127.0.0.1:{port}", timeout_s=1)
+    monkeypatch.setattr("archcomplete.dataset.build.SCHEDULER_TIMEOUT_S", 1)
+    with pytest.raises(OptionError, match=r"within 1 s; .* \(the shards written so far are kept\)"):
+        build_shard.fn(str(out), 0, [], CFG, f"tcp://127.0.0.1:{port}")    # a flow's shard, the scheduler gone
+    assert [t.name for t in set(threading.enumerate()) - threads] == []
 
 
 def test_two_build_clusters_at_once_listen_on_loopback_only_and_not_on_8787():

@@ -474,20 +474,46 @@ def local_cluster(workers: int):
 SCHEDULER_TIMEOUT_S = 30   # Dask's own default for a connection
 
 
-def connect_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S):
-    """A Dask client of the scheduler at ``address``, or one line (``OptionError``) saying why
-    not. Asked before anything is written: a mistyped address ended in Dask's traceback, and
-    one that did not answer in "the connection ... was lost", each after the store was made."""
-    from dask.distributed import Client
+def check_scheduler(address: str, timeout_s: float | None = None, kept: str = "the store was not touched") -> None:
+    """Refuse, in one line (``OptionError``) that ends with what was ``kept``, an ``address``
+    where no Dask scheduler answers. Asked with one bare connection, not a ``Client``: a ``Client`` that fails in its
+    constructor leaves its event-loop thread running, and the garbage collector later closed
+    it from whichever thread allocated next, which stalled the next cluster's start for 10 s."""
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
 
-    try:
-        return Client(address, timeout=timeout_s)
+    from distributed.comm import connect
+
+    timeout_s = SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s
+
+    async def answer() -> None:
+        comm = await connect(address, timeout=timeout_s)
+        await comm.close()
+
+    try:    # its own thread, since a flow may call this inside a running event loop
+        with ThreadPoolExecutor(1, thread_name_prefix="scheduler-check") as pool:
+            pool.submit(asyncio.run, answer()).result()
     except ValueError as exc:       # Dask's parse of the address: no port, an unknown scheme
         raise OptionError(f"Dask scheduler {address}: {first_line(exc)} (an address reads tcp://HOST:PORT)") \
             from exc
     except (OSError, TimeoutError) as exc:
         raise OptionError(f"Dask scheduler {address}: nothing answered there within {timeout_s:g} s; start the "
-                          "scheduler or correct the address (the store was not touched)") from exc
+                          f"scheduler or correct the address ({kept})") from exc
+
+
+def connect_scheduler(address: str, timeout_s: float | None = None):
+    """A Dask client of the scheduler at ``address``, or one line (``OptionError``) saying why
+    not. Asked before anything is written: a mistyped address ended in Dask's traceback, and
+    one that did not answer in "the connection ... was lost", each after the store was made."""
+    from dask.distributed import Client
+
+    timeout_s = SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s
+    check_scheduler(address, timeout_s)
+    try:
+        return Client(address, timeout=timeout_s)
+    except (OSError, TimeoutError) as exc:       # it answered the check, then went away
+        raise OptionError(f"Dask scheduler {address}: it stopped answering while the build connected ("
+                          f"{first_line(exc)}); start it again and rerun (the store was not touched)") from exc
 
 
 def run_shards(store: str, shards: Sequence[Sequence[HouseJob]], cfg: BuildConfig, workers: int,
