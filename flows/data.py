@@ -54,14 +54,18 @@ def plan_store(sources: list[str], out: str, procedural: int, cfg: lib.BuildConf
 def build_shard(store: str, shard: int, jobs: list, cfg: lib.BuildConfig, dask_address: str | None) -> dict:
     """Ingest, augment, voxelise and crop one shard's houses (on Dask when given); a fault the
     user can act on (a full disk, a lost worker) is one line naming the store and the shard."""
-    from archcomplete.faults import fault_context
+    from archcomplete.errors import OptionError
+    from archcomplete.faults import Fault, fault_context
 
     with fault_context(f"store {store}", f"shard {shard}", lib.RESUME_ADVICE):
         if dask_address:
             from dask.distributed import Client
 
-            # a Client that fails to connect leaves its loop thread to the garbage collector
-            lib.check_scheduler(dask_address, kept="the shards written so far are kept")
+            try:    # a Client that fails to connect leaves its loop thread to the garbage collector
+                lib.check_scheduler(dask_address)
+            except OptionError as exc:
+                raise Fault(f"store {store}", f"shard {shard}", f"the Dask scheduler {dask_address} stopped answering",
+                            lib.RESUME_ADVICE) from exc
             with Client(dask_address) as client:
                 return client.submit(lib.build_shard, store, shard, jobs, cfg, pure=False).result()
         return lib.build_shard(store, shard, jobs, cfg)

@@ -351,6 +351,7 @@ def test_a_scheduler_address_that_is_wrong_or_silent_is_refused_in_one_line_befo
     from archcomplete.cli import app
     from archcomplete.dataset.build import connect_scheduler
     from archcomplete.errors import OptionError
+    from archcomplete.faults import Fault
     from flows.data import build_shard, data_build
 
     out = tmp_path / "ds.zarr"
@@ -368,8 +369,11 @@ def test_a_scheduler_address_that_is_wrong_or_silent_is_refused_in_one_line_befo
     with pytest.raises(OptionError, match=rf"tcp://127.0.0.1:{port}: nothing answered there within 1 s; start"):
         connect_scheduler(f"tcp://127.0.0.1:{port}", timeout_s=1)
     monkeypatch.setattr("archcomplete.dataset.build.SCHEDULER_TIMEOUT_S", 1)
-    with pytest.raises(OptionError, match=r"within 1 s; .* \(the shards written so far are kept\)"):
-        build_shard.fn(str(out), 0, [], CFG, f"tcp://127.0.0.1:{port}")    # a flow's shard, the scheduler gone
+    with pytest.raises(Fault) as fault:        # a shard of the flow's, once the scheduler has gone
+        build_shard.fn(str(out), 0, [], CFG, f"tcp://127.0.0.1:{port}")
+    assert str(fault.value) == (f"store {out}: shard 0: the Dask scheduler tcp://127.0.0.1:{port} stopped answering; "
+                                "fix that (free space, permissions, the connection) and run the same command again: "
+                                "the build resumes at the first shard not written")
     assert [t.name for t in set(threading.enumerate()) - threads] == []
 
 

@@ -474,9 +474,9 @@ def local_cluster(workers: int):
 SCHEDULER_TIMEOUT_S = 30   # Dask's own default for a connection
 
 
-def check_scheduler(address: str, timeout_s: float | None = None, kept: str = "the store was not touched") -> None:
-    """Refuse, in one line (``OptionError``) that ends with what was ``kept``, an ``address``
-    where no Dask scheduler answers. Asked with one bare connection, not a ``Client``: a ``Client`` that fails in its
+def check_scheduler(address: str, timeout_s: float | None = None) -> None:
+    """Refuse, in one line (``OptionError``), an ``address`` where no Dask scheduler answers,
+    before the store is touched. Asked with one bare connection, not a ``Client``: a ``Client`` that fails in its
     constructor leaves its event-loop thread running, and the garbage collector later closed
     it from whichever thread allocated next, which stalled the next cluster's start for 10 s."""
     import asyncio
@@ -498,7 +498,7 @@ def check_scheduler(address: str, timeout_s: float | None = None, kept: str = "t
             from exc
     except (OSError, TimeoutError) as exc:
         raise OptionError(f"Dask scheduler {address}: nothing answered there within {timeout_s:g} s; start the "
-                          f"scheduler or correct the address ({kept})") from exc
+                          "scheduler or correct the address (the store was not touched)") from exc
 
 
 def connect_scheduler(address: str, timeout_s: float | None = None):
