@@ -1,6 +1,6 @@
 """The evaluation flow: evaluate-models (samples, completions, novelty, IoU and, given
-upsampler runs, their held-out IoU) -> write-report (Markdown + HTML + figures), with the
-report and its tables published as Prefect artifacts.
+upsampler runs, their held-out IoU; its report, Markdown + HTML + figures) -> publish-report:
+the report and its tables as Prefect artifacts.
 
     python -m flows.evaluate --transformer runs/transformer --data ds.zarr --out eval/ [--upsamplers a,b,c]
 """
@@ -16,7 +16,7 @@ from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
 from archcomplete.cli.common import StoreHelp
 from archcomplete.evaluate.config import DEFAULTS
-from archcomplete.evaluate.report import markdown, write_report
+from archcomplete.evaluate.report import markdown, report_paths
 from archcomplete.evaluate.suite import EvalConfig, evaluate_models
 from flows.command import run
 
@@ -47,9 +47,9 @@ def publish_report(tables: dict) -> None:
     create_table_artifact(key="evaluation-metrics", table=[r for r in rows if r], description="the paper's metrics")
 
 
-@task(name="write-report")
+@task(name="publish-report")
 def report_task(tables: dict, out: str) -> dict:
-    paths = write_report(tables, out)
+    paths = report_paths(out)      # written by evaluate-models, with its figures
     publish_report(tables)
     return {k: str(v) for k, v in paths.items()}
 

@@ -213,13 +213,13 @@ def encode_dataset(key: str, data: str, vqgan_run: str, out: str) -> dict:
 
 @task(name="evaluate-models", retries=1, persist_result=True, cache_key_fn=_given_key)
 def evaluate_models(key: str, transformer: str, data: str, out: str, config: dict, upsamplers: list[str]) -> dict:
-    from archcomplete.evaluate.report import write_report
+    from archcomplete.evaluate.report import report_paths
     from archcomplete.evaluate.suite import EvalConfig
     from archcomplete.evaluate.suite import evaluate_models as run_suite
 
     t0 = time.monotonic()
-    tables = run_suite(transformer, data, out, EvalConfig(**config), upsamplers or None, progress=get_run_logger().info)
-    return {**{k: str(v) for k, v in write_report(tables, out).items()}, "seconds": round(time.monotonic() - t0, 1)}
+    run_suite(transformer, data, out, EvalConfig(**config), upsamplers or None, progress=get_run_logger().info)
+    return {**{k: str(v) for k, v in report_paths(out).items()}, "seconds": round(time.monotonic() - t0, 1)}
 
 
 @task(name="sample-designs", retries=1, persist_result=True, cache_key_fn=_given_key)

@@ -4,6 +4,7 @@ observed tokens are kept exactly."""
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -318,13 +319,12 @@ def test_an_interrupted_evaluation_leaves_the_earlier_one_as_it_was(runs, tmp_pa
     import dataclasses
 
     import archcomplete.evaluate.suite as suite
-    from archcomplete.evaluate.report import write_report
 
     _, store, _, gpt = runs
     out = tmp_path / "eval"
     cfg = suite.EvalConfig(samples=2, refs=2, points=64, completion_inputs=0, completions=2)
     (out / ".evaluation.tmp999999999" / "views").mkdir(parents=True)     # SIGKILLed: no clean-up ran
-    write_report(suite.evaluate_models(gpt, store, out, cfg), out)
+    suite.evaluate_models(gpt, store, out, cfg)                          # its report too, moved in with its figures
     assert not list(out.glob(".evaluation*"))
     (out / "notes.txt").write_text("mine")
     earlier = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
@@ -339,6 +339,37 @@ def test_an_interrupted_evaluation_leaves_the_earlier_one_as_it_was(runs, tmp_pa
         suite.evaluate_models(gpt, store, out, dataclasses.replace(cfg, samples=3))
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == earlier
     assert not list(out.glob(".evaluation*"))
+
+
+def test_an_evaluation_moves_its_files_in_while_no_other_does_and_its_report_last(tmp_path, monkeypatch):
+    """Two evaluations into one folder finishing together mixed their figures and reports, and
+    the report was written after the figures had moved in: for that moment (or for good, after
+    a Ctrl-C) the folder held this run's figures under the earlier run's report."""
+    import threading
+
+    from archcomplete.evaluate.report import staged_evaluation
+    from archcomplete.folder_lock import folder_lock
+
+    out = tmp_path / "eval"
+    out.mkdir()
+    (out / "report.md").write_text("earlier")
+    moved, real_replace = [], os.replace
+    monkeypatch.setattr(os, "replace", lambda a, b: (moved.append(os.path.relpath(b, out)), real_replace(a, b)))
+    done = threading.Event()
+
+    def evaluation() -> None:
+        with staged_evaluation(out) as stage:
+            for name in ("report.md", "tables.json", "samples.png", "report.html", "views/sample_000.png"):
+                (stage / name).write_text(f"this run's {name}")
+        done.set()
+
+    with folder_lock(out, "another evaluation"):
+        writer = threading.Thread(target=evaluation)
+        writer.start()
+        assert not done.wait(1.0) and (out / "report.md").read_text() == "earlier"    # it waits, nothing mixed
+    writer.join(30)
+    assert done.is_set() and (out / "report.md").read_text() == "this run's report.md"
+    assert moved == ["samples.png", "views/sample_000.png", "tables.json", "report.html", "report.md"]
 
 
 def test_empty_samples_are_counted_not_dropped(runs, tmp_path, monkeypatch):

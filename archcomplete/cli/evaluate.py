@@ -40,7 +40,7 @@ def evaluate_cmd(
 ) -> None:
     """The paper's metrics (COV, MMD, 1-NNA; UHD, TMD; novelty; IoU) as a Markdown + HTML report."""
     from archcomplete.apps.completion import keep_cells
-    from archcomplete.evaluate.report import write_report
+    from archcomplete.evaluate.report import report_paths
     from archcomplete.evaluate.runs import paper_memory_table, runs_to_evaluate
     from archcomplete.evaluate.suite import evaluate_models
 
@@ -48,13 +48,14 @@ def evaluate_cmd(
     gpt_run, ups = runs_to_evaluate(runs)
     cfg = dataclasses.replace(DEFAULTS, samples=samples, refs=refs, points=points, completion_inputs=completion_inputs,
                               completions=completions, keep=keep, top_k=top_k, seed=seed)
+    def memory_table() -> dict:
+        return {"memory": paper_memory_table(lambda msg: err_console.print(f"memory: {msg}", markup=False))}
+
     with progress_bar() as prog:   # a bar on a terminal; in a log, a line every 30 s of the long steps
         tables = evaluate_models(gpt_run, data, out, cfg, ups,
                                  progress=lambda msg: err_console.print(f"evaluate: {msg}", markup=False),
-                                 count=counting(prog))
-    if memory:
-        tables["memory"] = paper_memory_table(lambda msg: err_console.print(f"memory: {msg}", markup=False))
-    paths = write_report(tables, out)
+                                 count=counting(prog), more=memory_table if memory else None)
+    paths = report_paths(out)
     u = tables.get("unconditional") or {}
     c = tables["completion"]
 

@@ -17,6 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from archcomplete.files import make_folder, remove_dead_writers_folders, write_text_atomic
+from archcomplete.folder_lock import folder_lock
 from archcomplete.pretrained import run_name
 
 
@@ -260,7 +261,8 @@ def staged_evaluation(out: str | Path) -> Iterator[Path]:
     runs. When the block ends they replace the earlier evaluation's (``clear_earlier_evaluation``);
     when it raises or is interrupted they are removed, and the earlier evaluation stays as it
     was. Cleared at the start instead, a Ctrl-C in the minutes of sampling left the folder
-    without its report. The report itself is written afterwards (``write_report``)."""
+    without its report. The block writes its report into the stage too (``write_report``), so
+    the folder never holds one evaluation's figures under another's report (or none)."""
     out = make_folder(out)
     remove_dead_writers_folders(out / STAGE_NAME)      # a killed evaluation's (SIGKILL: no clean-up ran)
     stage = out / f"{STAGE_NAME}.tmp{os.getpid()}"
@@ -271,10 +273,12 @@ def staged_evaluation(out: str | Path) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
-    clear_earlier_evaluation(out)
-    make_folder(out / VIEWS_DIR)
-    for f in sorted(stage.rglob("*")):
-        if f.is_file():
+    # one evaluation's files at a time: two finishing together mixed their figures and reports
+    with folder_lock(out, "another evaluation", wait=True):
+        clear_earlier_evaluation(out)
+        make_folder(out / VIEWS_DIR)
+        last = {stage / name: i + 1 for i, name in enumerate(REPORT_FILES)}      # the report, once its figures are in
+        for f in sorted((f for f in stage.rglob("*") if f.is_file()), key=lambda f: (last.get(f, 0), str(f))):
             os.replace(f, out / f.relative_to(stage))
     shutil.rmtree(stage)
 
@@ -294,6 +298,15 @@ def save_views(out: str | Path, name: str, grids: list) -> None:
         write_preview(grid, stem.with_suffix(".png"), title=f"{name} {i}")
 
 
+REPORT_FILES = ("tables.json", "report.html", "report.md")   # in the order they are written and moved
+
+
+def report_paths(out: str | Path) -> dict[str, Path]:
+    """The report's files in ``out``, by what they are."""
+    out = Path(out)
+    return {"markdown": out / "report.md", "html": out / "report.html", "tables": out / "tables.json"}
+
+
 def write_report(tables: dict, out: str | Path, designs: str | Path | None = None) -> dict[str, Path]:
     """report.md, report.html (with the 3D views of ``views/`` and of ``designs``) and tables.json."""
     from archcomplete.viewer import GALLERY_LIMIT, design_cards, embed_gallery
@@ -301,7 +314,7 @@ def write_report(tables: dict, out: str | Path, designs: str | Path | None = Non
     out = Path(out)
     make_folder(out)
     md = markdown(tables)
-    paths = {"markdown": out / "report.md", "html": out / "report.html", "tables": out / "tables.json"}
+    paths = report_paths(out)
     cards = design_cards(out / VIEWS_DIR) + (design_cards(designs, limit=GALLERY_LIMIT)
                                              if designs and Path(designs).is_dir() else [])
     intro = ("Every design of this report, drawn from its voxels: drag to orbit, scroll to zoom. The samples are "

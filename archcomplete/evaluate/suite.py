@@ -75,8 +75,10 @@ class _Evaluation:
 def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | Path, cfg: EvalConfig = EvalConfig(),
                     upsamplers: Sequence[str | Path] | None = None,
                     progress: Callable[[str], None] | None = None,
-                    count: Callable[[str, int, int], None] | None = None) -> dict:
-    """Every table of the report. Held-out figures are computed only on houses the runs in
+                    count: Callable[[str, int, int], None] | None = None,
+                    more: Callable[[], dict] | None = None) -> dict:
+    """Every table of the report, which is written into ``out`` with its figures once all are
+    measured (``more`` adds tables of the caller's, as ``evaluate --memory`` does). Held-out figures are computed only on houses the runs in
     question never saw, by the splits their checkpoints record (``train/split.py``); a run
     without held-out houses gets a note instead of a held-out row. ``progress`` hears each
     section as it starts, ``count`` (what, done, total) the minutes of sampling and distances."""
@@ -100,7 +102,7 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
     refs = _grids(store, ref_rows)
     if len(refs) < 2:
         raise OptionError(f"{store}: needs at least 2 valid houses as references, has {len(refs)}")
-    from archcomplete.evaluate.report import staged_evaluation
+    from archcomplete.evaluate.report import staged_evaluation, write_report
 
     # this run's report shows this run's designs only, and the earlier ones stay until it is done
     with staged_evaluation(out) as stage:
@@ -114,6 +116,9 @@ def evaluate_models(transformer_run: str | Path, store: str | Path, out: str | P
         _reconstruction(ev, refs, ref_rows)
         if upsamplers:
             _upsamplers(ev, upsamplers)
+        if more is not None:
+            ev.tables.update(more())
+        write_report(ev.tables, stage)
     return ev.tables
 
 
