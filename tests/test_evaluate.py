@@ -324,7 +324,8 @@ def test_an_interrupted_evaluation_leaves_the_earlier_one_as_it_was(runs, tmp_pa
     out = tmp_path / "eval"
     cfg = suite.EvalConfig(samples=2, refs=2, points=64, completion_inputs=0, completions=2)
     (out / ".evaluation.tmp999999999" / "views").mkdir(parents=True)     # SIGKILLed: no clean-up ran
-    suite.evaluate_models(gpt, store, out, cfg)                          # its report too, moved in with its figures
+    suite.evaluate_models(gpt, store, out, cfg, more=lambda: {"mine": [1, 2]})   # its report too, with its figures
+    assert json.loads((out / "tables.json").read_text())["mine"] == [1, 2]      # a caller's tables in it (--memory)
     assert not list(out.glob(".evaluation*"))
     (out / "notes.txt").write_text("mine")
     earlier = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
