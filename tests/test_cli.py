@@ -31,6 +31,22 @@ def house_dir(tmp_path_factory):
     return out
 
 
+def test_the_training_module_is_the_train_commands_as_archcomplete_has_them():
+    """`python -m archcomplete.train` (each flow's training, each torchrun process) offered
+    shell completion for `python`, and drew a bug's traceback in Rich boxes, unlike `archcomplete`."""
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-m", "archcomplete.train", "--help"], capture_output=True, text=True)
+    assert res.returncode == 0 and "vqgan" in res.stdout and "--install-completion" not in res.stdout, res.stdout
+    bug = ("from archcomplete.cli.train import train_app\n"
+           "@train_app.command('bug')\ndef bug(): raise RuntimeError('a bug')\n"
+           "train_app(['bug'], prog_name='python -m archcomplete.train')\n")
+    res = subprocess.run([sys.executable, "-c", bug], capture_output=True, text=True)
+    assert res.returncode == 1 and res.stderr.startswith("Traceback (most recent call last):"), res.stderr
+    assert res.stderr.rstrip().endswith("RuntimeError: a bug") and "\u256d" not in res.stderr, res.stderr
+
+
 def test_houses_generate_writes_n_glbs_and_a_manifest(house_dir):
     glbs = sorted(house_dir.glob("*.glb"))
     assert [p.name for p in glbs] == ["house_0003_0000.glb", "house_0003_0001.glb"]

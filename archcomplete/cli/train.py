@@ -14,7 +14,10 @@ from archcomplete.errors import InputError, OptionError
 from archcomplete.seeds import SEED_MAX
 from archcomplete.store.hold import StoreHold
 
-train_app = typer.Typer(no_args_is_help=True, help="Train the models (one process, or torchrun -m archcomplete.train).")
+# as the archcomplete command's own settings: this app is also the whole of `python -m archcomplete.train`,
+# where Typer's defaults offered shell completion and drew a bug's traceback in boxes in the flows' logs
+train_app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                        help="Train the models (one process, or torchrun -m archcomplete.train).")
 
 
 PresetOpt = Annotated[str, typer.Option("--preset", help="paper (the paper's numbers), cpu (the shipped weights' "
