@@ -377,6 +377,28 @@ def test_a_scheduler_address_that_is_wrong_or_silent_is_refused_in_one_line_befo
     assert [t.name for t in set(threading.enumerate()) - threads] == []
 
 
+def test_a_tls_scheduler_is_asked_with_the_certificates_in_dasks_config():
+    """The bare check asked a tls:// scheduler without the certificates a Client takes from
+    Dask's config, and one with none configured ended in Dask's TypeError traceback."""
+    import dask
+    from distributed import LocalCluster
+    from distributed.security import Security
+
+    from archcomplete.dataset.build import check_scheduler
+    from archcomplete.errors import OptionError
+
+    sec = Security.temporary()
+    with LocalCluster(n_workers=0, processes=False, security=sec, host="127.0.0.1", dashboard_address=None) as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tls://")
+        with pytest.raises(OptionError, match=r"a tls:// scheduler needs this client's certificates in Dask's config"):
+            check_scheduler(address, timeout_s=5)
+        with dask.config.set({"distributed.comm.tls.ca-file": sec.tls_ca_file,
+                              "distributed.comm.tls.client.cert": sec.tls_client_cert,
+                              "distributed.comm.tls.client.key": sec.tls_client_key}):
+            check_scheduler(address, timeout_s=5)
+
+
 def test_two_build_clusters_at_once_listen_on_loopback_only_and_not_on_8787():
     """The scheduler of a build's cluster serves HTTP even without a dashboard: on 8787 it made
     a second build beside the first warn that the port was taken."""

@@ -483,11 +483,13 @@ def check_scheduler(address: str, timeout_s: float | None = None) -> None:
     from concurrent.futures import ThreadPoolExecutor
 
     from distributed.comm import connect
+    from distributed.security import Security
 
     timeout_s = SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s
+    credentials = Security().get_connection_args("client")     # a tls:// scheduler's, from Dask's config, as a Client's
 
     async def answer() -> None:
-        comm = await connect(address, timeout=timeout_s)
+        comm = await connect(address, timeout=timeout_s, **credentials)
         await comm.close()
 
     try:    # its own thread, since a flow may call this inside a running event loop
@@ -495,6 +497,12 @@ def check_scheduler(address: str, timeout_s: float | None = None) -> None:
             pool.submit(asyncio.run, answer()).result()
     except ValueError as exc:       # Dask's parse of the address: no port, an unknown scheme
         raise OptionError(f"Dask scheduler {address}: {first_line(exc)} (an address reads tcp://HOST:PORT)") \
+            from exc
+    except TypeError as exc:        # a tls:// address, and no TLS settings in Dask's config
+        if not address.startswith("tls://"):
+            raise
+        raise OptionError(f"Dask scheduler {address}: a tls:// scheduler needs this client's certificates in Dask's "
+                          "config (distributed.comm.tls.ca-file, .client.cert and .client.key), and none are set") \
             from exc
     except (OSError, TimeoutError) as exc:
         raise OptionError(f"Dask scheduler {address}: nothing answered there within {timeout_s:g} s; start the "
