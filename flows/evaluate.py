@@ -14,7 +14,8 @@ import typer
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
-from archcomplete.cli.common import StoreHelp
+from archcomplete.cli.common import StoreHelp, counting
+from archcomplete.cli.log_progress import LineProgress
 from archcomplete.evaluate.config import DEFAULTS
 from archcomplete.evaluate.report import markdown, report_paths
 from archcomplete.evaluate.suite import EvalConfig, evaluate_models
@@ -23,8 +24,9 @@ from flows.command import run
 
 @task(name="evaluate-models")
 def evaluate_task(transformer: str, data: str, out: str, cfg: dict, upsamplers: list[str] | None) -> dict:
-    log = get_run_logger()
-    return evaluate_models(transformer, data, out, EvalConfig(**cfg), upsamplers, progress=log.info)
+    log = get_run_logger()     # its sections, and a line every 30 s of its minutes of sampling and distances
+    return evaluate_models(transformer, data, out, EvalConfig(**cfg), upsamplers, progress=log.info,
+                           count=counting(LineProgress(log.info)))
 
 
 def publish_report(tables: dict) -> None:

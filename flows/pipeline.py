@@ -39,7 +39,8 @@ from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_table_artifact
 
 from archcomplete import __version__
-from archcomplete.cli.common import StoreHelp
+from archcomplete.cli.common import StoreHelp, counting
+from archcomplete.cli.log_progress import LineProgress
 from archcomplete.cli.train import PresetOpt
 from archcomplete.design_space import DETAIL_RESOLUTIONS
 from archcomplete.errors import OptionError
@@ -218,7 +219,9 @@ def evaluate_models(key: str, transformer: str, data: str, out: str, config: dic
     from archcomplete.evaluate.suite import evaluate_models as run_suite
 
     t0 = time.monotonic()
-    run_suite(transformer, data, out, EvalConfig(**config), upsamplers or None, progress=get_run_logger().info)
+    log = get_run_logger()     # its sections, and a line every 30 s of its minutes of sampling and distances
+    run_suite(transformer, data, out, EvalConfig(**config), upsamplers or None, progress=log.info,
+              count=counting(LineProgress(log.info)))
     return {**{k: str(v) for k, v in report_paths(out).items()}, "seconds": round(time.monotonic() - t0, 1)}
 
 
@@ -232,14 +235,15 @@ def sample_designs(key: str, transformer: str, out: str, n: int, seed: int, top_
     from archcomplete.train.inference import load_upsampler
 
     t0 = time.monotonic()
-    models = Models(transformer)
+    count = counting(LineProgress(get_run_logger().info))      # sampling, decoding and detailing take minutes
+    models = Models(transformer, count)
     grids, ids = sample(models, n, top_k, seed)
     by_mass = sorted(range(len(grids)), key=lambda i: -int(grids[i].sum()))
     chosen = by_mass[:detail_designs] if detail_designs is not None else None
     ups = [load_upsampler(r) for r in upsamplers] if detail_to else None
     paths = write_results(grids, ids, out, "sample", {"run": transformer, "n": n, "top_k": top_k, "seed": seed,
                                                       **models.provenance()},
-                          ups, detail_to, sidecar_name="samples.json", detail_only=chosen, ifc=True)
+                          ups, detail_to, sidecar_name="samples.json", detail_only=chosen, ifc=True, progress=count)
     return {"designs": out, "files": sorted(p.name for p in Path(out).iterdir() if not p.name.startswith(".")),
             "results": [str(p) for p in paths], "seconds": round(time.monotonic() - t0, 1)}
 

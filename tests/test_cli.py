@@ -257,17 +257,13 @@ def test_folder_outputs_inside_a_zarr_store_are_refused_before_any_work(realdata
 def test_progress_in_a_log_is_a_line_every_30_s_once_a_task_runs_that_long():
     """In a log (stderr not a terminal) the progress bar drew nothing: a 6-minute data build
     said nothing until it ended. A short command still writes no progress line."""
-    import io
-
-    from rich.console import Console
-
     from archcomplete.cli.common import progress_bar
     from archcomplete.cli.log_progress import LineProgress
 
     assert isinstance(progress_bar(), LineProgress)           # pytest's stderr is not a terminal
     now = [0.0]
-    buffer = io.StringIO()
-    prog = LineProgress(Console(file=buffer, width=200), every_s=30, clock=lambda: now[0])
+    lines: list[str] = []                                     # a console's print, or a flow's logger
+    prog = LineProgress(lines.append, every_s=30, clock=lambda: now[0])
     quick, slow = prog.add_task("voxelising", total=3), prog.add_task("building shards", total=None)
     for _ in range(3):
         now[0] += 5
@@ -287,8 +283,7 @@ def test_progress_in_a_log_is_a_line_every_30_s_once_a_task_runs_that_long():
     for k in range(1, 5):
         now[0] += 1
         prog.update(late, completed=k)
-    assert buffer.getvalue().splitlines() == ["building shards: 2/10, 31 s", "building shards: 6/10, 62 s",
-                                              "building shards: 10/10, 70 s"]
+    assert lines == ["building shards: 2/10, 31 s", "building shards: 6/10, 62 s", "building shards: 10/10, 70 s"]
 
 
 def test_version_says_what_a_bug_report_needs():

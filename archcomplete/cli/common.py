@@ -74,7 +74,7 @@ def progress_bar() -> Progress | LineProgress:
     """A bar on a terminal; in a log (stderr not a terminal, where the bar drew nothing), a
     line per task every 30 s once that task has taken that long (``cli/log_progress.py``)."""
     if not err_console.is_terminal:
-        return LineProgress(err_console)
+        return LineProgress(lambda line: err_console.print(line, markup=False, highlight=False))
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeElapsedColumn(), console=err_console, transient=False)
 

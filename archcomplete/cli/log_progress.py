@@ -1,6 +1,8 @@
 """Progress where stderr is a log, not a terminal. The progress bar draws nothing there, so
 `data build --procedural 1500` (6 minutes), `voxelize` of a folder and `detail --to 512` of a
-real house said nothing until they ended, under a scheduler or with `2> build.log` alike.
+real house said nothing until they ended, under a scheduler or with `2> build.log` alike. The
+flows' long steps (an evaluation's sampling, a pipeline's detailing) write the same lines to
+their Prefect log.
 
 A task that takes long writes one plain line every ``every_s`` seconds of its own, then a
 last one when it completes. A task that ends sooner writes none, so short commands stay quiet
@@ -14,7 +16,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from rich.console import Console
 from rich.progress import TaskID
 
 
@@ -29,10 +30,11 @@ class _Task:
 
 
 class LineProgress:
-    """The part of ``rich.progress.Progress`` the commands use, as lines on ``console``."""
+    """The part of ``rich.progress.Progress`` the commands use, as lines given to ``say`` (a
+    console's plain print, a logger's ``info``)."""
 
-    def __init__(self, console: Console, every_s: float = 30.0, clock: Callable[[], float] = time.monotonic):
-        self.console, self.every_s, self.clock = console, every_s, clock
+    def __init__(self, say: Callable[[str], None], every_s: float = 30.0, clock: Callable[[], float] = time.monotonic):
+        self.say, self.every_s, self.clock = say, every_s, clock
         self.start = clock()
         self.tasks: dict[TaskID, _Task] = {}
 
@@ -68,5 +70,4 @@ class LineProgress:
             return
         task.said_at, task.finished = now, done
         of = f"/{task.total:g}" if task.total is not None else ""
-        self.console.print(f"{task.description}: {task.completed:g}{of}, {now - self.start:.0f} s", markup=False,
-                           highlight=False)
+        self.say(f"{task.description}: {task.completed:g}{of}, {now - self.start:.0f} s")
