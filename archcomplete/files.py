@@ -267,6 +267,8 @@ def read_bytes_bounded(path: str | Path, limit: int, kind: str) -> bytes:
     path = Path(path)
     try:
         size = path.stat().st_size
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None       # as the npz, mesh and token readers say it
     except OSError as exc:
         raise InputError(path, f"cannot read ({exc.strerror})") from None
     if size > limit:

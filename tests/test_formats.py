@@ -386,8 +386,10 @@ def test_convert_command_round_trips_through_vox(tmp_path):
     back, _ = vox_occupancy(tmp_path / "m.vox")
     orig, _ = vox_occupancy(src)
     assert np.array_equal(back, orig)
-    res = runner.invoke(app, ["convert", str(tmp_path / "missing.vox"), "--out", str(tmp_path / "x.npz")])
-    assert res.exit_code != 0 and "missing.vox" in res.output and not (tmp_path / "x.npz").exists()
+    for name in ("missing.vox", "missing.gox", "missing.binvox", "missing.npz", "missing.obj"):   # one wording
+        res = runner.invoke(app, ["convert", str(tmp_path / name), "--out", str(tmp_path / "x.npz")])
+        assert res.exit_code == 1 and res.stderr.strip() == f"error: {tmp_path / name}: no such file", res.output
+    assert not (tmp_path / "x.npz").exists()
 
 
 def test_a_vox_keeps_the_scale_of_the_grid_it_was_written_from(tmp_path):
