@@ -47,6 +47,22 @@ def test_the_training_module_is_the_train_commands_as_archcomplete_has_them():
     assert res.stderr.rstrip().endswith("RuntimeError: a bug") and "\u256d" not in res.stderr, res.stderr
 
 
+def test_every_count_of_results_or_houses_is_n_or_its_short_n():
+    """`archcomplete sample -n 4` was 'No such option: -n'; each --n takes -n, as cleanup's passes do."""
+    import typer.main
+
+    def commands(group, path=()):
+        for name, cmd in getattr(group, "commands", {}).items():
+            yield path + (name,), cmd
+            yield from commands(cmd, path + (name,))
+
+    counted = {path: p.opts for path, cmd in commands(typer.main.get_command(app))
+               for p in cmd.params if "--n" in p.opts}
+    assert {"sample", "complete", "plan", "interpolate", "vary", "tour"} <= {path[-1] for path in counted}
+    assert ("houses", "generate") in counted
+    assert all(sorted(opts) == ["--n", "-n"] for opts in counted.values()), counted
+
+
 def test_houses_generate_writes_n_glbs_and_a_manifest(house_dir):
     glbs = sorted(house_dir.glob("*.glb"))
     assert [p.name for p in glbs] == ["house_0003_0000.glb", "house_0003_0001.glb"]

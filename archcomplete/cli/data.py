@@ -36,7 +36,7 @@ data_app = typer.Typer(no_args_is_help=True, help="The training dataset: a schem
 @guard
 def tour_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/tour"),
-    n: Annotated[int, typer.Option("--n", min=1, help="Procedural houses to generate.")] = 8,
+    n: Annotated[int, typer.Option("--n", "-n", min=1, help="Procedural houses to generate.")] = 8,
     seed: SeedOpt = 0,
     realdata: Annotated[Optional[Path], typer.Option("--realdata", help="Folder of real house files (default: ../shared/realdata if present).")] = None,
 ) -> None:

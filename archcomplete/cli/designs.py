@@ -33,7 +33,7 @@ commands = typer.Typer()
 RunOpt = Annotated[str, typer.Option("--run", help="A transformer run (it knows its VQGAN); pretrained: the shipped one.")]
 
 
-NOpt = Annotated[int, typer.Option("--n", min=1, max=10_000, help="Results to generate.")]
+NOpt = Annotated[int, typer.Option("--n", "-n", min=1, max=10_000, help="Results to generate.")]
 
 
 OutDirOpt = Annotated[Path, typer.Option("--out", help="Output folder.")]

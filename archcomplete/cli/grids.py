@@ -42,7 +42,7 @@ houses_app = typer.Typer(no_args_is_help=True, help="Procedural houses (the embe
 @houses_app.command("generate")
 @guard
 def houses_generate(
-    n: Annotated[int, typer.Option("--n", min=1, max=100_000, help="Number of houses.")] = 8,
+    n: Annotated[int, typer.Option("--n", "-n", min=1, max=100_000, help="Number of houses.")] = 8,
     seed: Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="Seed; house i depends on (seed, i) only.")] = 0,
     out: Annotated[Path, typer.Option("--out", help="Output folder for house_SSSS_IIII.glb and houses.json.")] = Path("houses"),
 ) -> None:
