@@ -252,12 +252,11 @@ def sample_designs(key: str, transformer: str, out: str, n: int, seed: int, top_
 def publish(out: str, evaluation: dict, steps: list[dict]) -> str:
     """The report (its page now with the designs in 3D beside the evaluation's) and metrics as
     artifacts, and ``pipeline.json`` beside the outputs."""
-    from archcomplete.evaluate.report import write_report
+    from archcomplete.evaluate.report import rewrite_report
     from flows.evaluate import publish_report
 
-    tables = json.loads(Path(evaluation["tables"]).read_text())
     designs = Path(out) / "designs"
-    write_report(tables, Path(evaluation["tables"]).parent, designs if designs.is_dir() else None)
+    tables = rewrite_report(Path(evaluation["tables"]).parent, designs if designs.is_dir() else None)
     publish_report(tables)
     create_table_artifact(key="pipeline-steps", table=steps, description=f"the pipeline's steps into {out}")
     summary = Path(out) / "pipeline.json"

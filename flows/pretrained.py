@@ -288,7 +288,7 @@ def main() -> None:
     t0 = time.monotonic()
     store = str(out / "dataset.zarr")
     runs = {m: str(out / "runs" / m) for m in MODELS}
-    from archcomplete.evaluate.report import write_report
+    from archcomplete.evaluate.report import rewrite_report
     from archcomplete.evaluate.suite import EvalConfig, evaluate_models
     from archcomplete.store.zarr_store import open_root
 
@@ -314,17 +314,16 @@ def main() -> None:
         return
     if a.from_runs:   # runs trained earlier (perhaps before splits were recorded): evaluate them here
         ensure_splits(runs, store, heldout)
-        tables = evaluate_models(runs["transformer"], store, eval_dir, EvalConfig(**evaluation),
-                                 [runs[f"upsampler{lv}"] for lv in (1, 2, 3)], progress=lambda m: print(m, flush=True))
+        evaluate_models(runs["transformer"], store, eval_dir, EvalConfig(**evaluation),
+                        [runs[f"upsampler{lv}"] for lv in (1, 2, 3)], progress=lambda m: print(m, flush=True))
     else:             # the pipeline evaluated them (its evaluate-models step)
         result = _pipeline(out, a.procedural, steps, evaluation, a.smoke)
         print(f"pipeline finished in {(time.monotonic() - t0) / 60:.1f} min", flush=True)
         runs = {m: result["runs"][m] for m in MODELS}
-        tables = json.loads(Path(result["evaluation"]["tables"]).read_text())
     chosen, sweep, rows = evaluate_levels(runs, store, limit, realdata, levels_cache)
-    tables["sampler_sweep"] = sweep
-    tables["real_houses"] = rows
-    write_report(tables, eval_dir)
+    designs = out / "designs"     # the pipeline's, shown in the report's page as its publish step shows them
+    tables = rewrite_report(eval_dir, designs if designs.is_dir() else None,
+                            {"sampler_sweep": sweep, "real_houses": rows})
     summary_file = out / "pipeline.json"
     wall = {}
     if summary_file.exists():

@@ -373,6 +373,37 @@ def test_an_evaluation_moves_its_files_in_while_no_other_does_and_its_report_las
     assert moved == ["samples.png", "views/sample_000.png", "tables.json", "report.html", "report.md"]
 
 
+def test_a_report_written_again_waits_for_an_evaluation_moving_in_and_reads_its_tables(tmp_path):
+    """The pipeline's publish step and the pretrained flow write the report again once their
+    designs exist; outside the folder's lock, an evaluation moving in at that moment was mixed
+    with it, and the tables they wrote back were those read before it moved in."""
+    import json
+    import threading
+
+    from archcomplete.evaluate.report import report_paths, rewrite_report, write_report
+    from archcomplete.folder_lock import folder_lock
+
+    out = tmp_path / "evaluation"
+    runs = {"transformer_run": "runs/gpt", "vqgan_run": "runs/vq", "store": "houses.zarr"}
+    write_report(runs | {"samples": {"generated": 4}}, out)
+    done = threading.Event()
+    rewritten: dict = {}
+
+    def rewrite() -> None:
+        rewritten.update(rewrite_report(out, more={"real_houses": [{"house": "FZK"}]}))
+        done.set()
+
+    with folder_lock(out, "another evaluation"):
+        writer = threading.Thread(target=rewrite)
+        writer.start()
+        assert not done.wait(1.0)                   # it waits for the evaluation holding the folder
+        write_report(runs | {"samples": {"generated": 8}}, out)     # which moves its report in
+    writer.join(30)
+    assert done.is_set() and rewritten == runs | {"samples": {"generated": 8}, "real_houses": [{"house": "FZK"}]}
+    assert json.loads(report_paths(out)["tables"].read_text()) == rewritten
+    assert "| FZK |" in report_paths(out)["markdown"].read_text()
+
+
 def test_empty_samples_are_counted_not_dropped(runs, tmp_path, monkeypatch):
     """Every other sample made empty at the clean-up: the report gives the empty rate, and
     the set metrics count all samples (the drop-empties variant beside them)."""

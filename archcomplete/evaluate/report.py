@@ -307,6 +307,17 @@ def report_paths(out: str | Path) -> dict[str, Path]:
     return {"markdown": out / "report.md", "html": out / "report.html", "tables": out / "tables.json"}
 
 
+def rewrite_report(out: str | Path, designs: str | Path | None = None, more: dict | None = None) -> dict:
+    """Write the report of the evaluation in ``out`` again, with ``designs`` (the pipeline's, once
+    they exist) and ``more`` tables (the pretrained flow's sampler sweep and real houses), and
+    return its tables. Read and written under the folder's lock, as an evaluation moves in, so
+    an ``evaluate`` into the same folder at that moment is not mixed with it."""
+    with folder_lock(out, "another evaluation", wait=True):
+        tables = json.loads(report_paths(out)["tables"].read_text()) | (more or {})
+        write_report(tables, out, designs)
+    return tables
+
+
 def write_report(tables: dict, out: str | Path, designs: str | Path | None = None) -> dict[str, Path]:
     """report.md, report.html (with the 3D views of ``views/`` and of ``designs``) and tables.json."""
     from archcomplete.viewer import GALLERY_LIMIT, design_cards, embed_gallery
