@@ -47,20 +47,29 @@ def test_the_training_module_is_the_train_commands_as_archcomplete_has_them():
     assert res.stderr.rstrip().endswith("RuntimeError: a bug") and "\u256d" not in res.stderr, res.stderr
 
 
-def test_every_count_of_results_or_houses_is_n_or_its_short_n():
-    """`archcomplete sample -n 4` was 'No such option: -n'; each --n takes -n, as cleanup's passes do."""
+def _commands(group=None, path=()):
+    """Every command of ``archcomplete``, by its words (``("train", "vqgan")``)."""
     import typer.main
 
-    def commands(group, path=()):
-        for name, cmd in getattr(group, "commands", {}).items():
-            yield path + (name,), cmd
-            yield from commands(cmd, path + (name,))
+    for name, cmd in getattr(group or typer.main.get_command(app), "commands", {}).items():
+        yield path + (name,), cmd
+        yield from _commands(cmd, path + (name,))
 
-    counted = {path: p.opts for path, cmd in commands(typer.main.get_command(app))
-               for p in cmd.params if "--n" in p.opts}
+
+def test_every_count_of_results_or_houses_is_n_or_its_short_n():
+    """`archcomplete sample -n 4` was 'No such option: -n'; each --n takes -n, as cleanup's passes do."""
+    counted = {path: p.opts for path, cmd in _commands() for p in cmd.params if "--n" in p.opts}
     assert {"sample", "complete", "plan", "interpolate", "vary", "tour"} <= {path[-1] for path in counted}
     assert ("houses", "generate") in counted
     assert all(sorted(opts) == ["--n", "-n"] for opts in counted.values()), counted
+
+
+def test_every_command_option_and_argument_says_what_it_is_in_help():
+    """`vary --swaps`, `evaluate --points` and every --seed showed in --help as a bare type."""
+    bare = [f"{' '.join(path)} {p.opts[0]}" for path, cmd in _commands() for p in cmd.params
+            if not getattr(p, "help", None)]
+    assert [" ".join(path) for path, cmd in _commands() if not cmd.help] == []
+    assert bare == []
 
 
 def test_houses_generate_writes_n_glbs_and_a_manifest(house_dir):

@@ -54,7 +54,8 @@ StoreHelp = "A dataset store: a path, or a URL (file://, s3://, gs://; see stora
 DataOpt = Annotated[str, typer.Option("--data", help=StoreHelp)]
 
 
-SeedOpt = Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX)]
+SeedOpt = Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX,
+                                      help="Random seed: the same seed and inputs give the same results.")]
 
 
 # a command that writes one grid writes it as its --out's suffix says, as convert does

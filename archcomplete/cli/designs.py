@@ -235,7 +235,8 @@ def interpolate_cmd(
 @guard
 def vary_cmd(
     a: Annotated[str, typer.Argument(metavar="A", help="The design to vary, or its .tokens.npy.")],
-    run: RunOpt = "pretrained", swaps: Annotated[int, typer.Option("--swaps", min=1, max=100_000)] = 128,
+    run: RunOpt = "pretrained", swaps: Annotated[int, typer.Option("--swaps", min=1, max=100_000,
+                                                                 help="Token pairs swapped per variant (paper: 128).")] = 128,
     n: NOpt = 4, out: OutDirOpt = Path("variations"), seed: SeedOpt = 0,
     upsamplers: UpsamplersOpt = None, detail: DetailOpt = None, ifc: IfcOpt = False,
     unit: UnitOpt = None, up: UpOpt = "auto", force: ForceOpt = False,

@@ -27,9 +27,12 @@ def evaluate_cmd(
     samples: Annotated[int, typer.Option("--samples", min=2, max=10_000, help="Generated shapes.")] = DEFAULTS.samples,
     refs: Annotated[int, typer.Option("--refs", min=2, max=10_000,
                                       help="Reference houses from the store.")] = DEFAULTS.refs,
-    points: Annotated[int, typer.Option("--points", min=16, max=100_000)] = DEFAULTS.points,
-    completion_inputs: Annotated[int, typer.Option("--completion-inputs", min=0)] = DEFAULTS.completion_inputs,
-    completions: Annotated[int, typer.Option("--completions", min=2,
+    points: Annotated[int, typer.Option("--points", min=16, max=100_000,
+                                        help="Surface points per shape for the Chamfer distances.")] = DEFAULTS.points,
+    completion_inputs: Annotated[int, typer.Option("--completion-inputs", min=0, max=10_000,
+                                                   help="Held-out houses to complete (0: no completion).")] = \
+        DEFAULTS.completion_inputs,
+    completions: Annotated[int, typer.Option("--completions", min=2, max=10_000,
                                              help="k completions per input.")] = DEFAULTS.completions,
     keep: Annotated[str, typer.Option("--keep", help="Observed part: half-z (the lower half of each house: a "
                                                      "prefix of the token order, as the paper), half-x, half-y "

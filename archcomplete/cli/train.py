@@ -37,7 +37,8 @@ CkptEveryOpt = Annotated[Optional[int], typer.Option("--ckpt-every", min=1, help
 LogEveryOpt = Annotated[Optional[int], typer.Option("--log-every", min=1, help="Write metrics every this many steps (default: the preset's).")]
 
 
-SeedOverrideOpt = Annotated[Optional[int], typer.Option("--seed", min=0, max=SEED_MAX)]   # None: the preset's
+SeedOverrideOpt = Annotated[Optional[int], typer.Option("--seed", min=0, max=SEED_MAX,
+                                                         help="Random seed (default: the preset's).")]
 
 
 InitFromOpt = Annotated[Optional[str], typer.Option(
