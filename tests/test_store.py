@@ -243,6 +243,41 @@ def test_validate_catches_broken_containment(tampered):
     assert any(p.startswith("l64: chunk 7") and "outside its subdivided l32" in p for p in problems), problems
 
 
+def test_validate_all_reads_every_chunk_a_house_at_a_time_and_names_each_fault(tampered):
+    """--all finds the chunk a sample can miss; the whole store is read a block at a time,
+    each chunk checked against its house's window and its house's index."""
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    runner = CliRunner()
+    root = zarr.open_group(str(tampered), mode="r+")
+    l8 = root["l8"][400:500]
+    l8[51][tuple(np.argwhere(~l8[51])[0])] = True     # mass added to l8: inside everything, unlike its house
+    root["l8"][400:500] = l8
+    l64, l32 = root["l64"][500:600], root["l32"][500:600]
+    z, y, x = 2 * np.argwhere(~l32[17])[0]
+    l64[17, z, y, x] = True                            # outside its subdivided l32 patch
+    root["l64"][500:600] = l64
+    owners = root["chunk_house"][:]
+    owners[[3, 4]] = 6                                 # a seventh house, in a store of six
+    root["chunk_house"][:] = owners
+    counts = []
+    problems = validate_store(tampered, sample=None, count=lambda what, done, total: counts.append((what, done, total)))
+    assert problems == ["l64: chunk 517 (and 0 more) has mass outside its subdivided l32 patch",
+                        "chunk_house: chunk 3 (and 1 more) names a house the store does not have (it has 6)",
+                        "l8: chunk 451 differs from its house's 64^3 window"]
+    assert counts[0] == ("checking chunks", 0, 600) and counts[-1] == ("checking chunks", 600, 600)
+    assert len(counts) == 1 + 6                        # a house's 100 rows at a time
+    counts.clear()
+    validate_store(tampered, sample=60, count=lambda what, done, total: counts.append((what, done, total)))
+    assert counts[-1] == ("checking chunks", 75, 75)   # three blocks of 25 rows
+    res = runner.invoke(app, ["validate", str(tampered), "--all"])
+    assert res.exit_code == 1 and "invalid: l8: chunk 451 differs from its house's 64^3 window" in res.stderr
+    res = runner.invoke(app, ["validate", str(tampered), "--all", "--sample", "10"])
+    assert res.exit_code == 2 and "--all reads every chunk and --sample some of them: give one" in res.stderr
+
+
 def test_cli_build_records_a_bad_source_and_carries_on(tmp_path):
     bad = tmp_path / "broken.glb"
     bad.write_bytes(b"glTF not really")

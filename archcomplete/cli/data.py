@@ -17,6 +17,7 @@ from archcomplete.cli.common import (
     StoreHelp,
     UnitOpt,
     UpOpt,
+    counting,
     drop_set,
     err_console,
     fail,
@@ -129,19 +130,27 @@ def data_build_cmd(
 @guard
 def validate_cmd(
     store: Annotated[str, typer.Argument(help=StoreHelp)],
-    sample: Annotated[int, typer.Option("--sample", min=1, help="Chunks checked for containment.")] = 256,
+    sample: Annotated[Optional[int], typer.Option("--sample", min=1, show_default=False,
+                                               help="Chunks read for the data checks (containment, windows), "
+                                                    "in blocks of rows spread over the store [default: 256].")] = None,
+    every: Annotated[bool, typer.Option("--all", help="Read every chunk, not a sample: after a copy, or to find the "
+                                                      "one chunk that is wrong (a paper-scale store is 45 GB of "
+                                                      "voxels, read a house at a time).")] = False,
 ) -> None:
     """Check a store's metadata, shapes, dtypes, chunking and containment; name what is wrong."""
     from archcomplete.faults import fault_context
     from archcomplete.files import store_row
     from archcomplete.store.validate import validate_store
 
+    if every and sample is not None:
+        raise OptionError("--all reads every chunk and --sample some of them: give one")
     row = store_row(store)
     if row is not None and not Path(store).exists():    # it said "no such store"
         raise OptionError(f"{store} names house {row[1]} of {row[0]}; validate checks a whole store: "
                           f"archcomplete validate {row[0]}")
-    with fault_context(f"store {store}", "reading", "fix that (the connection, permissions) and run it again"):
-        problems = validate_store(store, sample=sample)
+    with (fault_context(f"store {store}", "reading", "fix that (the connection, permissions) and run it again"),
+          progress_bar() as prog):
+        problems = validate_store(store, sample=None if every else (sample or 256), count=counting(prog))
     for p in problems:
         err_console.print(f"invalid: {p}", markup=False)
     if problems:

@@ -1,5 +1,5 @@
 """``archcomplete validate STORE``: metadata, shapes, dtypes, chunking, codecs, completeness
-and the containment invariant (on a sample), each problem named in one line. A detail result
+and the containment invariant (on a sample, or every chunk), each problem named in one line. A detail result
 (OUT.zarr) is checked against its own schema (``store.detail.validate_detail``).
 
 The JSON Schema (``storage_schemas/dataset.v1.json``) checks the store's description (root
@@ -11,6 +11,7 @@ its subdivided coarse patch, with l8 equal to the house's 64^3 window.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -49,10 +50,13 @@ def describe_store(path: str | Path) -> dict:
     return {"attributes": dict(root.attrs), "arrays": arrays}
 
 
-def validate_store(path: str | Path, sample: int = 256, seed: int = 0) -> list[str]:
+def validate_store(path: str | Path, sample: int | None = 256, seed: int = 0,
+                   count: Callable[[str, int, int], None] | None = None) -> list[str]:
     """Every problem found, one line each naming what is wrong; empty if the store is good.
     ``path`` is a local path or a URL; a URL whose filesystem is not installed raises
-    ``InputError`` (nothing about the store is known then)."""
+    ``InputError`` (nothing about the store is known then). The data are checked on about
+    ``sample`` chunks, or on every chunk where it is None (the whole store is read, a block at
+    a time: ``count(what, done, total)`` hears how far)."""
     import jsonschema
 
     loc = Location(path)
@@ -100,8 +104,8 @@ def validate_store(path: str | Path, sample: int = 256, seed: int = 0) -> list[s
     from archcomplete.store.zarr_store import decoding
 
     try:
-        with decoding(path, "a sampled chunk"):
-            return _check_containment(path, sample, seed)
+        with decoding(path, "a sampled chunk" if sample is not None else "a chunk"):
+            return _check_containment(path, sample, seed, count or (lambda what, done, total: None))
     except InputError as exc:
         return [str(exc)]
 
@@ -133,44 +137,67 @@ def _check_stored(loc: Location, n: int, hps: int) -> list[str]:
     return problems
 
 
-def _check_containment(path: str | Path, sample: int, seed: int) -> list[str]:
+def _check_containment(path: str | Path, sample: int | None, seed: int,
+                       count: Callable[[str, int, int], None]) -> list[str]:
+    """Every fine patch inside its subdivided coarse patch, origins on the lattice and inside
+    the cube, and l8 equal to its house's 64^3 window, on whole blocks of rows (zarr reads a
+    slice far faster than scattered rows), one block in memory at a time: reading every chunk
+    of a paper-scale store at once would take 45 GB."""
     root = Location(path).open_group(mode="r")
     m = root["l8"].shape[0]
     if m == 0:
         return []
-    # whole blocks of rows, not scattered rows: zarr reads a slice far faster
-    block = 25
+    block = 25 if sample is not None else CHUNKS_PER_HOUSE   # every chunk: a house's rows at a time
     n_blocks = -(-m // block)
-    rng = np.random.default_rng(seed)
-    chosen = np.sort(rng.choice(n_blocks, size=min(n_blocks, -(-sample // block)), replace=False))
-    spans = [slice(b * block, min(m, (b + 1) * block)) for b in chosen]
-    picks = np.concatenate([np.arange(sp.start, sp.stop) for sp in spans])
-
-    def read(name: str) -> np.ndarray:
-        return np.concatenate([root[name][sp] for sp in spans])
-
-    problems = []
-    levels = {s: read(f"l{s}") for s in LEVEL_SIZES}
-    houses_idx = read("chunk_house")
-    origins = read("chunk_origin_zyx")
-    valid = root["house_valid"][:]
-    for fine, coarse in ((64, 32), (32, 16), (16, 8)):
-        bad = np.nonzero((levels[fine] & ~subdivided(levels[coarse])).any(axis=(1, 2, 3)))[0]
-        if len(bad):
-            problems.append(f"l{fine}: chunk {int(picks[bad[0]])} (and {len(bad) - 1} more sampled) has mass "
-                            f"outside its subdivided l{coarse} patch")
-    if (origins % 8).any():
+    if sample is None:
+        chosen = np.arange(n_blocks)
+    else:
+        rng = np.random.default_rng(seed)
+        chosen = np.sort(rng.choice(n_blocks, size=min(n_blocks, -(-sample // block)), replace=False))
+    spans = [slice(int(b) * block, min(m, (int(b) + 1) * block)) for b in chosen]
+    total, done, what = sum(sp.stop - sp.start for sp in spans), 0, "checking chunks"
+    valid, houses = root["house_valid"][:], root["houses"]
+    pairs = ((64, 32), (32, 16), (16, 8))
+    outside: dict[int, list[int]] = {fine: [] for fine, _ in pairs}   # chunks whose fine patch leaves its coarse one
+    off_lattice = off_cube = False
+    unowned: list[int] = []                           # chunks naming a house the store does not have
+    window_differs: int | None = None
+    house_at: tuple[int, np.ndarray] | None = None    # the last house read: a block is one or two houses
+    count(what, 0, total)
+    for sp in spans:
+        rows = np.arange(sp.start, sp.stop)
+        levels = {s: root[f"l{s}"][sp] for s in LEVEL_SIZES}
+        for fine, coarse in pairs:
+            bad = np.nonzero((levels[fine] & ~subdivided(levels[coarse])).any(axis=(1, 2, 3)))[0]
+            outside[fine].extend(rows[bad].tolist())
+        origins, owners = root["chunk_origin_zyx"][sp], root["chunk_house"][sp]
+        off_lattice |= bool((origins % 8).any())
+        inside = ((origins >= 0) & (origins <= 512 - 64)).all(axis=1)
+        off_cube |= not inside.all()
+        for k in range(len(rows)):
+            h = int(owners[k])
+            if not 0 <= h < len(valid):
+                unowned.append(int(rows[k]))
+                continue
+            if window_differs is not None or not valid[h] or not inside[k]:
+                continue
+            if house_at is None or house_at[0] != h:
+                house_at = (h, houses[h])
+            z, y, x = (int(v) // 8 for v in origins[k])
+            if not np.array_equal(house_at[1][z:z + 8, y:y + 8, x:x + 8], levels[8][k]):
+                window_differs = int(rows[k])
+        done += len(rows)
+        count(what, done, total)
+    more = " more sampled" if sample is not None else " more"
+    problems = [f"l{fine}: chunk {bad[0]} (and {len(bad) - 1}{more}) has mass outside its subdivided l{coarse} patch"
+                for (fine, coarse), bad in zip(pairs, outside.values()) if bad]
+    if off_lattice:
         problems.append("chunk_origin_zyx: origins off the 8-voxel lattice")
-    if (origins < 0).any() or (origins > 512 - 64).any():
+    if off_cube:
         problems.append("chunk_origin_zyx: chunks outside the 512^3 cube")
-    houses = root["houses"]
-    spread = np.unique(np.linspace(0, len(picks) - 1, min(64, len(picks))).round().astype(int))   # across houses
-    for k, c, h, (z, y, x) in zip(spread, picks[spread], houses_idx[spread], origins[spread]):
-        if not valid[h]:
-            continue
-        window = houses[int(h), z // 8:z // 8 + 8, y // 8:y // 8 + 8, x // 8:x // 8 + 8]
-        if not np.array_equal(window, levels[8][k]):
-            problems.append(f"l8: chunk {int(c)} differs from its house's 64^3 window")
-            break
+    if unowned:
+        problems.append(f"chunk_house: chunk {unowned[0]} (and {len(unowned) - 1}{more}) names a house the store "
+                        f"does not have (it has {len(valid)})")
+    if window_differs is not None:
+        problems.append(f"l8: chunk {window_differs} differs from its house's 64^3 window")
     return problems
-
