@@ -27,6 +27,7 @@ from archcomplete.cli.common import SeedOpt, StoreHelp
 from archcomplete.dataset import build as lib
 from archcomplete.errors import OptionError
 from archcomplete.store.hold import StoreHold
+from archcomplete.store.location import Location
 from flows.command import DaskOpt, WorkersOpt, run
 
 
@@ -42,10 +43,7 @@ def _shard_key(context, parameters) -> str:
 
 
 @task(name="plan-and-create-store")
-def plan_store(sources: list[str], out: str, procedural: int, cfg: lib.BuildConfig, overwrite: bool | str):
-    jobs = lib.plan_build(sources, procedural, cfg)
-    if not jobs:
-        raise OptionError("nothing to build: give sources or procedural > 0")
+def plan_store(jobs: list, out: str, cfg: lib.BuildConfig, overwrite: bool | str):
     store = lib.prepare_store(out, jobs, cfg, overwrite)
     return store, lib.shards_of(jobs, cfg.houses_per_shard)
 
@@ -112,10 +110,18 @@ def data_build(sources: list[str] | None = None, out: str = "dataset.zarr", proc
     cfg = lib.BuildConfig(augment=augment, seed=seed, houses_per_shard=houses_per_shard)
     if dask_address:    # one line now, not a retried timeout per shard once the store exists
         lib.check_scheduler(dask_address)
-    with StoreHold(out, exclusive=True) as hold:   # one writer, and no reader, while it is built
-        store, shards = plan_store(list(sources or []), out, procedural, cfg, overwrite)
-        lib.hold_prepared(hold, store, [job for shard in shards for job in shard], cfg)
-        summary = _build_and_finalise(store, shards, cfg, workers, dask_address)
+    jobs = lib.plan_build(list(sources or []), procedural, cfg)
+    if not jobs:
+        raise OptionError("nothing to build: give sources or procedural > 0")
+    summary = lib.built_already(out, jobs, cfg, overwrite)    # beside the trainings that read it
+    if summary is not None:
+        store = Location(out).text
+        get_run_logger().info("%s holds this build, whole: nothing to build", store)
+    else:
+        with StoreHold(out, exclusive=True) as hold:   # one writer, and no reader, while it is built
+            store, shards = plan_store(jobs, out, cfg, overwrite)
+            lib.hold_prepared(hold, store, jobs, cfg)
+            summary = _build_and_finalise(store, shards, cfg, workers, dask_address)
     validate(store)
     if retrain_deployment:
         summary["retrain_flow_run"] = trigger_retrain(retrain_deployment, store, dict(retrain_parameters or {}))

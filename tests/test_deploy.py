@@ -402,6 +402,11 @@ def test_data_build_deployment_runs_on_a_process_worker_then_hits_the_cache(pref
         c.create_work_pool(WorkPoolCreate(name=gpu_pool, type="process"), overwrite=True)
     stack.deploy("retrain", "--pool", gpu_pool)
     trigger = {"retrain_deployment": "archcomplete-retrain/retrain", "retrain_parameters": {"preset": "tiny"}}
+    # a store built whole is not built again at all (tests/test_flows.py); one whose finalising
+    # failed is, and its shards come from the cache the first run left on the worker
+    import zarr
+
+    zarr.open_group(str(store), mode="r+").attrs["complete"] = False
     second = stack.run_deployment_and_wait("data-build/data-build", params | trigger)
     tasks = stack.task_runs(second.id, expect=6)
     shards = sorted(t.state.name for t in tasks if t.name.startswith("build-shard"))

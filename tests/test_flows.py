@@ -18,6 +18,11 @@ def harness(prefect_harness):
 
 @pytest.mark.slow
 def test_flow_builds_then_hits_the_cache(harness, tmp_path, monkeypatch):
+    """A second run of the same build writes nothing, beside a training that reads the store;
+    one that resumes a store not finalised takes every shard from the cache."""
+    import zarr
+
+    from archcomplete.store.hold import StoreHold
     from archcomplete.store.validate import validate_store
     from flows import data as flow_mod
 
@@ -30,9 +35,13 @@ def test_flow_builds_then_hits_the_cache(harness, tmp_path, monkeypatch):
         raise AssertionError("a shard was rebuilt although its cache entry is valid")
 
     monkeypatch.setattr(flow_mod.lib, "build_shard", must_not_run)
+    with StoreHold(out, exclusive=False):    # a training reads it: a build of nothing runs beside it
+        again = flow_mod.data_build(out=str(out), procedural=2, houses_per_shard=1, workers=1)
+    assert {**again, "bytes_on_disk": 0} == {**summary, "bytes_on_disk": 0}   # with the summary's own bytes now
+    zarr.open_group(str(out), mode="r+").attrs["complete"] = False     # as if its finalising had failed
     state = flow_mod.data_build(out=str(out), procedural=2, houses_per_shard=1, workers=1, return_state=True)
     assert state.is_completed(), state
-    assert state.result()["houses_valid"] == 2
+    assert state.result()["houses_valid"] == 2 and validate_store(out) == []
 
 
 @pytest.mark.slow

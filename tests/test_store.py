@@ -172,6 +172,12 @@ def test_a_store_in_use_is_never_replaced_under_its_user(clean, tmp_path):
 
     out = tmp_path / "ds.zarr"
     shutil.copytree(clean, out)
+    built = run_build([], out, N_PROCEDURAL, CFG, workers=1)     # a build of nothing: the store's summary
+    assert built["complete"] and built["houses_valid"] == 6 and built["chunks_written"] == 600
+    shown: list[tuple[int, int]] = []
+
+    def show(done, total):
+        shown.append((done, total))
     for holder, refusal in (("train", "is in use by a training that reads it; wait for it to end, or build to "
                                       "another --out"),
                             ("build", "is in use by another data build; wait for it to end")):
@@ -188,9 +194,15 @@ def test_a_store_in_use_is_never_replaced_under_its_user(clean, tmp_path):
                     res = CliRunner().invoke(app, ["train", *model, "--data", str(out), "--out", str(tmp_path / "run")])
                     assert res.exit_code == 1 and "is being written by a data build" in res.output, res.output
                     assert not (tmp_path / "run").exists()
+                with pytest.raises(InputError, match=rf"ds.zarr: {refusal}"):     # nothing to build, yet refused
+                    run_build([], out, N_PROCEDURAL, CFG, workers=1)
             else:
                 with StoreHold(out, exclusive=False):   # trainings read it side by side
                     pass
+                # the same build again has nothing to write: it runs beside the training, as the
+                # data-build flow does (it was refused as "in use by a training")
+                assert run_build([], out, N_PROCEDURAL, CFG, workers=1, progress=show) == built
+                assert shown == [(3, 3)]     # every shard, as done
         finally:
             child.kill()
             child.wait()

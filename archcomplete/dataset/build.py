@@ -387,6 +387,39 @@ def _held_plan(loc, mode: str) -> str | None:
         raise
 
 
+def built_already(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
+                  overwrite: bool | str = False) -> dict | None:
+    """The summary of the store at ``out`` when it is this plan's and built whole, so that the
+    build has nothing to write; None when it has (or ``overwrite`` is True). Read under a shared
+    hold, so a build of nothing runs beside the trainings that read the store: asking for the
+    exclusive hold first refused it as "in use by a training" (a scheduled data flow failed
+    while its last retrain ran). None too while another build writes it: the build's own
+    exclusive hold then refuses it, naming that build."""
+    from archcomplete.store.location import Location
+    from archcomplete.store.zarr_store import done_shards, open_root
+
+    loc = Location(out)
+    if overwrite_mode(overwrite) == "always" or not loc.exists() or not loc.has("zarr.json"):
+        return None
+    reading = StoreHold(out, exclusive=False)
+    try:
+        reading.hold()
+    except InputError:
+        return None      # being written
+    try:
+        attrs = dict(open_root(out).attrs)
+        n_shards = -(-len(jobs) // cfg.houses_per_shard)
+        summary = attrs.get("summary")
+        if (attrs.get("plan_hash") != plan_hash(jobs, cfg) or not attrs.get("complete")
+                or not isinstance(summary, dict) or not done_shards(out) >= set(range(n_shards))):
+            return None
+        return summary | {"bytes_on_disk": _bytes_on_disk(out), "complete": True}
+    except InputError:
+        return None      # the build itself says what is wrong with it
+    finally:
+        reading.release()
+
+
 def finalize_store(out: str | Path, shard_stats: Sequence[dict]) -> dict:
     """Record the summary and mark the store complete (only when every shard is)."""
     from archcomplete.store.zarr_store import done_shards, open_root
@@ -437,6 +470,13 @@ def run_build(sources: Sequence[str | Path], out: str | Path, procedural: int = 
     if not jobs:
         raise OptionError("nothing to build: give SOURCE files or folders, or --procedural N")
     where = f"store {out}"
+    with fault_context(where, "creating the store", RESUME_ADVICE):   # an object store out of reach: one line
+        summary = built_already(out, jobs, cfg, overwrite)            # beside the trainings reading it
+    if summary is not None:
+        n_shards = -(-len(jobs) // cfg.houses_per_shard)
+        if progress is not None:
+            progress(n_shards, n_shards)
+        return summary
     client = connect_scheduler(dask_address) if dask_address else None   # before the store exists
     try:
         with StoreHold(out, exclusive=True) as hold:   # one writer, and no reader, while it is built
