@@ -90,6 +90,17 @@ def test_parts_json(house_dir):
     assert all(r["closed"] for r in rows)
 
 
+def test_a_table_in_a_log_or_a_pipe_keeps_its_names_whole(tmp_path):
+    """Printed where stdout is not a terminal, the tables were 80 columns wide, and the tour's
+    house names came out as 'real_ifc_AC20-…'; a part named at length came out cut as well."""
+    name = "Wall_" + "Ground_floor_exterior_load_bearing_" * 3 + "north"
+    (tmp_path / "w.obj").write_text(f"o {name}\nv 0 0 0\nv 4 0 0\nv 4 3 0\nv 0 3 0\nf 1 2 3\nf 1 3 4\n")
+    res = runner.invoke(app, ["parts", str(tmp_path / "w.obj")])
+    assert res.exit_code == 0, res.output
+    row = next(line for line in res.stdout.splitlines() if "wall" in line)
+    assert f"│ {name} │ wall " in row and "…" not in res.stdout
+
+
 def test_voxelize_preview_and_keep_door(house_dir, tmp_path):
     src = house_dir / "house_0003_0001.glb"
     out = tmp_path / "h.npz"

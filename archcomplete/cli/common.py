@@ -12,6 +12,7 @@ from typing import Annotated, Optional
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+from rich.table import Table
 
 from archcomplete.cli.log_progress import LineProgress
 from archcomplete.config import Config, load_config, parse_labels
@@ -25,6 +26,18 @@ out_console = Console(soft_wrap=True)
 
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+def print_table(table: Table) -> None:
+    """A table on stdout: a terminal's width on a terminal, and elsewhere (a log, a pipe) its
+    own, since Rich's 80 columns there cut names short ("real_ifc_AC20-…" in the tour's)."""
+    if out_console.is_terminal:
+        out_console.print(table)
+        return
+    from rich.measure import Measurement
+
+    natural = Measurement.get(out_console, out_console.options.update_width(100_000), table).maximum
+    Console(soft_wrap=True, width=max(natural, out_console.width)).print(table)   # print's own width stops at 80
 
 
 UnitOpt = Annotated[Optional[str], typer.Option("--unit", help="Unit of unit-less mesh files (m, mm, cm, in, ft).")]

@@ -25,6 +25,7 @@ from archcomplete.cli.common import (
     ingest_config,
     note,
     out_console,
+    print_table,
     progress_bar,
 )
 from archcomplete.errors import InputError, OptionError
@@ -60,7 +61,7 @@ def tour_cmd(
     for row in summary["houses"]:
         table.add_row(row["name"], row["source"], str(row["kept"]), str(row["mass_64"]),
                       str(row["mass_256"]), f"{row['seconds']:.2f}")
-    out_console.print(table)
+    print_table(table)
     ds = summary["dataset"]
     out_console.print(f"dataset store {ds['store']}: {ds['houses']} house samples, {ds['chunks']} chunk pyramids, "
                       f"{ds['bytes_on_disk']:,} bytes, {'valid' if ds['valid'] else 'INVALID: ' + '; '.join(ds['problems'])}",
@@ -115,7 +116,7 @@ def data_build_cmd(
         table.add_row(f"failed: {reason}", str(count))
     table.add_row("bytes on disk", f"{summary['bytes_on_disk']:,}")
     table.add_row("complete", "yes" if summary["complete"] else "no")
-    out_console.print(table)
+    print_table(table)
     for f in summary["failures"]:
         fail(f"{f['source']}: {f['reason']}")
     for w in summary["warnings"]:

@@ -25,6 +25,7 @@ from archcomplete.cli.common import (
     ingest_config,
     note,
     out_console,
+    print_table,
     progress_bar,
 )
 from archcomplete.errors import InputError, OptionError
@@ -112,7 +113,7 @@ def parts_cmd(
             for p in house.parts:
                 table.add_row(p.name, p.label, str(p.faces), "yes" if p.closed else "no (surface only)",
                               "dropped" if p.label in dropped else "kept")
-            out_console.print(table)
+            print_table(table)
     if as_json:
         sys.stdout.write(json.dumps(rows, indent=1) + "\n")
     if failures:
