@@ -318,8 +318,11 @@ def test_plan_from_a_png_drawing(tmp_path):
     Image.fromarray(img).save(tmp_path / "p.png")
     grid = plan_from_png(tmp_path / "p.png", scale_m=0.75, height=2)
     assert grid.sum() == 2 * 20 and grid[:2].sum() == grid.sum()
-    with pytest.raises(Exception, match="design space is 48 m"):
+    with pytest.raises(Exception, match=r"p.png: the plan is 150.0 x 100.0 m at 5 m per pixel; the design space is "
+                                        r"48 m: give the drawing's scale with --scale \(metres per pixel; 1.6 or less "
+                                        r"fits its 30 pixels\)$"):
         plan_from_png(tmp_path / "p.png", scale_m=5.0)
+    assert plan_from_png(tmp_path / "p.png", scale_m=1.6)[0].any()       # the scale it named fits
 
 
 def test_a_fine_png_drawing_keeps_its_thin_lines(tmp_path):

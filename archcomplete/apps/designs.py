@@ -16,6 +16,7 @@ Every result can be detailed on (``upsamplers``, ``detail`` = 128, 256 or 512).
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -356,8 +357,10 @@ def plan_from_png(path: str | Path, scale_m: float = DESIGN_PITCH_M, height: int
     rows, columns = light.shape
     w_m, h_m = columns * scale_m, rows * scale_m
     if max(w_m, h_m) > DESIGN_SPACE_M:
-        raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m} m per pixel; the design space is "
-                               f"{DESIGN_SPACE_M:g} m")
+        fits = math.floor(DESIGN_SPACE_M / max(rows, columns) * 1000) / 1000    # rounded down, so that it fits
+        raise InputError(path, f"the plan is {w_m:.1f} x {h_m:.1f} m at {scale_m:g} m per pixel; the design space is "
+                               f"{DESIGN_SPACE_M:g} m: give the drawing's scale with --scale (metres per pixel; "
+                               f"{fits:g} or less fits its {max(rows, columns)} pixels)")
     nx, ny = max(1, round(w_m / DESIGN_PITCH_M)), max(1, round(h_m / DESIGN_PITCH_M))
     # a cell is wall when any pixel it covers is dark, as for the npz plans: nearest-pixel
     # sampling dropped the thin lines of a drawing finer than the grid (most of a 3 px outline
