@@ -69,6 +69,8 @@ def test_complete_keeps_the_observed_half(setup, tmp_path):
     assert 0 < cells.sum() < 256                                       # the house's lower half, not the cube's
     assert side["kept_cells"] == cells.sum() and side["input_voxels"] == house.sum()
     assert 0 < side["observed_voxels"] < side["input_voxels"]           # what was kept, said beside the results
+    assert (f"complete: --keep half-z keeps {cells.sum()} of the 512 token cells, holding {side['observed_voxels']} "
+            f"of the input's {house.sum()} voxels; the rest is sampled") in res.stderr       # and said first
     observed = m.encode(observed_voxels(house, cells.reshape(8, 8, 8))).numpy()
     assert (tok[:, cells] == observed[cells]).all()                    # the lower half, token for token
 

@@ -165,12 +165,14 @@ def complete_cmd(
     ups = _detail_runs(upsamplers, detail)
     occ = _design_input(input_spec, house_ingest(unit, up, force))
     cells = keep_cells(keep, occ)   # a half of this design, before the models load
+    kept = int(observed_voxels(occ, cells).sum())
+    note(f"complete: --keep {keep} keeps {int(cells.sum())} of the 512 token cells, holding {kept} of the input's "
+         f"{int(occ.sum())} voxels; the rest is sampled")    # what was observed, before the minutes of sampling
     models = designs.Models(run, _reporter("complete"))
     grids, ids = designs.complete(models, occ, cells, n, top_k, seed)
     _finish("complete", grids, ids, out, {"run": str(run), "input": input_spec,
                                           "input_sha256": designs.input_sha256(input_spec), "keep": keep,
-                                          "kept_cells": int(cells.sum()),
-                                          "observed_voxels": int(observed_voxels(occ, cells).sum()),
+                                          "kept_cells": int(cells.sum()), "observed_voxels": kept,
                                           "input_voxels": int(occ.sum()), "n": n, "top_k": top_k, "seed": seed,
                                           **ingest_record(unit, up, force)}, ups, detail, models, ifc=ifc)
 
