@@ -256,6 +256,8 @@ def test_plan_keeps_the_plan_tokens(setup, tmp_path):
     grid = load_voxel_input(tmp_path / "plan.vox").occ
     cells = plan_cells(grid).reshape(-1)
     assert side["kept_cells"] == cells.sum() > 0
+    assert (f"plan: 194 wall voxels in 1 layer on the floor, 30 x 30 m (40 x 40 voxels); {cells.sum()} of the 512 "
+            "token cells kept, the rest sampled") in res.stderr        # how it was read, said before the sampling
     kept = Models(gpt).encode(grid).numpy()[cells]
     assert (_tokens(tmp_path / "out", "plan")[:, cells] == kept).all()
 

@@ -199,6 +199,7 @@ def plan_cmd(
 
     ups = _detail_runs(upsamplers, detail)
     plan_grid = designs.load_plan(input_spec, scale, height, say=note, ingest=house_ingest(unit, up, force))
+    note(_plan_read(plan_grid, designs.plan_cells(plan_grid)))    # how it was read, before the minutes of sampling
     models = designs.Models(run, _reporter("plan"))
     grids, ids, cells = designs.plan(models, plan_grid, n, top_k, seed)
     _finish("plan", grids, ids, out, {"run": str(run), "input": input_spec,
@@ -206,6 +207,21 @@ def plan_cmd(
                                       "n": n, "top_k": top_k, "seed": seed,
                                       "scale_m": scale, "height": height,
                                       **ingest_record(unit, up, force)}, ups, detail, models, ifc=ifc)
+
+
+def _plan_read(plan_grid, cells) -> str:
+    """One line on how a plan was read: its wall voxels, layers and extent on the floor, and
+    the token cells kept (a drawing at the wrong --scale shows here as the wrong size)."""
+    import numpy as np
+
+    from archcomplete.design_space import DESIGN_PITCH_M
+
+    z, y, x = np.nonzero(plan_grid)
+    ny, nx = int(y.max() - y.min() + 1), int(x.max() - x.min() + 1)
+    layers = int(z.max()) + 1
+    return (f"plan: {len(z)} wall voxels in {layers} layer{'' if layers == 1 else 's'} on the floor, "
+            f"{nx * DESIGN_PITCH_M:g} x {ny * DESIGN_PITCH_M:g} m ({nx} x {ny} voxels); "
+            f"{int(cells.sum())} of the 512 token cells kept, the rest sampled")
 
 
 @commands.command("interpolate")
