@@ -277,7 +277,7 @@ def staged_evaluation(out: str | Path) -> Iterator[Path]:
     with folder_lock(out, "another evaluation", wait=True):
         clear_earlier_evaluation(out)
         make_folder(out / VIEWS_DIR)
-        last = {stage / name: i + 1 for i, name in enumerate(REPORT_FILES)}      # the report, once its figures are in
+        last = {p: i + 1 for i, p in enumerate(report_paths(stage).values())}     # the report, once its figures are in
         for f in sorted((f for f in stage.rglob("*") if f.is_file()), key=lambda f: (last.get(f, 0), str(f))):
             os.replace(f, out / f.relative_to(stage))
     shutil.rmtree(stage)
@@ -298,13 +298,10 @@ def save_views(out: str | Path, name: str, grids: list) -> None:
         write_preview(grid, stem.with_suffix(".png"), title=f"{name} {i}")
 
 
-REPORT_FILES = ("tables.json", "report.html", "report.md")   # in the order they are written and moved
-
-
 def report_paths(out: str | Path) -> dict[str, Path]:
-    """The report's files in ``out``, by what they are."""
+    """The report's files in ``out``, by what they are, in the order they are written and moved in."""
     out = Path(out)
-    return {"markdown": out / "report.md", "html": out / "report.html", "tables": out / "tables.json"}
+    return {"tables": out / "tables.json", "html": out / "report.html", "markdown": out / "report.md"}
 
 
 def rewrite_report(out: str | Path, designs: str | Path | None = None, more: dict | None = None) -> dict:
