@@ -395,11 +395,9 @@ def built_already(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
     exclusive hold first refused it as "in use by a training" (a scheduled data flow failed
     while its last retrain ran). None too while another build writes it: the build's own
     exclusive hold then refuses it, naming that build."""
-    from archcomplete.store.location import Location
     from archcomplete.store.zarr_store import done_shards, open_root
 
-    loc = Location(out)
-    if overwrite_mode(overwrite) == "always" or not loc.exists() or not loc.has("zarr.json"):
+    if overwrite_mode(overwrite) == "always":
         return None
     reading = StoreHold(out, exclusive=False)
     try:
@@ -415,7 +413,7 @@ def built_already(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
             return None
         return summary | {"bytes_on_disk": _bytes_on_disk(out), "complete": True}
     except InputError:
-        return None      # the build itself says what is wrong with it
+        return None      # no store there, or not one: the build itself says what is wrong with it
     finally:
         reading.release()
 
