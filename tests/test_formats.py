@@ -223,8 +223,13 @@ def test_gox_blocks_at_negative_unaligned_positions(tmp_path):
 def test_a_vox_model_becomes_a_design_on_the_floor():
     from archcomplete.apps.inputs import load_voxel_input
 
-    grid = load_voxel_input(REAL / "vox" / "warrenlei_house.vox")
+    said: list[str] = []
+    grid = load_voxel_input(REAL / "vox" / "warrenlei_house.vox", say=said.append)
     assert grid.occ.shape == (64, 64, 64) and grid.occ.sum() == 6289 and grid.pitch_m == 0.75
+    # MagicaVoxel records no unit: the size the model is read at is said, not assumed in silence
+    assert said == ["warrenlei_house.vox: its 29 x 33 x 18 voxels are read as 0.75 m each, 21.75 x 24.75 x 13.5 m "
+                    "(the file records no voxel size; archcomplete convert warrenlei_house.vox --resolution N "
+                    "--out MODEL.npz reads it at the finer voxels of an N^3 grid)"]
     nz = np.argwhere(grid.occ)
     assert nz[:, 0].min() == 0                                   # resting on the floor
     assert abs((nz[:, 2].min() + nz[:, 2].max()) / 2 - 31.5) <= 1  # centred in x
@@ -382,6 +387,7 @@ def test_convert_command_round_trips_through_vox(tmp_path):
     assert res.exit_code == 0, res.output
     grid = load_grid(tmp_path / "m.npz")
     assert grid.resolution == 128 and grid.occ.sum() == 7938           # native resolution kept
+    assert "maze2D.vox: its 125 x 125 x 1 voxels are read as 0.375 m each, 46.875 x 46.875 x 0.375 m" in res.stderr
     assert runner.invoke(app, ["convert", str(tmp_path / "m.npz"), "--out", str(tmp_path / "m.vox")]).exit_code == 0
     back, _ = vox_occupancy(tmp_path / "m.vox")
     orig, _ = vox_occupancy(src)
@@ -407,7 +413,9 @@ def test_a_vox_keeps_the_scale_of_the_grid_it_was_written_from(tmp_path):
     export_grid(VoxelGrid.design(occ), tmp_path / "fine.vox")
     vf = read_vox(tmp_path / "fine.vox")
     assert vf.pitch_m == 48 / 512 and len(vf.models) == 1 and vf.models[0].size == (100, 200, 60)
-    back = load_voxel_input(tmp_path / "fine.vox", None)
+    said: list[str] = []
+    back = load_voxel_input(tmp_path / "fine.vox", None, say=said.append)
+    assert said == []                                    # its voxel size is recorded: nothing to say
     assert back.resolution == 512 and back.pitch_m == 48 / 512 and back.occ.sum() == occ.sum()
     nz = np.argwhere(back.occ)
     lo = nz.min(axis=0)
@@ -419,7 +427,10 @@ def test_a_vox_keeps_the_scale_of_the_grid_it_was_written_from(tmp_path):
     with_nan = (tmp_path / "fine.vox").read_bytes().replace(repr(48 / 512).encode(), b"nan    ")
     (tmp_path / "nan.vox").write_bytes(with_nan)
     assert read_vox(tmp_path / "nan.vox").pitch_m is None and PITCH_KEY.encode() in with_nan   # a bad hint is none
-    assert load_voxel_input(tmp_path / "nan.vox", None).resolution == 256      # the old rule: smallest that holds it
+    assert load_voxel_input(tmp_path / "nan.vox", None, say=said.append).resolution == 256   # smallest that holds it
+    assert said == ["nan.vox: its 100 x 200 x 60 voxels are read as 0.1875 m each, 18.75 x 37.5 x 11.25 m (the file "
+                    "records no voxel size; archcomplete convert nan.vox --resolution N --out MODEL.npz reads it at "
+                    "the finer voxels of an N^3 grid)"]
 
 
 def _binvox(path, occ_xyz: np.ndarray, runs_extra: bytes = b"") -> None:
@@ -452,7 +463,11 @@ def test_binvox_reads_with_its_axis_order(tmp_path):
         read_binvox(tmp_path / "c.binvox")
     from archcomplete.apps.inputs import load_voxel_input
 
-    assert load_voxel_input(tmp_path / "a.binvox").occ.sum() == 6
+    said: list[str] = []
+    assert load_voxel_input(tmp_path / "a.binvox", 512, say=said.append).occ.sum() == 6
+    # its scale is no unit (stop 41): the size it is read at is said; no grid is finer than 512^3
+    assert said == ["a.binvox: its 4 x 5 x 6 voxels are read as 0.09375 m each, 0.375 x 0.46875 x 0.5625 m "
+                    "(the file records no voxel size)"]
 
 
 # -- token files ------------------------------------------------------------------------

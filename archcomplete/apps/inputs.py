@@ -20,13 +20,14 @@ VOXEL_SUFFIXES = {".vox", ".gox", ".binvox"}
 
 
 def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None, also: str = "",
-                     finer: bool = False) -> VoxelGrid:
+                     finer: bool = False, say=None) -> VoxelGrid:
     """The grid ``spec`` names; house files are voxelised at ``resolution`` (None: the grid a
     file archcomplete wrote records, else 64), and
     .vox / .gox models placed in a ``resolution`` grid (None: the smallest of 64, 128, 256
     and 512 that holds them, so every model voxel stays one grid voxel). ``also`` names what
     else the caller reads, for the refusal of an unsupported suffix; ``finer``: a .vox that
-    records a finer grid than ``resolution`` comes in that grid (to be pooled), not refused."""
+    records a finer grid than ``resolution`` comes in that grid (to be pooled), not refused;
+    ``say(line)``, where given, is told the size a model that records no voxel size was read at."""
     row = store_row(spec)
     if row is not None:
         return store_house(*row)
@@ -53,7 +54,7 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None,
 
         return load_grid(path)
     if suffix in VOXEL_SUFFIXES:
-        return voxel_file(path, resolution, finer)
+        return voxel_file(path, resolution, finer, say)
     if suffix in HOUSE_SUFFIXES:
         from archcomplete.geometry.ingest import load_house
         from archcomplete.geometry.voxelize import voxelize_house
@@ -72,13 +73,16 @@ def load_voxel_input(spec: str | Path, resolution: int | None = 64, ingest=None,
                            f"STORE.zarr#N, or a house file ({', '.join(sorted(HOUSE_SUFFIXES))})")
 
 
-def voxel_file(path: str | Path, resolution: int | None = 64, finer: bool = False) -> VoxelGrid:
+def voxel_file(path: str | Path, resolution: int | None = 64, finer: bool = False, say=None) -> VoxelGrid:
     """A MagicaVoxel or Goxel model as a design: one file voxel = one grid voxel (at 64^3,
     0.75 m), placed as every design is (centred in x and y, resting on the floor). A .vox
     written here records its grid's voxel size: that grid is the default, and another one
     is refused (reading it at another size would scale the house). It also records where
     the design stood in its grid, and is put back there while it fits: re-centred, a design
-    moved by a few voxels, and at 64^3 onto other tokens."""
+    moved by a few voxels, and at 64^3 onto other tokens. A model that records no voxel size
+    (a .gox, a .binvox, a .vox drawn elsewhere) is read at the grid's voxel size, and ``say`` is
+    told the size in metres that gives it: a model drawn at other voxels would otherwise come
+    out another size without a word."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".vox":
@@ -98,7 +102,7 @@ def voxel_file(path: str | Path, resolution: int | None = 64, finer: bool = Fals
                 grid = np.zeros((size,) * 3, bool)
                 grid[at[0]:at[0] + occ.shape[0], at[1]:at[1] + occ.shape[1], at[2]:at[2] + occ.shape[2]] = occ
                 return VoxelGrid.design(grid)
-        return VoxelGrid.design(_placed_model(occ, size, path, resolution))
+        return _read_at_grid_voxels(occ, size, path, resolution, say if recorded is None else None)
     if suffix == ".gox":
         from archcomplete.formats.gox import gox_occupancy as read
     else:
@@ -113,7 +117,21 @@ def voxel_file(path: str | Path, resolution: int | None = 64, finer: bool = Fals
             return occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], lo[::-1]
     occ, _ = read(path)
     size = resolution or smallest_resolution_holding(max(occ.shape))
-    return VoxelGrid.design(_placed_model(occ, size, path, resolution))
+    return _read_at_grid_voxels(occ, size, path, resolution, say)
+
+
+def _read_at_grid_voxels(occ: np.ndarray, size: int, path: Path, asked: int | None, say) -> VoxelGrid:
+    """A model placed one model voxel to one ``size``^3 grid voxel, and ``say`` (given for a
+    model that records no voxel size) told the size that gives it."""
+    grid = VoxelGrid.design(_placed_model(occ, size, path, asked))
+    if say is not None and occ.any():
+        dz, dy, dx = occ.shape
+        p = pitch_m(size)
+        finer = (f"; archcomplete convert {path.name} --resolution N --out MODEL.npz reads it at the finer voxels "
+                 f"of an N^3 grid") if size < RESOLUTIONS[-1] else ""
+        say(f"{path.name}: its {dx} x {dy} x {dz} voxels are read as {p:g} m each, {dx * p:g} x {dy * p:g} x "
+            f"{dz * p:g} m (the file records no voxel size{finer})")
+    return grid
 
 
 def _placed_model(occ: np.ndarray, size: int, path: Path, asked: int | None) -> np.ndarray:
@@ -134,7 +152,7 @@ def design_grid(spec: str | Path, say=None, also: str = "", ingest=None) -> Voxe
     dataset's coarse levels are made from its fine ones, and ``say`` is told so; a detailed
     design pools back to the design it came from wherever its levels kept a fine voxel of each
     coarse one. ``also`` and ``ingest`` (how a house file is read): as for ``load_voxel_input``."""
-    grid = load_voxel_input(spec, 64, ingest, also=also, finer=True)
+    grid = load_voxel_input(spec, 64, ingest, also=also, finer=True, say=say)
     if grid.resolution == 64:
         return grid
     if grid.resolution in RESOLUTIONS and grid.resolution > 64:

@@ -357,7 +357,7 @@ def detail_cmd(
     for extra in extras:
         check_output_place(extra, folder=False)
         refuse_overwriting_input(extra, input_spec)
-    grid = load_voxel_input(input_spec, 64, house_ingest(unit, up, force))
+    grid = load_voxel_input(input_spec, 64, house_ingest(unit, up, force), say=note)
     # an empty design details to an empty grid, which a model or surface cannot hold: refused
     # before the work
     for written in [suffix, ".ifc"] if ifc else [suffix]:

@@ -215,7 +215,7 @@ def preview_cmd(
         raise OptionError(f"--out {out.name}: a preview is a PNG; give a name ending in .png")
     check_output_place(out, folder=False)   # never into a store; refused before the input is read
     refuse_overwriting_input(out, grid_path)
-    grid = load_voxel_input(grid_path, None, house_ingest(unit, up, force))
+    grid = load_voxel_input(grid_path, None, house_ingest(unit, up, force), say=note)
     write_preview(grid, out, title=f"{Path(grid_path).name}: {grid.resolution}^3, {grid.pitch_m:.4g} m voxels")
     out_console.print(f"wrote {out}")
 
@@ -234,7 +234,7 @@ def cleanup_cmd(
     from archcomplete.voxels import cleanup
 
     check_grid_output(out, grid_path)
-    grid = load_voxel_input(grid_path, None, house_ingest(unit, up, force))
+    grid = load_voxel_input(grid_path, None, house_ingest(unit, up, force), say=note)
     clean = cleanup(grid.occ, iterations=iterations)
     write_grid_output(type(grid)(clean, grid.origin_m, grid.pitch_m), out, grid_path)
     out_console.print(f"{grid_path} -> {out}: removed {int(grid.occ.sum() - clean.sum())} of "
@@ -260,7 +260,7 @@ def convert_cmd(
     if resolution is not None and resolution not in RESOLUTIONS:
         raise OptionError("--resolution must be 64, 128, 256 or 512")
     check_grid_output(out, input_spec)   # an unknown format was refused only after the input was read (an IFC: minutes)
-    grid = load_voxel_input(input_spec, resolution, house_ingest(unit, up, force))
+    grid = load_voxel_input(input_spec, resolution, house_ingest(unit, up, force), say=note)
     suffix = out.suffix.lower()
     require_mass(grid, input_spec, suffix)
     written = None
