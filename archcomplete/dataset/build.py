@@ -38,6 +38,7 @@ from archcomplete.store.layout import (
     SCHEMA_NAME,
     SCHEMA_VERSION,
     level_pitch_m,
+    shard_count,
 )
 
 PROCEDURAL_PREFIX = "procedural:"
@@ -406,7 +407,7 @@ def built_already(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
         return None      # being written
     try:
         attrs = dict(open_root(out).attrs)
-        n_shards = -(-len(jobs) // cfg.houses_per_shard)
+        n_shards = shard_count(len(jobs), cfg.houses_per_shard)
         summary = attrs.get("summary")
         if (attrs.get("plan_hash") != plan_hash(jobs, cfg) or not attrs.get("complete")
                 or not isinstance(summary, dict) or not done_shards(out) >= set(range(n_shards))):
@@ -420,10 +421,10 @@ def built_already(out: str | Path, jobs: Sequence[HouseJob], cfg: BuildConfig,
 
 def finalize_store(out: str | Path, shard_stats: Sequence[dict]) -> dict:
     """Record the summary and mark the store complete (only when every shard is)."""
-    from archcomplete.store.zarr_store import done_shards, open_root
+    from archcomplete.store.zarr_store import done_shards, open_root, shard_plan
 
     root = open_root(out, mode="r+")
-    n_shards = -(-int(root.attrs["n_houses"]) // int(root.attrs["houses_per_shard"]))
+    n_shards = shard_count(*shard_plan(root))
     stats = sorted(shard_stats, key=lambda s: s["shard"])
     failures = [f for s in stats for f in s["failures"]]
     summary = {
@@ -471,7 +472,7 @@ def run_build(sources: Sequence[str | Path], out: str | Path, procedural: int = 
     with fault_context(where, "creating the store", RESUME_ADVICE):   # an object store out of reach: one line
         summary = built_already(out, jobs, cfg, overwrite)            # beside the trainings reading it
     if summary is not None:
-        n_shards = -(-len(jobs) // cfg.houses_per_shard)
+        n_shards = shard_count(len(jobs), cfg.houses_per_shard)
         if progress is not None:
             progress(n_shards, n_shards)
         return summary

@@ -67,6 +67,11 @@ def leading(spec: ArraySpec, n_houses: int) -> int:
     return n_houses if spec.per == "house" else n_houses * CHUNKS_PER_HOUSE
 
 
+def shard_count(houses: int, houses_per_shard: int) -> int:
+    """Shards (writers, completion markers) a store of ``houses`` has: the last may be short."""
+    return -(-houses // houses_per_shard)
+
+
 def shard_rows(spec: ArraySpec, houses_per_shard: int) -> int:
     """Rows of the leading axis one shard (one writer) covers."""
     return houses_per_shard * (1 if spec.per == "house" else CHUNKS_PER_HOUSE)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from archcomplete.errors import InputError
-from archcomplete.store.layout import CHUNKS_PER_HOUSE, LEVEL_SIZES, array_specs, leading, shard_rows
+from archcomplete.store.layout import CHUNKS_PER_HOUSE, LEVEL_SIZES, array_specs, leading, shard_count, shard_rows
 from archcomplete.store.location import Location
 from archcomplete.voxels.subdivision import subdivided
 
@@ -121,7 +121,7 @@ def _check_stored(loc: Location, n: int, hps: int) -> list[str]:
     read as houses without mass, and trained on them."""
     from archcomplete.store.zarr_store import read_marker
 
-    holding = [s for s in range(-(-n // hps)) if int((read_marker(loc.store_like(), s) or {}).get("valid", 0)) > 0]
+    holding = [s for s in range(shard_count(n, hps)) if int((read_marker(loc.store_like(), s) or {}).get("valid", 0)) > 0]
     if not holding:
         return []
     problems = []

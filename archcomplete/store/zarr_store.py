@@ -30,6 +30,7 @@ from archcomplete.store.layout import (
     SCHEMA_VERSION,
     array_specs,
     leading,
+    shard_count,
     shard_rows,
 )
 from archcomplete.store.location import Location
@@ -196,7 +197,7 @@ def shard_plan(root: zarr.Group) -> tuple[int, int]:
 def unbuilt_shards(path: str | Path, houses: int, per_shard: int) -> list[int]:
     """The shards of the plan without a completion marker: a build killed, failed or still
     running. Their rows read as empty, invalid houses."""
-    return sorted(set(range(-(-houses // per_shard))) - done_shards(path))
+    return sorted(set(range(shard_count(houses, per_shard))) - done_shards(path))
 
 
 def incomplete_build(path: str | Path, root: zarr.Group | None = None) -> tuple[str, list[int]] | None:
@@ -207,7 +208,7 @@ def incomplete_build(path: str | Path, root: zarr.Group | None = None) -> tuple[
         return None
     houses, per_shard = shard_plan(root)
     missing = unbuilt_shards(path, houses, per_shard)
-    total = -(-houses // per_shard)
+    total = shard_count(houses, per_shard)
     return (f"its build has not finished ({total - len(missing)} of {total} shards built; the rest read as empty "
             "houses): run the same data build command again to finish it"), missing
 
