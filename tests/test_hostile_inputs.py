@@ -577,6 +577,7 @@ CASES = [
     ("config-1GB-sparse", GOOD_GLB, _sparse("big.toml", 1 << 30)),     # read whole: 11 s and 2.3 GB to be refused
     ("train-config-1GB-sparse", TRAIN_CONFIG, _sparse("big.json", 1 << 30)),
     ("config-not-text", GOOD_GLB, _write("binary.toml", b"\xff\xfe[ingest]")),
+    ("config-no-geometry-time", GOOD_GLB, _text("limit.toml", "[ingest]\nmax_geometry_s = 0\n")),
 ]
 
 
@@ -649,3 +650,23 @@ def test_a_data_build_records_the_hostile_files_and_builds_the_rest(tmp_path):
     assert sorted(f["source"] for f in summary["failures"]) == sorted(str(b) for b in bad)
     assert all(f["reason"] and "\n" not in f["reason"] for f in summary["failures"])
     assert validate_store(tmp_path / "ds.zarr") == []
+
+
+def test_a_data_build_records_an_ifc_past_its_geometry_time_limit_and_builds_the_rest(tmp_path, realdata):
+    """The geometry kernel's child process is forked from a Dask worker's process too: an IFC
+    house past ``max_geometry_s`` (here a limit no kernel meets) is a recorded failure with
+    its reason, and the procedural house is built."""
+    from archcomplete.dataset.build import BuildConfig, run_build
+    from archcomplete.geometry.ingest import IngestConfig
+    from archcomplete.store.validate import validate_store
+
+    ifc = realdata / "ifc" / "BasicHouse.ifc"
+    cfg = BuildConfig(houses_per_shard=2, ingest=IngestConfig(max_geometry_s=1e-9))
+    summary = run_build([ifc], tmp_path / "ds.zarr", 1, cfg, workers=1)
+    assert summary["houses_valid"] == 1 and summary["complete"]
+    assert [(f["source"], f["reason"]) for f in summary["failures"]] == [
+        (str(ifc), "ifcopenshell's geometry kernel had not made its geometry after 1e-09 s and was stopped (it can "
+                   "loop on one boolean or swept solid); give it longer with max_geometry_s in a config file's "
+                   "[ingest] section")]
+    assert validate_store(tmp_path / "ds.zarr") == []
+

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from conftest import box
 
-from archcomplete.errors import InputError
+from archcomplete.errors import InputError, OptionError
 from archcomplete.geometry.ingest import IngestConfig, load_house, load_parts
 from archcomplete.geometry.labels import Labeller, LabelRule
 from archcomplete.geometry.part import edges_balanced
@@ -629,6 +629,55 @@ def test_an_ifc_house_reads_in_the_files_order_so_its_store_chunks_repeat(realda
     houses = [load_house(path) for _ in range(2)]
     a, b = (sample_surface_points(trimesh.util.concatenate([p.mesh for p in h.parts]), 100, seed=3) for h in houses)
     assert [p.name for p in houses[0].parts] == [p.name for p in houses[1].parts] and np.array_equal(a, b)
+
+
+def test_an_ifc_the_geometry_kernel_hangs_or_crashes_on_is_one_refusal(realdata, monkeypatch):
+    """ifcopenshell's geometry kernel can loop for hours on one boolean or swept solid (its
+    issues 455, 695, 995), in C++ where no Python timeout reaches, and crash on others: a data
+    build stalled for good on such a house, or lost its worker. The kernel now runs in a forked
+    child given ``max_geometry_s`` of wall time; past it the child is killed, and a hang, a
+    crash or a failure there is one line naming the file."""
+    import faulthandler
+    import os
+    import signal
+    import time
+
+    import psutil
+
+    from archcomplete.geometry import ifc
+
+    path = realdata / "ifc" / "BasicHouse.ifc"
+    loops = lambda *a: time.sleep(300)                                   # noqa: E731 - a kernel that never returns
+    monkeypatch.setattr(ifc, "_tessellated", loops)
+    start = time.monotonic()
+    with pytest.raises(InputError) as err:
+        load_house(path, IngestConfig(max_geometry_s=0.5))
+    assert time.monotonic() - start < 10
+    assert str(err.value) == (f"{path}: ifcopenshell's geometry kernel had not made its geometry after 0.5 s and was "
+                              "stopped (it can loop on one boolean or swept solid); give it longer with "
+                              "max_geometry_s in a config file's [ingest] section")
+    assert psutil.Process().children() == []                             # killed and reaped
+
+    def crashes(*a):
+        faulthandler.disable()                                           # pytest's would print the child's stack
+        os.kill(os.getpid(), signal.SIGSEGV)
+
+    monkeypatch.setattr(ifc, "_tessellated", crashes)
+    with pytest.raises(InputError, match=r"BasicHouse.ifc: ifcopenshell's geometry kernel died \(SIGSEGV\)$"):
+        load_house(path)
+
+    def raises(*a):
+        raise RuntimeError("Failed to process shape\nsecond line")
+
+    monkeypatch.setattr(ifc, "_tessellated", raises)                     # as a failure in this process read
+    with pytest.raises(InputError, match=r"BasicHouse.ifc: not a readable IFC file \(RuntimeError: Failed to "
+                                         r"process shape\)$"):
+        load_house(path)
+    monkeypatch.undo()
+    house = load_house(path)                                              # the kernel's child, as before
+    assert len(house.parts) == 10 and psutil.Process().children() == []
+    with pytest.raises(OptionError, match="max_geometry_s must be a positive number of seconds, not 0"):
+        IngestConfig(max_geometry_s=0)
 
 
 def test_ifc_labels_from_classes_and_aggregates(realdata):

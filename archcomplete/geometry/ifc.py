@@ -113,50 +113,100 @@ def _representation_kind(rep) -> str | None:
     return ident
 
 
-def read_ifc_file(path: Path, labeller: Labeller) -> tuple[list[IfcShape], str, DesignFrame | None, Counter, list]:
+def read_ifc_file(path: Path, labeller: Labeller, time_limit_s: float | None = None
+                  ) -> tuple[list[IfcShape], str, DesignFrame | None, Counter, list]:
     """All products with geometry that are building mass, labelled; returns (shapes, schema,
     the design frame the file records or None, the non-physical elements skipped, counted by
     reason, and the elements of building mass whose geometry could not be made). Raises on
-    bad files."""
+    bad files; ``time_limit_s``: the geometry kernel's wall time, in a child process
+    (``time_limited``), past which the file is refused (``GeometryKernelError``)."""
     import ifcopenshell
-    import ifcopenshell.geom
 
     _check_complete(path)
     model = ifcopenshell.open(str(path))
     check_mapped_items(model)
     frame = design_frame(model)
-    settings = ifcopenshell.geom.settings()
-    settings.set(settings.USE_WORLD_COORDS, True)
+    skip = non_physical_elements(model)
     # a file archcomplete wrote holds only boxes and triangulated face sets, which CGAL's simple
     # kernel tessellates exactly and 10-20x faster than OpenCASCADE (which every other file keeps)
-    library = "cgal-simple" if frame is not None and ifcopenshell.geom.has_geometry_library("cgal-simple") \
-        else "opencascade"
-    skip = non_physical_elements(model)
-    iterator = ifcopenshell.geom.iterator(settings, model, _threads(), geometry_library=library,
-                                          exclude=list(skip) or None)
-    by_id: dict[int, IfcShape] = {}
-    made: set[int] = set()
-    if iterator.initialize():
-        while True:
-            shape = iterator.get()
-            made.add(shape.id)
-            verts = np.asarray(shape.geometry.verts, dtype=np.float64).reshape(-1, 3)
-            faces = np.asarray(shape.geometry.faces, dtype=np.int64).reshape(-1, 3)
-            element = model.by_id(shape.id)
-            if len(faces):
-                by_id[shape.id] = IfcShape(verts, faces, element.is_a(), element.Name or "",
-                                           element.GlobalId, ifc_label(element, labeller))
-            if not iterator.next():
-                break
+    library = "cgal-simple" if frame is not None and _has_library("cgal-simple") else "opencascade"
+
+    def tessellate() -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        return _tessellated(model, library, list(skip))
+
+    made = _time_limited(tessellate, time_limit_s) if time_limit_s is not None else tessellate()
     # in the file's order: the iterator's threads hand the shapes over as each one is done, so the
     # house's faces came in another order each time, and with them its surface samples and the
     # store's chunks (a store of the same IFC house was another store at every build)
-    shapes = [by_id[i] for i in sorted(by_id)]
+    shapes = []
+    for i in sorted(made):
+        verts, faces = made[i]
+        if len(faces):
+            element = model.by_id(i)
+            shapes.append(IfcShape(verts, faces, element.is_a(), element.Name or "", element.GlobalId,
+                                   ifc_label(element, labeller)))
     # the iterator leaves out, with only a line in its own log, an element whose geometry it
     # cannot make (a zero-depth extrusion, a boolean that fails): a wall gone without a word
     unmade = [e for e in model.by_type("IfcProduct") if getattr(e, "Representation", None) is not None
               and e not in skip and e.id() not in made]
     return shapes, model.schema, frame, Counter(skip.values()), unmade
+
+
+class GeometryKernelError(ValueError):
+    """ifcopenshell's geometry kernel ran past its time limit on a file, or died on it."""
+
+
+def _time_limited(tessellate, limit_s: float):
+    """``tessellate()`` in a child process given ``limit_s`` seconds (in this process where
+    there is no fork): a file the kernel loops on, or crashes on, is one refusal, not a build
+    that never ends or a Python process gone."""
+    from archcomplete.geometry.time_limited import (
+        ChildRaised,
+        KernelFailure,
+        KernelTimeout,
+        can_fork,
+        run_time_limited,
+    )
+
+    if not can_fork():
+        return tessellate()
+    try:
+        return run_time_limited(tessellate, limit_s)
+    except KernelTimeout:
+        raise GeometryKernelError(
+            f"ifcopenshell's geometry kernel had not made its geometry after {limit_s:g} s and was stopped (it can "
+            "loop on one boolean or swept solid); give it longer with max_geometry_s in a config file's [ingest] "
+            "section") from None
+    except ChildRaised as exc:      # as a failure in this process reads (ingest.load_house)
+        raise GeometryKernelError(f"not a readable IFC file ({exc})") from None
+    except KernelFailure as exc:
+        raise GeometryKernelError(f"ifcopenshell's geometry kernel {exc}") from None
+
+
+def _tessellated(model, library: str, exclude: list) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """{product id: (vertices in metres, world coordinates; triangles)} for every product
+    the kernel makes geometry of, ``exclude`` left out."""
+    import ifcopenshell.geom
+
+    settings = ifcopenshell.geom.settings()
+    settings.set(settings.USE_WORLD_COORDS, True)
+    iterator = ifcopenshell.geom.iterator(settings, model, _threads(), geometry_library=library,
+                                          exclude=exclude or None)
+    made: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    if iterator.initialize():
+        while True:
+            shape = iterator.get()
+            made[shape.id] = (np.asarray(shape.geometry.verts, dtype=np.float64).reshape(-1, 3),
+                              np.asarray(shape.geometry.faces, dtype=np.int64).reshape(-1, 3))
+            if not iterator.next():
+                break
+    return made
+
+
+def _has_library(name: str) -> bool:
+    import ifcopenshell.geom
+
+    return bool(ifcopenshell.geom.has_geometry_library(name))
 
 
 def design_frame(model) -> DesignFrame | None:

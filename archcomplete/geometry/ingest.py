@@ -18,7 +18,7 @@ import trimesh
 from archcomplete.errors import InputError
 from archcomplete.files import sha256_of
 from archcomplete.geometry.design_frame import DesignFrame
-from archcomplete.geometry.ifc import read_ifc_file
+from archcomplete.geometry.ifc import GeometryKernelError, read_ifc_file
 from archcomplete.geometry.ifc_zip import IFCZIP_SUFFIX, unzipped_ifc
 from archcomplete.geometry.ingest_config import IngestConfig
 from archcomplete.geometry.labels import Labeller
@@ -255,7 +255,10 @@ def _read_ifc_or_zip(path: Path, labeller: Labeller, cfg: IngestConfig):
 
 
 def _read_ifc(path: Path, labeller: Labeller, cfg: IngestConfig):
-    shapes, schema, frame, skipped, unmade = read_ifc_file(path, labeller)
+    try:
+        shapes, schema, frame, skipped, unmade = read_ifc_file(path, labeller, cfg.max_geometry_s)
+    except GeometryKernelError as exc:
+        raise InputError(path, str(exc)) from None
     raw = [(s.vertices, s.faces, s.label, f"{s.ifc_class}:{s.name or s.global_id}", s.ifc_class)
            for s in shapes]
     if not raw:

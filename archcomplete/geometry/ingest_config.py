@@ -21,9 +21,12 @@ class IngestConfig:
     label_rules: tuple[LabelRule, ...] = ()
     max_file_mb: float = 2048.0      # refuse larger files
     max_faces: int = 20_000_000      # refuse meshes with more triangles in total
+    max_geometry_s: float = 600.0    # refuse an IFC whose geometry the kernel has not made by then
 
     def __post_init__(self) -> None:
         if self.unit is not None and self.unit.lower() not in UNIT_SCALE:
             raise OptionError(f"unknown unit {self.unit!r}; use one of {', '.join(UNIT_SCALE)}")
         if self.up not in ("auto", "y", "z"):
             raise OptionError(f"up must be auto, y or z, not {self.up!r}")
+        if not self.max_geometry_s > 0:     # NaN too
+            raise OptionError(f"max_geometry_s must be a positive number of seconds, not {self.max_geometry_s!r}")
