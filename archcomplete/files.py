@@ -45,11 +45,32 @@ def check_output_place(target: str | Path, folder: bool, store: bool = False) ->
     """Refuse, before any work, an output ``target`` (a folder when ``folder``, else a file;
     ``store``: a Zarr store of its own) that could not be written, or would be written into a
     Zarr store: a long job (detailing to 512^3) should not fail at its end over the name it
-    was given. Creates nothing."""
+    was given. Leaves nothing behind (``_refuse_unwritable`` removes its probe)."""
     target = require_folder_place(target) if folder else require_file_place(target)
     _refuse_a_file_in_the_way(target.parent)
     refuse_inside_store(target, itself=folder and not store)
+    _refuse_unwritable(target, target if folder else target.parent)
     return target
+
+
+def _refuse_unwritable(target: Path, place: Path) -> None:
+    """Refuse ``target`` when the nearest folder of ``place`` that exists takes no new file
+    (permission denied, a read-only file system). Told by making one empty file there and
+    removing it: modes cannot tell (root passes them all, and a read-only mount or /sys does
+    not take its files), and a detail to 512^3 failed only at its end, its minutes lost."""
+    import tempfile
+
+    existing = next((p for p in (place, *place.parents) if p.is_dir()), None)
+    if existing is None:
+        return
+    try:
+        handle, probe = tempfile.mkstemp(prefix=".archcomplete-probe-", dir=existing)
+    except OSError as exc:
+        where = "" if existing == place else f" ({existing}, the nearest folder of it that exists)"
+        raise InputError(target, f"cannot be written: no file can be made in {place}{where}: {exc.strerror}; "
+                                 "choose another output place") from None
+    os.close(handle)
+    os.unlink(probe)
 
 
 def store_row(spec: str | Path) -> tuple[str, str] | None:

@@ -199,8 +199,14 @@ def test_detail_writing_zarr_to_a_full_or_read_only_disk_is_one_line(mounts, sto
     out = disk / "h128.zarr"
     res = runner.invoke(app, ["detail", f"{store}#0", "--upsamplers", str(upsampler), "--to", "128",
                               "--steps", "1", "--out", str(out)])
-    _one_line(res, rf"^error: detail {re.escape(str(out))}: writing the 128\^3 result: {cause}",
-              "nothing was left half-written", "run the same command again")
+    if options.startswith("ro"):      # a place that takes no file is refused before the work (files.check_output_place)
+        assert res.exit_code == 1 and res.stderr.strip() == (
+            f"error: {out}: cannot be written: no file can be made in {out} ({disk}, the nearest folder of it that "
+            "exists): Read-only file system; choose another output place"), res.output
+        assert "level 64^3" not in res.stderr
+    else:
+        _one_line(res, rf"^error: detail {re.escape(str(out))}: writing the 128\^3 result: {cause}",
+                  "nothing was left half-written", "run the same command again")
     assert list(disk.iterdir()) == []                        # no partial store, no temporary
 
 

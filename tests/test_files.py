@@ -103,6 +103,42 @@ def test_a_parent_the_system_will_not_make_is_one_line():
         make_folder("/proc/archcomplete-x/out")
 
 
+def test_an_output_place_that_takes_no_file_is_refused_before_the_work(tmp_path, monkeypatch):
+    """detail --to 512 --out /sys/x.npz (or a read-only mount, or a folder of another user's)
+    did its minutes of work and failed writing the result: modes cannot tell (root passes
+    them all), so the place is tried with one empty file, removed at once."""
+    import errno
+    import tempfile
+
+    from typer.testing import CliRunner
+
+    from archcomplete.cli import app
+
+    assert check_output_place(tmp_path / "a" / "b" / "x.npz", folder=False) == tmp_path / "a" / "b" / "x.npz"
+    assert check_output_place(tmp_path, folder=True) == tmp_path
+    assert list(tmp_path.iterdir()) == []                                   # the probe left nothing, made no folder
+    tried = []
+
+    def read_only(prefix, dir):
+        tried.append(dir)
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    with pytest.raises(InputError, match=rf"^{tmp_path}/a/b/x.npz: cannot be written: no file can be made in "
+                                         rf"{tmp_path}/a/b \({tmp_path}, the nearest folder of it that exists\): "
+                                         r"Read-only file system; choose another output place$"):
+        check_output_place(tmp_path / "a" / "b" / "x.npz", folder=False)
+    with pytest.raises(InputError, match=rf"^{tmp_path}/out: cannot be written: no file can be made in {tmp_path}/out "
+                                         rf"\({tmp_path}, the nearest"):
+        check_output_place(tmp_path / "out", folder=True)
+    assert tried == [tmp_path, tmp_path]
+    monkeypatch.undo()
+    if os.path.isdir("/sys/kernel"):                                        # Linux: sysfs takes no file, even root's
+        res = CliRunner().invoke(app, ["decode", str(tmp_path / "t.npy"), "--out", "/sys/x.npz"])
+        assert res.exit_code == 1 and res.stderr.startswith("error: /sys/x.npz: cannot be written: no file can be "
+                                                            "made in /sys: "), res.output
+
+
 def test_an_output_in_a_zarr_store_is_refused_and_a_store_output_may_replace_one(tmp_path):
     """--out given the store that --data names would mix a run's, report's or designs' files
     into the store's; a store output (a detail result) may replace a store, not go inside one."""
