@@ -669,6 +669,10 @@ def test_an_ifc_the_geometry_kernel_hangs_or_crashes_on_is_one_refusal(realdata,
     def raises(*a):
         raise RuntimeError("Failed to process shape\nsecond line")
 
+    monkeypatch.setattr(ifc, "_tessellated", lambda *a: os.kill(os.getpid(), signal.SIGKILL))
+    with pytest.raises(InputError, match=r"geometry kernel died \(SIGKILL, as the system's out-of-memory killer or "
+                                         r"a kill -9 ends a process\)$"):
+        load_house(path)                                                  # a kernel that ate the memory
     monkeypatch.setattr(ifc, "_tessellated", raises)                     # as a failure in this process read
     with pytest.raises(InputError, match=r"BasicHouse.ifc: not a readable IFC file \(RuntimeError: Failed to "
                                          r"process shape\)$"):

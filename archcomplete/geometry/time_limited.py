@@ -60,7 +60,9 @@ def run_time_limited(work: Callable[[], Any], limit_s: float) -> Any:
         os.close(read_end)
     _, status = os.waitpid(pid, 0)
     if os.WIFSIGNALED(status):
-        raise KernelFailure(f"died ({signal.Signals(os.WTERMSIG(status)).name})")
+        name = signal.Signals(os.WTERMSIG(status)).name
+        why = ", as the system's out-of-memory killer or a kill -9 ends a process" if name == "SIGKILL" else ""
+        raise KernelFailure(f"died ({name}{why})")
     try:
         kind, value = pickle.loads(data)            # our own child's bytes
     except Exception:                               # noqa: BLE001 - none, or cut short
