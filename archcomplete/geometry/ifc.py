@@ -12,6 +12,10 @@ measure space (annotations such as a modeller's 30 m section box, grids, virtual
 spaces and zones, openings and voids) and any product drawn only as a non-body representation
 (a bounding ``Box``, an ``Axis``, a ``FootPrint``, an ``Annotation``, ...). They are told by
 class and by representation identifier, never by name, and counted in the house's notes.
+
+The geometry kernel runs in a forked child process with a wall-clock limit
+(``geometry/time_limited.py``): it can loop for hours on one boolean, or crash, and no
+Python timeout reaches into its C++.
 """
 
 from __future__ import annotations
