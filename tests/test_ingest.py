@@ -646,7 +646,11 @@ def test_an_ifc_the_geometry_kernel_hangs_or_crashes_on_is_one_refusal(realdata,
 
     from archcomplete.geometry import ifc
 
+    def children() -> set[int]:       # other tests in this worker may have left processes of their own
+        return {p.pid for p in psutil.Process().children()}
+
     path = realdata / "ifc" / "BasicHouse.ifc"
+    before = children()
     loops = lambda *a: time.sleep(300)                                   # noqa: E731 - a kernel that never returns
     monkeypatch.setattr(ifc, "_tessellated", loops)
     start = time.monotonic()
@@ -656,7 +660,7 @@ def test_an_ifc_the_geometry_kernel_hangs_or_crashes_on_is_one_refusal(realdata,
     assert str(err.value) == (f"{path}: ifcopenshell's geometry kernel had not made its geometry after 0.5 s and was "
                               "stopped (it can loop on one boolean or swept solid); give it longer with "
                               "max_geometry_s in a config file's [ingest] section")
-    assert psutil.Process().children() == []                             # killed and reaped
+    assert children() <= before                                          # killed and reaped
 
     def crashes(*a):
         faulthandler.disable()                                           # pytest's would print the child's stack
@@ -679,7 +683,7 @@ def test_an_ifc_the_geometry_kernel_hangs_or_crashes_on_is_one_refusal(realdata,
         load_house(path)
     monkeypatch.undo()
     house = load_house(path)                                              # the kernel's child, as before
-    assert len(house.parts) == 10 and psutil.Process().children() == []
+    assert len(house.parts) == 10 and children() <= before
     with pytest.raises(OptionError, match="max_geometry_s must be a positive number of seconds, not 0"):
         IngestConfig(max_geometry_s=0)
 
