@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+import sys
 from collections import Counter
 
 import numpy as np
@@ -686,6 +687,32 @@ def test_an_ifc_the_geometry_kernel_hangs_or_crashes_on_is_one_refusal(realdata,
     assert len(house.parts) == 10 and children() <= before
     with pytest.raises(OptionError, match="max_geometry_s must be a positive number of seconds, not 0"):
         IngestConfig(max_geometry_s=0)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG) is Linux's")
+def test_the_kernels_child_dies_with_the_process_that_forked_it():
+    """A Dask worker killed, or a flow run cancelled, while the kernel looped left its child
+    spinning on as an orphan, for hours. The child now asks to be killed with its parent."""
+    import subprocess
+    import time
+
+    import psutil
+
+    parent = subprocess.Popen([sys.executable, "-c", "import time\n"
+                               "from archcomplete.geometry.time_limited import run_time_limited\n"
+                               "run_time_limited(lambda: time.sleep(300), 600)"])
+    try:
+        deadline = time.monotonic() + 30
+        while not (children := psutil.Process(parent.pid).children()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        (child,) = children
+        parent.kill()
+        parent.wait()
+        gone, _ = psutil.wait_procs([child], timeout=10)
+        # reaped by whoever adopted it, or a zombie where that process reaps nothing (a container's PID 1)
+        assert gone or child.status() == psutil.STATUS_ZOMBIE
+    finally:
+        parent.kill()
 
 
 def test_ifc_labels_from_classes_and_aggregates(realdata):

@@ -12,15 +12,18 @@ parent's exit handlers or buffered writes.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import pickle
 import select
 import signal
+import sys
 import time
 import warnings
 from typing import Any, Callable
 
 CHUNK = 1 << 20
+PR_SET_PDEATHSIG = 1
 
 
 class KernelFailure(RuntimeError):
@@ -36,10 +39,12 @@ def run_time_limited(work: Callable[[], Any], limit_s: float) -> Any:
     Raises ``KernelTimeout`` when it runs past them (the child is killed), ``ChildRaised`` when
     ``work`` raises there (its class and first line), and ``KernelFailure`` when the child dies."""
     read_end, write_end = os.pipe()
+    parent = os.getpid()
     with warnings.catch_warnings():     # Python 3.12+ warns of forking a threaded process; the child runs only work
         warnings.simplefilter("ignore", DeprecationWarning)
         pid = os.fork()
     if pid == 0:                                    # the child
+        _die_with(parent)
         os.close(read_end)
         try:
             try:
@@ -78,6 +83,21 @@ class KernelTimeout(KernelFailure):
 
 class ChildRaised(KernelFailure):
     """``work`` raised in the child: its class and first line, as ``Class: message``."""
+
+
+def _die_with(parent: int) -> None:
+    """Have the kernel SIGKILL this child when the process that forked it dies (a Dask
+    worker killed, a flow run cancelled, the OOM killer): an orphan kernel looping on a solid
+    would spin on for hours, and no one would read its result. Linux only
+    (``prctl(PR_SET_PDEATHSIG)``, as ``flows/stop_with_parent.py`` asks for a trainer);
+    elsewhere the child is bounded by its work alone."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):    # a sandbox without prctl: as elsewhere
+            pass
+    if os.getppid() != parent:               # it died before the request took
+        os._exit(1)
 
 
 def _read_until(fd: int, deadline: float) -> bytes:
