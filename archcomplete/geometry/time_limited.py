@@ -22,6 +22,8 @@ import time
 import warnings
 from typing import Any, Callable
 
+from archcomplete.errors import first_line
+
 CHUNK = 1 << 20
 PR_SET_PDEATHSIG = 1
 
@@ -50,7 +52,7 @@ def run_time_limited(work: Callable[[], Any], limit_s: float) -> Any:
             try:
                 outcome: tuple[str, Any] = ("ok", work())
             except BaseException as exc:            # noqa: BLE001 - every failure goes back as one line
-                outcome = ("raised", f"{exc.__class__.__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+                outcome = ("raised", f"{exc.__class__.__name__}: {first_line(exc, None)}")
             with os.fdopen(write_end, "wb") as out:
                 pickle.dump(outcome, out, protocol=pickle.HIGHEST_PROTOCOL)
         finally:
