@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 from collections import Counter
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -125,6 +126,7 @@ def read_ifc_file(path: Path, labeller: Labeller, time_limit_s: float | None = N
     bad files; ``time_limit_s``: the geometry kernel's wall time, in a child process
     (``time_limited``), past which the file is refused (``GeometryKernelError``)."""
     import ifcopenshell
+    import ifcopenshell.geom
 
     _check_complete(path)
     model = ifcopenshell.open(str(path))
@@ -133,11 +135,9 @@ def read_ifc_file(path: Path, labeller: Labeller, time_limit_s: float | None = N
     skip = non_physical_elements(model)
     # a file archcomplete wrote holds only boxes and triangulated face sets, which CGAL's simple
     # kernel tessellates exactly and 10-20x faster than OpenCASCADE (which every other file keeps)
-    library = "cgal-simple" if frame is not None and _has_library("cgal-simple") else "opencascade"
-
-    def tessellate() -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        return _tessellated(model, library, list(skip))
-
+    library = "cgal-simple" if frame is not None and ifcopenshell.geom.has_geometry_library("cgal-simple") \
+        else "opencascade"
+    tessellate = partial(_tessellated, model, library, list(skip))
     made = _time_limited(tessellate, time_limit_s) if time_limit_s is not None else tessellate()
     # in the file's order: the iterator's threads hand the shapes over as each one is done, so the
     # house's faces came in another order each time, and with them its surface samples and the
@@ -205,12 +205,6 @@ def _tessellated(model, library: str, exclude: list) -> dict[int, tuple[np.ndarr
             if not iterator.next():
                 break
     return made
-
-
-def _has_library(name: str) -> bool:
-    import ifcopenshell.geom
-
-    return bool(ifcopenshell.geom.has_geometry_library(name))
 
 
 def design_frame(model) -> DesignFrame | None:
